@@ -1,0 +1,241 @@
+//! The sentence encoder: tokenizer + BERT + mean pooling + L2 normalisation.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
+
+use crate::bert::{self, BertModel, Config};
+use crate::provision::ModelFiles;
+
+/// Width of an all-MiniLM-L6-v2 embedding.
+pub const EMBEDDING_DIM: usize = 384;
+/// sentence-transformers' `max_seq_length` for this model (its `sentence_bert_config.json`),
+/// counting `[CLS]` and `[SEP]`. The shipped `tokenizer.json` says 128: that is not the model's
+/// behaviour, so it is overridden.
+pub const MAX_TOKENS: usize = 256;
+/// Sequences per forward pass in [`MiniLm::embed_batch`]: large enough for a wide gemm, small
+/// enough that sorting by length keeps padding low.
+const BATCH_CHUNK: usize = 32;
+
+/// Why an embedding could not be computed.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The text has no token besides `[CLS]` and `[SEP]` (empty or only whitespace/control
+    /// characters): there is nothing to embed, and silently embedding the specials would hide
+    /// a bug upstream.
+    #[error("text {index} is empty (nothing to embed)")]
+    EmptyText { index: usize },
+    #[error("cannot read {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("invalid model config {path}")]
+    Config {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("unsupported model config {path}: {reason}")]
+    UnsupportedConfig { path: PathBuf, reason: String },
+    #[error("tokenizer {what}")]
+    Tokenizer {
+        what: String,
+        #[source]
+        source: tokenizers::Error,
+    },
+    #[error("model computation failed")]
+    Candle(#[from] candle_core::Error),
+}
+
+/// A 384-D, L2-normalised sentence embedding, with what the tokenizer did to the text.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Embedding {
+    /// The unit vector, [`EMBEDDING_DIM`] long.
+    pub vector: Vec<f32>,
+    /// Tokens the model saw, `[CLS]` and `[SEP]` included (at most [`MAX_TOKENS`]).
+    pub tokens: usize,
+    /// The text was longer than [`MAX_TOKENS`] tokens and its tail was cut off.
+    pub truncated: bool,
+}
+
+impl Embedding {
+    /// Cosine similarity; both are unit vectors, but the norms are divided out all the same
+    /// so the figure is right for any input.
+    pub fn cosine(&self, other: &[f32]) -> f64 {
+        cosine(&self.vector, other)
+    }
+}
+
+/// Cosine similarity of two vectors, in f64.
+pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let (mut dot, mut na, mut nb) = (0.0f64, 0.0f64, 0.0f64);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (f64::from(x), f64::from(y));
+        dot += x * y;
+        na += x * x;
+        nb += y * y;
+    }
+    dot / (na.sqrt() * nb.sqrt()).max(f64::MIN_POSITIVE)
+}
+
+/// Frozen all-MiniLM-L6-v2 (sentence-transformers) on the CPU.
+#[derive(Debug)]
+pub struct MiniLm {
+    bert: BertModel,
+    tokenizer: Tokenizer,
+    device: Device,
+    sha256: String,
+}
+
+/// One tokenized text.
+struct Tokens {
+    ids: Vec<u32>,
+    truncated: bool,
+}
+
+impl MiniLm {
+    /// Loads a provisioned model (see [`ModelFiles::provision`]).
+    pub fn load(files: &ModelFiles) -> Result<Self, Error> {
+        Self::load_from_dir(&files.dir, files.sha256.clone())
+    }
+
+    fn load_from_dir(dir: &Path, sha256: String) -> Result<Self, Error> {
+        let config_path = dir.join("config.json");
+        let text = std::fs::read_to_string(&config_path).map_err(|source| Error::Io {
+            path: config_path.clone(),
+            source,
+        })?;
+        let cfg: Config = serde_json::from_str(&text).map_err(|source| Error::Config {
+            path: config_path.clone(),
+            source,
+        })?;
+        cfg.check().map_err(|reason| Error::UnsupportedConfig {
+            path: config_path.clone(),
+            reason,
+        })?;
+
+        let tokenizer_path = dir.join("tokenizer.json");
+        let mut tokenizer =
+            Tokenizer::from_file(&tokenizer_path).map_err(|source| Error::Tokenizer {
+                what: format!("cannot load {}", tokenizer_path.display()),
+                source,
+            })?;
+        // The shipped tokenizer.json pads every input to 128 and truncates at 128: padding is
+        // done here per batch (none for one text), and truncation at the model's 256.
+        tokenizer.with_padding(None);
+        tokenizer
+            .with_truncation(Some(TruncationParams {
+                max_length: MAX_TOKENS.min(cfg.max_position_embeddings),
+                strategy: TruncationStrategy::LongestFirst,
+                stride: 0,
+                direction: TruncationDirection::Right,
+            }))
+            .map_err(|source| Error::Tokenizer {
+                what: "rejected the truncation settings".to_owned(),
+                source,
+            })?;
+
+        let device = Device::Cpu;
+        let model_path = dir.join("model.safetensors");
+        let tensors = candle_core::safetensors::load(&model_path, &device)?;
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &device);
+        let bert = BertModel::load(vb, &cfg)?;
+        Ok(Self {
+            bert,
+            tokenizer,
+            device,
+            sha256,
+        })
+    }
+
+    /// sha256 of the weights (hex): the key under which embeddings may be cached.
+    pub fn model_sha256(&self) -> &str {
+        &self.sha256
+    }
+
+    fn tokenize(&self, text: &str, index: usize) -> Result<Tokens, Error> {
+        let enc = self
+            .tokenizer
+            .encode_fast(text, true)
+            .map_err(|source| Error::Tokenizer {
+                what: format!("failed on text {index}"),
+                source,
+            })?;
+        let ids = enc.get_ids().to_vec();
+        if ids.len() <= 2 {
+            return Err(Error::EmptyText { index });
+        }
+        let truncated = !enc.get_overflowing().is_empty();
+        if truncated {
+            tracing::warn!(
+                "text {index} is longer than {MAX_TOKENS} tokens; embedding its first {MAX_TOKENS}"
+            );
+        }
+        Ok(Tokens { ids, truncated })
+    }
+
+    /// Embeds one text, unpadded.
+    pub fn embed(&self, text: &str) -> Result<Embedding, Error> {
+        let tokens = self.tokenize(text, 0)?;
+        let states = self.bert.forward_single(&tokens.ids)?;
+        let pooled = bert::mean_pool_normalize_single(&states)?;
+        Ok(Embedding {
+            vector: pooled.to_vec1::<f32>()?,
+            tokens: tokens.ids.len(),
+            truncated: tokens.truncated,
+        })
+    }
+
+    /// Embeds many texts, in order. Texts are grouped by length and each group padded to its
+    /// longest member and masked, which gives the same vectors as one at a time. Any empty
+    /// text fails the whole call with its index ([`Error::EmptyText`]).
+    pub fn embed_batch(&self, texts: &[&str]) -> Result<Vec<Embedding>, Error> {
+        let tokens = texts
+            .iter()
+            .enumerate()
+            .map(|(i, t)| self.tokenize(t, i))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut order: Vec<usize> = (0..tokens.len()).collect();
+        order.sort_by_key(|&i| tokens[i].ids.len());
+        let mut out: Vec<Option<Embedding>> = vec![None; tokens.len()];
+        for chunk in order.chunks(BATCH_CHUNK) {
+            let seqs: Vec<&[u32]> = chunk.iter().map(|&i| &tokens[i].ids[..]).collect();
+            let vectors = self.forward_chunk(&seqs)?;
+            for (&i, vector) in chunk.iter().zip(vectors) {
+                out[i] = Some(Embedding {
+                    vector,
+                    tokens: tokens[i].ids.len(),
+                    truncated: tokens[i].truncated,
+                });
+            }
+        }
+        Ok(out.into_iter().flatten().collect())
+    }
+
+    /// One padded, masked forward pass over sequences of token ids.
+    fn forward_chunk(&self, seqs: &[&[u32]]) -> Result<Vec<Vec<f32>>, Error> {
+        if let [ids] = seqs {
+            // A lone sequence needs neither padding nor a mask.
+            let states = self.bert.forward_single(ids)?;
+            return Ok(vec![
+                bert::mean_pool_normalize_single(&states)?.to_vec1::<f32>()?,
+            ]);
+        }
+        let batch = seqs.len();
+        let seq = seqs.iter().map(|s| s.len()).max().unwrap_or(0);
+        let mut ids = vec![0u32; batch * seq];
+        let mut mask = vec![0f32; batch * seq];
+        for (row, s) in seqs.iter().enumerate() {
+            ids[row * seq..row * seq + s.len()].copy_from_slice(s);
+            mask[row * seq..row * seq + s.len()].fill(1.0);
+        }
+        let states = self.bert.forward_batch(&ids, &mask, batch, seq)?;
+        let mask = Tensor::from_slice(&mask, (batch, seq), &self.device)?;
+        let pooled = bert::mean_pool_normalize_batch(&states, &mask)?;
+        Ok(pooled.to_vec2::<f32>()?)
+    }
+}

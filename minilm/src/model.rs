@@ -49,6 +49,9 @@ pub enum Error {
     },
     #[error("model computation failed")]
     Candle(#[from] candle_core::Error),
+    /// A broken invariant of this crate (a bug), reported instead of panicking.
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 /// A 384-D, L2-normalised sentence embedding, with what the tokenizer did to the text.
@@ -89,6 +92,7 @@ pub struct MiniLm {
     tokenizer: Tokenizer,
     device: Device,
     sha256: String,
+    warn_on_truncation: bool,
 }
 
 /// One tokenized text.
@@ -149,7 +153,14 @@ impl MiniLm {
             tokenizer,
             device,
             sha256,
+            warn_on_truncation: true,
         })
+    }
+
+    /// Whether a truncated text logs a `tracing` warning (on by default). A caller that reports
+    /// [`Embedding::truncated`] itself, like the CLI naming the input line, turns it off.
+    pub fn set_warn_on_truncation(&mut self, warn: bool) {
+        self.warn_on_truncation = warn;
     }
 
     /// sha256 of the weights (hex): the key under which embeddings may be cached.
@@ -170,9 +181,11 @@ impl MiniLm {
             return Err(Error::EmptyText { index });
         }
         let truncated = !enc.get_overflowing().is_empty();
-        if truncated {
+        if truncated && self.warn_on_truncation {
+            let preview: String = text.chars().take(40).collect();
             tracing::warn!(
-                "text {index} is longer than {MAX_TOKENS} tokens; embedding its first {MAX_TOKENS}"
+                "text {preview:?}... is longer than {MAX_TOKENS} tokens; embedding its first \
+                 {MAX_TOKENS} (sentence-transformers does the same)"
             );
         }
         Ok(Tokens { ids, truncated })
@@ -199,6 +212,44 @@ impl MiniLm {
             .enumerate()
             .map(|(i, t)| self.tokenize(t, i))
             .collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<&Tokens> = tokens.iter().collect();
+        self.embed_tokens(&refs)
+    }
+
+    /// Like [`MiniLm::embed_batch`], but one result per text: an empty text fails alone and
+    /// the others are still embedded (what `poserefer embed` needs).
+    pub fn embed_each(&self, texts: &[&str]) -> Vec<Result<Embedding, Error>> {
+        let tokens: Vec<Result<Tokens, Error>> = texts
+            .iter()
+            .enumerate()
+            .map(|(i, t)| self.tokenize(t, i))
+            .collect();
+        let good: Vec<&Tokens> = tokens.iter().filter_map(|t| t.as_ref().ok()).collect();
+        let mut embedded = match self.embed_tokens(&good) {
+            Ok(v) => v.into_iter(),
+            Err(e) => {
+                // The model itself failed: every text gets the message, none a vector.
+                let msg = e.to_string();
+                return tokens
+                    .into_iter()
+                    .map(|t| t.and_then(|_| Err(Error::Internal(format!("batch failed: {msg}")))))
+                    .collect();
+            }
+        };
+        tokens
+            .into_iter()
+            .map(|t| {
+                t.and_then(|_| {
+                    embedded
+                        .next()
+                        .ok_or_else(|| Error::Internal("embed_tokens lost a result".to_owned()))
+                })
+            })
+            .collect()
+    }
+
+    /// Embeds tokenized texts, in order, in length-sorted chunks.
+    fn embed_tokens(&self, tokens: &[&Tokens]) -> Result<Vec<Embedding>, Error> {
         let mut order: Vec<usize> = (0..tokens.len()).collect();
         order.sort_by_key(|&i| tokens[i].ids.len());
         let mut out: Vec<Option<Embedding>> = vec![None; tokens.len()];

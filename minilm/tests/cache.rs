@@ -17,7 +17,7 @@ fn fake(k: usize) -> Embedding {
     Embedding {
         vector: (0..EMBEDDING_DIM).map(|i| (k * 1000 + i) as f32).collect(),
         tokens: k % 250 + 3,
-        truncated: k % 7 == 0,
+        truncated: k.is_multiple_of(7),
     }
 }
 

@@ -2,8 +2,7 @@
 //! `load(vb, cfg)` and `forward`), written here so it can be tuned for CPU inference:
 //!
 //! - the query, key and value projections are one fused `(hidden, 3 * hidden)` matmul;
-//! - weights are stored pre-transposed (`(in, out)`, contiguous), so the matmul reads the
-//!   right-hand side row-major instead of through a transposed view;
+//! - the dense layers run a packed small-row kernel ([`crate::dense`]) instead of gemm;
 //! - activations are kept 2-D (`(tokens, hidden)`) through the dense layers, so one gemm covers
 //!   every token of every sequence of a batch;
 //! - a single sequence carries no mask at all (no padding, no additive mask to build);
@@ -14,6 +13,8 @@
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::Deserialize;
+
+use crate::dense::PackedDense;
 
 /// Mirrors the fields of the model's `config.json` that the forward pass needs.
 #[derive(Debug, Clone, Deserialize)]
@@ -65,11 +66,10 @@ impl Config {
     }
 }
 
-/// A dense layer with its weight stored transposed, `(in, out)` contiguous.
+/// A dense layer, run by the packed small-row kernel of [`crate::dense`].
 #[derive(Debug, Clone)]
 struct Dense {
-    weight_t: Tensor,
-    bias: Tensor,
+    packed: PackedDense,
 }
 
 impl Dense {
@@ -77,12 +77,11 @@ impl Dense {
         let weight = vb.get((out_dim, in_dim), "weight")?;
         let bias = vb.get(out_dim, "bias")?;
         Ok(Self {
-            weight_t: weight.t()?.contiguous()?,
-            bias,
+            packed: PackedDense::new(&weight, &bias)?,
         })
     }
 
-    /// Several `(out_i, in)` layers sharing an input, as one layer: one gemm instead of several.
+    /// Several `(out_i, in)` layers sharing an input, as one layer: one pass instead of several.
     fn load_fused(vbs: &[VarBuilder<'_>], in_dim: usize, out_dim: usize) -> Result<Self> {
         let mut weights = Vec::with_capacity(vbs.len());
         let mut biases = Vec::with_capacity(vbs.len());
@@ -90,18 +89,16 @@ impl Dense {
             weights.push(vb.get((out_dim, in_dim), "weight")?);
             biases.push(vb.get(out_dim, "bias")?);
         }
-        let weight = Tensor::cat(&weights, 0)?;
         Ok(Self {
-            weight_t: weight.t()?.contiguous()?,
-            bias: Tensor::cat(&biases, 0)?,
+            packed: PackedDense::new(&Tensor::cat(&weights, 0)?, &Tensor::cat(&biases, 0)?)?,
         })
     }
 }
 
 impl Module for Dense {
-    /// `x`: `(rows, in)` -> `(rows, out)`.
+    /// `x`: `(rows, in)` contiguous -> `(rows, out)`.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.weight_t)?.broadcast_add(&self.bias)
+        x.apply_op1_no_bwd(&self.packed)
     }
 }
 

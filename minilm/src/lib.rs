@@ -17,6 +17,7 @@
 
 mod bert;
 pub mod cache;
+mod dense;
 pub mod model;
 pub mod provision;
 

@@ -1,0 +1,6 @@
+//! One module per subcommand.
+
+pub mod data;
+pub mod embed;
+pub mod run;
+pub mod synth;

@@ -1,0 +1,1 @@
+//! Wire types between the stages (issue 5).

@@ -1,0 +1,441 @@
+//! The data layer: reading a dataset in the published layouts, validating it, and the method's
+//! validity filter.
+//!
+//! A dataset is a directory with a `metadata.json` that says where everything is (see the
+//! README's "Dataset layout"). Reading validates everything and fails with a [`DataError`]
+//! naming the file, record and field; the validity filter is separate and never fails: it
+//! drops references the method cannot use and says why.
+
+pub mod annotations;
+pub mod check;
+pub mod motion;
+pub mod samples;
+pub mod scene;
+pub mod truth;
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+pub use annotations::{AnnotationFormat, Record, RefType, Timing, Word};
+pub use motion::Motion;
+pub use samples::SampleRow;
+pub use scene::{Room, SceneFrame, SceneObject};
+pub use truth::GestureTruth;
+
+use crate::error::{DataError, DataErrorKind, Location, json_kind, read_utf8};
+use crate::hold::hold_frame_rule;
+use crate::skeleton::JointLayout;
+use crate::vocab::Vocabulary;
+
+/// The name of the file that describes a dataset directory.
+pub const METADATA_FILE: &str = "metadata.json";
+
+/// `metadata.json`: what a dataset is and where its parts are, relative to its directory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metadata {
+    pub dataset: String,
+    #[serde(default)]
+    pub description: String,
+    /// Frames per second of every motion file.
+    pub fps: f64,
+    pub joint_layout: JointLayout,
+    /// The frame of the scene files' coordinates.
+    #[serde(default)]
+    pub scene_frame: SceneFrame,
+    pub rooms: Vec<RoomEntry>,
+    /// The folder of `<recording_id>.npy` motion files.
+    #[serde(default = "default_motion_dir")]
+    pub motion_dir: String,
+    /// Recordings whose room is not the one their id names (`hsi_7_0719_209_003` -> FloorPlan209).
+    #[serde(default)]
+    pub recording_rooms: BTreeMap<String, String>,
+    pub annotations: Vec<AnnotationSource>,
+    #[serde(default)]
+    pub sample_table: Option<String>,
+    #[serde(default)]
+    pub gesture_truth: Option<String>,
+    /// Free-form: the generator's version, seed and parameters for the stand-in.
+    #[serde(default)]
+    pub generator: Option<serde_json::Value>,
+}
+
+fn default_motion_dir() -> String {
+    "motion".into()
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoomEntry {
+    pub room_id: String,
+    pub scene: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnnotationSource {
+    pub format: AnnotationFormat,
+    pub path: String,
+}
+
+/// One recording and its motion, if the dataset has it.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    pub recording_id: String,
+    pub room_id: String,
+    pub motion: Option<Motion>,
+}
+
+/// A dataset read and validated.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub root: PathBuf,
+    pub metadata: Metadata,
+    /// Rooms in the order of the metadata.
+    pub rooms: Vec<Room>,
+    /// Recordings sorted by id.
+    pub recordings: Vec<Recording>,
+    /// Every annotation record, sorted by reference id.
+    pub records: Vec<Record>,
+    pub samples: Vec<SampleRow>,
+    pub truth: BTreeMap<String, GestureTruth>,
+}
+
+/// The room a recording id names: its fourth `_` field (`hsi_7_0719_209_003` -> `FloorPlan209`).
+pub fn room_of_recording(recording_id: &str) -> Option<String> {
+    let room = recording_id.split('_').nth(3)?;
+    room.chars()
+        .all(|c| c.is_ascii_digit())
+        .then(|| format!("FloorPlan{room}"))
+}
+
+impl Dataset {
+    /// Reads and validates a dataset directory.
+    pub fn load(root: &Path) -> Result<Self, DataError> {
+        Self::load_with(root, &Vocabulary::default())
+    }
+
+    pub fn load_with(root: &Path, vocab: &Vocabulary) -> Result<Self, DataError> {
+        let meta_path = root.join(METADATA_FILE);
+        let meta_text = read_utf8(&meta_path)?;
+        let metadata: Metadata = serde_json::from_str(&meta_text)
+            .map_err(|e| DataError::file(&meta_path, json_kind(&e)))?;
+        if !(metadata.fps.is_finite() && metadata.fps > 0.0) {
+            return Err(DataError::field(
+                &meta_path,
+                "metadata",
+                "fps",
+                DataErrorKind::Invalid(format!("{} is not a positive frame rate", metadata.fps)),
+            ));
+        }
+
+        let mut room_ids = HashSet::new();
+        for r in &metadata.rooms {
+            if !room_ids.insert(r.room_id.clone()) {
+                return Err(DataError::new(
+                    &meta_path,
+                    Location::field("metadata", "rooms"),
+                    DataErrorKind::DuplicateId(r.room_id.clone()),
+                ));
+            }
+        }
+        let rooms = metadata
+            .rooms
+            .par_iter()
+            .map(|r| {
+                scene::read_scene(
+                    &root.join(&r.scene),
+                    &r.room_id,
+                    metadata.scene_frame,
+                    vocab,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+
+        let mut records = Vec::new();
+        for src in &metadata.annotations {
+            records.extend(annotations::read_annotations(
+                &root.join(&src.path),
+                src.format,
+            )?);
+        }
+        records.sort_by(|a, b| a.reference_id.cmp(&b.reference_id));
+        if let Some(w) = records
+            .windows(2)
+            .find(|w| w[0].reference_id == w[1].reference_id)
+        {
+            let id = w[0].reference_id.clone();
+            let path = annotation_path(root, &metadata);
+            return Err(DataError::new(
+                path,
+                Location::record(&id),
+                DataErrorKind::DuplicateId(id),
+            ));
+        }
+
+        let room_index: HashMap<&str, &Room> =
+            rooms.iter().map(|r| (r.room_id.as_str(), r)).collect();
+        let recording_room = |id: &str| -> Option<String> {
+            metadata
+                .recording_rooms
+                .get(id)
+                .cloned()
+                .or_else(|| room_of_recording(id))
+        };
+        for rec in &records {
+            let path = annotation_path(root, &metadata);
+            let name = rec.reference_id.as_str();
+            let room_id = recording_room(&rec.recording_id).ok_or_else(|| {
+                DataError::field(&path, name, "recording_id", DataErrorKind::Invalid(format!(
+                    "{:?} names no room (expected hsi_<session>_<date>_<room>_<take>, or an entry in metadata recording_rooms)",
+                    rec.recording_id
+                )))
+            })?;
+            let room = room_index.get(room_id.as_str()).ok_or_else(|| {
+                DataError::field(
+                    &path,
+                    name,
+                    "recording_id",
+                    DataErrorKind::Invalid(format!(
+                        "room {room_id} has no scene in {METADATA_FILE}"
+                    )),
+                )
+            })?;
+            if let Some(obj) = &rec.object_id
+                && room.object(obj).is_none()
+            {
+                return Err(DataError::field(
+                    &path,
+                    name,
+                    "object_id",
+                    DataErrorKind::UnknownObject {
+                        id: obj.clone(),
+                        room: room_id.clone(),
+                    },
+                ));
+            }
+        }
+
+        let mut recording_ids: Vec<String> =
+            records.iter().map(|r| r.recording_id.clone()).collect();
+        recording_ids.sort();
+        recording_ids.dedup();
+        let joints = metadata.joint_layout.joints();
+        let recordings = recording_ids
+            .par_iter()
+            .map(|id| {
+                let path = root.join(&metadata.motion_dir).join(format!("{id}.npy"));
+                let motion = if path.exists() {
+                    Some(Motion::read_npy(&path, joints, metadata.fps)?)
+                } else {
+                    None
+                };
+                // Validated above: every record's recording names a room.
+                let room_id = recording_room(id).unwrap_or_default();
+                Ok(Recording {
+                    recording_id: id.clone(),
+                    room_id,
+                    motion,
+                })
+            })
+            .collect::<Result<Vec<_>, DataError>>()?;
+
+        let samples = match &metadata.sample_table {
+            Some(p) => samples::read_sample_table(&root.join(p))?,
+            None => Vec::new(),
+        };
+        let truth = match &metadata.gesture_truth {
+            Some(p) => {
+                let path = root.join(p);
+                let truth = truth::read_truth(&path)?;
+                let ids: HashSet<&str> = records.iter().map(|r| r.reference_id.as_str()).collect();
+                if let Some(id) = truth.keys().find(|id| !ids.contains(id.as_str())) {
+                    return Err(DataError::field(
+                        &path,
+                        id,
+                        "reference_id",
+                        DataErrorKind::Invalid("no annotation record has this id".into()),
+                    ));
+                }
+                truth
+            }
+            None => BTreeMap::new(),
+        };
+        Ok(Self {
+            root: root.to_path_buf(),
+            metadata,
+            rooms,
+            recordings,
+            records,
+            samples,
+            truth,
+        })
+    }
+
+    pub fn room(&self, room_id: &str) -> Option<&Room> {
+        self.rooms.iter().find(|r| r.room_id == room_id)
+    }
+
+    pub fn recording(&self, recording_id: &str) -> Option<&Recording> {
+        self.recordings
+            .binary_search_by(|r| r.recording_id.as_str().cmp(recording_id))
+            .ok()
+            .map(|i| &self.recordings[i])
+    }
+}
+
+fn annotation_path(root: &Path, metadata: &Metadata) -> PathBuf {
+    match metadata.annotations.as_slice() {
+        [one] => root.join(&one.path),
+        _ => root.join("<annotations>"),
+    }
+}
+
+/// Why the validity filter dropped a reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterReason {
+    /// No target, or the target is room structure (a wall, the floor).
+    NoValidTarget,
+    /// No utterance or no referring phrase.
+    NoText,
+    /// The recording has no motion file.
+    NoMotion,
+    /// The phrase window or hold frame lies outside the recording.
+    WindowOutsideRecording,
+}
+
+impl FilterReason {
+    pub fn name(self) -> &'static str {
+        match self {
+            FilterReason::NoValidTarget => "no_valid_target",
+            FilterReason::NoText => "no_text",
+            FilterReason::NoMotion => "no_motion",
+            FilterReason::WindowOutsideRecording => "window_outside_recording",
+        }
+    }
+}
+
+/// Where a reference's hold frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoldSource {
+    Annotation,
+    SampleTable,
+    Rule,
+}
+
+/// A reference that passed the filter, with everything resolved to indices.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    /// Index into [`Dataset::records`].
+    pub record: usize,
+    /// Index into [`Dataset::rooms`].
+    pub room: usize,
+    /// Index into [`Dataset::recordings`].
+    pub recording: usize,
+    /// Index of the target into the room's objects.
+    pub target: usize,
+    pub hold_frame: usize,
+    pub hold_source: HoldSource,
+}
+
+/// The outcome of the validity filter.
+#[derive(Debug, Clone, Default)]
+pub struct Filtered {
+    pub references: Vec<Reference>,
+    pub dropped: BTreeMap<FilterReason, usize>,
+}
+
+impl Dataset {
+    /// The method's validity filter: keeps the references with a candidate target, text, and a
+    /// phrase window inside a recording that has motion; counts the others by reason.
+    pub fn filter(&self) -> Filtered {
+        let mut out = Filtered::default();
+        let room_pos: HashMap<&str, usize> = self
+            .rooms
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.room_id.as_str(), i))
+            .collect();
+        for (ri, rec) in self.records.iter().enumerate() {
+            match self.check(ri, rec, &room_pos) {
+                Ok(r) => out.references.push(r),
+                Err(reason) => *out.dropped.entry(reason).or_default() += 1,
+            }
+        }
+        out
+    }
+
+    fn check(
+        &self,
+        ri: usize,
+        rec: &Record,
+        room_pos: &HashMap<&str, usize>,
+    ) -> Result<Reference, FilterReason> {
+        let rec_index = self
+            .recordings
+            .binary_search_by(|r| r.recording_id.as_str().cmp(&rec.recording_id))
+            .map_err(|_| FilterReason::NoMotion)?;
+        let recording = &self.recordings[rec_index];
+        let room_index = *room_pos
+            .get(recording.room_id.as_str())
+            .ok_or(FilterReason::NoValidTarget)?;
+        let room = &self.rooms[room_index];
+        let target = rec
+            .object_id
+            .as_deref()
+            .and_then(|id| room.objects.iter().position(|o| o.id == id))
+            .filter(|&i| room.objects[i].is_candidate)
+            .ok_or(FilterReason::NoValidTarget)?;
+        if rec.utterance.trim().is_empty() || rec.phrase.trim().is_empty() {
+            return Err(FilterReason::NoText);
+        }
+        let motion = recording.motion.as_ref().ok_or(FilterReason::NoMotion)?;
+        let Timing {
+            phrase_start,
+            phrase_end,
+        } = rec.timing;
+        if phrase_start < 0.0 || phrase_end < phrase_start || phrase_end > motion.duration() {
+            return Err(FilterReason::WindowOutsideRecording);
+        }
+        let (hold_frame, hold_source) = if let Some(h) = rec.hold_frame {
+            (h, HoldSource::Annotation)
+        } else if let Some(s) = self.sample_for(rec) {
+            (s.global_peak_frame(), HoldSource::SampleTable)
+        } else {
+            (
+                hold_frame_rule(motion, phrase_start, phrase_end) as u64,
+                HoldSource::Rule,
+            )
+        };
+        if hold_frame >= motion.frames as u64 {
+            return Err(FilterReason::WindowOutsideRecording);
+        }
+        Ok(Reference {
+            record: ri,
+            room: room_index,
+            recording: rec_index,
+            target,
+            hold_frame: hold_frame as usize,
+            hold_source,
+        })
+    }
+
+    /// The sample-table row of a record: same recording and object, peak inside the phrase
+    /// window widened by a second on each side.
+    fn sample_for(&self, rec: &Record) -> Option<&SampleRow> {
+        let obj = rec.object_id.as_deref()?;
+        let fps = self.metadata.fps;
+        self.samples.iter().find(|s| {
+            let t = s.global_peak_frame() as f64 / fps;
+            s.recording_id == rec.recording_id
+                && s.object_id == obj
+                && t >= rec.timing.phrase_start - 1.0
+                && t <= rec.timing.phrase_end + 1.0
+        })
+    }
+}

@@ -1,0 +1,294 @@
+//! The generator's parameters, read from `configs/synth.toml` and `configs/objects.toml`.
+//! Each value's reason is written beside it in those files.
+
+use serde::{Deserialize, Serialize};
+
+/// The shipped generator configuration.
+pub const DEFAULT_SYNTH_TOML: &str = include_str!("../../../configs/synth.toml");
+/// The shipped object catalogue.
+pub const DEFAULT_OBJECTS_TOML: &str = include_str!("../../../configs/objects.toml");
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthConfig {
+    pub dataset: DatasetParams,
+    pub rooms: Vec<RoomParams>,
+    pub room: RoomLayoutParams,
+    pub speaker: SpeakerParams,
+    pub gesture: GestureParams,
+    pub gaze: GazeParams,
+    pub language: LanguageParams,
+    /// The object catalogue (from the objects file).
+    #[serde(default)]
+    pub object: Vec<ObjectKind>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetParams {
+    pub records: usize,
+    pub sessions: usize,
+    pub takes_per_room: usize,
+    pub fps: f64,
+    pub gap_s: [f64; 2],
+    pub lead_in_s: f64,
+    pub tail_s: f64,
+    pub invalid: InvalidParams,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InvalidParams {
+    pub no_valid_target: f64,
+    pub no_text: f64,
+    pub window_outside: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoomParams {
+    pub room_id: String,
+    pub objects: usize,
+    pub size_m: [f64; 2],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoomLayoutParams {
+    pub floor_share: f64,
+    pub wall_share: f64,
+    pub wall_height_m: f64,
+    pub clearance_m: f64,
+    pub messy_id_share: f64,
+    pub modifier_label_share: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeakerParams {
+    pub pelvis_height_m: f64,
+    pub upper_arm_m: f64,
+    pub forearm_m: f64,
+    pub listener_distance_m: [f64; 2],
+    pub stations: usize,
+    pub walk_speed_m_s: f64,
+    pub move_probability: f64,
+    pub sway_m: f64,
+    pub sway_hz: f64,
+    pub facing_noise_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GestureParams {
+    pub point_exact: f64,
+    pub point_part: f64,
+    pub point_pronominal: f64,
+    pub both_arms: f64,
+    pub same_side_arm: f64,
+    pub casual_share: f64,
+    pub beat_share: f64,
+    pub hold_onset_mean_s: f64,
+    pub hold_onset_sd_s: f64,
+    pub preparation_s: [f64; 2],
+    pub hold_s: [f64; 2],
+    pub retraction_s: [f64; 2],
+    pub bias_pitch_mean_deg: f64,
+    pub bias_pitch_sd_deg: f64,
+    pub bias_yaw_sd_deg: f64,
+    pub error_base_deg: f64,
+    pub error_per_m_deg: f64,
+    pub error_per_neighbour_deg: f64,
+    pub neighbour_radius_m: f64,
+    pub casual_error_factor: f64,
+    pub tremor_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GazeParams {
+    pub on_target_pointing: f64,
+    pub on_target_other: f64,
+    pub lead_s: [f64; 2],
+    pub error_deg: f64,
+    pub max_head_yaw_deg: f64,
+    pub torso_follow: f64,
+    pub pelvis_follow: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LanguageParams {
+    pub exact: f64,
+    pub part: f64,
+    pub pronominal: f64,
+    pub words_per_minute: f64,
+    pub disfluency: f64,
+    pub distractor: f64,
+    pub synonym: f64,
+    pub modifier: f64,
+}
+
+/// Where an object kind goes in a room.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Placement {
+    Floor,
+    Centre,
+    Wall,
+    Surface,
+    Seat,
+    Tv,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectKind {
+    pub labels: Vec<String>,
+    #[serde(default)]
+    pub messy_id: Option<String>,
+    pub place: Placement,
+    pub size: [f64; 3],
+    #[serde(default)]
+    pub top: Vec<f64>,
+    #[serde(default)]
+    pub seat: bool,
+    pub nouns: Vec<String>,
+    pub plural: String,
+    pub max: usize,
+    #[serde(default = "one")]
+    pub weight: f64,
+    #[serde(default)]
+    pub required: bool,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Deserialize)]
+struct ObjectsFile {
+    object: Vec<ObjectKind>,
+}
+
+/// A configuration error: which file and what.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {message}")]
+pub struct ConfigError {
+    pub file: String,
+    pub message: String,
+}
+
+impl SynthConfig {
+    /// Parses a generator file and an object catalogue, and checks their values.
+    pub fn from_toml(synth: &str, objects: &str) -> Result<Self, ConfigError> {
+        let err = |file: &str, message: String| ConfigError {
+            file: file.into(),
+            message,
+        };
+        let mut cfg: SynthConfig =
+            toml::from_str(synth).map_err(|e| err("synth config", e.to_string()))?;
+        let objects: ObjectsFile =
+            toml::from_str(objects).map_err(|e| err("object catalogue", e.to_string()))?;
+        cfg.object = objects.object;
+        cfg.validate().map_err(|m| err("synth config", m))?;
+        Ok(cfg)
+    }
+
+    /// The shipped configuration.
+    pub fn shipped() -> Result<Self, ConfigError> {
+        Self::from_toml(DEFAULT_SYNTH_TOML, DEFAULT_OBJECTS_TOML)
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let prob = |name: &str, p: f64| {
+            if (0.0..=1.0).contains(&p) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {p} is not a probability"))
+            }
+        };
+        let g = &self.gesture;
+        for (n, p) in [
+            ("gesture.point_exact", g.point_exact),
+            ("gesture.point_part", g.point_part),
+            ("gesture.point_pronominal", g.point_pronominal),
+            ("gesture.both_arms", g.both_arms),
+            ("gesture.casual_share", g.casual_share),
+            ("gesture.beat_share", g.beat_share),
+            ("gaze.on_target_pointing", self.gaze.on_target_pointing),
+            ("gaze.on_target_other", self.gaze.on_target_other),
+            ("language.disfluency", self.language.disfluency),
+            ("language.distractor", self.language.distractor),
+        ] {
+            prob(n, p)?;
+        }
+        let inv = &self.dataset.invalid;
+        if inv.no_valid_target + inv.no_text + inv.window_outside > 1.0 {
+            return Err("dataset.invalid shares add up to more than 1".into());
+        }
+        let l = &self.language;
+        if ((l.exact + l.part + l.pronominal) - 1.0).abs() > 1e-9 {
+            return Err("language.exact + part + pronominal must be 1".into());
+        }
+        if self.rooms.is_empty() || self.dataset.sessions == 0 || self.dataset.takes_per_room == 0 {
+            return Err("need at least one room, session and take".into());
+        }
+        if !(self.dataset.fps > 0.0) {
+            return Err("dataset.fps must be positive".into());
+        }
+        if self.object.is_empty() {
+            return Err("the object catalogue is empty".into());
+        }
+        for o in &self.object {
+            if o.labels.is_empty() || o.nouns.is_empty() || o.max == 0 {
+                return Err(format!(
+                    "object {:?}: needs labels, nouns and max >= 1",
+                    o.labels
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::vocab::Vocabulary;
+
+    #[test]
+    fn shipped_config_parses() {
+        let cfg = SynthConfig::shipped().unwrap();
+        assert_eq!(cfg.rooms.len(), 5);
+        assert!(cfg.rooms.iter().all(|r| (42..=61).contains(&r.objects)));
+    }
+
+    #[test]
+    fn catalogue_normalises_to_fifty_categories() {
+        let cfg = SynthConfig::shipped().unwrap();
+        let vocab = Vocabulary::default();
+        let mut cats = std::collections::BTreeSet::new();
+        for o in &cfg.object {
+            let first = vocab.normalize(&o.labels[0]);
+            for l in &o.labels {
+                assert_eq!(
+                    vocab.normalize(l),
+                    first,
+                    "labels of one kind share a category"
+                );
+            }
+            assert!(!vocab.is_structure(&first));
+            cats.insert(first);
+        }
+        assert_eq!(cats.len(), 50, "{cats:?}");
+    }
+
+    #[test]
+    fn bad_probability_is_rejected() {
+        let text = DEFAULT_SYNTH_TOML.replace("casual_share = 0.30", "casual_share = 1.30");
+        let e = SynthConfig::from_toml(&text, DEFAULT_OBJECTS_TOML).unwrap_err();
+        assert!(e.to_string().contains("gesture.casual_share"), "{e}");
+    }
+}

@@ -1,0 +1,725 @@
+//! The stand-in MM-Conv dataset generator (`poserefer synth`).
+//!
+//! It writes the published layout (scene JSON per room in Unity coordinates, `.npy` motion,
+//! annotation records) plus word timings, a hold frame for every reference, the challenge's
+//! sample table for the pointing clips, and the gesture truth. Every parameter comes from
+//! `configs/synth.toml` and `configs/objects.toml`, where each says why it has its value.
+//! Deterministic: the same seed and configuration give the same bytes (each recording draws
+//! from its own generator seeded from the dataset seed, so recordings can be made in parallel).
+
+pub mod config;
+pub mod language;
+pub mod rooms;
+pub mod speaker;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use rand::seq::IndexedRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+
+pub use config::SynthConfig;
+
+use crate::dataset::annotations::write_poserefer;
+use crate::dataset::samples::{SampleRow, write_sample_table};
+use crate::dataset::truth::{Arms, GestureKind, GestureTruth, PointStyle, write_truth};
+use crate::dataset::{
+    AnnotationFormat, AnnotationSource, Metadata, Record, RefType, RoomEntry, SceneFrame, Timing,
+};
+use crate::geometry::{Vec3, angle_between, project_to_unity};
+use crate::hold::hold_frame_rule;
+use crate::skeleton::{JointLayout, joint};
+use rooms::GenRoom;
+use speaker::{ArmPlan, EventPlan, GazePlan, GesturePlan, PathPoint, RecordingPlan, Side};
+
+/// The generator's version, written into the metadata: bump it when output changes.
+pub const GENERATOR_VERSION: &str = "1";
+
+/// Errors of the generator.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Config(#[from] config::ConfigError),
+    #[error("{path}: {source}")]
+    Csv { path: String, source: csv::Error },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
+    move |source| SynthError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// What the generator wrote.
+#[derive(Debug, Clone)]
+pub struct SynthSummary {
+    pub rooms: usize,
+    pub recordings: usize,
+    pub records: usize,
+    pub frames: usize,
+}
+
+/// A seed for one part of the dataset, derived from the dataset seed.
+fn sub_seed(seed: u64, part: u64, index: u64) -> u64 {
+    // SplitMix64 finaliser over the three: distinct parts get unrelated streams.
+    let mut z =
+        seed ^ part.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn round4(x: f64) -> f64 {
+    (x * 1e4).round() / 1e4
+}
+
+fn normal(rng: &mut ChaCha8Rng, mean: f64, sd: f64) -> f64 {
+    Normal::new(mean, sd.max(1e-12))
+        .map(|n| n.sample(rng))
+        .unwrap_or(mean)
+}
+
+fn uniform(rng: &mut ChaCha8Rng, range: [f64; 2]) -> f64 {
+    if range[1] > range[0] {
+        rng.random_range(range[0]..range[1])
+    } else {
+        range[0]
+    }
+}
+
+/// One recording to generate.
+#[derive(Debug, Clone)]
+struct RecordingSpec {
+    index: usize,
+    recording_id: String,
+    room: usize,
+    records: usize,
+}
+
+/// What generating one recording produced.
+struct RecordingOutput {
+    records: Vec<Record>,
+    truth: Vec<GestureTruth>,
+    samples: Vec<SampleRow>,
+    frames: usize,
+}
+
+/// Generates the dataset into `out` (created if missing).
+pub fn generate(cfg: &SynthConfig, seed: u64, out: &Path) -> Result<SynthSummary, SynthError> {
+    for sub in ["scenes", "motion", "annotations", "truth"] {
+        std::fs::create_dir_all(out.join(sub)).map_err(io_err(&out.join(sub)))?;
+    }
+    let rooms: Vec<GenRoom> = (0..cfg.rooms.len())
+        .map(|i| {
+            rooms::generate_room(
+                cfg,
+                i,
+                &mut ChaCha8Rng::seed_from_u64(sub_seed(seed, 1, i as u64)),
+            )
+        })
+        .collect();
+    for room in &rooms {
+        write_scene(
+            room,
+            &out.join("scenes").join(format!("{}.json", room.room_id)),
+        )?;
+    }
+
+    let specs = recording_specs(cfg);
+    let outputs = specs
+        .par_iter()
+        .map(|spec| generate_recording(cfg, seed, spec, &rooms[spec.room], out))
+        .collect::<Result<Vec<_>, SynthError>>()?;
+
+    let mut records = Vec::new();
+    let mut truth = Vec::new();
+    let mut samples = Vec::new();
+    let mut frames = 0;
+    for o in outputs {
+        records.extend(o.records);
+        truth.extend(o.truth);
+        samples.extend(o.samples);
+        frames += o.frames;
+    }
+    let ann = out.join("annotations/references.jsonl");
+    write_poserefer(&ann, &records).map_err(io_err(&ann))?;
+    let truth_path = out.join("truth/gestures.jsonl");
+    write_truth(&truth_path, &truth).map_err(io_err(&truth_path))?;
+    let samples_path = out.join("samples.csv");
+    write_sample_table(&samples_path, &samples).map_err(|source| SynthError::Csv {
+        path: samples_path.display().to_string(),
+        source,
+    })?;
+
+    let metadata = Metadata {
+        dataset: "poserefer-standin".into(),
+        description: "Stand-in for MM-Conv generated by `poserefer synth`: not real human data."
+            .into(),
+        fps: cfg.dataset.fps,
+        joint_layout: JointLayout::SmplX55,
+        scene_frame: SceneFrame::Unity,
+        rooms: rooms
+            .iter()
+            .map(|r| RoomEntry {
+                room_id: r.room_id.clone(),
+                scene: format!("scenes/{}.json", r.room_id),
+            })
+            .collect(),
+        motion_dir: "motion".into(),
+        recording_rooms: BTreeMap::new(),
+        annotations: vec![AnnotationSource {
+            format: AnnotationFormat::Poserefer,
+            path: "annotations/references.jsonl".into(),
+        }],
+        sample_table: Some("samples.csv".into()),
+        gesture_truth: Some("truth/gestures.jsonl".into()),
+        generator: Some(serde_json::json!({
+            "name": "poserefer synth",
+            "version": GENERATOR_VERSION,
+            "seed": seed,
+            "config": cfg,
+        })),
+    };
+    let meta_path = out.join(crate::dataset::METADATA_FILE);
+    let text = serde_json::to_string_pretty(&metadata).map_err(|e| SynthError::Io {
+        path: meta_path.display().to_string(),
+        source: e.into(),
+    })?;
+    std::fs::write(&meta_path, text + "\n").map_err(io_err(&meta_path))?;
+    Ok(SynthSummary {
+        rooms: rooms.len(),
+        recordings: specs.len(),
+        records: records.len(),
+        frames,
+    })
+}
+
+/// The recordings: every session visits every room for every take; the records are shared
+/// out evenly, the first recordings taking one more when they do not divide.
+fn recording_specs(cfg: &SynthConfig) -> Vec<RecordingSpec> {
+    let d = &cfg.dataset;
+    let n = d.sessions * cfg.rooms.len() * d.takes_per_room;
+    let mut specs = Vec::with_capacity(n);
+    for s in 0..d.sessions {
+        for (r, room) in cfg.rooms.iter().enumerate() {
+            for take in 0..d.takes_per_room {
+                let index = specs.len();
+                let number = room
+                    .room_id
+                    .trim_start_matches(|c: char| !c.is_ascii_digit());
+                // MMDD: sessions on consecutive days in July, as MM-Conv's 07xx dates.
+                let date = format!("07{:02}", 10 + s);
+                specs.push(RecordingSpec {
+                    index,
+                    recording_id: format!("hsi_{}_{date}_{number}_{:03}", s + 1, take + 1),
+                    room: r,
+                    records: d.records / n + usize::from(index < d.records % n),
+                });
+            }
+        }
+    }
+    specs
+}
+
+fn write_scene(room: &GenRoom, path: &Path) -> Result<(), SynthError> {
+    let mut map = serde_json::Map::new();
+    for o in &room.objects {
+        let c = project_to_unity([
+            f64::from(o.center.x),
+            f64::from(o.center.y),
+            f64::from(o.center.z),
+        ]);
+        map.insert(
+            o.id.clone(),
+            serde_json::json!({
+                "bbox_center": c.map(round4),
+                "bbox_size": [round4(f64::from(o.size.x)), round4(f64::from(o.size.y)), round4(f64::from(o.size.z))],
+                "volume_total": round4(o.volume()),
+                "category": o.label,
+            }),
+        );
+    }
+    let text = serde_json::to_string_pretty(&serde_json::Value::Object(map)).map_err(|e| {
+        SynthError::Io {
+            path: path.display().to_string(),
+            source: e.into(),
+        }
+    })?;
+    std::fs::write(path, text + "\n").map_err(io_err(path))
+}
+
+/// Standing spots, each with the listener's head position, spread over the free floor.
+fn stations(cfg: &SynthConfig, room: &GenRoom, rng: &mut ChaCha8Rng) -> Vec<(Vec3, Vec3)> {
+    let mut out: Vec<(Vec3, Vec3)> = Vec::new();
+    for _ in 0..4000 {
+        if out.len() == cfg.speaker.stations {
+            break;
+        }
+        let x = rng.random_range(0.5..room.width - 0.5);
+        let z = rng.random_range(0.5..room.depth - 0.5);
+        if !room.is_free(x, z, 0.35) || out.iter().any(|(p, _)| (p.x - x).hypot(p.z - z) < 0.8) {
+            continue;
+        }
+        let dist = uniform(rng, cfg.speaker.listener_distance_m) as f32;
+        let a = rng.random_range(0.0..std::f32::consts::TAU);
+        let (lx, lz) = (x + dist * a.sin(), z + dist * a.cos());
+        if !room.is_free(lx, lz, 0.2) {
+            continue;
+        }
+        out.push((Vec3::new(x, 0.0, z), Vec3::new(lx, 1.6, lz)));
+    }
+    if out.is_empty() {
+        // A room too full to stand in: stand in the middle, listener a step in front.
+        let c = Vec3::new(room.width / 2.0, 0.0, room.depth / 2.0);
+        out.push((c, c + Vec3::new(0.0, 1.6, 1.5)));
+    }
+    out
+}
+
+fn pick_ref_type(cfg: &SynthConfig, rng: &mut ChaCha8Rng) -> RefType {
+    let u: f64 = rng.random();
+    let l = &cfg.language;
+    if u < l.exact {
+        RefType::Exact
+    } else if u < l.exact + l.part {
+        RefType::Part
+    } else {
+        RefType::Pronominal
+    }
+}
+
+/// Ray error sd (degrees) for a target at `distance` metres with `neighbours` other candidates
+/// within the clutter radius.
+fn error_sd_deg(cfg: &SynthConfig, distance: f32, neighbours: usize, casual: bool) -> f64 {
+    let g = &cfg.gesture;
+    let sd = g.error_base_deg
+        + g.error_per_m_deg * f64::from(distance)
+        + g.error_per_neighbour_deg * neighbours as f64;
+    if casual {
+        sd * g.casual_error_factor
+    } else {
+        sd
+    }
+}
+
+fn generate_recording(
+    cfg: &SynthConfig,
+    seed: u64,
+    spec: &RecordingSpec,
+    room: &GenRoom,
+    out: &Path,
+) -> Result<RecordingOutput, SynthError> {
+    let rng = &mut ChaCha8Rng::seed_from_u64(sub_seed(seed, 2, spec.index as u64));
+    let fps = cfg.dataset.fps;
+    let spots = stations(cfg, room, rng);
+    let candidates: Vec<usize> = room
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.kind.is_some())
+        .map(|(i, _)| i)
+        .collect();
+    let bias_pitch = normal(
+        rng,
+        cfg.gesture.bias_pitch_mean_deg,
+        cfg.gesture.bias_pitch_sd_deg,
+    )
+    .to_radians() as f32;
+    let bias_yaw = normal(rng, 0.0, cfg.gesture.bias_yaw_sd_deg).to_radians() as f32;
+    let facing_sd = cfg.speaker.facing_noise_deg.to_radians();
+
+    let mut station = 0usize;
+    let mut path = vec![PathPoint {
+        depart: 0.0,
+        arrive: 0.0,
+        position: spots[0].0,
+        listener: spots[0].1,
+        facing_noise: normal(rng, 0.0, facing_sd) as f32,
+    }];
+    let mut cursor = cfg.dataset.lead_in_s;
+    let mut prev_end = 0.0f64;
+    let mut events = Vec::with_capacity(spec.records);
+    struct Pending {
+        record: Record,
+        truth: GestureTruth,
+        target: usize,
+        primary: Option<Side>,
+        invalid_window: bool,
+    }
+    let mut pending: Vec<Pending> = Vec::with_capacity(spec.records);
+
+    for n in 0..spec.records {
+        // Sometimes walk to another spot during the gap.
+        if spots.len() > 1 && n > 0 && rng.random_bool(cfg.speaker.move_probability) {
+            let next = (station + rng.random_range(1..spots.len())) % spots.len();
+            let dist = (spots[next].0 - spots[station].0).norm() as f64;
+            let depart = prev_end + 0.2;
+            let arrive = depart + dist / cfg.speaker.walk_speed_m_s;
+            path.push(PathPoint {
+                depart,
+                arrive,
+                position: spots[next].0,
+                listener: spots[next].1,
+                facing_noise: normal(rng, 0.0, facing_sd) as f32,
+            });
+            station = next;
+            cursor = cursor.max(arrive + 0.3);
+        }
+        let here = &spots[station];
+        let target = *candidates.choose(rng).unwrap_or(&0);
+        let obj = &room.objects[target];
+        let kind_index = obj.kind.unwrap_or(0);
+        let kind = &cfg.object[kind_index];
+        let other_kind = {
+            let others: Vec<usize> = candidates
+                .iter()
+                .copied()
+                .filter(|&i| room.objects[i].kind != obj.kind)
+                .collect();
+            let oi = *others.choose(rng).unwrap_or(&target);
+            &cfg.object[room.objects[oi].kind.unwrap_or(0)]
+        };
+        let ref_type = pick_ref_type(cfg, rng);
+        let utt = language::utterance(&cfg.language, ref_type, kind, &obj.label, other_kind, rng);
+
+        let p_point = match ref_type {
+            RefType::Exact => cfg.gesture.point_exact,
+            RefType::Part => cfg.gesture.point_part,
+            RefType::Pronominal => cfg.gesture.point_pronominal,
+        };
+        let pointing = rng.random_bool(p_point);
+        let beat = !pointing && rng.random_bool(cfg.gesture.beat_share);
+        let casual = pointing && rng.random_bool(cfg.gesture.casual_share);
+        let style = if casual {
+            PointStyle::Casual
+        } else {
+            PointStyle::Deliberate
+        };
+        // The target's side of the listener-facing body decides the likely arm.
+        let facing = (here.1 - here.0).normalize();
+        let to_target = obj.center - here.0;
+        let target_on_left = facing.z * to_target.x - facing.x * to_target.z > 0.0;
+        let near_side = if target_on_left {
+            Side::Left
+        } else {
+            Side::Right
+        };
+        let far_side = if target_on_left {
+            Side::Right
+        } else {
+            Side::Left
+        };
+        let both = pointing && rng.random_bool(cfg.gesture.both_arms);
+        let one_side = if rng.random_bool(cfg.gesture.same_side_arm) {
+            near_side
+        } else {
+            far_side
+        };
+        let distance = to_target.norm();
+        let neighbours = candidates
+            .iter()
+            .filter(|&&i| {
+                i != target
+                    && (room.objects[i].center - obj.center).norm()
+                        < cfg.gesture.neighbour_radius_m as f32
+            })
+            .count();
+        let sd = error_sd_deg(cfg, distance, neighbours, casual);
+        let mut arm = |side| ArmPlan {
+            side,
+            style,
+            error_yaw: bias_yaw + normal(rng, 0.0, sd).to_radians() as f32,
+            error_pitch: bias_pitch + normal(rng, 0.0, sd).to_radians() as f32,
+        };
+        let arms = if pointing {
+            if both {
+                vec![arm(Side::Right), arm(Side::Left)]
+            } else {
+                vec![arm(one_side)]
+            }
+        } else if beat {
+            vec![arm(one_side)]
+        } else {
+            Vec::new()
+        };
+
+        // Timing: the utterance starts at the cursor; the stroke holds around the phrase onset.
+        let mut words = language::timings(&utt, cursor, cfg.language.words_per_minute, rng);
+        let phrase_start = words[utt.phrase.start].start;
+        let phrase_end = words[utt.phrase.end - 1].end;
+        let hold_start = phrase_start
+            + normal(
+                rng,
+                cfg.gesture.hold_onset_mean_s,
+                cfg.gesture.hold_onset_sd_s,
+            );
+        let (prep, hold_start, hold_end, end) = if pointing {
+            let prep = hold_start - uniform(rng, cfg.gesture.preparation_s);
+            let hold_end = hold_start + uniform(rng, cfg.gesture.hold_s);
+            (
+                prep,
+                hold_start,
+                hold_end,
+                hold_end + uniform(rng, cfg.gesture.retraction_s),
+            )
+        } else {
+            // A beat spans the phrase; with no gesture the times are unused.
+            (
+                phrase_start - 0.35,
+                phrase_start,
+                phrase_end,
+                phrase_end + 0.4,
+            )
+        };
+        let gaze_p = if pointing {
+            cfg.gaze.on_target_pointing
+        } else {
+            cfg.gaze.on_target_other
+        };
+        let gaze_on = rng.random_bool(gaze_p);
+        let gaze_lead = normal(rng, cfg.gaze.lead_s[0], cfg.gaze.lead_s[1]);
+        let gaze_sd = cfg.gaze.error_deg.to_radians();
+        let gaze = gaze_on.then(|| GazePlan {
+            on: hold_start.min(phrase_start) - gaze_lead.max(0.0),
+            off: hold_end.max(phrase_end) + 0.2,
+            error_yaw: normal(rng, 0.0, gaze_sd) as f32,
+            error_pitch: normal(rng, 0.0, gaze_sd) as f32,
+        });
+        let mut ev = EventPlan {
+            target: obj.center,
+            gesture: GesturePlan {
+                kind: if pointing {
+                    GestureKind::Point
+                } else if beat {
+                    GestureKind::Beat
+                } else {
+                    GestureKind::None
+                },
+                arms,
+                prep,
+                hold_start,
+                hold_end,
+                end,
+            },
+            gaze,
+            start: 0.0,
+            end: 0.0,
+        };
+        // Nothing of this event may start before the previous one has ended.
+        let earliest = ev
+            .gesture
+            .prep
+            .min(ev.gaze.as_ref().map_or(f64::MAX, |g| g.on - 0.25))
+            .min(cursor);
+        let shift = (prev_end + 0.2 - earliest).max(0.0);
+        for w in &mut words {
+            w.start += shift;
+            w.end += shift;
+        }
+        let g = &mut ev.gesture;
+        g.prep += shift;
+        g.hold_start += shift;
+        g.hold_end += shift;
+        g.end += shift;
+        if let Some(gz) = &mut ev.gaze {
+            gz.on += shift;
+            gz.off += shift;
+        }
+        ev.start = earliest + shift;
+        let utter_end = words.last().map_or(cursor, |w| w.end);
+        ev.end = utter_end
+            .max(ev.gesture.end)
+            .max(ev.gaze.as_ref().map_or(0.0, |g| g.off + 0.25));
+        prev_end = ev.end;
+        cursor = ev.end + uniform(rng, cfg.dataset.gap_s);
+
+        let reference_id = format!("{}_r{:03}", spec.recording_id, n);
+        let phrase_start = phrase_start + shift;
+        let phrase_end = phrase_end + shift;
+        let truth = GestureTruth {
+            reference_id: reference_id.clone(),
+            kind: ev.gesture.kind,
+            arms: match (pointing, ev.gesture.arms.as_slice()) {
+                (true, [_, _]) => Some(Arms::Both),
+                (true, [a]) => Some(if a.side == Side::Left {
+                    Arms::Left
+                } else {
+                    Arms::Right
+                }),
+                _ => None,
+            },
+            style: pointing.then_some(style),
+            stroke_start: pointing.then(|| (ev.gesture.prep * fps).round() as u64),
+            hold_start: pointing.then(|| (ev.gesture.hold_start * fps).round() as u64),
+            hold_end: pointing.then(|| (ev.gesture.hold_end * fps).round() as u64),
+            stroke_end: pointing.then(|| (ev.gesture.end * fps).round() as u64),
+            aim_error_deg: None,
+            gaze_on_target: gaze_on,
+        };
+        let primary = pointing.then(|| ev.gesture.arms[0].side);
+
+        // Annotation errors the validity filter must catch.
+        let u: f64 = rng.random();
+        let inv = &cfg.dataset.invalid;
+        let mut object_id = Some(obj.id.clone());
+        let mut utterance = utt.text();
+        let mut phrase = utt.phrase_text();
+        let mut timing = Timing {
+            phrase_start: round4(phrase_start),
+            phrase_end: round4(phrase_end),
+        };
+        let mut invalid_window = false;
+        if u < inv.no_valid_target {
+            object_id = [None, Some("Wall".to_string()), Some("floor".to_string())]
+                .choose(rng)
+                .cloned()
+                .flatten();
+        } else if u < inv.no_valid_target + inv.no_text {
+            utterance.clear();
+            phrase.clear();
+            words.clear();
+        } else if u < inv.no_valid_target + inv.no_text + inv.window_outside {
+            invalid_window = true;
+            timing = Timing {
+                phrase_start: timing.phrase_start,
+                phrase_end: timing.phrase_end,
+            };
+        }
+        for w in &mut words {
+            w.start = round4(w.start);
+            w.end = round4(w.end);
+        }
+        let record = Record {
+            reference_id,
+            recording_id: spec.recording_id.clone(),
+            segment_id: n.to_string(),
+            plurality: "single".into(),
+            ref_type,
+            phrase,
+            utterance,
+            object_id,
+            topic: obj.id.clone(),
+            timing,
+            hold_frame: None,
+            words,
+        };
+        events.push(ev);
+        pending.push(Pending {
+            record,
+            truth,
+            target,
+            primary,
+            invalid_window,
+        });
+    }
+
+    let duration = prev_end.max(cursor) + cfg.dataset.tail_s;
+    let frames = (duration * fps).ceil() as usize;
+    let mut plan = RecordingPlan {
+        fps,
+        frames,
+        path,
+        events,
+        sway_phase: [
+            rng.random_range(0.0..6.28),
+            rng.random_range(0.0..6.28),
+            rng.random_range(0.0..6.28),
+        ],
+        tremor_phase: [rng.random_range(0.0..6.28), rng.random_range(0.0..6.28)],
+    };
+    // Walks start after the event before them; keep the path sorted for the synthesiser.
+    plan.path.sort_by(|a, b| a.depart.total_cmp(&b.depart));
+    let motion = speaker::synthesize(&plan, cfg);
+    let motion_path = out
+        .join("motion")
+        .join(format!("{}.npy", spec.recording_id));
+    motion
+        .write_npy(&motion_path)
+        .map_err(io_err(&motion_path))?;
+
+    let mut records = Vec::with_capacity(pending.len());
+    let mut truth = Vec::with_capacity(pending.len());
+    let mut samples = Vec::new();
+    for (p, ev) in pending.into_iter().zip(&plan.events) {
+        let Pending {
+            mut record,
+            truth: mut t,
+            target,
+            primary,
+            invalid_window,
+        } = p;
+        let true_start = record.timing.phrase_start;
+        let true_end = record.timing.phrase_end;
+        let hold = match (t.hold_start, t.hold_end) {
+            (Some(a), Some(b)) => ((a + b) / 2).min(frames as u64 - 1) as usize,
+            _ => hold_frame_rule(&motion, true_start, true_end),
+        };
+        record.hold_frame = Some(hold as u64);
+        if let Some(side) = primary {
+            let (el, wr) = if side == Side::Left {
+                (joint::ELBOW_L, joint::WRIST_L)
+            } else {
+                (joint::ELBOW_R, joint::WRIST_R)
+            };
+            let (e, w) = (motion.joint(hold, el), motion.joint(hold, wr));
+            let err = angle_between(&(w - e), &(ev.target - w))
+                .map(|a| round4(f64::from(a.to_degrees())));
+            t.aim_error_deg = err;
+            let obj = &room.objects[target];
+            let pelvis = motion.joint(hold, joint::PELVIS);
+            let rel = obj.center - pelvis;
+            let start = t.stroke_start.unwrap_or(0).min(frames as u64 - 1);
+            let end = t.stroke_end.unwrap_or(0).min(frames as u64 - 1).max(start);
+            let world = project_to_unity([
+                f64::from(obj.center.x),
+                f64::from(obj.center.y),
+                f64::from(obj.center.z),
+            ]);
+            samples.push(SampleRow {
+                sample_id: record.reference_id.clone(),
+                recording_id: record.recording_id.clone(),
+                room_id: room.room_id.clone(),
+                object_id: obj.id.clone(),
+                hand: u8::from(side == Side::Right),
+                peak_frame: hold as u64 - start.min(hold as u64),
+                clip_length: end - start,
+                target_pelvis_x: round4(f64::from(rel.x)),
+                target_pelvis_y: round4(f64::from(rel.y)),
+                target_pelvis_z: round4(f64::from(rel.z)),
+                target_world_x: round4(world[0]),
+                target_world_y: round4(world[1]),
+                target_world_z: round4(world[2]),
+                alignment_score: round4(err.map_or(0.0, |d| d.to_radians().cos())),
+                alignment_angle_deg: err.unwrap_or(0.0),
+                global_recording_start_frame: start,
+                global_recording_end_frame: end,
+            });
+        }
+        if invalid_window {
+            // An alignment error: the window lands past the end of the recording.
+            let past = duration + rng.random_range(0.5..30.0);
+            let len = true_end - true_start;
+            record.timing = Timing {
+                phrase_start: round4(past),
+                phrase_end: round4(past + len),
+            };
+        }
+        records.push(record);
+        truth.push(t);
+    }
+    Ok(RecordingOutput {
+        records,
+        truth,
+        samples,
+        frames,
+    })
+}

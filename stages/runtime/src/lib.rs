@@ -1,0 +1,1 @@
+//! The stage runtime (issue 5).

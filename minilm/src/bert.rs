@@ -10,11 +10,12 @@
 //!
 //! Dropout is absent: the model is frozen and only ever evaluated.
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::Deserialize;
 
 use crate::dense::PackedDense;
+use crate::ops::{AttentionOp, LayerNormOp};
 
 /// Mirrors the fields of the model's `config.json` that the forward pass needs.
 #[derive(Debug, Clone, Deserialize)]
@@ -102,26 +103,30 @@ impl Module for Dense {
     }
 }
 
+/// Layer norm through the single-threaded fused op of [`crate::ops`].
 #[derive(Debug, Clone)]
 struct LayerNorm {
-    weight: Tensor,
-    bias: Tensor,
-    eps: f32,
+    op: LayerNormOp,
 }
 
 impl LayerNorm {
     fn load(vb: VarBuilder<'_>, size: usize, eps: f64) -> Result<Self> {
+        let weight = vb.get(size, "weight")?.to_vec1::<f32>()?;
+        let bias = vb.get(size, "bias")?.to_vec1::<f32>()?;
         Ok(Self {
-            weight: vb.get(size, "weight")?,
-            bias: vb.get(size, "bias")?,
-            eps: eps as f32,
+            op: LayerNormOp::new(weight, bias, eps),
         })
+    }
+
+    /// `LayerNorm(x + residual)`, one pass.
+    fn forward_add(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        x.apply_op2_no_bwd(residual, &self.op)
     }
 }
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        candle_nn::ops::layer_norm(x, &self.weight, &self.bias, self.eps)
+        x.apply_op1_no_bwd(&self.op)
     }
 }
 
@@ -174,7 +179,6 @@ struct BertSelfAttention {
     qkv: Dense,
     num_heads: usize,
     head_dim: usize,
-    scale: f64,
 }
 
 impl BertSelfAttention {
@@ -185,37 +189,18 @@ impl BertSelfAttention {
             qkv: Dense::load_fused(&[vb.pp("query"), vb.pp("key"), vb.pp("value")], h, h)?,
             num_heads: cfg.num_attention_heads,
             head_dim,
-            scale: 1.0 / (head_dim as f64).sqrt(),
         })
     }
 
-    /// `x`: `(batch * seq, hidden)`; `mask`: additive `(batch, 1, 1, seq)` or none.
-    fn forward(
-        &self,
-        x: &Tensor,
-        batch: usize,
-        seq: usize,
-        mask: Option<&Tensor>,
-    ) -> Result<Tensor> {
-        let (nh, hd) = (self.num_heads, self.head_dim);
+    /// `x`: `(batch * seq, hidden)`; sequence `b` has `lens[b]` real tokens, the rest padding.
+    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
         let qkv = self.qkv.forward(x)?; // (b*s, 3*h)
-        // (b, s, 3, nh, hd) -> (3, b, nh, s, hd): one copy yields q, k and v head-major.
-        let qkv = qkv
-            .reshape((batch, seq, 3, nh, hd))?
-            .permute((2, 0, 3, 1, 4))?
-            .contiguous()?;
-        let q = qkv.get(0)?;
-        let k = qkv.get(1)?;
-        let v = qkv.get(2)?;
-        // k.t() is a strided view; gemm reads it as a column-major operand, no copy.
-        let scores = (q.matmul(&k.t()?)? * self.scale)?; // (b, nh, s, s)
-        let scores = match mask {
-            Some(m) => scores.broadcast_add(m)?,
-            None => scores,
-        };
-        let probs = candle_nn::ops::softmax_last_dim(&scores)?;
-        let ctx = probs.matmul(&v)?; // (b, nh, s, hd)
-        ctx.transpose(1, 2)?.reshape((batch * seq, nh * hd))
+        qkv.apply_op1_no_bwd(&AttentionOp {
+            seq,
+            heads: self.num_heads,
+            head_dim: self.head_dim,
+            lens,
+        })
     }
 }
 
@@ -236,7 +221,7 @@ impl BertSelfOutput {
 
     fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         let x = self.dense.forward(x)?;
-        self.layer_norm.forward(&(x + residual)?)
+        self.layer_norm.forward_add(&x, residual)
     }
 }
 
@@ -254,14 +239,8 @@ impl BertAttention {
         })
     }
 
-    fn forward(
-        &self,
-        x: &Tensor,
-        batch: usize,
-        seq: usize,
-        mask: Option<&Tensor>,
-    ) -> Result<Tensor> {
-        let attn = self.self_attention.forward(x, batch, seq, mask)?;
+    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
+        let attn = self.self_attention.forward(x, seq, lens)?;
         self.self_output.forward(&attn, x)
     }
 }
@@ -273,16 +252,23 @@ struct BertIntermediate {
 
 impl BertIntermediate {
     fn load(vb: VarBuilder<'_>, cfg: &Config) -> Result<Self> {
+        let weight = vb
+            .pp("dense")
+            .get((cfg.intermediate_size, cfg.hidden_size), "weight")?;
+        let bias = vb.pp("dense").get(cfg.intermediate_size, "bias")?;
+        // The GELU runs in the dense kernel's epilogue, on the block it just wrote.
         Ok(Self {
-            dense: Dense::load(vb.pp("dense"), cfg.hidden_size, cfg.intermediate_size)?,
+            dense: Dense {
+                packed: PackedDense::new(&weight, &bias)?.with_gelu(),
+            },
         })
     }
 }
 
 impl Module for BertIntermediate {
+    /// Dense + GELU. "gelu" in Hugging Face's BERT is the exact erf form, not the tanh one.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        // "gelu" in Hugging Face's BERT is the exact erf form, not the tanh approximation.
-        self.dense.forward(x)?.gelu_erf()
+        self.dense.forward(x)
     }
 }
 
@@ -302,7 +288,7 @@ impl BertOutput {
 
     fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         let x = self.dense.forward(x)?;
-        self.layer_norm.forward(&(x + residual)?)
+        self.layer_norm.forward_add(&x, residual)
     }
 }
 
@@ -322,14 +308,8 @@ impl BertLayer {
         })
     }
 
-    fn forward(
-        &self,
-        x: &Tensor,
-        batch: usize,
-        seq: usize,
-        mask: Option<&Tensor>,
-    ) -> Result<Tensor> {
-        let attn = self.attention.forward(x, batch, seq, mask)?;
+    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
+        let attn = self.attention.forward(x, seq, lens)?;
         let inter = self.intermediate.forward(&attn)?;
         self.output.forward(&inter, &attn)
     }
@@ -348,16 +328,10 @@ impl BertEncoder {
         Ok(Self { layers })
     }
 
-    fn forward(
-        &self,
-        x: &Tensor,
-        batch: usize,
-        seq: usize,
-        mask: Option<&Tensor>,
-    ) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
         let mut x = x.clone();
         for layer in &self.layers {
-            x = layer.forward(&x, batch, seq, mask)?;
+            x = layer.forward(&x, seq, lens)?;
         }
         Ok(x)
     }
@@ -383,55 +357,38 @@ impl BertModel {
         })
     }
 
-    /// One unpadded sequence of token ids -> token states `(seq, hidden)`.
-    pub fn forward_single(&self, ids: &[u32]) -> Result<Tensor> {
-        let seq = ids.len();
-        let ids = Tensor::from_slice(ids, seq, &self.device)?;
-        let x = self.embeddings.forward(&ids, 1, seq)?;
-        self.encoder.forward(&x, 1, seq, None)
-    }
-
-    /// A padded batch: `ids` and `mask` are `(batch * seq)` row-major, mask 1 for real tokens.
-    /// Returns token states `(batch, seq, hidden)`.
-    pub fn forward_batch(
-        &self,
-        ids: &[u32],
-        mask: &[f32],
-        batch: usize,
-        seq: usize,
-    ) -> Result<Tensor> {
+    /// Sentence embeddings of a batch: `ids` is `(batch * seq)` row-major, padded with any id
+    /// past `lens[b]`. Padding never reaches a real token (attention is limited to `lens[b]`
+    /// keys) nor the pooled mean. A single sequence has no padding at all.
+    pub fn embed(&self, ids: &[u32], seq: usize, lens: &[usize]) -> Result<Vec<Vec<f32>>> {
+        let batch = lens.len();
         let ids = Tensor::from_slice(ids, batch * seq, &self.device)?;
-        let mask = Tensor::from_slice(mask, (batch, 1, 1, seq), &self.device)?;
-        // Hugging Face's extended mask: 0 where attended, the dtype's minimum where padded.
-        let additive = ((mask.ones_like()? - &mask)? * f64::from(f32::MIN))?;
         let x = self.embeddings.forward(&ids, batch, seq)?;
-        let x = self.encoder.forward(&x, batch, seq, Some(&additive))?;
-        x.reshape((batch, seq, self.hidden_size))
+        let states = self.encoder.forward(&x, seq, lens)?;
+        let states = states.flatten_all()?.to_vec1::<f32>()?;
+        Ok(lens
+            .iter()
+            .enumerate()
+            .map(|(b, &len)| {
+                let rows = &states[b * seq * self.hidden_size..];
+                mean_pool_normalize(&rows[..len * self.hidden_size], self.hidden_size)
+            })
+            .collect())
     }
 }
 
-/// Mean over the sequence of `(seq, hidden)` states, then L2 normalisation, as
-/// sentence-transformers' Pooling(mean) + Normalize.
-pub fn mean_pool_normalize_single(states: &Tensor) -> Result<Tensor> {
-    let pooled = states.mean(0)?;
-    l2_normalize(&pooled)
-}
-
-/// Masked mean over `(batch, seq, hidden)` states with `mask` `(batch, seq)` f32 -> `(batch, hidden)`.
-pub fn mean_pool_normalize_batch(states: &Tensor, mask: &Tensor) -> Result<Tensor> {
-    let mask3 = mask.unsqueeze(D::Minus1)?; // (b, s, 1)
-    let summed = states.broadcast_mul(&mask3)?.sum(1)?; // (b, h)
-    let counts = mask.sum_keepdim(1)?.clamp(1e-9f32, f32::MAX)?; // (b, 1)
-    let pooled = summed.broadcast_div(&counts)?;
-    l2_normalize(&pooled)
-}
-
-/// `x / max(||x||, 1e-12)` over the last dimension, as `torch.nn.functional.normalize`.
-fn l2_normalize(x: &Tensor) -> Result<Tensor> {
-    let norm = x
-        .sqr()?
-        .sum_keepdim(D::Minus1)?
-        .sqrt()?
-        .clamp(1e-12f32, f32::MAX)?;
-    x.broadcast_div(&norm)?.to_dtype(DType::F32)
+/// sentence-transformers' Pooling(mean over real tokens) + Normalize (`x / max(||x||, 1e-12)`).
+fn mean_pool_normalize(rows: &[f32], hidden: usize) -> Vec<f32> {
+    let mut sum = vec![0.0f64; hidden];
+    let mut n = 0usize;
+    for row in rows.chunks_exact(hidden) {
+        for (s, &v) in sum.iter_mut().zip(row) {
+            *s += f64::from(v);
+        }
+        n += 1;
+    }
+    let n = n.max(1) as f64;
+    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    let norm = mean.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+    mean.iter().map(|v| (v / norm) as f32).collect()
 }

@@ -62,6 +62,11 @@ pub(crate) struct PackedDense {
     /// `n_panels * NR` long; zero past `n`.
     bias: Vec<f32>,
     isa: Isa,
+    /// Apply the exact (erf) GELU to the output, while it is still in cache.
+    gelu: bool,
+    /// Split panels across candle's thread pool. Off by default: measured here, a
+    /// spin-then-park hand-off per layer loses whenever the other core is busy.
+    parallel: bool,
 }
 
 /// Work below this many multiply-adds runs on one thread: waking the pool would cost more.
@@ -95,7 +100,15 @@ impl PackedDense {
             panels,
             bias,
             isa: detect_isa(),
+            gelu: false,
+            parallel: std::env::var_os("POSEREFER_MINILM_PARALLEL_DENSE").is_some(),
         })
+    }
+
+    /// The same layer followed by Hugging Face's `gelu` (`0.5 x (1 + erf(x / sqrt 2))`).
+    pub(crate) fn with_gelu(mut self) -> Self {
+        self.gelu = true;
+        self
     }
 
     fn n_panels(&self) -> usize {
@@ -108,7 +121,11 @@ impl PackedDense {
         let n_panels = self.n_panels();
         let out_ptr = SharedOut(out.as_mut_ptr());
         let pool = candle_core::utils::barrier_pool();
-        if pool.n_workers() == 0 || m * self.k * self.n < PARALLEL_MIN_MACS || n_panels < 2 {
+        if !self.parallel
+            || pool.n_workers() == 0
+            || m * self.k * self.n < PARALLEL_MIN_MACS
+            || n_panels < 2
+        {
             self.run_panels(x, m, &out_ptr, 0..n_panels);
         } else {
             let threads = pool.n_workers() + 1;
@@ -139,6 +156,16 @@ impl PackedDense {
                 // SAFETY: xs holds `rows` rows of k floats, w holds k lanes, bias NR floats,
                 // and o has room for `rows` rows of stride n with ncols <= NR valid columns.
                 unsafe { self.kernel(xs, rows, w, bias, o, ncols) };
+                if self.gelu {
+                    for r in 0..rows {
+                        // SAFETY: the block just written, inside this thread's columns.
+                        let row =
+                            unsafe { std::slice::from_raw_parts_mut(o.add(r * self.n), ncols) };
+                        for v in row {
+                            *v = gelu_erf(*v);
+                        }
+                    }
+                }
                 r0 += rows;
             }
         }
@@ -181,6 +208,12 @@ impl PackedDense {
             }
         }
     }
+}
+
+/// Exact GELU, as `torch.nn.functional.gelu` with its default `approximate="none"`.
+#[inline]
+fn gelu_erf(x: f32) -> f32 {
+    0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// The output pointer, shared by the threads of one call (each writes its own columns).

@@ -19,6 +19,7 @@ mod bert;
 pub mod cache;
 mod dense;
 pub mod model;
+mod ops;
 pub mod provision;
 
 pub use bert::Config;

@@ -2,11 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
-use crate::bert::{self, BertModel, Config};
+use crate::bert::{BertModel, Config};
 use crate::provision::ModelFiles;
 
 /// Width of an all-MiniLM-L6-v2 embedding.
@@ -90,7 +90,6 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
 pub struct MiniLm {
     bert: BertModel,
     tokenizer: Tokenizer,
-    device: Device,
     sha256: String,
     warn_on_truncation: bool,
 }
@@ -151,7 +150,6 @@ impl MiniLm {
         Ok(Self {
             bert,
             tokenizer,
-            device,
             sha256,
             warn_on_truncation: true,
         })
@@ -194,11 +192,15 @@ impl MiniLm {
     /// Embeds one text, unpadded.
     pub fn embed(&self, text: &str) -> Result<Embedding, Error> {
         let tokens = self.tokenize(text, 0)?;
-        let states = self.bert.forward_single(&tokens.ids)?;
-        let pooled = bert::mean_pool_normalize_single(&states)?;
+        let n = tokens.ids.len();
+        let vector = self
+            .bert
+            .embed(&tokens.ids, n, &[n])?
+            .pop()
+            .ok_or_else(|| Error::Internal("no embedding for one text".to_owned()))?;
         Ok(Embedding {
-            vector: pooled.to_vec1::<f32>()?,
-            tokens: tokens.ids.len(),
+            vector,
+            tokens: n,
             truncated: tokens.truncated,
         })
     }
@@ -269,24 +271,12 @@ impl MiniLm {
 
     /// One padded, masked forward pass over sequences of token ids.
     fn forward_chunk(&self, seqs: &[&[u32]]) -> Result<Vec<Vec<f32>>, Error> {
-        if let [ids] = seqs {
-            // A lone sequence needs neither padding nor a mask.
-            let states = self.bert.forward_single(ids)?;
-            return Ok(vec![
-                bert::mean_pool_normalize_single(&states)?.to_vec1::<f32>()?,
-            ]);
-        }
-        let batch = seqs.len();
         let seq = seqs.iter().map(|s| s.len()).max().unwrap_or(0);
-        let mut ids = vec![0u32; batch * seq];
-        let mut mask = vec![0f32; batch * seq];
+        let lens: Vec<usize> = seqs.iter().map(|s| s.len()).collect();
+        let mut ids = vec![0u32; seqs.len() * seq];
         for (row, s) in seqs.iter().enumerate() {
             ids[row * seq..row * seq + s.len()].copy_from_slice(s);
-            mask[row * seq..row * seq + s.len()].fill(1.0);
         }
-        let states = self.bert.forward_batch(&ids, &mask, batch, seq)?;
-        let mask = Tensor::from_slice(&mask, (batch, seq), &self.device)?;
-        let pooled = bert::mean_pool_normalize_batch(&states, &mask)?;
-        Ok(pooled.to_vec2::<f32>()?)
+        Ok(self.bert.embed(&ids, seq, &lens)?)
     }
 }

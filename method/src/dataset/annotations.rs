@@ -371,7 +371,9 @@ mod tests {
 
     #[test]
     fn json_error_reports_the_line_of_the_file() {
-        let text = "{\"reference_id\": \"a\"}\n\n{not json}\n";
+        let good = r#"{"reference_id": "a", "recording_id": "x", "ref_type": "exact", "timing": {"phrase_start": 1, "phrase_end": 2}}"#;
+        let text = format!("{good}\n\n{{not json}}\n");
+        let text = text.as_str();
         let e = parse_poserefer(Path::new("a.jsonl"), text).unwrap_err();
         assert!(matches!(e.kind, DataErrorKind::Json { line: 3, .. }), "{e}");
     }

@@ -156,7 +156,16 @@ mod tests {
     fn wrong_dtype_is_rejected() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("f8.npy");
-        npyz::to_file(&path, vec![3u64, 22, 3], vec![0.0f64; 3 * 22 * 3]).unwrap();
+        use npyz::WriterBuilder;
+        let file = std::fs::File::create(&path).unwrap();
+        let mut w = npyz::WriteOptions::<f64>::new()
+            .default_dtype()
+            .shape(&[3, 22, 3])
+            .writer(file)
+            .begin_nd()
+            .unwrap();
+        w.extend(vec![0.0f64; 3 * 22 * 3]).unwrap();
+        w.finish().unwrap();
         let e = Motion::read_npy(&path, 22, 30.0).unwrap_err();
         assert!(
             matches!(e.kind, DataErrorKind::NpyDtype { ref found } if found == "<f8"),

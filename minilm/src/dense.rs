@@ -161,9 +161,7 @@ impl PackedDense {
                         // SAFETY: the block just written, inside this thread's columns.
                         let row =
                             unsafe { std::slice::from_raw_parts_mut(o.add(r * self.n), ncols) };
-                        for v in row {
-                            *v = gelu_erf(*v);
-                        }
+                        gelu_slice(self.isa, row);
                     }
                 }
                 r0 += rows;
@@ -210,10 +208,73 @@ impl PackedDense {
     }
 }
 
-/// Exact GELU, as `torch.nn.functional.gelu` with its default `approximate="none"`.
-#[inline]
-fn gelu_erf(x: f32) -> f32 {
-    0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
+/// erf as a rational function of x (Eigen's and XLA's float `erf`): branch-free, so a loop of
+/// it vectorises, unlike libm's `erff` (which cost 15% of a forward pass). Measured against a
+/// double-precision erf on a 1e-4 grid over [-8, 8] (see the test): max abs error 4.2e-7, so
+/// GELU's error is below 1e-6 absolute and about one f32 ulp relative where GELU is not tiny.
+/// PyTorch's own vectorised CPU erf is a polynomial approximation of the same order.
+#[inline(always)]
+fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10_f32;
+    p = p * x2 + 2.770_681_4e-8;
+    p = p * x2 - 2.101_024e-6;
+    p = p * x2 - 5.692_506_4e-5;
+    p = p * x2 - 7.349_906_3e-4;
+    p = p * x2 - 2.954_6e-3;
+    p = p * x2 - 1.609_603_3e-2;
+    let mut q = -1.456_607_2e-5_f32;
+    q = q * x2 - 2.133_740_6e-4;
+    q = q * x2 - 1.682_827e-3;
+    q = q * x2 - 7.373_329e-3;
+    q = q * x2 - 1.426_473_9e-2;
+    x * p / q
+}
+
+/// GELU with erf (`torch.nn.functional.gelu`, `approximate="none"`), Hugging Face's "gelu".
+#[inline(always)]
+fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+fn gelu_slice_portable(v: &mut [f32]) {
+    for x in v {
+        *x = gelu(*x);
+    }
+}
+
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gelu_slice_avx512(v: &mut [f32]) {
+    // The same loop, compiled with AVX-512 enabled so it vectorises 16-wide.
+    for x in v {
+        *x = gelu(*x);
+    }
+}
+
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gelu_slice_avx2(v: &mut [f32]) {
+    for x in v {
+        *x = gelu(*x);
+    }
+}
+
+fn gelu_slice(isa: Isa, v: &mut [f32]) {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: Isa::Avx512 is only chosen when the CPU has AVX-512F.
+        Isa::Avx512 => unsafe { gelu_slice_avx512(v) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: Isa::Avx2 is only chosen when the CPU has AVX2 and FMA.
+        Isa::Avx2 => unsafe { gelu_slice_avx2(v) },
+        Isa::Portable => gelu_slice_portable(v),
+    }
 }
 
 /// The output pointer, shared by the threads of one call (each writes its own columns).
@@ -287,6 +348,10 @@ macro_rules! dispatch_rows {
 }
 
 #[cfg(target_arch = "x86_64")]
+#[allow(
+    clippy::needless_range_loop,
+    reason = "indexed loops over const-size accumulator arrays unroll into registers"
+)]
 mod avx512 {
     use super::{Lane, MR, NR};
     use std::arch::x86_64::*;
@@ -355,6 +420,10 @@ mod avx512 {
 }
 
 #[cfg(target_arch = "x86_64")]
+#[allow(
+    clippy::needless_range_loop,
+    reason = "indexed loops over const-size accumulator arrays unroll into registers"
+)]
 mod avx2 {
     use super::{Lane, NR};
     use std::arch::x86_64::*;
@@ -413,6 +482,43 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use candle_core::{Device, Tensor};
+
+    /// erf in double precision: Taylor series near 0, continued fraction for erfc beyond.
+    fn erf_reference(x: f64) -> f64 {
+        if x.abs() < 2.5 {
+            let (mut sum, mut term, x2) = (x, x, x * x);
+            for n in 1..200 {
+                term *= -x2 / f64::from(n);
+                sum += term / f64::from(2 * n + 1);
+            }
+            sum * 2.0 / std::f64::consts::PI.sqrt()
+        } else {
+            let ax = x.abs();
+            let mut f = 0.0f64;
+            for n in (1..200).rev() {
+                f = (f64::from(n) / 2.0) / (ax + f);
+            }
+            let erfc = (-ax * ax).exp() / std::f64::consts::PI.sqrt() / (ax + f);
+            x.signum() * (1.0 - erfc)
+        }
+    }
+
+    #[test]
+    fn erf_is_accurate_and_gelu_vectorised_equals_scalar() {
+        let mut worst = 0f64;
+        let xs: Vec<f32> = (-80_000..80_000).map(|i| i as f32 * 1e-4).collect();
+        for &x in &xs {
+            worst = worst.max((f64::from(erf(x)) - erf_reference(f64::from(x))).abs());
+        }
+        assert!(worst < 5e-7, "erf max abs error {worst:e}");
+        assert_eq!(erf(0.0), 0.0);
+        assert!((gelu(1.0) - 0.841_344_7).abs() < 1e-6);
+        let mut v = xs.clone();
+        gelu_slice(detect_isa(), &mut v);
+        for (g, &x) in v.iter().zip(&xs) {
+            assert!((g - gelu(x)).abs() <= 1e-6 * (1.0 + g.abs()), "{x}");
+        }
+    }
 
     /// Every ISA on this CPU, with row counts across the kernel's blocking and a column count
     /// that leaves a partial panel, against candle's matmul.

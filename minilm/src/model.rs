@@ -1,6 +1,7 @@
 //! The sentence encoder: tokenizer + BERT + mean pooling + L2 normalisation.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
@@ -92,6 +93,8 @@ pub struct MiniLm {
     tokenizer: Tokenizer,
     sha256: String,
     warn_on_truncation: bool,
+    /// Threads for [`MiniLm::embed_batch`]; one text always runs on the calling thread.
+    threads: usize,
 }
 
 /// One tokenized text.
@@ -152,6 +155,7 @@ impl MiniLm {
             tokenizer,
             sha256,
             warn_on_truncation: true,
+            threads: std::thread::available_parallelism().map_or(1, usize::from),
         })
     }
 
@@ -159,6 +163,13 @@ impl MiniLm {
     /// [`Embedding::truncated`] itself, like the CLI naming the input line, turns it off.
     pub fn set_warn_on_truncation(&mut self, warn: bool) {
         self.warn_on_truncation = warn;
+    }
+
+    /// Threads that [`MiniLm::embed_batch`] may use (default: the available cores). One text is
+    /// always embedded on the calling thread: splitting 12 tokens across cores costs more in
+    /// wake-ups than it saves when the other core is busy, as it is in the pipeline.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
     }
 
     /// sha256 of the weights (hex): the key under which embeddings may be cached.
@@ -250,21 +261,63 @@ impl MiniLm {
             .collect()
     }
 
-    /// Embeds tokenized texts, in order, in length-sorted chunks.
+    /// Embeds tokenized texts, in order, in length-sorted chunks. Chunks are shared out to
+    /// [`MiniLm::set_threads`] threads: whole forward passes per thread, so a busy core delays
+    /// only its own chunk instead of stalling every layer of every chunk at a barrier.
     fn embed_tokens(&self, tokens: &[&Tokens]) -> Result<Vec<Embedding>, Error> {
         let mut order: Vec<usize> = (0..tokens.len()).collect();
         order.sort_by_key(|&i| tokens[i].ids.len());
-        let mut out: Vec<Option<Embedding>> = vec![None; tokens.len()];
-        for chunk in order.chunks(BATCH_CHUNK) {
+        let chunks: Vec<&[usize]> = order.chunks(BATCH_CHUNK).collect();
+        let run = |chunk: &[usize]| {
             let seqs: Vec<&[u32]> = chunk.iter().map(|&i| &tokens[i].ids[..]).collect();
-            let vectors = self.forward_chunk(&seqs)?;
-            for (&i, vector) in chunk.iter().zip(vectors) {
+            self.forward_chunk(&seqs)
+        };
+        let threads = self.threads.min(chunks.len()).max(1);
+        let results: Vec<Result<Vec<Vec<f32>>, Error>> = if threads == 1 {
+            chunks.iter().map(|c| run(c)).collect()
+        } else {
+            let next = AtomicUsize::new(0);
+            let mut done: Vec<(usize, Result<Vec<Vec<f32>>, Error>)> = std::thread::scope(|s| {
+                let workers: Vec<_> = (0..threads)
+                    .map(|_| {
+                        s.spawn(|| {
+                            let mut mine = Vec::new();
+                            loop {
+                                let c = next.fetch_add(1, Ordering::Relaxed);
+                                let Some(chunk) = chunks.get(c) else { break };
+                                mine.push((c, run(chunk)));
+                            }
+                            mine
+                        })
+                    })
+                    .collect();
+                workers
+                    .into_iter()
+                    .flat_map(|w| {
+                        w.join().unwrap_or_else(|_| {
+                            vec![(
+                                usize::MAX,
+                                Err(Error::Internal("an embedding thread panicked".to_owned())),
+                            )]
+                        })
+                    })
+                    .collect()
+            });
+            done.sort_by_key(|(c, _)| *c);
+            done.into_iter().map(|(_, r)| r).collect()
+        };
+        let mut out: Vec<Option<Embedding>> = vec![None; tokens.len()];
+        for (chunk, vectors) in chunks.iter().zip(results) {
+            for (&i, vector) in chunk.iter().zip(vectors?) {
                 out[i] = Some(Embedding {
                     vector,
                     tokens: tokens[i].ids.len(),
                     truncated: tokens[i].truncated,
                 });
             }
+        }
+        if out.iter().any(Option::is_none) {
+            return Err(Error::Internal("a batch lost an embedding".to_owned()));
         }
         Ok(out.into_iter().flatten().collect())
     }

@@ -136,3 +136,25 @@ fn truncation_flag_is_set_past_256_tokens_only() {
     let over = "lamp ".repeat(255);
     assert!(model.embed(&over).unwrap().truncated);
 }
+
+#[test]
+fn many_chunks_on_several_threads_match_sentence_transformers() {
+    let f = fixture();
+    // Three copies, shuffled by a stride: several length-sorted chunks, shared between threads.
+    let n = f.cases.len() * 3;
+    let idx: Vec<usize> = (0..n).map(|i| (i * 7) % n).collect();
+    let texts: Vec<&str> = idx
+        .iter()
+        .map(|&i| f.cases[i % f.cases.len()].text.as_str())
+        .collect();
+    let files = ModelFiles::provision(&ProvisionOptions::from_env()).unwrap();
+    let mut model = MiniLm::load(&files).unwrap();
+    model.set_threads(2);
+    let batch = model.embed_batch(&texts).unwrap();
+    assert_eq!(batch.len(), n);
+    for (&i, e) in idx.iter().zip(&batch) {
+        let case = &f.cases[i % f.cases.len()];
+        let cos = e.cosine(&case.embedding);
+        assert!(cos >= MIN_COSINE, "cosine {cos} for {:?}", case.text);
+    }
+}

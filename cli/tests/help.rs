@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 //! Every subcommand answers `--help`. (This test also makes `cargo test` build the
 //! `poserefer` binary that the end-to-end tests in `tests/` run.)
 

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)]
 //! End-to-end: `poserefer synth` and `poserefer data check` as processes, on the stand-in,
 //! on the real MM-Conv fixture, and on every kind of malformed input.
 

@@ -154,11 +154,12 @@ pub enum GestureError {
     },
 }
 
-/// A label for training: clear pointing (true), no pointing gesture (false), or not used.
-fn labels(
-    data: &Dataset,
-    filtered: &Filtered,
-) -> Option<(Vec<Option<bool>>, Vec<Option<bool>>, &'static str)> {
+/// Per reference: a label (true, false) or none (not used).
+type Labels = Vec<Option<bool>>;
+
+/// Labels for training (clear pointing true, no pointing gesture false, casual pointing not
+/// used), for reporting (any pointing), and where they came from.
+fn labels(data: &Dataset, filtered: &Filtered) -> Option<(Labels, Labels, &'static str)> {
     if !data.truth.is_empty() {
         let mut train = Vec::new();
         let mut any = Vec::new();

@@ -234,7 +234,7 @@ impl SynthConfig {
         if self.rooms.is_empty() || self.dataset.sessions == 0 || self.dataset.takes_per_room == 0 {
             return Err("need at least one room, session and take".into());
         }
-        if !(self.dataset.fps > 0.0) {
+        if self.dataset.fps.is_nan() || self.dataset.fps <= 0.0 {
             return Err("dataset.fps must be positive".into());
         }
         if self.object.is_empty() {

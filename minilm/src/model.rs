@@ -97,6 +97,9 @@ pub struct MiniLm {
     threads: usize,
 }
 
+/// Embeddings of one chunk of a batch, in the chunk's order.
+type ChunkResult = Result<Vec<Vec<f32>>, Error>;
+
 /// One tokenized text.
 struct Tokens {
     ids: Vec<u32>,
@@ -273,11 +276,11 @@ impl MiniLm {
             self.forward_chunk(&seqs)
         };
         let threads = self.threads.min(chunks.len()).max(1);
-        let results: Vec<Result<Vec<Vec<f32>>, Error>> = if threads == 1 {
+        let results: Vec<ChunkResult> = if threads == 1 {
             chunks.iter().map(|c| run(c)).collect()
         } else {
             let next = AtomicUsize::new(0);
-            let mut done: Vec<(usize, Result<Vec<Vec<f32>>, Error>)> = std::thread::scope(|s| {
+            let mut done: Vec<(usize, ChunkResult)> = std::thread::scope(|s| {
                 let workers: Vec<_> = (0..threads)
                     .map(|_| {
                         s.spawn(|| {
@@ -323,7 +326,7 @@ impl MiniLm {
     }
 
     /// One padded, masked forward pass over sequences of token ids.
-    fn forward_chunk(&self, seqs: &[&[u32]]) -> Result<Vec<Vec<f32>>, Error> {
+    fn forward_chunk(&self, seqs: &[&[u32]]) -> ChunkResult {
         let seq = seqs.iter().map(|s| s.len()).max().unwrap_or(0);
         let lens: Vec<usize> = seqs.iter().map(|s| s.len()).collect();
         let mut ids = vec![0u32; seqs.len() * seq];

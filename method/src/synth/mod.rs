@@ -634,7 +634,10 @@ fn generate_recording(
             rng.random_range(0.0..std::f32::consts::TAU),
             rng.random_range(0.0..std::f32::consts::TAU),
         ],
-        tremor_phase: [rng.random_range(0.0..std::f32::consts::TAU), rng.random_range(0.0..std::f32::consts::TAU)],
+        tremor_phase: [
+            rng.random_range(0.0..std::f32::consts::TAU),
+            rng.random_range(0.0..std::f32::consts::TAU),
+        ],
     };
     // Walks start after the event before them; keep the path sorted for the synthesiser.
     plan.path.sort_by(|a, b| a.depart.total_cmp(&b.depart));

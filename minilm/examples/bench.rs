@@ -1,7 +1,8 @@
 //! Speed of the text encoder (issue 3): p50 latency of one 12-token utterance, and batched
 //! utterances per second (padded and masked, as when precomputing a dataset).
 //!
-//! `cargo run --release -p poserefer-minilm --example bench -- [--iters N] [--batch N] [--json]`
+//! `cargo run --release -p poserefer-minilm --example bench -- [--iters N] [--batch N] [--json]
+//! [--parallel-single]`
 //!
 //! The utterances are `bench_utterances.txt` beside this file (12 tokens each, `[CLS]` and
 //! `[SEP]` included); `scripts/bench_minilm_torch.py` times sentence-transformers on the same
@@ -23,18 +24,21 @@ fn main() {
     let mut iters = 400usize;
     let mut batch = 512usize;
     let mut json = false;
+    let mut parallel_single = false;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--iters" => iters = args.next().and_then(|v| v.parse().ok()).expect("--iters N"),
             "--batch" => batch = args.next().and_then(|v| v.parse().ok()).expect("--batch N"),
             "--json" => json = true,
+            "--parallel-single" => parallel_single = true,
             other => panic!("unknown argument {other}"),
         }
     }
     let texts: Vec<&str> = UTTERANCES.lines().filter(|l| !l.is_empty()).collect();
     let files = ModelFiles::provision(&ProvisionOptions::from_env()).expect("model");
-    let model = MiniLm::load(&files).expect("load");
+    let mut model = MiniLm::load(&files).expect("load");
+    model.set_parallel_single(parallel_single);
     let tokens = model.embed(texts[0]).unwrap().tokens;
 
     // Single utterances, one after the other, as the text-encoder stage serves them.

@@ -67,6 +67,16 @@ impl Config {
     }
 }
 
+/// What one forward pass is over: `lens.len()` sequences padded to `seq` tokens, `lens[b]` of
+/// them real.
+#[derive(Debug)]
+struct Pass<'a> {
+    seq: usize,
+    lens: &'a [usize],
+    /// Split dense layers across threads.
+    parallel: bool,
+}
+
 /// A dense layer, run by the packed small-row kernel of [`crate::dense`].
 #[derive(Debug, Clone)]
 struct Dense {
@@ -96,10 +106,10 @@ impl Dense {
     }
 }
 
-impl Module for Dense {
+impl Dense {
     /// `x`: `(rows, in)` contiguous -> `(rows, out)`.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.apply_op1_no_bwd(&self.packed)
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        x.apply_op1_no_bwd(&self.packed.call(pass.parallel))
     }
 }
 
@@ -193,13 +203,13 @@ impl BertSelfAttention {
     }
 
     /// `x`: `(batch * seq, hidden)`; sequence `b` has `lens[b]` real tokens, the rest padding.
-    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
-        let qkv = self.qkv.forward(x)?; // (b*s, 3*h)
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        let qkv = self.qkv.forward(x, pass)?; // (b*s, 3*h)
         qkv.apply_op1_no_bwd(&AttentionOp {
-            seq,
+            seq: pass.seq,
             heads: self.num_heads,
             head_dim: self.head_dim,
-            lens,
+            lens: pass.lens,
         })
     }
 }
@@ -219,8 +229,8 @@ impl BertSelfOutput {
         })
     }
 
-    fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        let x = self.dense.forward(x)?;
+    fn forward(&self, x: &Tensor, residual: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        let x = self.dense.forward(x, pass)?;
         self.layer_norm.forward_add(&x, residual)
     }
 }
@@ -239,9 +249,9 @@ impl BertAttention {
         })
     }
 
-    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
-        let attn = self.self_attention.forward(x, seq, lens)?;
-        self.self_output.forward(&attn, x)
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        let attn = self.self_attention.forward(x, pass)?;
+        self.self_output.forward(&attn, x, pass)
     }
 }
 
@@ -265,10 +275,10 @@ impl BertIntermediate {
     }
 }
 
-impl Module for BertIntermediate {
+impl BertIntermediate {
     /// Dense + GELU. "gelu" in Hugging Face's BERT is the exact erf form, not the tanh one.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.dense.forward(x)
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        self.dense.forward(x, pass)
     }
 }
 
@@ -286,8 +296,8 @@ impl BertOutput {
         })
     }
 
-    fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        let x = self.dense.forward(x)?;
+    fn forward(&self, x: &Tensor, residual: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        let x = self.dense.forward(x, pass)?;
         self.layer_norm.forward_add(&x, residual)
     }
 }
@@ -308,10 +318,10 @@ impl BertLayer {
         })
     }
 
-    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
-        let attn = self.attention.forward(x, seq, lens)?;
-        let inter = self.intermediate.forward(&attn)?;
-        self.output.forward(&inter, &attn)
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
+        let attn = self.attention.forward(x, pass)?;
+        let inter = self.intermediate.forward(&attn, pass)?;
+        self.output.forward(&inter, &attn, pass)
     }
 }
 
@@ -328,10 +338,10 @@ impl BertEncoder {
         Ok(Self { layers })
     }
 
-    fn forward(&self, x: &Tensor, seq: usize, lens: &[usize]) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, pass: &Pass<'_>) -> Result<Tensor> {
         let mut x = x.clone();
         for layer in &self.layers {
-            x = layer.forward(&x, seq, lens)?;
+            x = layer.forward(&x, pass)?;
         }
         Ok(x)
     }
@@ -360,11 +370,26 @@ impl BertModel {
     /// Sentence embeddings of a batch: `ids` is `(batch * seq)` row-major, padded with any id
     /// past `lens[b]`. Padding never reaches a real token (attention is limited to `lens[b]`
     /// keys) nor the pooled mean. A single sequence has no padding at all.
-    pub fn embed(&self, ids: &[u32], seq: usize, lens: &[usize]) -> Result<Vec<Vec<f32>>> {
+    ///
+    /// `parallel` splits each dense layer across candle's thread pool (see [`crate::dense`]).
+    pub fn embed(
+        &self,
+        ids: &[u32],
+        seq: usize,
+        lens: &[usize],
+        parallel: bool,
+    ) -> Result<Vec<Vec<f32>>> {
         let batch = lens.len();
         let ids = Tensor::from_slice(ids, batch * seq, &self.device)?;
         let x = self.embeddings.forward(&ids, batch, seq)?;
-        let states = self.encoder.forward(&x, seq, lens)?;
+        let states = self.encoder.forward(
+            &x,
+            &Pass {
+                seq,
+                lens,
+                parallel,
+            },
+        )?;
         let states = states.flatten_all()?.to_vec1::<f32>()?;
         Ok(lens
             .iter()

@@ -64,8 +64,15 @@ pub(crate) struct PackedDense {
     isa: Isa,
     /// Apply the exact (erf) GELU to the output, while it is still in cache.
     gelu: bool,
-    /// Split panels across candle's thread pool. Off by default: measured here, a
-    /// spin-then-park hand-off per layer loses whenever the other core is busy.
+}
+
+/// One application of a [`PackedDense`]: `parallel` splits its panels across candle's thread
+/// pool. Worth it only for one utterance on an otherwise idle machine: measured here, p50 drops
+/// from 2.7 to 1.7 ms, but p90 rises to 24 ms whenever the other core is busy (each layer waits
+/// at a barrier for a descheduled worker), so it is off unless asked for.
+#[derive(Debug)]
+pub(crate) struct DenseCall<'a> {
+    dense: &'a PackedDense,
     parallel: bool,
 }
 
@@ -101,7 +108,6 @@ impl PackedDense {
             bias,
             isa: detect_isa(),
             gelu: false,
-            parallel: std::env::var_os("POSEREFER_MINILM_PARALLEL_DENSE").is_some(),
         })
     }
 
@@ -111,17 +117,24 @@ impl PackedDense {
         self
     }
 
+    pub(crate) fn call(&self, parallel: bool) -> DenseCall<'_> {
+        DenseCall {
+            dense: self,
+            parallel,
+        }
+    }
+
     fn n_panels(&self) -> usize {
         self.n.div_ceil(NR)
     }
 
     /// `out[m, n] = x[m, k] W^T + b`, both row-major.
-    fn run(&self, x: &[f32], m: usize, out: &mut [f32]) {
+    fn run(&self, x: &[f32], m: usize, out: &mut [f32], parallel: bool) {
         debug_assert!(x.len() >= m * self.k && out.len() >= m * self.n);
         let n_panels = self.n_panels();
         let out_ptr = SharedOut(out.as_mut_ptr());
         let pool = candle_core::utils::barrier_pool();
-        if !self.parallel
+        if !parallel
             || pool.n_workers() == 0
             || m * self.k * self.n < PARALLEL_MIN_MACS
             || n_panels < 2
@@ -283,7 +296,7 @@ struct SharedOut(*mut f32);
 unsafe impl Sync for SharedOut {}
 unsafe impl Send for SharedOut {}
 
-impl CustomOp1 for PackedDense {
+impl CustomOp1 for DenseCall<'_> {
     fn name(&self) -> &'static str {
         "packed-dense"
     }
@@ -298,14 +311,17 @@ impl CustomOp1 for PackedDense {
         let Some((&k, lead)) = dims.split_last() else {
             candle_core::bail!("packed-dense: scalar input");
         };
-        if k != self.k {
-            candle_core::bail!("packed-dense: input width {k}, layer expects {}", self.k);
+        if k != self.dense.k {
+            candle_core::bail!(
+                "packed-dense: input width {k}, layer expects {}",
+                self.dense.k
+            );
         }
         let m = x.len() / k;
-        let mut out = vec![0.0f32; m * self.n];
-        self.run(x, m, &mut out);
+        let mut out = vec![0.0f32; m * self.dense.n];
+        self.dense.run(x, m, &mut out, self.parallel);
         let mut out_dims = lead.to_vec();
-        out_dims.push(self.n);
+        out_dims.push(self.dense.n);
         Ok((CpuStorage::F32(out), Shape::from(out_dims)))
     }
 }
@@ -554,7 +570,7 @@ mod tests {
             }
             for isa in isas {
                 dense.isa = isa;
-                let got = x.apply_op1_no_bwd(&dense).unwrap();
+                let got = x.apply_op1_no_bwd(&dense.call(m > 12)).unwrap();
                 assert_eq!(got.dims(), &[m, n]);
                 let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
                 for (g, w) in got.iter().zip(&want) {

@@ -93,8 +93,10 @@ pub struct MiniLm {
     tokenizer: Tokenizer,
     sha256: String,
     warn_on_truncation: bool,
-    /// Threads for [`MiniLm::embed_batch`]; one text always runs on the calling thread.
+    /// Threads for [`MiniLm::embed_batch`].
     threads: usize,
+    /// Split one text's dense layers across cores ([`MiniLm::set_parallel_single`]).
+    parallel_single: bool,
 }
 
 /// Embeddings of one chunk of a batch, in the chunk's order.
@@ -159,6 +161,7 @@ impl MiniLm {
             sha256,
             warn_on_truncation: true,
             threads: std::thread::available_parallelism().map_or(1, usize::from),
+            parallel_single: false,
         })
     }
 
@@ -168,11 +171,17 @@ impl MiniLm {
         self.warn_on_truncation = warn;
     }
 
-    /// Threads that [`MiniLm::embed_batch`] may use (default: the available cores). One text is
-    /// always embedded on the calling thread: splitting 12 tokens across cores costs more in
-    /// wake-ups than it saves when the other core is busy, as it is in the pipeline.
+    /// Threads that [`MiniLm::embed_batch`] may use (default: the available cores).
     pub fn set_threads(&mut self, threads: usize) {
         self.threads = threads.max(1);
+    }
+
+    /// Whether [`MiniLm::embed`] splits each layer across cores (default off). On an idle
+    /// 2-core machine this cuts a 12-token utterance from about 2.7 to 1.7 ms (p50), but when
+    /// the other core is busy, as it is in a running pipeline, a layer waits for a descheduled
+    /// worker and p90 rose to 24 ms here. Turn it on only where a core is reserved.
+    pub fn set_parallel_single(&mut self, parallel: bool) {
+        self.parallel_single = parallel;
     }
 
     /// sha256 of the weights (hex): the key under which embeddings may be cached.
@@ -209,7 +218,7 @@ impl MiniLm {
         let n = tokens.ids.len();
         let vector = self
             .bert
-            .embed(&tokens.ids, n, &[n])?
+            .embed(&tokens.ids, n, &[n], self.parallel_single)?
             .pop()
             .ok_or_else(|| Error::Internal("no embedding for one text".to_owned()))?;
         Ok(Embedding {
@@ -333,6 +342,6 @@ impl MiniLm {
         for (row, s) in seqs.iter().enumerate() {
             ids[row * seq..row * seq + s.len()].copy_from_slice(s);
         }
-        Ok(self.bert.embed(&ids, seq, &lens)?)
+        Ok(self.bert.embed(&ids, seq, &lens, false)?)
     }
 }

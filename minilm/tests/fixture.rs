@@ -158,3 +158,15 @@ fn many_chunks_on_several_threads_match_sentence_transformers() {
         assert!(cos >= MIN_COSINE, "cosine {cos} for {:?}", case.text);
     }
 }
+
+#[test]
+fn parallel_single_matches_sentence_transformers() {
+    let f = fixture();
+    let files = ModelFiles::provision(&ProvisionOptions::from_env()).unwrap();
+    let mut model = MiniLm::load(&files).unwrap();
+    model.set_parallel_single(true);
+    for case in &f.cases {
+        let cos = model.embed(&case.text).unwrap().cosine(&case.embedding);
+        assert!(cos >= MIN_COSINE, "cosine {cos} for {:?}", case.text);
+    }
+}

@@ -220,6 +220,23 @@ impl SynthConfig {
             ("gaze.on_target_other", self.gaze.on_target_other),
             ("language.disfluency", self.language.disfluency),
             ("language.distractor", self.language.distractor),
+            ("language.synonym", self.language.synonym),
+            ("language.modifier", self.language.modifier),
+            ("gesture.same_side_arm", g.same_side_arm),
+            ("speaker.move_probability", self.speaker.move_probability),
+            ("room.messy_id_share", self.room.messy_id_share),
+            ("room.modifier_label_share", self.room.modifier_label_share),
+            ("room.floor_share", self.room.floor_share),
+            ("room.wall_share", self.room.wall_share),
+            (
+                "dataset.invalid.no_valid_target",
+                self.dataset.invalid.no_valid_target,
+            ),
+            ("dataset.invalid.no_text", self.dataset.invalid.no_text),
+            (
+                "dataset.invalid.window_outside",
+                self.dataset.invalid.window_outside,
+            ),
         ] {
             prob(n, p)?;
         }
@@ -236,6 +253,26 @@ impl SynthConfig {
         }
         if self.dataset.fps.is_nan() || self.dataset.fps <= 0.0 {
             return Err("dataset.fps must be positive".into());
+        }
+        for r in &self.rooms {
+            // The largest catalogue object (a 2 m sofa) must fit with room to stand.
+            if !(r.size_m[0] >= 3.0 && r.size_m[1] >= 3.0)
+                || r.size_m.iter().any(|v| !v.is_finite())
+            {
+                return Err(format!(
+                    "room {}: size_m {:?} must be at least 3 m a side",
+                    r.room_id, r.size_m
+                ));
+            }
+            if r.objects == 0 {
+                return Err(format!("room {}: needs at least one object", r.room_id));
+            }
+        }
+        if self.speaker.walk_speed_m_s.is_nan() || self.speaker.walk_speed_m_s <= 0.0 {
+            return Err("speaker.walk_speed_m_s must be positive".into());
+        }
+        if self.language.words_per_minute.is_nan() || self.language.words_per_minute <= 0.0 {
+            return Err("language.words_per_minute must be positive".into());
         }
         if self.object.is_empty() {
             return Err("the object catalogue is empty".into());
@@ -283,6 +320,13 @@ mod tests {
             cats.insert(first);
         }
         assert_eq!(cats.len(), 50, "{cats:?}");
+    }
+
+    #[test]
+    fn tiny_room_is_rejected_not_a_panic() {
+        let text = DEFAULT_SYNTH_TOML.replace("size_m = [6.6, 7.4]", "size_m = [0.8, 7.4]");
+        let e = SynthConfig::from_toml(&text, DEFAULT_OBJECTS_TOML).unwrap_err();
+        assert!(e.to_string().contains("FloorPlan209"), "{e}");
     }
 
     #[test]

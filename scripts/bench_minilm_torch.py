@@ -57,11 +57,13 @@ def torch_bench(model_dir, texts, iters, batch):
         words = texts[i % len(texts)].split(" ")
         varied.append(" ".join(words[: len(words) - (i % 4)]))
     model.encode(varied[:64], batch_size=32)
-    runs = 3
-    start = time.perf_counter()
-    for _ in range(runs):
+    # Median of several runs, as the Rust side: the machine is shared.
+    rates = []
+    for _ in range(5):
+        start = time.perf_counter()
         model.encode(varied, batch_size=32)
-    per_s = runs * batch / (time.perf_counter() - start)
+        rates.append(batch / (time.perf_counter() - start))
+    per_s = statistics.median(rates)
     return {
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),

@@ -69,12 +69,16 @@ fn main() {
         .collect();
     let refs: Vec<&str> = varied.iter().map(String::as_str).collect();
     model.embed_batch(&refs[..64.min(refs.len())]).unwrap();
-    let runs = 3;
-    let start = Instant::now();
-    for _ in 0..runs {
-        std::hint::black_box(model.embed_batch(&refs).unwrap());
-    }
-    let per_s = (runs * batch) as f64 / start.elapsed().as_secs_f64();
+    // Median of several runs: the machine is shared, and one run can lose a core for a while.
+    let mut rates: Vec<f64> = (0..5)
+        .map(|_| {
+            let start = Instant::now();
+            std::hint::black_box(model.embed_batch(&refs).unwrap());
+            batch as f64 / start.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    let per_s = rates[rates.len() / 2];
 
     if json {
         println!(
@@ -85,6 +89,8 @@ fn main() {
         println!(
             "single utterance ({tokens} tokens), {iters} runs: p50 {p50:.3} ms, p90 {p90:.3} ms, p99 {p99:.3} ms"
         );
-        println!("batched ({batch} utterances, 9-12 tokens, masked): {per_s:.0} utterances/s");
+        println!(
+            "batched ({batch} utterances, 9-12 tokens, masked; median of 5 runs): {per_s:.0} utterances/s"
+        );
     }
 }

@@ -7,6 +7,7 @@
 //! - [`gesture`]: the gesture classifier and the tiers T1-T5;
 //! - [`hold`]: the hold-frame rule for references without one.
 
+pub mod affordance;
 pub mod dataset;
 pub mod error;
 pub mod geometry;

@@ -16,8 +16,9 @@ pub const EMBEDDING_DIM: usize = 384;
 /// counting `[CLS]` and `[SEP]`. The shipped `tokenizer.json` says 128: that is not the model's
 /// behaviour, so it is overridden.
 pub const MAX_TOKENS: usize = 256;
-/// Sequences per forward pass in [`MiniLm::embed_batch`]: large enough for a wide gemm, small
-/// enough that sorting by length keeps padding low.
+/// Sequences per forward pass in [`MiniLm::embed_batch`]: enough rows that the dense kernel
+/// reuses each weight panel many times, few enough that sorting by length keeps padding low and
+/// that a batch splits into chunks for the threads.
 const BATCH_CHUNK: usize = 32;
 
 /// Why an embedding could not be computed.

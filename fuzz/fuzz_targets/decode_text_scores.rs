@@ -1,0 +1,14 @@
+//! Feeds arbitrary bytes to the `TextScores` decoders: none may panic, and what decodes re-encodes
+//! to the same bytes.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use poserefer_messages::{TextScores, decode, decode_box, encode, view};
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(m) = decode::<TextScores>(data) {
+        assert_eq!(encode(&m), data);
+    }
+    let _ = decode_box::<TextScores>(data);
+    let _ = view::<TextScores>(data);
+});

@@ -1,0 +1,733 @@
+//! The message types. Sizes and offsets are pinned by the tests and written out in `LAYOUT.md`.
+
+#[cfg(feature = "iceoryx2")]
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::{DecodeError, MAGIC, SCHEMA_VERSION, Text, Wire};
+
+/// Joints in a pose frame: 55 (SMPL-X body, hands and face) or fewer (22 for body-only data).
+pub const MAX_JOINTS: usize = 55;
+/// Objects in a scene.
+pub const MAX_OBJECTS: usize = 64;
+/// Model configurations one scoring stage may serve at once (Table 1 has 9, plus the gated one).
+pub const MAX_CONFIGS: usize = 12;
+/// Words with timings in one utterance.
+pub const MAX_WORDS: usize = 128;
+/// Angular-affordance features per object (arms max/mean, head max, body mean... see DESIGN.md).
+pub const AFFORDANCE_FEATURES: usize = 6;
+
+/// Object ids, categories, configuration and stage names: up to 28 bytes (32 on the wire).
+pub type ShortText = Text<28>;
+/// Recording and reference ids: up to 60 bytes (64 on the wire).
+pub type IdText = Text<60>;
+/// Bundle ids (a sha256 in hex is 64 characters): up to 68 bytes (72 on the wire).
+pub type BundleText = Text<68>;
+/// The utterance: 2044 bytes of UTF-8 (2 KiB on the wire), all the text encoder keeps.
+pub type UtteranceText = Text<2044>;
+/// A free-form status line: up to 124 bytes (128 on the wire).
+pub type StatusText = Text<124>;
+
+/// One field of a wire type, for the layout tests and `LAYOUT.md`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FieldLayout {
+    pub name: &'static str,
+    pub offset: usize,
+    pub size: usize,
+    pub ty: &'static str,
+}
+
+macro_rules! wire_struct {
+    (
+        $(#[doc = $doc:literal])*
+        $name:ident $(, type_name = $tn:tt)? {
+            $( $(#[doc = $fdoc:literal])* $f:ident : $t:ty ),* $(,)?
+        }
+    ) => {
+        $(#[doc = $doc])*
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+        $( #[cfg_attr(feature = "iceoryx2", type_name($tn))] )?
+        #[repr(C)]
+        pub struct $name {
+            $( $(#[doc = $fdoc])* pub $f: $t ),*
+        }
+
+        impl $name {
+            /// Every field with its offset and size, in order.
+            pub const LAYOUT: &'static [FieldLayout] = &[
+                $( FieldLayout {
+                    name: stringify!($f),
+                    offset: core::mem::offset_of!($name, $f),
+                    size: core::mem::size_of::<$t>(),
+                    ty: stringify!($t),
+                } ),*
+            ];
+        }
+    };
+}
+
+macro_rules! wire_impl {
+    ($name:ident, $kind:expr, $tn:literal) => {
+        // SAFETY: repr(C), only integers, floats and arrays/structs of them; the layout tests
+        // check that fields are contiguous and fill the size (no padding).
+        unsafe impl Wire for $name {
+            const KIND: u16 = $kind;
+            const TYPE_NAME: &'static str = $tn;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+            fn validate_body(&self) -> Result<(), DecodeError> {
+                self.check()
+            }
+        }
+    };
+}
+
+/// Message kinds, as in the header's `kind`.
+pub mod kind {
+    pub const POSE_FRAME: u16 = 1;
+    pub const SCENE_GRAPH: u16 = 2;
+    pub const REFERENCE_CUE: u16 = 3;
+    pub const GROUND_TRUTH: u16 = 4;
+    pub const POSE_SCORES: u16 = 5;
+    pub const TEXT_SCORES: u16 = 6;
+    pub const DECISION: u16 = 7;
+    pub const END_OF_RECORDING: u16 = 8;
+    pub const STAGE_HEALTH: u16 = 9;
+    pub const STAGE_METRICS: u16 = 10;
+}
+
+wire_struct! {
+    /// The common header of every message (32 bytes).
+    Header {
+        /// [`MAGIC`], `"PREF"`.
+        magic: u32,
+        /// [`SCHEMA_VERSION`].
+        schema_version: u16,
+        /// One of [`kind`].
+        kind: u16,
+        /// Per publisher, counting from 0.
+        sequence: u64,
+        /// Event time in nanoseconds on the recording's clock (frame time, not wall time).
+        event_time_ns: u64,
+        /// Writer id: a stage number, or any value for a foreign writer.
+        source: u32,
+        /// Must be zero.
+        reserved: u32,
+    }
+}
+
+impl Header {
+    /// A header for a message of type `M`.
+    pub fn new<M: Wire>(sequence: u64, event_time_ns: u64, source: u32) -> Self {
+        Self {
+            magic: MAGIC,
+            schema_version: SCHEMA_VERSION,
+            kind: M::KIND,
+            sequence,
+            event_time_ns,
+            source,
+            reserved: 0,
+        }
+    }
+
+    /// Magic, version, kind and the reserved word.
+    pub fn validate<M: Wire>(&self) -> Result<(), DecodeError> {
+        if self.magic != MAGIC {
+            return Err(DecodeError::Magic(self.magic));
+        }
+        if self.schema_version != SCHEMA_VERSION {
+            return Err(DecodeError::Version {
+                got: self.schema_version,
+                want: SCHEMA_VERSION,
+            });
+        }
+        if self.kind != M::KIND {
+            return Err(DecodeError::Kind {
+                type_name: M::TYPE_NAME,
+                got: self.kind,
+                want: M::KIND,
+            });
+        }
+        if self.reserved != 0 {
+            return Err(DecodeError::Range {
+                field: "header.reserved",
+                value: i64::from(self.reserved),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn count(field: &'static str, n: u32, cap: usize) -> Result<usize, DecodeError> {
+    if n as usize > cap {
+        return Err(DecodeError::Length {
+            field,
+            len: u64::from(n),
+            cap: cap as u64,
+        });
+    }
+    Ok(n as usize)
+}
+
+fn finite(field: &'static str, xs: impl IntoIterator<Item = f32>) -> Result<(), DecodeError> {
+    for (index, x) in xs.into_iter().enumerate() {
+        if !x.is_finite() {
+            return Err(DecodeError::NonFinite { field, index });
+        }
+    }
+    Ok(())
+}
+
+fn zero_f32(field: &'static str, xs: impl IntoIterator<Item = f32>) -> Result<(), DecodeError> {
+    if xs.into_iter().any(|x| x.to_bits() != 0) {
+        return Err(DecodeError::NonZeroPadding { field });
+    }
+    Ok(())
+}
+
+fn in_range(field: &'static str, x: f32, lo: f32, hi: f32) -> Result<(), DecodeError> {
+    finite(field, [x])?;
+    if !(lo..=hi).contains(&x) {
+        return Err(DecodeError::Range {
+            field,
+            value: x as i64,
+        });
+    }
+    Ok(())
+}
+
+fn zero_u32(field: &'static str, x: u32) -> Result<(), DecodeError> {
+    if x != 0 {
+        return Err(DecodeError::Range {
+            field,
+            value: i64::from(x),
+        });
+    }
+    Ok(())
+}
+
+fn empty_texts<const N: usize>(field: &'static str, ts: &[Text<N>]) -> Result<(), DecodeError> {
+    if ts
+        .iter()
+        .any(|t| t.len != 0 || t.bytes.iter().any(|&b| b != 0))
+    {
+        return Err(DecodeError::NonZeroPadding { field });
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+
+wire_struct! {
+    /// One body pose at one frame (776 bytes).
+    PoseFrame, type_name = "poserefer/PoseFrame/v1" {
+        header: Header,
+        /// Frame number in the recording, from 0.
+        frame_index: u64,
+        /// Joints used in `joints`, 1..=55; the rest are zero.
+        joint_count: u32,
+        /// Frame rate in millihertz (30 fps = 30000), 1..=1,000,000.
+        frame_rate_mhz: u32,
+        recording_id: IdText,
+        /// Joint positions in metres (x, y, z), world frame of the scene.
+        joints: [[f32; 3]; MAX_JOINTS],
+        /// Tracking confidence in [0, 1] (replay writes 1).
+        confidence: f32,
+    }
+}
+wire_impl!(PoseFrame, kind::POSE_FRAME, "poserefer/PoseFrame/v1");
+
+impl PoseFrame {
+    fn check(&self) -> Result<(), DecodeError> {
+        let n = count("joint_count", self.joint_count, MAX_JOINTS)?;
+        if n == 0 {
+            return Err(DecodeError::Empty {
+                field: "joint_count",
+            });
+        }
+        if !(1..=1_000_000).contains(&self.frame_rate_mhz) {
+            return Err(DecodeError::Range {
+                field: "frame_rate_mhz",
+                value: i64::from(self.frame_rate_mhz),
+            });
+        }
+        self.recording_id.validate_nonempty("recording_id")?;
+        finite("joints", self.joints[..n].iter().flatten().copied())?;
+        zero_f32("joints", self.joints[n..].iter().flatten().copied())?;
+        in_range("confidence", self.confidence, 0.0, 1.0)
+    }
+}
+
+wire_struct! {
+    /// One object of a scene (88 bytes).
+    SceneObject {
+        /// The object's id in the room, unique within the scene.
+        id: ShortText,
+        /// Its category from the vocabulary (`coffee table`).
+        category: ShortText,
+        /// Centroid, metres.
+        centre: [f32; 3],
+        /// Extent of its bounding box, metres, each >= 0.
+        size: [f32; 3],
+    }
+}
+
+wire_struct! {
+    /// The objects of a room (5736 bytes). Latched: a late joiner gets the last one.
+    SceneGraph, type_name = "poserefer/SceneGraph/v1" {
+        header: Header,
+        /// The room or recording this scene belongs to.
+        scene_id: IdText,
+        /// Objects used, 0..=64; the rest are zero.
+        object_count: u32,
+        /// Must be zero.
+        reserved: u32,
+        objects: [SceneObject; MAX_OBJECTS],
+    }
+}
+wire_impl!(SceneGraph, kind::SCENE_GRAPH, "poserefer/SceneGraph/v1");
+
+impl SceneGraph {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.scene_id.validate_nonempty("scene_id")?;
+        zero_u32("reserved", self.reserved)?;
+        let n = count("object_count", self.object_count, MAX_OBJECTS)?;
+        for (i, o) in self.objects[..n].iter().enumerate() {
+            o.id.validate_nonempty("objects.id")?;
+            o.category.validate_nonempty("objects.category")?;
+            finite("objects.centre", o.centre)?;
+            finite("objects.size", o.size)?;
+            if o.size.iter().any(|&s| s < 0.0) {
+                return Err(DecodeError::Range {
+                    field: "objects.size",
+                    value: i as i64,
+                });
+            }
+            if self.objects[..i].iter().any(|p| p.id == o.id) {
+                return Err(DecodeError::Range {
+                    field: "objects.id (duplicate)",
+                    value: i as i64,
+                });
+            }
+        }
+        for o in &self.objects[n..] {
+            empty_texts("objects", &[o.id, o.category])?;
+            zero_f32("objects", o.centre.into_iter().chain(o.size))?;
+        }
+        Ok(())
+    }
+
+    /// The objects in use.
+    pub fn objects(&self) -> &[SceneObject] {
+        &self.objects[..(self.object_count as usize).min(MAX_OBJECTS)]
+    }
+}
+
+wire_struct! {
+    /// When one word of the utterance was spoken (16 bytes).
+    WordTiming {
+        /// Byte range of the word in the utterance.
+        start_byte: u32,
+        end_byte: u32,
+        /// Seconds from the start of the recording.
+        start_s: f32,
+        end_s: f32,
+    }
+}
+
+wire_struct! {
+    /// One reference to resolve (4288 bytes).
+    ReferenceCue, type_name = "poserefer/ReferenceCue/v1" {
+        header: Header,
+        reference_id: IdText,
+        recording_id: IdText,
+        /// Frame of the gesture's hold, or -1 when there is none.
+        hold_frame: i64,
+        /// The referring phrase, seconds from the start of the recording (start <= end).
+        phrase_start_s: f64,
+        phrase_end_s: f64,
+        /// Entries used in `words`, 0..=128.
+        word_count: u32,
+        /// Must be zero.
+        reserved: u32,
+        utterance: UtteranceText,
+        words: [WordTiming; MAX_WORDS],
+    }
+}
+wire_impl!(
+    ReferenceCue,
+    kind::REFERENCE_CUE,
+    "poserefer/ReferenceCue/v1"
+);
+
+impl ReferenceCue {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.reference_id.validate_nonempty("reference_id")?;
+        self.recording_id.validate_nonempty("recording_id")?;
+        if self.hold_frame < -1 {
+            return Err(DecodeError::Range {
+                field: "hold_frame",
+                value: self.hold_frame,
+            });
+        }
+        for (field, x) in [
+            ("phrase_start_s", self.phrase_start_s),
+            ("phrase_end_s", self.phrase_end_s),
+        ] {
+            if !x.is_finite() {
+                return Err(DecodeError::NonFinite { field, index: 0 });
+            }
+        }
+        if self.phrase_start_s > self.phrase_end_s {
+            return Err(DecodeError::Range {
+                field: "phrase_end_s",
+                value: self.phrase_end_s as i64,
+            });
+        }
+        zero_u32("reserved", self.reserved)?;
+        self.utterance.validate("utterance")?;
+        let n = count("word_count", self.word_count, MAX_WORDS)?;
+        let text = self.utterance.as_str();
+        for (i, w) in self.words[..n].iter().enumerate() {
+            let (a, b) = (w.start_byte as usize, w.end_byte as usize);
+            if a > b || b > text.len() || !text.is_char_boundary(a) || !text.is_char_boundary(b) {
+                return Err(DecodeError::Range {
+                    field: "words.byte range",
+                    value: i as i64,
+                });
+            }
+            finite("words.start_s", [w.start_s, w.end_s])?;
+            if w.start_s > w.end_s {
+                return Err(DecodeError::Range {
+                    field: "words.end_s",
+                    value: i as i64,
+                });
+            }
+        }
+        if self.words[n..].iter().any(|w| {
+            w.start_byte != 0
+                || w.end_byte != 0
+                || w.start_s.to_bits() != 0
+                || w.end_s.to_bits() != 0
+        }) {
+            return Err(DecodeError::NonZeroPadding { field: "words" });
+        }
+        Ok(())
+    }
+
+    /// The hold frame, if any.
+    pub fn hold(&self) -> Option<u64> {
+        u64::try_from(self.hold_frame).ok()
+    }
+}
+
+wire_struct! {
+    /// The annotated target of a reference, for scoring only (192 bytes).
+    GroundTruth, type_name = "poserefer/GroundTruth/v1" {
+        header: Header,
+        reference_id: IdText,
+        recording_id: IdText,
+        target_object_id: ShortText,
+    }
+}
+wire_impl!(GroundTruth, kind::GROUND_TRUTH, "poserefer/GroundTruth/v1");
+
+impl GroundTruth {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.reference_id.validate_nonempty("reference_id")?;
+        self.recording_id.validate_nonempty("recording_id")?;
+        self.target_object_id.validate_nonempty("target_object_id")
+    }
+}
+
+fn check_configs(configs: &[ShortText; MAX_CONFIGS], n: usize) -> Result<(), DecodeError> {
+    for (i, c) in configs[..n].iter().enumerate() {
+        c.validate_nonempty("configs")?;
+        if configs[..i].contains(c) {
+            return Err(DecodeError::Range {
+                field: "configs (duplicate)",
+                value: i as i64,
+            });
+        }
+    }
+    empty_texts("configs", &configs[n..])
+}
+
+fn check_scores(
+    scores: &[[f32; MAX_OBJECTS]; MAX_CONFIGS],
+    configs: usize,
+    objects: usize,
+) -> Result<(), DecodeError> {
+    for (c, row) in scores.iter().enumerate() {
+        if c < configs {
+            finite("scores", row[..objects].iter().copied())?;
+            zero_f32("scores", row[objects..].iter().copied())?;
+        } else {
+            zero_f32("scores", row.iter().copied())?;
+        }
+    }
+    Ok(())
+}
+
+wire_struct! {
+    /// The pose pathway's output for one reference (5168 bytes): affordance features and a
+    /// score per object for every configuration the stage serves.
+    PoseScores, type_name = "poserefer/PoseScores/v1" {
+        header: Header,
+        reference_id: IdText,
+        /// The model bundle the scores come from; fusion refuses to mix bundles.
+        bundle_id: BundleText,
+        /// Objects scored, in the scene's order, 0..=64.
+        object_count: u32,
+        /// Configurations in `configs` and rows of `scores`, 0..=12.
+        config_count: u32,
+        /// Configuration names (`P`, `PT`, ...), unique.
+        configs: [ShortText; MAX_CONFIGS],
+        /// The 6 angular-affordance features per object.
+        features: [[f32; AFFORDANCE_FEATURES]; MAX_OBJECTS],
+        /// `scores[c][o]`: pose-pathway score of object `o` under configuration `c`.
+        scores: [[f32; MAX_OBJECTS]; MAX_CONFIGS],
+    }
+}
+wire_impl!(PoseScores, kind::POSE_SCORES, "poserefer/PoseScores/v1");
+
+impl PoseScores {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.reference_id.validate_nonempty("reference_id")?;
+        self.bundle_id.validate_nonempty("bundle_id")?;
+        let n = count("object_count", self.object_count, MAX_OBJECTS)?;
+        let c = count("config_count", self.config_count, MAX_CONFIGS)?;
+        check_configs(&self.configs, c)?;
+        finite("features", self.features[..n].iter().flatten().copied())?;
+        zero_f32("features", self.features[n..].iter().flatten().copied())?;
+        check_scores(&self.scores, c, n)
+    }
+}
+
+wire_struct! {
+    /// The text pathway's output for one reference (3632 bytes).
+    TextScores, type_name = "poserefer/TextScores/v1" {
+        header: Header,
+        reference_id: IdText,
+        bundle_id: BundleText,
+        object_count: u32,
+        config_count: u32,
+        configs: [ShortText; MAX_CONFIGS],
+        /// `scores[c][o]`: text-pathway score of object `o` under configuration `c`.
+        scores: [[f32; MAX_OBJECTS]; MAX_CONFIGS],
+    }
+}
+wire_impl!(TextScores, kind::TEXT_SCORES, "poserefer/TextScores/v1");
+
+impl TextScores {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.reference_id.validate_nonempty("reference_id")?;
+        self.bundle_id.validate_nonempty("bundle_id")?;
+        let n = count("object_count", self.object_count, MAX_OBJECTS)?;
+        let c = count("config_count", self.config_count, MAX_CONFIGS)?;
+        check_configs(&self.configs, c)?;
+        check_scores(&self.scores, c, n)
+    }
+}
+
+/// `Decision::mode`: both pathways fused.
+pub const MODE_FUSED: u32 = 0;
+/// `Decision::mode`: the text pathway was absent.
+pub const MODE_POSE_ONLY: u32 = 1;
+/// `Decision::mode`: the pose pathway was absent.
+pub const MODE_TEXT_ONLY: u32 = 2;
+
+wire_struct! {
+    /// Fusion's answer for one reference (2840 bytes): objects ranked best first.
+    Decision, type_name = "poserefer/Decision/v1" {
+        header: Header,
+        reference_id: IdText,
+        recording_id: IdText,
+        bundle_id: BundleText,
+        /// The configuration that decided.
+        config: ShortText,
+        /// [`MODE_FUSED`], [`MODE_POSE_ONLY`] or [`MODE_TEXT_ONLY`].
+        mode: u32,
+        /// Entries used in the ranked arrays, 0..=64.
+        ranked_count: u32,
+        /// Softmax probability of the top object, in [0, 1].
+        confidence: f32,
+        /// Must be zero.
+        reserved: u32,
+        /// Indices into the scene's objects, best first, unique.
+        ranked_indices: [u32; MAX_OBJECTS],
+        ranked_ids: [ShortText; MAX_OBJECTS],
+        /// Fused scores, in ranked order.
+        ranked_scores: [f32; MAX_OBJECTS],
+    }
+}
+wire_impl!(Decision, kind::DECISION, "poserefer/Decision/v1");
+
+impl Decision {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.reference_id.validate_nonempty("reference_id")?;
+        self.recording_id.validate_nonempty("recording_id")?;
+        self.bundle_id.validate("bundle_id")?;
+        self.config.validate("config")?;
+        if self.mode > MODE_TEXT_ONLY {
+            return Err(DecodeError::Range {
+                field: "mode",
+                value: i64::from(self.mode),
+            });
+        }
+        let n = count("ranked_count", self.ranked_count, MAX_OBJECTS)?;
+        in_range("confidence", self.confidence, 0.0, 1.0)?;
+        zero_u32("reserved", self.reserved)?;
+        let mut seen = [false; MAX_OBJECTS];
+        for &i in &self.ranked_indices[..n] {
+            let i = i as usize;
+            if i >= MAX_OBJECTS || seen[i] {
+                return Err(DecodeError::Range {
+                    field: "ranked_indices",
+                    value: i as i64,
+                });
+            }
+            seen[i] = true;
+        }
+        if self.ranked_indices[n..].iter().any(|&i| i != 0) {
+            return Err(DecodeError::NonZeroPadding {
+                field: "ranked_indices",
+            });
+        }
+        for t in &self.ranked_ids[..n] {
+            t.validate("ranked_ids")?;
+        }
+        empty_texts("ranked_ids", &self.ranked_ids[n..])?;
+        finite("ranked_scores", self.ranked_scores[..n].iter().copied())?;
+        zero_f32("ranked_scores", self.ranked_scores[n..].iter().copied())
+    }
+}
+
+wire_struct! {
+    /// The end of a recording: no frame or cue of it follows (112 bytes). The header's event
+    /// time is the watermark: everything up to it has been sent.
+    EndOfRecording, type_name = "poserefer/EndOfRecording/v1" {
+        header: Header,
+        recording_id: IdText,
+        /// Frames sent for the recording.
+        frame_count: u64,
+        /// Must be zero.
+        reserved: u64,
+    }
+}
+wire_impl!(
+    EndOfRecording,
+    kind::END_OF_RECORDING,
+    "poserefer/EndOfRecording/v1"
+);
+
+impl EndOfRecording {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.recording_id.validate_nonempty("recording_id")?;
+        if self.reserved != 0 {
+            return Err(DecodeError::Range {
+                field: "reserved",
+                value: 1,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `StageHealth::state` values.
+pub mod health {
+    pub const STARTING: u32 = 0;
+    pub const RUNNING: u32 = 1;
+    pub const DEGRADED: u32 = 2;
+    pub const STOPPING: u32 = 3;
+}
+
+wire_struct! {
+    /// A stage's state, published on change and at a slow interval (208 bytes).
+    StageHealth, type_name = "poserefer/StageHealth/v1" {
+        header: Header,
+        stage: ShortText,
+        /// One of [`health`].
+        state: u32,
+        /// The stage's process id.
+        pid: u32,
+        /// Nanoseconds since the stage started (wall clock: health is about the process).
+        uptime_ns: u64,
+        /// What is wrong, when degraded.
+        status: StatusText,
+    }
+}
+wire_impl!(StageHealth, kind::STAGE_HEALTH, "poserefer/StageHealth/v1");
+
+impl StageHealth {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.stage.validate_nonempty("stage")?;
+        if self.state > health::STOPPING {
+            return Err(DecodeError::Range {
+                field: "state",
+                value: i64::from(self.state),
+            });
+        }
+        self.status.validate("status")
+    }
+}
+
+wire_struct! {
+    /// A stage's counters and latency since it started (112 bytes).
+    StageMetrics, type_name = "poserefer/StageMetrics/v1" {
+        header: Header,
+        stage: ShortText,
+        messages_in: u64,
+        messages_out: u64,
+        decode_errors: u64,
+        dropped: u64,
+        /// Processing time per message, microseconds.
+        latency_p50_us: f32,
+        latency_p99_us: f32,
+        /// Fraction of wall time spent working, [0, 1].
+        busy_fraction: f32,
+        /// Must be zero.
+        reserved: u32,
+    }
+}
+wire_impl!(
+    StageMetrics,
+    kind::STAGE_METRICS,
+    "poserefer/StageMetrics/v1"
+);
+
+impl StageMetrics {
+    fn check(&self) -> Result<(), DecodeError> {
+        self.stage.validate_nonempty("stage")?;
+        finite("latency", [self.latency_p50_us, self.latency_p99_us])?;
+        if self.latency_p50_us < 0.0 || self.latency_p99_us < 0.0 {
+            return Err(DecodeError::Range {
+                field: "latency",
+                value: -1,
+            });
+        }
+        in_range("busy_fraction", self.busy_fraction, 0.0, 1.0)?;
+        zero_u32("reserved", self.reserved)
+    }
+}
+
+/// Calls `$m!(Type)` for every message type (tests, fuzz targets and docs iterate with it).
+#[macro_export]
+macro_rules! for_each_message {
+    ($m:ident) => {
+        $m!(PoseFrame);
+        $m!(SceneGraph);
+        $m!(ReferenceCue);
+        $m!(GroundTruth);
+        $m!(PoseScores);
+        $m!(TextScores);
+        $m!(Decision);
+        $m!(EndOfRecording);
+        $m!(StageHealth);
+        $m!(StageMetrics);
+    };
+}

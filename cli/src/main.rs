@@ -29,9 +29,23 @@ enum Command {
     Data(cmd::data::DataCommand),
     /// Embed texts with the frozen all-MiniLM-L6-v2 sentence encoder.
     Embed(cmd::embed::Args),
+    /// Train a model bundle (one seed; every configuration's fold models).
+    Train(cmd::train::Args),
+    /// Evaluate a bundle on a dataset; optionally write every decision.
+    Eval(cmd::eval::Args),
+    /// Train and evaluate every configuration over seeds; write the paper's tables and plots.
+    Reproduce(cmd::reproduce::Args),
 }
 
 fn main() -> std::process::ExitCode {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // candle's CPU backend splits even small elementwise ops over a spinning thread pool;
+        // at this model's sizes that costs more than it saves (a text-pathway epoch: 2.4 s with
+        // it, 0.65 s without), and training already runs one model per core.
+        // SAFETY: nothing else runs yet: no thread has been started that could read the
+        // environment concurrently.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -45,6 +59,9 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Data(args) => cmd::data::run(args),
         Command::Embed(args) => cmd::embed::run(args),
+        Command::Train(args) => cmd::train::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
+        Command::Reproduce(args) => cmd::reproduce::run(args),
     };
     match result {
         Ok(code) => code,

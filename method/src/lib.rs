@@ -13,6 +13,7 @@ pub mod error;
 pub mod geometry;
 pub mod gesture;
 pub mod hold;
+pub mod model;
 pub mod skeleton;
 pub mod synth;
 pub mod vocab;

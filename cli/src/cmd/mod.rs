@@ -1,6 +1,10 @@
 //! One module per subcommand.
 
+pub mod common;
 pub mod data;
 pub mod embed;
+pub mod eval;
+pub mod reproduce;
 pub mod run;
 pub mod synth;
+pub mod train;

@@ -1,0 +1,67 @@
+//! What `train`, `eval` and `reproduce` share: reading a dataset into model inputs, and
+//! progress bars.
+
+use std::path::Path;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use poserefer_method::dataset::Dataset;
+use poserefer_method::gesture::{self, TierConfig};
+use poserefer_method::model::Prepared;
+use poserefer_method::model::bundle::{DataInfo, data_hash};
+use poserefer_method::model::embed::MiniLmEmbedder;
+
+/// A dataset turned into model inputs.
+pub struct Loaded {
+    pub prep: Prepared,
+    pub info: DataInfo,
+    pub minilm_sha256: String,
+}
+
+/// Loads and validates a dataset, its gesture tiers (cached) and its MiniLM embeddings (cached).
+pub fn load(dir: &Path, model_dir: Option<std::path::PathBuf>) -> anyhow::Result<Loaded> {
+    let data =
+        Dataset::load(dir).with_context(|| format!("reading the dataset at {}", dir.display()))?;
+    let filtered = data.filter();
+    let tiers = gesture::tiers_cached(&data, &filtered, &TierConfig::shipped()?)
+        .with_context(|| format!("computing the gesture tiers of {}", dir.display()))?;
+    let embedder = MiniLmEmbedder::provision(model_dir).context("provisioning all-MiniLM-L6-v2")?;
+    let bar = spinner("embedding utterances and categories (cached after the first time)");
+    let prep = Prepared::new(&data, &filtered, tiers.as_ref(), &embedder)
+        .context("preparing model inputs")?;
+    bar.finish_and_clear();
+    let mut files = vec![dir.join(poserefer_method::dataset::METADATA_FILE)];
+    files.extend(data.metadata.rooms.iter().map(|r| dir.join(&r.scene)));
+    files.extend(data.metadata.annotations.iter().map(|a| dir.join(&a.path)));
+    let info = DataInfo {
+        dataset: data.metadata.dataset.clone(),
+        root: dir.display().to_string(),
+        hash: data_hash(dir, &files)?,
+        rooms: data.rooms.iter().map(|r| r.room_id.clone()).collect(),
+    };
+    Ok(Loaded {
+        prep,
+        info,
+        minilm_sha256: embedder.model_sha256().to_string(),
+    })
+}
+
+pub fn spinner(msg: &str) -> ProgressBar {
+    let bar = ProgressBar::new_spinner();
+    bar.set_message(msg.to_string());
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar
+}
+
+pub fn bar(total: u64, msg: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{msg} [{bar:40}] {pos}/{len} steps, {elapsed} elapsed, eta {eta}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_message(msg.to_string());
+    bar
+}

@@ -1,0 +1,247 @@
+//! Model bundles: for one seed, each configuration's leave-one-room-out fold models (and,
+//! optionally, one trained on every room). Each pathway's learned parameters are in their own
+//! safetensors file, constant buffers beside them, and a manifest says what is where.
+//!
+//! ```text
+//! BUNDLE/manifest.json
+//! BUNDLE/<config>/fold-<held-out room>/{pose,text,gate}.safetensors, buffers.safetensors
+//! BUNDLE/<config>/all/...
+//! ```
+//! A stage loads only its own pathway's file (`pose.safetensors` for affordance).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::config::{CategoryEmbedding, ModelConfig, TrainingConfig};
+use super::net::{PoseRefer, TEXT_DIM};
+
+pub const MANIFEST: &str = "manifest.json";
+pub const FORMAT: &str = "poserefer-bundle/v1";
+
+/// Where a model of a configuration lives in the bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelEntry {
+    /// The room held out (`None` for the model trained on every room).
+    pub held_out: Option<String>,
+    /// Directory relative to the bundle.
+    pub dir: String,
+    /// Parts present: `pose`, `text`, `gate`.
+    pub parts: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConfigEntry {
+    pub config: ModelConfig,
+    pub models: Vec<ModelEntry>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: String,
+    /// A hash of everything below: two bundles with the same id hold the same models.
+    pub bundle_id: String,
+    pub seed: u64,
+    pub training: TrainingConfig,
+    /// The dataset trained on: its name, directory and the hash of its annotation and scene files.
+    pub data: DataInfo,
+    pub minilm_sha256: String,
+    pub code_version: String,
+    /// The rows of every category table and buffer, in order.
+    pub categories: Vec<String>,
+    pub configs: BTreeMap<String, ConfigEntry>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DataInfo {
+    pub dataset: String,
+    pub root: String,
+    pub hash: String,
+    pub rooms: Vec<String>,
+}
+
+/// Errors reading or writing bundles.
+#[derive(Debug, thiserror::Error)]
+pub enum BundleError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+    #[error("{path}: {source}")]
+    Tensor {
+        path: PathBuf,
+        source: candle_core::Error,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BundleError + '_ {
+    move |source| BundleError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The hash of a dataset's annotation, scene and metadata files (motion is too large to hash
+/// on every run; its files are named by recording).
+pub fn data_hash(root: &Path, files: &[PathBuf]) -> Result<String, BundleError> {
+    let mut h = Sha256::new();
+    let mut files = files.to_vec();
+    files.sort();
+    for f in files {
+        let bytes = std::fs::read(&f).map_err(io(&f))?;
+        h.update(
+            f.strip_prefix(root)
+                .unwrap_or(&f)
+                .to_string_lossy()
+                .as_bytes(),
+        );
+        h.update(bytes);
+    }
+    Ok(hex::encode(h.finalize()))
+}
+
+impl Manifest {
+    /// Sets the bundle id from the rest of the manifest.
+    pub fn seal(&mut self) {
+        self.bundle_id = String::new();
+        let bytes = serde_json::to_vec(self).unwrap_or_default();
+        self.bundle_id = hex::encode(&Sha256::digest(&bytes)[..8]);
+    }
+
+    pub fn read(bundle: &Path) -> Result<Self, BundleError> {
+        let path = bundle.join(MANIFEST);
+        let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| BundleError::Format {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        if m.format != FORMAT {
+            return Err(BundleError::Format {
+                path,
+                message: format!("format {:?}, expected {FORMAT:?}", m.format),
+            });
+        }
+        Ok(m)
+    }
+
+    pub fn write(&self, bundle: &Path) -> Result<(), BundleError> {
+        let path = bundle.join(MANIFEST);
+        let text = serde_json::to_string_pretty(self).unwrap_or_default();
+        std::fs::write(&path, text + "\n").map_err(io(&path))
+    }
+
+    /// The model to score a reference of `room` with: the fold that held that room out, else
+    /// `fold` if given (a room id), else the model trained on every room.
+    pub fn model_for<'a>(
+        &'a self,
+        config: &str,
+        room: &str,
+        fold: Option<&str>,
+    ) -> Option<&'a ModelEntry> {
+        let c = self.configs.get(config)?;
+        let by_room = |r: &str| c.models.iter().find(|m| m.held_out.as_deref() == Some(r));
+        by_room(room)
+            .or_else(|| fold.and_then(by_room))
+            .or_else(|| c.models.iter().find(|m| m.held_out.is_none()))
+    }
+}
+
+/// Writes one model's parts into `dir` (created).
+pub fn save_model(model: &PoseRefer, dir: &Path) -> Result<Vec<String>, BundleError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let mut parts = Vec::new();
+    for part in ["pose", "text", "gate"] {
+        let tensors = model.tensors(part);
+        if tensors.is_empty() {
+            continue;
+        }
+        let path = dir.join(format!("{part}.safetensors"));
+        candle_core::safetensors::save(&tensors, &path).map_err(|source| BundleError::Tensor {
+            path: path.clone(),
+            source,
+        })?;
+        parts.push(part.to_string());
+    }
+    let mut buffers = HashMap::new();
+    if let Some(p) = &model.pose
+        && let super::net::Categories::Frozen(t) = &p.categories
+    {
+        buffers.insert("pose.category_vectors".to_string(), t.clone());
+    }
+    if let Some(t) = &model.text
+        && let super::net::Categories::Frozen(b) = &t.categories
+    {
+        buffers.insert("text.category_vectors".to_string(), b.clone());
+    }
+    if !buffers.is_empty() {
+        let path = dir.join("buffers.safetensors");
+        candle_core::safetensors::save(&buffers, &path).map_err(|source| BundleError::Tensor {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(parts)
+}
+
+/// Loads one model of a bundle. The frozen category vectors come from the bundle's buffers,
+/// so a model scores as it was trained even if MiniLM changed.
+pub fn load_model(
+    bundle: &Path,
+    manifest: &Manifest,
+    config: &ModelConfig,
+    entry: &ModelEntry,
+) -> Result<PoseRefer, BundleError> {
+    let dir = bundle.join(&entry.dir);
+    let load = |name: &str| -> Result<HashMap<String, Tensor>, BundleError> {
+        let path = dir.join(name);
+        if !path.exists() {
+            return Ok(HashMap::new());
+        }
+        candle_core::safetensors::load(&path, &Device::Cpu)
+            .map_err(|source| BundleError::Tensor { path, source })
+    };
+    let buffers = load("buffers.safetensors")?;
+    let n = manifest.categories.len();
+    let frozen = buffers
+        .get("text.category_vectors")
+        .or_else(|| buffers.get("pose.category_vectors"))
+        .cloned()
+        .map_or_else(
+            || Tensor::zeros((n, TEXT_DIM), candle_core::DType::F32, &Device::Cpu),
+            Ok,
+        )
+        .map_err(|source| BundleError::Tensor {
+            path: dir.clone(),
+            source,
+        })?;
+    let uses_frozen = |p: Option<super::config::PathwayConfig>| {
+        p.is_some_and(|p| p.category == CategoryEmbedding::Minilm)
+    };
+    if (uses_frozen(config.pose) || uses_frozen(config.text)) && buffers.is_empty() {
+        return Err(BundleError::Format {
+            path: dir.join("buffers.safetensors"),
+            message: "missing the frozen category vectors".into(),
+        });
+    }
+    let mut model = PoseRefer::new(config, &manifest.training, &frozen, 0).map_err(|source| {
+        BundleError::Tensor {
+            path: dir.clone(),
+            source,
+        }
+    })?;
+    let mut tensors = HashMap::new();
+    for part in &entry.parts {
+        tensors.extend(load(&format!("{part}.safetensors"))?);
+    }
+    model.load(&tensors).map_err(|source| BundleError::Tensor {
+        path: dir.clone(),
+        source,
+    })?;
+    Ok(model)
+}

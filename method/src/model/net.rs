@@ -1,0 +1,673 @@
+//! The PoseRefer networks in candle: the pose pathway, the text pathway and the gate. The two
+//! pathways share no parameter; each keeps its own category table or its own copy of the
+//! frozen category vectors.
+//!
+//! The first layer of each scorer is linear in a concatenation whose parts vary per sample (the
+//! utterance) or per category (the category embedding), not per candidate. It is computed in
+//! parts: the category part once per category of the vocabulary, then gathered for each
+//! candidate; the utterance part once per sample, then broadcast. This is exactly the paper's
+//! layer (a split matrix product), only cheaper. Dropout follows each hidden ReLU, never an
+//! input, so the split stays exact. Initial weights and dropout masks come from the project's
+//! own seeded generator (candle cannot seed its CPU generator).
+
+use std::collections::HashMap;
+
+use candle_core::{D, DType, Device, Result, Tensor, Var};
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
+
+/// Affordance features per candidate.
+pub const POSE_FEATURES: usize = crate::affordance::FEATURES;
+/// MiniLM width.
+pub const TEXT_DIM: usize = poserefer_minilm::EMBEDDING_DIM;
+
+/// The project's seeded generator, for initial weights and dropout masks.
+#[derive(Debug)]
+pub struct Rng64(pub ChaCha8Rng);
+
+impl Rng64 {
+    pub fn new(seed: u64) -> Self {
+        Self(ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    fn uniform(&mut self, n: usize, bound: f32) -> Vec<f32> {
+        (0..n)
+            .map(|_| self.0.random_range(-bound..=bound))
+            .collect()
+    }
+
+    fn normal(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| StandardNormal.sample(&mut self.0)).collect()
+    }
+
+    /// An inverted-dropout mask: 0 with probability `p`, else `1 / (1 - p)`. Each decision
+    /// takes 16 random bits (drawn in bulk: a draw per element cost more than the layers), so
+    /// the rate is `p` rounded to a multiple of 1/65536.
+    pub fn dropout_mask(&mut self, shape: (usize, usize), p: f32) -> Result<Tensor> {
+        let n = shape.0 * shape.1;
+        let threshold = (f64::from(p) * 65536.0).round() as u32;
+        let keep = (65536.0 / (65536.0 - f64::from(threshold))) as f32;
+        let mut bytes = vec![0u8; 2 * n];
+        self.0.fill_bytes(&mut bytes);
+        let v: Vec<f32> = bytes
+            .chunks_exact(2)
+            .map(|b| {
+                if u32::from(u16::from_le_bytes([b[0], b[1]])) < threshold {
+                    0.0
+                } else {
+                    keep
+                }
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu)
+    }
+}
+
+/// A dense layer with PyTorch's default initialisation (uniform in +-1/sqrt(fan_in)).
+#[derive(Debug)]
+pub struct Dense {
+    pub weight: Var,
+    pub bias: Option<Var>,
+}
+
+impl Dense {
+    fn new(rng: &mut Rng64, inputs: usize, outputs: usize, bias: bool) -> Result<Self> {
+        let bound = 1.0 / (inputs as f32).sqrt();
+        let weight = Var::from_vec(
+            rng.uniform(inputs * outputs, bound),
+            (outputs, inputs),
+            &Device::Cpu,
+        )?;
+        let bias = if bias {
+            Some(Var::from_vec(
+                rng.uniform(outputs, bound),
+                outputs,
+                &Device::Cpu,
+            )?)
+        } else {
+            None
+        };
+        Ok(Self { weight, bias })
+    }
+
+    /// `x: [rows, in]` -> `[rows, out]`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = x.matmul(&self.weight.as_tensor().t()?)?;
+        match &self.bias {
+            Some(b) => y.broadcast_add(b.as_tensor()),
+            None => Ok(y),
+        }
+    }
+
+    fn vars(&self, prefix: &str, out: &mut Vec<(String, Var)>) {
+        out.push((format!("{prefix}.weight"), self.weight.clone()));
+        if let Some(b) = &self.bias {
+            out.push((format!("{prefix}.bias"), b.clone()));
+        }
+    }
+}
+
+/// A pathway's knowledge of categories: a learned table, a frozen buffer, or nothing.
+#[derive(Debug)]
+pub enum Categories {
+    None,
+    Learned(Var),
+    Frozen(Tensor),
+}
+
+impl Categories {
+    fn new(
+        kind: CategoryEmbedding,
+        n_categories: usize,
+        learned_dim: usize,
+        frozen: &Tensor,
+        rng: &mut Rng64,
+    ) -> Result<Self> {
+        Ok(match kind {
+            CategoryEmbedding::None => Categories::None,
+            CategoryEmbedding::Learned16 => Categories::Learned(Var::from_vec(
+                rng.normal(n_categories * learned_dim),
+                (n_categories, learned_dim),
+                &Device::Cpu,
+            )?),
+            // Each pathway holds its own copy: nothing is shared, not even a constant.
+            CategoryEmbedding::Minilm => Categories::Frozen(frozen.copy()?),
+        })
+    }
+
+    fn table(&self) -> Option<Tensor> {
+        match self {
+            Categories::None => None,
+            Categories::Learned(v) => Some(v.as_tensor().clone()),
+            Categories::Frozen(t) => Some(t.clone()),
+        }
+    }
+}
+
+/// One batch of references. Candidates are padded to the batch's largest room; `mask` says
+/// which are real.
+#[derive(Debug)]
+pub struct Batch {
+    /// `[B, n, 6]`.
+    pub features: Tensor,
+    /// `[B, 384]`.
+    pub utterance: Tensor,
+    /// `[B * n]` category index of each candidate (any valid index for padding).
+    pub categories: Tensor,
+    /// `[B, n]`: 1 for a real candidate, 0 for padding.
+    pub mask: Tensor,
+    /// `[B]` target index.
+    pub targets: Tensor,
+    /// `[B, 1]` gesture classifier score.
+    pub gesture: Tensor,
+    pub b: usize,
+    pub n: usize,
+}
+
+/// Dropout during training: the generator and the rate.
+#[derive(Debug)]
+pub struct Dropout<'a> {
+    pub rng: &'a mut Rng64,
+    pub p: f32,
+}
+
+fn drop(x: Tensor, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
+    match dropout {
+        Some(d) if d.p > 0.0 => {
+            let (r, c) = x.dims2()?;
+            let m = d.rng.dropout_mask((r, c), d.p)?;
+            x.mul(&m)
+        }
+        _ => Ok(x),
+    }
+}
+
+/// The pose pathway: (6 + |E_pose|) -> 128 -> 128 encoder, 128 -> 128 -> 1 scorer.
+#[derive(Debug)]
+pub struct PosePathway {
+    pub categories: Categories,
+    l1_features: Dense,
+    l1_category: Option<Dense>,
+    l2: Dense,
+    l3: Dense,
+    l4: Dense,
+}
+
+impl PosePathway {
+    fn new(
+        kind: CategoryEmbedding,
+        tc: &TrainingConfig,
+        n_categories: usize,
+        frozen: &Tensor,
+        rng: &mut Rng64,
+    ) -> Result<Self> {
+        let h = tc.hidden;
+        let de = kind.dim(tc.learned_category_dim);
+        let fan_in = POSE_FEATURES + de;
+        // The first layer's columns are split by input part; both parts use the whole layer's
+        // fan-in for their initial range, as the unsplit layer would.
+        let mut l1_features = Dense::new(rng, POSE_FEATURES, h, true)?;
+        let mut l1_category = if de > 0 {
+            Some(Dense::new(rng, de, h, false)?)
+        } else {
+            None
+        };
+        rescale(&mut l1_features, rng, fan_in)?;
+        if let Some(l) = l1_category.as_mut() {
+            rescale(l, rng, fan_in)?;
+        }
+        Ok(Self {
+            categories: Categories::new(kind, n_categories, tc.learned_category_dim, frozen, rng)?,
+            l1_features,
+            l1_category,
+            l2: Dense::new(rng, h, h, true)?,
+            l3: Dense::new(rng, h, h, true)?,
+            l4: Dense::new(rng, h, 1, true)?,
+        })
+    }
+
+    /// Scores `[B, n]`.
+    pub fn forward(&self, batch: &Batch, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
+        let rows = batch.b * batch.n;
+        let x = batch.features.reshape((rows, POSE_FEATURES))?;
+        let mut h = self.l1_features.forward(&x)?;
+        if let (Some(table), Some(l)) = (self.categories.table(), &self.l1_category) {
+            let per_category = l.forward(&table)?;
+            h = h.add(&per_category.index_select(&batch.categories, 0)?)?;
+        }
+        let h = drop(h.relu()?, dropout)?;
+        let h = drop(self.l2.forward(&h)?.relu()?, dropout)?;
+        let h = drop(self.l3.forward(&h)?.relu()?, dropout)?;
+        self.l4.forward(&h)?.reshape((batch.b, batch.n))
+    }
+
+    fn vars(&self, out: &mut Vec<(String, Var)>) {
+        if let Categories::Learned(v) = &self.categories {
+            out.push(("pose.category_table".into(), v.clone()));
+        }
+        self.l1_features.vars("pose.l1_features", out);
+        if let Some(l) = &self.l1_category {
+            l.vars("pose.l1_category", out);
+        }
+        self.l2.vars("pose.l2", out);
+        self.l3.vars("pose.l3", out);
+        self.l4.vars("pose.l4", out);
+    }
+}
+
+/// The text pathway: 384 -> 128 projection, broadcast over candidates, concatenated with
+/// E_text, 128 + |E_text| -> 128 -> 1.
+#[derive(Debug)]
+pub struct TextPathway {
+    pub categories: Categories,
+    projection: Dense,
+    l1_utterance: Dense,
+    l1_category: Option<Dense>,
+    out: Dense,
+}
+
+impl TextPathway {
+    fn new(
+        kind: CategoryEmbedding,
+        tc: &TrainingConfig,
+        n_categories: usize,
+        frozen: &Tensor,
+        rng: &mut Rng64,
+    ) -> Result<Self> {
+        let h = tc.hidden;
+        let de = kind.dim(tc.learned_category_dim);
+        let projection = Dense::new(rng, TEXT_DIM, h, true)?;
+        let mut l1_utterance = Dense::new(rng, h, h, true)?;
+        let mut l1_category = if de > 0 {
+            Some(Dense::new(rng, de, h, false)?)
+        } else {
+            None
+        };
+        rescale(&mut l1_utterance, rng, h + de)?;
+        if let Some(l) = l1_category.as_mut() {
+            rescale(l, rng, h + de)?;
+        }
+        Ok(Self {
+            categories: Categories::new(kind, n_categories, tc.learned_category_dim, frozen, rng)?,
+            projection,
+            l1_utterance,
+            l1_category,
+            out: Dense::new(rng, h, 1, true)?,
+        })
+    }
+
+    /// Scores `[B, n]`.
+    pub fn forward(&self, batch: &Batch, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
+        let p = self.projection.forward(&batch.utterance)?;
+        let u = self.l1_utterance.forward(&p)?; // [B, H]
+        let hidden = u.dim(1)?;
+        let mut h = u
+            .unsqueeze(1)?
+            .broadcast_as((batch.b, batch.n, hidden))?
+            .reshape((batch.b * batch.n, hidden))?;
+        if let (Some(table), Some(l)) = (self.categories.table(), &self.l1_category) {
+            let per_category = l.forward(&table)?;
+            h = h.add(&per_category.index_select(&batch.categories, 0)?)?;
+        }
+        let h = drop(h.relu()?, dropout)?;
+        self.out.forward(&h)?.reshape((batch.b, batch.n))
+    }
+
+    fn vars(&self, out: &mut Vec<(String, Var)>) {
+        if let Categories::Learned(v) = &self.categories {
+            out.push(("text.category_table".into(), v.clone()));
+        }
+        self.projection.vars("text.projection", out);
+        self.l1_utterance.vars("text.l1_utterance", out);
+        if let Some(l) = &self.l1_category {
+            l.vars("text.l1_category", out);
+        }
+        self.out.vars("text.out", out);
+    }
+}
+
+/// Redraws a split layer's weights with the whole layer's fan-in.
+fn rescale(l: &mut Dense, rng: &mut Rng64, fan_in: usize) -> Result<()> {
+    let bound = 1.0 / (fan_in as f32).sqrt();
+    let (o, i) = l.weight.as_tensor().dims2()?;
+    l.weight = Var::from_vec(rng.uniform(o * i, bound), (o, i), &Device::Cpu)?;
+    if let Some(b) = &l.bias {
+        let n = b.as_tensor().dim(0)?;
+        l.bias = Some(Var::from_vec(rng.uniform(n, bound), n, &Device::Cpu)?);
+    }
+    Ok(())
+}
+
+/// The gate: `a = sigmoid(w)`, or `sigmoid(w0 + w1 * g)` for the gesture gate; zero at start.
+#[derive(Debug)]
+pub struct Gate {
+    pub kind: GateKind,
+    pub w: Var,
+}
+
+impl Gate {
+    fn new(kind: GateKind) -> Result<Self> {
+        let n = if kind == GateKind::Gesture { 2 } else { 1 };
+        Ok(Self {
+            kind,
+            w: Var::zeros(n, DType::F32, &Device::Cpu)?,
+        })
+    }
+
+    /// `[B, 1]`.
+    pub fn alpha(&self, batch: &Batch) -> Result<Tensor> {
+        let w = self.w.as_tensor();
+        let logit = match self.kind {
+            GateKind::Scalar => w
+                .reshape((1, 1))?
+                .broadcast_as((batch.b, 1))?
+                .contiguous()?,
+            GateKind::Gesture => {
+                let w0 = w.narrow(0, 0, 1)?.reshape((1, 1))?;
+                let w1 = w.narrow(0, 1, 1)?.reshape((1, 1))?;
+                batch.gesture.broadcast_mul(&w1)?.broadcast_add(&w0)?
+            }
+        };
+        candle_nn::ops::sigmoid(&logit)
+    }
+}
+
+/// z-normalises scores over the real candidates of each sample: `(s - mean) / sqrt(var + eps)`,
+/// padding set to 0. Constant scores give zeros, never NaN.
+pub fn znorm(s: &Tensor, mask: &Tensor, eps: f64) -> Result<Tensor> {
+    let count = mask.sum_keepdim(1)?;
+    let mean = s.mul(mask)?.sum_keepdim(1)?.div(&count)?;
+    let centred = s.broadcast_sub(&mean)?.mul(mask)?;
+    let var = centred.sqr()?.sum_keepdim(1)?.div(&count)?;
+    centred.broadcast_div(&(var + eps)?.sqrt()?)
+}
+
+/// Logits with padding pushed far below any real candidate, for softmax and ranking.
+pub fn masked(logits: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    logits.add(&((mask - 1.0)? * 1e4)?)
+}
+
+/// Mean cross-entropy over the real candidates.
+pub fn cross_entropy(logits: &Tensor, mask: &Tensor, targets: &Tensor) -> Result<Tensor> {
+    let logp = candle_nn::ops::log_softmax(&masked(logits, mask)?, D::Minus1)?;
+    let picked = logp.gather(&targets.unsqueeze(1)?, 1)?;
+    picked.neg()?.mean_all()
+}
+
+/// What the model says about a batch.
+#[derive(Debug)]
+pub struct Output {
+    /// `[B, n]` (padding not yet masked).
+    pub logits: Tensor,
+    /// `[B, 1]` for fused models.
+    pub alpha: Option<Tensor>,
+}
+
+/// Which pathways a fused model scores with: both, or one alone (the other is down).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Fused,
+    PoseOnly,
+    TextOnly,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Fused => "fused",
+            Mode::PoseOnly => "pose_only",
+            Mode::TextOnly => "text_only",
+        }
+    }
+}
+
+/// One trained (or to-be-trained) model of one configuration.
+#[derive(Debug)]
+pub struct PoseRefer {
+    pub config: ModelConfig,
+    pub znorm_eps: f64,
+    pub pose: Option<PosePathway>,
+    pub text: Option<TextPathway>,
+    pub gate: Option<Gate>,
+}
+
+impl PoseRefer {
+    /// A freshly initialised model. `category_vectors`: `[C, 384]` frozen MiniLM vectors.
+    pub fn new(
+        config: &ModelConfig,
+        tc: &TrainingConfig,
+        category_vectors: &Tensor,
+        seed: u64,
+    ) -> Result<Self> {
+        let n_categories = category_vectors.dim(0)?;
+        // Each pathway draws from its own stream, so adding one does not change the other's start.
+        let mut pose_rng = Rng64::new(seed ^ 0x706f_7365);
+        let mut text_rng = Rng64::new(seed ^ 0x7465_7874);
+        let pose = match (config.uses_pose(), config.pose) {
+            (true, Some(p)) => Some(PosePathway::new(
+                p.category,
+                tc,
+                n_categories,
+                category_vectors,
+                &mut pose_rng,
+            )?),
+            _ => None,
+        };
+        let text = match (config.uses_text(), config.text) {
+            (true, Some(p)) => Some(TextPathway::new(
+                p.category,
+                tc,
+                n_categories,
+                category_vectors,
+                &mut text_rng,
+            )?),
+            _ => None,
+        };
+        let gate = if config.kind == ModelKind::Fused {
+            Some(Gate::new(config.gate)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            config: config.clone(),
+            znorm_eps: tc.znorm_eps,
+            pose,
+            text,
+            gate,
+        })
+    }
+
+    /// Scores a batch. Single-pathway models give their raw scores; fused models give
+    /// `a * z(pose) + (1 - a) * z(text)`, or one z-normalised pathway alone.
+    pub fn forward(
+        &self,
+        batch: &Batch,
+        mode: Mode,
+        mut dropout: Option<Dropout<'_>>,
+    ) -> Result<Output> {
+        match (self.config.kind, &self.pose, &self.text) {
+            (ModelKind::Pose, Some(p), _) if mode != Mode::TextOnly => Ok(Output {
+                logits: p.forward(batch, &mut dropout)?,
+                alpha: None,
+            }),
+            (ModelKind::Text, _, Some(t)) if mode != Mode::PoseOnly => Ok(Output {
+                logits: t.forward(batch, &mut dropout)?,
+                alpha: None,
+            }),
+            (ModelKind::Fused, Some(p), Some(t)) => match mode {
+                Mode::PoseOnly => Ok(Output {
+                    logits: znorm(
+                        &p.forward(batch, &mut dropout)?,
+                        &batch.mask,
+                        self.znorm_eps,
+                    )?,
+                    alpha: None,
+                }),
+                Mode::TextOnly => Ok(Output {
+                    logits: znorm(
+                        &t.forward(batch, &mut dropout)?,
+                        &batch.mask,
+                        self.znorm_eps,
+                    )?,
+                    alpha: None,
+                }),
+                Mode::Fused => {
+                    let zp = znorm(
+                        &p.forward(batch, &mut dropout)?,
+                        &batch.mask,
+                        self.znorm_eps,
+                    )?;
+                    let zt = znorm(
+                        &t.forward(batch, &mut dropout)?,
+                        &batch.mask,
+                        self.znorm_eps,
+                    )?;
+                    let a = match &self.gate {
+                        Some(g) => g.alpha(batch)?,
+                        None => Tensor::full(0.5f32, (batch.b, 1), &Device::Cpu)?,
+                    };
+                    let logits = zp
+                        .broadcast_mul(&a)?
+                        .add(&zt.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
+                    Ok(Output {
+                        logits,
+                        alpha: Some(a),
+                    })
+                }
+            },
+            _ => candle_core::bail!(
+                "configuration {} has no pathway to score with",
+                self.config.name
+            ),
+        }
+    }
+
+    /// Every learned parameter, named.
+    pub fn vars(&self) -> Vec<(String, Var)> {
+        let mut out = Vec::new();
+        if let Some(p) = &self.pose {
+            p.vars(&mut out);
+        }
+        if let Some(t) = &self.text {
+            t.vars(&mut out);
+        }
+        if let Some(g) = &self.gate {
+            out.push(("gate.w".into(), g.w.clone()));
+        }
+        out
+    }
+
+    /// The learned parameters of one part (`pose`, `text`, `gate`), for its own file.
+    pub fn tensors(&self, part: &str) -> HashMap<String, Tensor> {
+        self.vars()
+            .into_iter()
+            .filter(|(n, _)| n.split('.').next() == Some(part))
+            .map(|(n, v)| (n, v.as_tensor().clone()))
+            .collect()
+    }
+
+    /// Replaces parameters by loaded ones (same names and shapes).
+    pub fn load(&mut self, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        for (name, var) in self.vars() {
+            if let Some(t) = tensors.get(&name) {
+                if t.dims() != var.as_tensor().dims() {
+                    candle_core::bail!(
+                        "{name}: shape {:?} in the file, {:?} in the model",
+                        t.dims(),
+                        var.as_tensor().dims()
+                    );
+                }
+                var.set(t)?;
+            } else if name
+                .split('.')
+                .next()
+                .is_some_and(|p| tensors.keys().any(|k| k.starts_with(p)))
+            {
+                candle_core::bail!("{name}: missing from the file");
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn znorm_of_constant_scores_is_zero_not_nan() {
+        let s = Tensor::new(&[[2.5f32, 2.5, 2.5, 9.0]], &Device::Cpu).unwrap();
+        let mask = Tensor::new(&[[1f32, 1.0, 1.0, 0.0]], &Device::Cpu).unwrap();
+        let z: Vec<f32> = znorm(&s, &mask, 1e-5)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(z.iter().all(|v| v.is_finite() && v.abs() < 1e-3), "{z:?}");
+    }
+
+    #[test]
+    fn znorm_ignores_padding() {
+        let s = Tensor::new(&[[1f32, 2.0, 3.0, 100.0]], &Device::Cpu).unwrap();
+        let mask = Tensor::new(&[[1f32, 1.0, 1.0, 0.0]], &Device::Cpu).unwrap();
+        let z: Vec<f32> = znorm(&s, &mask, 0.0)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let k = (1.5f32).sqrt().recip() * 1.5f32.sqrt();
+        assert!(
+            (z[0] + 1.2247449).abs() < 1e-5 && z[1].abs() < 1e-6 && (z[2] - 1.2247449).abs() < 1e-5,
+            "{z:?} {k}"
+        );
+        assert_eq!(z[3], 0.0);
+    }
+
+    #[test]
+    fn cross_entropy_ignores_padded_candidates() {
+        let logits = Tensor::new(&[[0.0f32, 1.0, 50.0]], &Device::Cpu).unwrap();
+        let mask = Tensor::new(&[[1f32, 1.0, 0.0]], &Device::Cpu).unwrap();
+        let t = Tensor::new(&[1u32], &Device::Cpu).unwrap();
+        let ce: f32 = cross_entropy(&logits, &mask, &t)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        let want = -(1f32.exp() / (1.0 + 1f32.exp())).ln();
+        assert!((ce - want).abs() < 1e-5, "{ce} {want}");
+    }
+
+    #[test]
+    fn dropout_masks_are_reproducible() {
+        let a: Vec<f32> = Rng64::new(3)
+            .dropout_mask((4, 8), 0.3)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let b: Vec<f32> = Rng64::new(3)
+            .dropout_mask((4, 8), 0.3)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b);
+        assert!(a.iter().all(|&v| v == 0.0 || (v - 1.0 / 0.7).abs() < 1e-4));
+        let big: Vec<f32> = Rng64::new(4)
+            .dropout_mask((1000, 100), 0.3)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let dropped = big.iter().filter(|&&v| v == 0.0).count() as f64 / big.len() as f64;
+        assert!((dropped - 0.3).abs() < 0.01, "{dropped}");
+    }
+}

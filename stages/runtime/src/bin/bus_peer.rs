@@ -1,0 +1,203 @@
+//! `poserefer-bus-peer`: one end of an edge in its own process, for the cross-process and
+//! cross-host tests and the benchmark. It echoes what arrives on the ping topic to the pong
+//! topic (see `poserefer_runtime::bench`), and exits after `--idle-secs` without traffic, so a
+//! forgotten peer never lingers.
+//!
+//! ```text
+//! poserefer-bus-peer echo --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
+//!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
+//!     [--idle-secs N] [--lowlatency]
+//! ```
+//! It prints `ready` on stdout once its ports exist.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use poserefer_runtime::bench::{self, pong_topic};
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
+use poserefer_runtime::messages::PoseFrame;
+use poserefer_runtime::zen::{TlsFiles, ZenohBus, ZenohOptions};
+use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
+
+#[derive(Debug, Default)]
+struct Args {
+    transport: String,
+    ns: String,
+    size: String,
+    stage: String,
+    listen: Vec<String>,
+    connect: Vec<String>,
+    tls: Option<TlsFiles>,
+    core: Option<usize>,
+    idle: Duration,
+    lowlatency: bool,
+}
+
+fn parse() -> Result<Args, String> {
+    let mut a = Args {
+        stage: "echo".into(),
+        idle: Duration::from_secs(30),
+        ..Args::default()
+    };
+    let mut it = std::env::args().skip(1);
+    match it.next().as_deref() {
+        Some("echo") => {}
+        other => {
+            return Err(format!(
+                "unknown command {other:?}; usage: echo --transport ..."
+            ));
+        }
+    }
+    while let Some(flag) = it.next() {
+        if flag == "--lowlatency" {
+            a.lowlatency = true;
+            continue;
+        }
+        let v = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
+        match flag.as_str() {
+            "--transport" => a.transport = v,
+            "--ns" => a.ns = v,
+            "--size" => a.size = v,
+            "--stage" => a.stage = v,
+            "--listen" => a.listen.push(v),
+            "--connect" => a.connect.push(v),
+            "--core" => a.core = Some(v.parse().map_err(|e| format!("--core: {e}"))?),
+            "--idle-secs" => {
+                a.idle = Duration::from_secs(v.parse().map_err(|e| format!("--idle-secs: {e}"))?)
+            }
+            "--tls" => {
+                let p: Vec<&str> = v.split(',').collect();
+                let [ca, cert, key] = p[..] else {
+                    return Err("--tls CA,CERT,KEY".into());
+                };
+                a.tls = Some(TlsFiles {
+                    ca: PathBuf::from(ca),
+                    cert: PathBuf::from(cert),
+                    key: PathBuf::from(key),
+                    verify_name: true,
+                });
+            }
+            _ => return Err(format!("unknown flag {flag}")),
+        }
+    }
+    Ok(a)
+}
+
+fn ready() {
+    let mut o = std::io::stdout();
+    let _ = writeln!(o, "ready");
+    let _ = o.flush();
+}
+
+fn echo_on<B: Bus, M: Message>(bus: &B, idle: Duration) -> Result<(), BusError> {
+    let mut ping = bus.subscriber(bench::ping_topic::<M>())?;
+    let mut pong = bus.publisher(pong_topic::<M>())?;
+    ready();
+    echo_copy(&mut pong, &mut ping, idle)
+}
+
+/// Like `bench::echo`, but pings are copied back whole, so a test can check the content.
+fn echo_copy<M: Message>(
+    pong: &mut impl poserefer_runtime::Publish<M>,
+    ping: &mut impl poserefer_runtime::Subscribe<M>,
+    idle: Duration,
+) -> Result<(), BusError> {
+    let mut streamed = 0u64;
+    loop {
+        let m = match ping.recv(idle) {
+            Ok(Some(m)) => m,
+            Ok(None) => return Ok(()),
+            Err(BusError::Decode(e)) => {
+                tracing::warn!(%e, "invalid message");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        match m.header().source {
+            bench::SRC_STREAM => streamed += 1,
+            bench::SRC_STREAM_END => {
+                let n = streamed + 1;
+                streamed = 0;
+                pong.publish_with(|p| {
+                    p.header_mut().source = bench::SRC_STREAM_END;
+                    p.header_mut().event_time_ns = n;
+                })?;
+            }
+            _ => pong.publish(&m)?,
+        }
+    }
+}
+
+fn run(a: Args) -> Result<(), BusError> {
+    if let Some(c) = a.core
+        && !bench::pin_to_core(c)
+    {
+        tracing::warn!(core = c, "could not pin to core");
+    }
+    let size: Option<usize> = a.size.parse().ok();
+    if a.transport == "tcp" {
+        let addr = a
+            .listen
+            .first()
+            .cloned()
+            .unwrap_or_else(|| "127.0.0.1:0".into());
+        let l = std::net::TcpListener::bind(&addr).map_err(|e| BusError::io("bind", e))?;
+        ready();
+        return bench::tcp_echo(l, size.unwrap_or(1024));
+    }
+    let ns = Namespace::new(&a.ns)?;
+    macro_rules! go {
+        ($bus:expr) => {{
+            let bus = $bus;
+            macro_rules! e {
+                ($m:ty) => {
+                    echo_on::<_, $m>(&bus, a.idle)
+                };
+            }
+            match size {
+                None => e!(PoseFrame),
+                Some(s) => with_blob!(s, e),
+            }
+        }};
+    }
+    match a.transport.as_str() {
+        "iceoryx2" => go!(IoxBus::new(&ns, &a.stage, IoxOptions::default())?),
+        "zenoh" => {
+            let opts = ZenohOptions {
+                listen: a.listen.clone(),
+                connect: a.connect.clone(),
+                tls: a.tls.clone(),
+                lowlatency: a.lowlatency,
+                ..ZenohOptions::default()
+            };
+            go!(ZenohBus::open(&ns, &a.stage, &opts)?)
+        }
+        t => Err(BusError::Config(format!("unknown transport {t:?}"))),
+    }
+}
+
+fn main() -> ExitCode {
+    poserefer_runtime::init_logging();
+    let args = match parse() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let mut msg = format!("error: {e}");
+            let mut src = std::error::Error::source(&e);
+            while let Some(s) = src {
+                msg.push_str(&format!(": {s}"));
+                src = s.source();
+            }
+            eprintln!("{msg}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,408 @@
+//! The bus over iceoryx2: zero-copy between processes on one host.
+//!
+//! A topic is an iceoryx2 publish-subscribe service carrying the message type itself (its
+//! versioned type name, size and alignment are checked by iceoryx2 when a port connects) plus
+//! an event service (`.../wake`) that the publisher notifies after each send. A subscriber
+//! first spins for [`IoxOptions::spin`] (a cross-core wake-up from sleep costs about 30 us on
+//! the project's machines, a spinning reader sees a sample in under a microsecond), then
+//! blocks on the event, so an idle stage sleeps in the kernel.
+//!
+//! Latched topics keep a history of one sample. iceoryx2 hands history to a new subscriber
+//! only when the publisher next updates its connections, so a latched publisher runs a small
+//! thread that sleeps on a third event service (`.../latch`), which a new subscriber rings.
+//!
+//! Services are `ipc_threadsafe`: the same shared-memory layout as `ipc`, with ports that may
+//! move between threads (the latch thread shares the publisher).
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use poserefer_messages::init_in_place;
+
+use crate::names::{Namespace, check_stage};
+use crate::placement::Transport;
+use crate::{Bus, BusError, Message, Publish, Subscribe, Topic};
+
+type Svc = ipc_threadsafe::Service;
+
+const EVENT_DATA: EventId = EventId::new(0);
+const EVENT_LATCH_REQUEST: EventId = EventId::new(1);
+const EVENT_LATCH_STOP: EventId = EventId::new(2);
+
+/// Settings of an iceoryx2 bus.
+#[derive(Debug, Clone)]
+pub struct IoxOptions {
+    /// How long a subscriber polls before it sleeps on the wake-up event.
+    pub spin: Duration,
+    /// Samples a subscriber may queue before the oldest is overwritten.
+    pub buffer: usize,
+    /// Publishers and subscribers per topic.
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+}
+
+impl Default for IoxOptions {
+    fn default() -> Self {
+        Self {
+            spin: Duration::from_micros(50),
+            buffer: 64,
+            max_publishers: 4,
+            max_subscribers: 8,
+        }
+    }
+}
+
+/// One stage's iceoryx2 node in a namespace.
+#[derive(Debug, Clone)]
+pub struct IoxBus {
+    node: Arc<Node<Svc>>,
+    ns: Namespace,
+    opts: IoxOptions,
+}
+
+fn service_name(s: &str) -> Result<ServiceName, BusError> {
+    ServiceName::new(s).map_err(|e| BusError::iox(format!("service name {s}"), e))
+}
+
+impl IoxBus {
+    /// Creates the node `poserefer/<ns>/<stage>` (signal handling left to the stage).
+    pub fn new(ns: &Namespace, stage: &str, opts: IoxOptions) -> Result<Self, BusError> {
+        check_stage(stage)?;
+        let name = ns.iox_node(stage);
+        let node_name = NodeName::new(&name).map_err(|e| BusError::iox("node name", e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| BusError::iox(format!("create node {name}"), e))?;
+        Ok(Self {
+            node: Arc::new(node),
+            ns: ns.clone(),
+            opts,
+        })
+    }
+
+    fn pubsub<M: Message>(
+        &self,
+        topic: Topic<M>,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>, BusError>
+    {
+        topic.check()?;
+        let name = self.ns.iox_service(topic.name());
+        let b = self
+            .node
+            .service_builder(&service_name(&name)?)
+            .publish_subscribe::<M>()
+            .max_publishers(self.opts.max_publishers)
+            .max_subscribers(self.opts.max_subscribers)
+            .subscriber_max_buffer_size(self.opts.buffer)
+            .history_size(usize::from(topic.is_latched()))
+            .enable_safe_overflow(true);
+        b.open_or_create()
+            .map_err(|e| BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e))
+    }
+
+    fn event(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, BusError> {
+        self.node
+            .service_builder(&service_name(name)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| BusError::iox(format!("open event {name}"), e))
+    }
+
+    /// Every node of this namespace, alive or dead; dead ones are cleaned up (their shared
+    /// memory and ports removed) so that peers notice and resources do not leak.
+    pub fn stages(&self) -> Result<Vec<(String, bool)>, BusError> {
+        let prefix = self.ns.iox_node_prefix();
+        let mut out = Vec::new();
+        let mut dead = Vec::new();
+        Node::<Svc>::list(self.node.config(), |state| {
+            let (alive, details) = match &state {
+                NodeState::Alive(v) => (true, v.details().clone()),
+                NodeState::Dead(v) => (false, v.details().clone()),
+                _ => return CallbackProgression::Continue,
+            };
+            if let Some(d) = details
+                && let Some(stage) = d.name().as_str().strip_prefix(&prefix)
+            {
+                out.push((stage.to_owned(), alive));
+                if let NodeState::Dead(v) = state {
+                    dead.push(v);
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| BusError::iox("list nodes", e))?;
+        for v in dead {
+            if let Err(e) = v.try_remove_stale_resources() {
+                tracing::warn!(?e, "could not clean up a dead iceoryx2 node");
+            }
+        }
+        Ok(out)
+    }
+
+    /// The node, for stages that wait on it (`node.wait(cycle)`).
+    pub fn node(&self) -> &Node<Svc> {
+        &self.node
+    }
+}
+
+impl Bus for IoxBus {
+    type Publisher<M: Message> = IoxPublisher<M>;
+    type Subscriber<M: Message> = IoxSubscriber<M>;
+
+    fn kind(&self) -> Transport {
+        Transport::Iceoryx2
+    }
+
+    fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<IoxPublisher<M>, BusError> {
+        let service = self.pubsub(topic)?;
+        let publisher = Arc::new(
+            service
+                .publisher_builder()
+                .create()
+                .map_err(|e| BusError::iox("create publisher", e))?,
+        );
+        let wake = self.event(&self.ns.iox_wake(topic.name()))?;
+        let notifier = Arc::new(
+            wake.notifier_builder()
+                .default_event_id(EVENT_DATA)
+                .create()
+                .map_err(|e| BusError::iox("create notifier", e))?,
+        );
+        let latch = if topic.is_latched() {
+            Some(Latch::start(
+                self.event(&self.ns.iox_latch(topic.name()))?,
+                publisher.clone(),
+                notifier.clone(),
+            )?)
+        } else {
+            None
+        };
+        Ok(IoxPublisher {
+            publisher,
+            notifier,
+            _latch: latch,
+            sequence: 0,
+        })
+    }
+
+    fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<IoxSubscriber<M>, BusError> {
+        let service = self.pubsub(topic)?;
+        let mut b = service.subscriber_builder().buffer_size(self.opts.buffer);
+        if topic.is_latched() {
+            b = b.history_request(1);
+        }
+        let subscriber = b
+            .create()
+            .map_err(|e| BusError::iox("create subscriber", e))?;
+        let listener = self
+            .event(&self.ns.iox_wake(topic.name()))?
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::iox("create listener", e))?;
+        if topic.is_latched() {
+            // Ring the latch: a running latched publisher hands over its last sample.
+            let n = self
+                .event(&self.ns.iox_latch(topic.name()))?
+                .notifier_builder()
+                .default_event_id(EVENT_LATCH_REQUEST)
+                .create()
+                .map_err(|e| BusError::iox("create latch notifier", e))?;
+            n.notify().map_err(|e| BusError::iox("ring latch", e))?;
+        }
+        Ok(IoxSubscriber {
+            subscriber,
+            listener,
+            spin: self.opts.spin,
+        })
+    }
+
+    fn alive_stages(&self) -> Result<Vec<String>, BusError> {
+        Ok(self
+            .stages()?
+            .into_iter()
+            .filter_map(|(s, alive)| alive.then_some(s))
+            .collect())
+    }
+}
+
+/// A latched publisher's helper thread: on each latch request it updates the publisher's
+/// connections (which delivers the history) and wakes the subscribers.
+struct Latch {
+    stop: iceoryx2::port::notifier::Notifier<Svc>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Latch {
+    fn start<M: Message>(
+        events: iceoryx2::service::port_factory::event::PortFactory<Svc>,
+        publisher: Arc<iceoryx2::port::publisher::Publisher<Svc, M, ()>>,
+        wake: Arc<iceoryx2::port::notifier::Notifier<Svc>>,
+    ) -> Result<Self, BusError> {
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::iox("create latch listener", e))?;
+        let stop = events
+            .notifier_builder()
+            .default_event_id(EVENT_LATCH_STOP)
+            .create()
+            .map_err(|e| BusError::iox("create latch stop notifier", e))?;
+        let thread = std::thread::Builder::new()
+            .name("iox-latch".into())
+            .spawn(move || {
+                loop {
+                    let mut stop = false;
+                    if let Err(e) = listener.blocking_wait(|a| stop |= a.id == EVENT_LATCH_STOP) {
+                        tracing::warn!(?e, "latch listener failed");
+                        return;
+                    }
+                    if stop {
+                        return;
+                    }
+                    if let Err(e) = publisher.update_connections() {
+                        tracing::warn!(?e, "latch: update connections");
+                    }
+                    let _ = wake.notify();
+                }
+            })
+            .map_err(|e| BusError::io("spawn latch thread", e))?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for Latch {
+    fn drop(&mut self) {
+        let _ = self.stop.notify();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl std::fmt::Debug for Latch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Latch")
+    }
+}
+
+/// Sends messages of one topic through loaned shared-memory samples.
+pub struct IoxPublisher<M: Message> {
+    // Dropped first: the latch thread holds clones of the publisher and notifier.
+    _latch: Option<Latch>,
+    publisher: Arc<iceoryx2::port::publisher::Publisher<Svc, M, ()>>,
+    notifier: Arc<iceoryx2::port::notifier::Notifier<Svc>>,
+    sequence: u64,
+}
+
+impl<M: Message> std::fmt::Debug for IoxPublisher<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IoxPublisher")
+            .field("type", &M::TYPE_NAME)
+            .field("sequence", &self.sequence)
+            .finish()
+    }
+}
+
+impl<M: Message> Publish<M> for IoxPublisher<M> {
+    fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| BusError::iox("loan sample", e))?;
+        let m = init_in_place(sample.payload_mut());
+        fill(m);
+        let h = m.header_mut();
+        let (t, src) = (h.event_time_ns, h.source);
+        *h = poserefer_messages::Header::new::<M>(self.sequence, t, src);
+        self.sequence += 1;
+        // SAFETY: `init_in_place` initialised the payload.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| BusError::iox("send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| BusError::iox("notify", e))?;
+        Ok(())
+    }
+}
+
+/// Receives messages of one topic in place from shared memory.
+pub struct IoxSubscriber<M: Message> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
+    listener: iceoryx2::port::listener::Listener<Svc>,
+    spin: Duration,
+}
+
+impl<M: Message> std::fmt::Debug for IoxSubscriber<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IoxSubscriber")
+            .field("type", &M::TYPE_NAME)
+            .finish()
+    }
+}
+
+impl<M: Message> IoxSubscriber<M> {
+    fn try_take<R>(&self, read: &mut Option<impl FnOnce(&M) -> R>) -> Result<Option<R>, BusError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(|e| BusError::iox("receive", e))?
+        {
+            None => Ok(None),
+            Some(sample) => {
+                let m = sample.payload();
+                m.validate()?;
+                match read.take() {
+                    Some(f) => Ok(Some(f(m))),
+                    None => Ok(None),
+                }
+            }
+        }
+    }
+}
+
+impl<M: Message> Subscribe<M> for IoxSubscriber<M> {
+    fn recv_with<R>(
+        &mut self,
+        timeout: Duration,
+        read: impl FnOnce(&M) -> R,
+    ) -> Result<Option<R>, BusError> {
+        let mut read = Some(read);
+        let start = Instant::now();
+        let deadline = start + timeout;
+        // Spin: a sample that arrives now is seen without a wake-up.
+        let spin_until = start + self.spin.min(timeout);
+        loop {
+            if let Some(r) = self.try_take(&mut read)? {
+                return Ok(Some(r));
+            }
+            if Instant::now() >= spin_until {
+                break;
+            }
+            std::hint::spin_loop();
+        }
+        // Sleep on the wake-up event; a notify after the check above still wakes us.
+        loop {
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            self.listener
+                .timed_wait(|_| {}, deadline - now)
+                .map_err(|e| BusError::iox("wait", e))?;
+            if let Some(r) = self.try_take(&mut read)? {
+                return Ok(Some(r));
+            }
+        }
+    }
+}

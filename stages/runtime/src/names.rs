@@ -1,0 +1,226 @@
+//! Every iceoryx2 service name, iceoryx2 node name and Zenoh key expression of the project,
+//! built here and nowhere else.
+//!
+//! All live under `poserefer/<namespace>/`: iceoryx2 names are global on a host and a Zenoh
+//! key space is shared by every connected peer, so two pipelines (or two parallel tests) with
+//! different namespaces never see each other's traffic.
+//!
+//! | what | name |
+//! |---|---|
+//! | iceoryx2 publish-subscribe service of a topic | `poserefer/<ns>/<topic>` |
+//! | iceoryx2 event service that wakes the topic's subscribers | `poserefer/<ns>/<topic>/wake` |
+//! | iceoryx2 event service a late joiner rings for the latched sample | `poserefer/<ns>/<topic>/latch` |
+//! | iceoryx2 node of a stage | `poserefer/<ns>/<stage>` |
+//! | Zenoh key of a topic | `poserefer/<ns>/<topic>` |
+//! | Zenoh liveliness token of a stage | `poserefer/<ns>/alive/<stage>` |
+//! | the pipeline's whole Zenoh key space (access control) | `poserefer/<ns>/**` |
+
+use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use poserefer_messages as msg;
+
+/// The root of every name.
+pub const ROOT: &str = "poserefer";
+
+/// A name is not a valid namespace, topic or stage name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{what} {name:?}: use 1..=32 characters of a-z, 0-9, '-' and '_'")]
+pub struct NameError {
+    pub what: &'static str,
+    pub name: String,
+}
+
+fn check(what: &'static str, name: &str) -> Result<(), NameError> {
+    let ok = !name.is_empty()
+        && name.len() <= 32
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(NameError {
+            what,
+            name: name.to_owned(),
+        })
+    }
+}
+
+/// A pipeline's namespace: one per pipeline instance (and one per test).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Namespace(String);
+
+impl Namespace {
+    /// A namespace from a configured name.
+    pub fn new(name: &str) -> Result<Self, NameError> {
+        check("namespace", name)?;
+        Ok(Self(name.to_owned()))
+    }
+
+    /// A namespace no other process on the host uses: `<prefix>-<pid>-<counter>-<nanos>`
+    /// (for tests and benchmarks). The prefix is cut to keep the name within 32 characters.
+    pub fn unique(prefix: &str) -> Self {
+        static COUNTER: AtomicU32 = AtomicU32::new(0);
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let p: String = prefix
+            .chars()
+            .filter(|c| c.is_ascii_lowercase() || c.is_ascii_digit())
+            .take(8)
+            .collect();
+        Self(format!("{p}-{}-{n}-{nanos:x}", std::process::id()))
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The iceoryx2 publish-subscribe service of `topic`.
+    pub fn iox_service(&self, topic: &str) -> String {
+        format!("{ROOT}/{}/{topic}", self.0)
+    }
+
+    /// The iceoryx2 event service that wakes `topic`'s subscribers.
+    pub fn iox_wake(&self, topic: &str) -> String {
+        format!("{ROOT}/{}/{topic}/wake", self.0)
+    }
+
+    /// The iceoryx2 event service a late subscriber of a latched `topic` rings.
+    pub fn iox_latch(&self, topic: &str) -> String {
+        format!("{ROOT}/{}/{topic}/latch", self.0)
+    }
+
+    /// The iceoryx2 node name of `stage`.
+    pub fn iox_node(&self, stage: &str) -> String {
+        format!("{ROOT}/{}/{stage}", self.0)
+    }
+
+    /// The prefix of every node name in this namespace.
+    pub fn iox_node_prefix(&self) -> String {
+        format!("{ROOT}/{}/", self.0)
+    }
+
+    /// The Zenoh key of `topic`.
+    pub fn zenoh_key(&self, topic: &str) -> String {
+        format!("{ROOT}/{}/{topic}", self.0)
+    }
+
+    /// The Zenoh liveliness token of `stage`.
+    pub fn zenoh_alive(&self, stage: &str) -> String {
+        format!("{ROOT}/{}/alive/{stage}", self.0)
+    }
+
+    /// All liveliness tokens of the namespace.
+    pub fn zenoh_alive_all(&self) -> String {
+        format!("{ROOT}/{}/alive/*", self.0)
+    }
+
+    /// The prefix of liveliness keys, to recover a stage name from a token's key.
+    pub fn zenoh_alive_prefix(&self) -> String {
+        format!("{ROOT}/{}/alive/", self.0)
+    }
+
+    /// The namespace's whole key space.
+    pub fn zenoh_space(&self) -> String {
+        format!("{ROOT}/{}/**", self.0)
+    }
+}
+
+/// A stage name (`pose-replay`, `fusion`, ...).
+pub fn check_stage(name: &str) -> Result<(), NameError> {
+    check("stage", name)
+}
+
+/// A named, typed edge of the pipeline. `latched`: a late subscriber gets the last sample.
+#[derive(Debug)]
+pub struct Topic<M> {
+    name: &'static str,
+    latched: bool,
+    _m: PhantomData<fn() -> M>,
+}
+
+impl<M> Clone for Topic<M> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<M> Copy for Topic<M> {}
+
+impl<M> Topic<M> {
+    /// A topic; the name must pass the same rule as namespaces (checked when a port is made).
+    pub const fn new(name: &'static str) -> Self {
+        Self {
+            name,
+            latched: false,
+            _m: PhantomData,
+        }
+    }
+
+    /// A latched topic (the scene graph).
+    pub const fn latched(name: &'static str) -> Self {
+        Self {
+            name,
+            latched: true,
+            _m: PhantomData,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        self.name
+    }
+
+    pub fn is_latched(&self) -> bool {
+        self.latched
+    }
+
+    pub(crate) fn check(&self) -> Result<(), NameError> {
+        check("topic", self.name)
+    }
+}
+
+/// The pipeline's topics.
+pub mod topics {
+    use super::*;
+    pub const POSE_FRAMES: Topic<msg::PoseFrame> = Topic::new("pose-frames");
+    pub const SCENE: Topic<msg::SceneGraph> = Topic::latched("scene");
+    pub const CUES: Topic<msg::ReferenceCue> = Topic::new("cues");
+    pub const GROUND_TRUTH: Topic<msg::GroundTruth> = Topic::new("ground-truth");
+    pub const POSE_SCORES: Topic<msg::PoseScores> = Topic::new("pose-scores");
+    pub const TEXT_SCORES: Topic<msg::TextScores> = Topic::new("text-scores");
+    pub const DECISIONS: Topic<msg::Decision> = Topic::new("decisions");
+    pub const END_OF_RECORDING: Topic<msg::EndOfRecording> = Topic::new("end-of-recording");
+    pub const HEALTH: Topic<msg::StageHealth> = Topic::new("health");
+    pub const METRICS: Topic<msg::StageMetrics> = Topic::new("metrics");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn namespaces_are_checked_and_unique() {
+        assert!(Namespace::new("lab-1").is_ok());
+        for bad in ["", "Lab", "a/b", "a*", "a b", &"x".repeat(33)] {
+            assert!(Namespace::new(bad).is_err(), "{bad:?}");
+        }
+        let a = Namespace::unique("Test!");
+        let b = Namespace::unique("Test!");
+        assert_ne!(a, b);
+        assert!(Namespace::new(a.as_str()).is_ok(), "{a:?}");
+    }
+
+    #[test]
+    fn names_live_under_the_namespace() {
+        let ns = Namespace::new("p1").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(ns.iox_service("scene"), "poserefer/p1/scene");
+        assert_eq!(ns.zenoh_key("scene"), "poserefer/p1/scene");
+        assert_eq!(ns.zenoh_alive("fusion"), "poserefer/p1/alive/fusion");
+        assert!(ns.iox_node("fusion").starts_with(&ns.iox_node_prefix()));
+        assert_eq!(ns.zenoh_space(), "poserefer/p1/**");
+    }
+}

@@ -1,0 +1,418 @@
+//! The bus over Zenoh: between hosts, carrying the same bytes as iceoryx2.
+//!
+//! Every session is a peer with multicast and gossip scouting off, connecting only to the
+//! endpoints it is given (loopback or a test's own network namespaces). A topic is the key
+//! `poserefer/<ns>/<topic>`; the payload is the message's wire bytes, validated on receipt.
+//! A latched topic's publisher also answers queries on its key with its last sample, and a new
+//! subscriber queries once after subscribing. Each stage declares a liveliness token, which
+//! disappears when its session closes or its process dies (TCP reset, or the link lease).
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use poserefer_messages::{decode_box, encode, zeroed_box};
+use zenoh::Wait;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Sample, SampleKind};
+
+use crate::names::{Namespace, check_stage};
+use crate::placement::Transport;
+use crate::{Bus, BusError, Message, Publish, Subscribe, Topic};
+
+/// Mutual-TLS files of one peer (see [`crate::certs`]).
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    /// Check that the peer's certificate names the host connected to (the lab certificates
+    /// carry the hosts' names and addresses).
+    pub verify_name: bool,
+}
+
+/// Access control: only peers whose certificate common name is listed may put into the
+/// pipeline's key space (or reply to its queries); everyone connected may subscribe.
+/// Needs TLS, which is what authenticates the names.
+#[derive(Debug, Clone)]
+pub struct Acl {
+    pub stage_common_names: Vec<String>,
+}
+
+/// How a Zenoh session connects.
+#[derive(Debug, Clone, Default)]
+pub struct ZenohOptions {
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` or `tls/10.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    pub tls: Option<TlsFiles>,
+    pub acl: Option<Acl>,
+    /// Zenoh's low-latency unicast transport (no QoS, no fragmentation: messages must fit a
+    /// batch, 64 KiB); both ends must agree.
+    pub lowlatency: bool,
+    /// Link lease: a peer that stops answering is dropped after this long.
+    pub lease: Option<Duration>,
+}
+
+impl ZenohOptions {
+    /// The Zenoh configuration: peer mode, scouting off, explicit endpoints.
+    pub fn config(&self, ns: &Namespace) -> Result<zenoh::Config, BusError> {
+        let mut c = zenoh::Config::default();
+        let mut set = |k: &str, v: String| {
+            c.insert_json5(k, &v)
+                .map_err(|e| BusError::zenoh(format!("config {k} = {v}"), e))
+        };
+        let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+        set("mode", "\"peer\"".into())?;
+        set("scouting/multicast/enabled", "false".into())?;
+        set("scouting/gossip/enabled", "false".into())?;
+        set("listen/endpoints", list(&self.listen))?;
+        set("connect/endpoints", list(&self.connect))?;
+        set(
+            "connect/retry",
+            "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2}".into(),
+        )?;
+        set("timestamping/enabled", "false".into())?;
+        if self.lowlatency {
+            set("transport/unicast/lowlatency", "true".into())?;
+            set("transport/unicast/qos/enabled", "false".into())?;
+        }
+        if let Some(l) = self.lease {
+            set("transport/link/tx/lease", l.as_millis().to_string())?;
+        }
+        if let Some(t) = &self.tls {
+            let p = |p: &PathBuf| serde_json::to_string(&p.to_string_lossy()).unwrap_or_default();
+            set("transport/link/tls/root_ca_certificate", p(&t.ca))?;
+            set("transport/link/tls/listen_certificate", p(&t.cert))?;
+            set("transport/link/tls/listen_private_key", p(&t.key))?;
+            set("transport/link/tls/connect_certificate", p(&t.cert))?;
+            set("transport/link/tls/connect_private_key", p(&t.key))?;
+            set("transport/link/tls/enable_mtls", "true".into())?;
+            set(
+                "transport/link/tls/verify_name_on_connect",
+                t.verify_name.to_string(),
+            )?;
+        }
+        if let Some(acl) = &self.acl {
+            if self.tls.is_none() {
+                return Err(BusError::Config(
+                    "access control by certificate name needs TLS".into(),
+                ));
+            }
+            set("access_control", acl_json(ns, acl))?;
+        }
+        Ok(c)
+    }
+}
+
+fn acl_json(ns: &Namespace, acl: &Acl) -> String {
+    let space = ns.zenoh_space();
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": [
+            {
+                "id": "everyone",
+                "messages": ["declare_subscriber", "query", "declare_queryable",
+                             "liveliness_token", "liveliness_query",
+                             "declare_liveliness_subscriber"],
+                "flows": ["egress", "ingress"],
+                "permission": "allow",
+                "key_exprs": ["**"],
+            },
+            {
+                "id": "stages-write",
+                "messages": ["put", "delete", "reply"],
+                "flows": ["egress", "ingress"],
+                "permission": "allow",
+                "key_exprs": [space],
+            },
+        ],
+        "subjects": [
+            { "id": "anyone" },
+            { "id": "stages", "cert_common_names": acl.stage_common_names },
+        ],
+        "policies": [
+            { "rules": ["everyone"], "subjects": ["anyone"] },
+            { "rules": ["stages-write"], "subjects": ["stages"] },
+        ],
+    })
+    .to_string()
+}
+
+/// One stage's Zenoh session in a namespace, with its liveliness token.
+#[derive(Debug)]
+pub struct ZenohBus {
+    session: zenoh::Session,
+    ns: Namespace,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl ZenohBus {
+    /// Opens the session and announces `stage`.
+    pub fn open(ns: &Namespace, stage: &str, opts: &ZenohOptions) -> Result<Self, BusError> {
+        check_stage(stage)?;
+        let session = zenoh::open(opts.config(ns)?)
+            .wait()
+            .map_err(|e| BusError::zenoh("open session", e))?;
+        let token = session
+            .liveliness()
+            .declare_token(ns.zenoh_alive(stage))
+            .wait()
+            .map_err(|e| BusError::zenoh("declare liveliness token", e))?;
+        Ok(Self {
+            session,
+            ns: ns.clone(),
+            _token: token,
+        })
+    }
+
+    /// The session (for tests and tools).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Waits until at least `n` other peers are connected (links up), up to `timeout`.
+    pub fn wait_for_peers(&self, n: usize, timeout: Duration) -> bool {
+        let start = std::time::Instant::now();
+        while start.elapsed() < timeout {
+            if self.session.info().peers_zid().wait().count() >= n {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    }
+
+    /// Watches the namespace's liveliness tokens: each stage that is alive now, then every
+    /// appearance and disappearance.
+    pub fn watch_stages(&self) -> Result<StageWatch, BusError> {
+        let sub = self
+            .session
+            .liveliness()
+            .declare_subscriber(self.ns.zenoh_alive_all())
+            .history(true)
+            .with(FifoChannel::new(64))
+            .wait()
+            .map_err(|e| BusError::zenoh("liveliness subscriber", e))?;
+        Ok(StageWatch {
+            sub,
+            prefix: self.ns.zenoh_alive_prefix(),
+        })
+    }
+}
+
+/// A stage appeared (`alive`) or disappeared.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StageEvent {
+    pub stage: String,
+    pub alive: bool,
+}
+
+/// The liveliness events of a namespace.
+#[derive(Debug)]
+pub struct StageWatch {
+    sub: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    prefix: String,
+}
+
+impl StageWatch {
+    /// The next event, or `None` after `timeout`.
+    pub fn next(&self, timeout: Duration) -> Result<Option<StageEvent>, BusError> {
+        let s = self
+            .sub
+            .recv_timeout(timeout)
+            .map_err(|e| BusError::zenoh("liveliness event", e))?;
+        Ok(s.map(|s| StageEvent {
+            stage: s
+                .key_expr()
+                .as_str()
+                .strip_prefix(&self.prefix)
+                .unwrap_or(s.key_expr().as_str())
+                .to_owned(),
+            alive: s.kind() == SampleKind::Put,
+        }))
+    }
+}
+
+impl Bus for ZenohBus {
+    type Publisher<M: Message> = ZenohPublisher<M>;
+    type Subscriber<M: Message> = ZenohSubscriber<M>;
+
+    fn kind(&self) -> Transport {
+        Transport::Zenoh
+    }
+
+    fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<ZenohPublisher<M>, BusError> {
+        topic.check()?;
+        let key = self.ns.zenoh_key(topic.name());
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(|e| BusError::zenoh(format!("declare publisher {key}"), e))?;
+        let latch = if topic.is_latched() {
+            let last: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+            let l = last.clone();
+            let reply_key = key.clone();
+            let q = self
+                .session
+                .declare_queryable(key.clone())
+                .callback(move |query| {
+                    let bytes = l.lock().ok().and_then(|g| g.clone());
+                    if let Some(b) = bytes
+                        && let Err(e) = query.reply(reply_key.clone(), b).wait()
+                    {
+                        tracing::warn!(%e, "latched reply");
+                    }
+                })
+                .wait()
+                .map_err(|e| BusError::zenoh(format!("declare queryable {key}"), e))?;
+            Some((q, last))
+        } else {
+            None
+        };
+        Ok(ZenohPublisher {
+            publisher,
+            buf: zeroed_box(),
+            sequence: 0,
+            latch,
+        })
+    }
+
+    fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<ZenohSubscriber<M>, BusError> {
+        topic.check()?;
+        let key = self.ns.zenoh_key(topic.name());
+        let sub = self
+            .session
+            .declare_subscriber(key.clone())
+            .with(FifoChannel::new(256))
+            .wait()
+            .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        let mut pending = VecDeque::new();
+        if topic.is_latched() {
+            let replies = self
+                .session
+                .get(key.clone())
+                .timeout(Duration::from_secs(2))
+                .wait()
+                .map_err(|e| BusError::zenoh(format!("query latched {key}"), e))?;
+            while let Ok(r) = replies.recv() {
+                if let Ok(s) = r.into_result() {
+                    pending.push_back(s.payload().to_bytes().into_owned());
+                }
+            }
+        }
+        Ok(ZenohSubscriber {
+            sub,
+            pending,
+            _m: std::marker::PhantomData,
+        })
+    }
+
+    fn alive_stages(&self) -> Result<Vec<String>, BusError> {
+        let replies = self
+            .session
+            .liveliness()
+            .get(self.ns.zenoh_alive_all())
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .map_err(|e| BusError::zenoh("liveliness query", e))?;
+        let prefix = self.ns.zenoh_alive_prefix();
+        let mut out = Vec::new();
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.into_result()
+                && let Some(stage) = s.key_expr().as_str().strip_prefix(&prefix)
+            {
+                out.push(stage.to_owned());
+            }
+        }
+        out.sort();
+        out.dedup();
+        Ok(out)
+    }
+}
+
+type Latched = (zenoh::query::Queryable<()>, Arc<Mutex<Option<Vec<u8>>>>);
+
+/// Puts messages of one topic.
+pub struct ZenohPublisher<M: Message> {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    buf: Box<M>,
+    sequence: u64,
+    latch: Option<Latched>,
+}
+
+impl<M: Message> std::fmt::Debug for ZenohPublisher<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohPublisher")
+            .field("type", &M::TYPE_NAME)
+            .field("sequence", &self.sequence)
+            .finish()
+    }
+}
+
+impl<M: Message> Publish<M> for ZenohPublisher<M> {
+    fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
+        // Reuse one buffer: zero it, let the caller fill it, stamp the header.
+        // SAFETY: every bit pattern (so all zeros) is a valid `M` (`Wire`).
+        unsafe { core::ptr::write_bytes(&mut *self.buf as *mut M, 0, 1) };
+        fill(&mut self.buf);
+        let h = self.buf.header_mut();
+        let (t, src) = (h.event_time_ns, h.source);
+        *h = poserefer_messages::Header::new::<M>(self.sequence, t, src);
+        self.sequence += 1;
+        let bytes = encode(&*self.buf).to_vec();
+        if let Some((_, last)) = &self.latch
+            && let Ok(mut g) = last.lock()
+        {
+            *g = Some(bytes.clone());
+        }
+        self.publisher
+            .put(bytes)
+            .wait()
+            .map_err(|e| BusError::zenoh("put", e))
+    }
+}
+
+/// Receives messages of one topic (one copy: out of Zenoh's buffer into an aligned box).
+pub struct ZenohSubscriber<M: Message> {
+    sub: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    pending: VecDeque<Vec<u8>>,
+    _m: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M: Message> std::fmt::Debug for ZenohSubscriber<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohSubscriber")
+            .field("type", &M::TYPE_NAME)
+            .finish()
+    }
+}
+
+impl<M: Message> Subscribe<M> for ZenohSubscriber<M> {
+    fn recv_with<R>(
+        &mut self,
+        timeout: Duration,
+        read: impl FnOnce(&M) -> R,
+    ) -> Result<Option<R>, BusError> {
+        if let Some(b) = self.pending.pop_front() {
+            let m = decode_box::<M>(&b)?;
+            return Ok(Some(read(&m)));
+        }
+        let Some(s) = self
+            .sub
+            .recv_timeout(timeout)
+            .map_err(|e| BusError::zenoh("receive", e))?
+        else {
+            return Ok(None);
+        };
+        let m = decode_box::<M>(&s.payload().to_bytes())?;
+        Ok(Some(read(&m)))
+    }
+}

@@ -15,13 +15,13 @@ use poserefer_messages::{DecodeError, Header, Wire};
 
 use crate::{BusError, Message, Publish, Subscribe, Topic};
 
-/// Header `source` of a ping (echoed back as is).
+/// Header `source` of a ping (any value but the two stream markers; echoed back as is).
 pub const SRC_PING: u32 = 0;
 /// Header `source` of a streamed message.
-pub const SRC_STREAM: u32 = 1;
+pub const SRC_STREAM: u32 = 0xB000_0001;
 /// Header `source` of the last streamed message: the echo answers with the count it saw in
 /// the pong's `event_time_ns`.
-pub const SRC_STREAM_END: u32 = 2;
+pub const SRC_STREAM_END: u32 = 0xB000_0002;
 
 /// A benchmark payload: a header and `D` bytes.
 #[derive(Clone, Copy, Debug)]
@@ -141,16 +141,17 @@ pub fn echo<M: Message, P: Publish<M>, S: Subscribe<M>>(
     }
 }
 
-/// Waits until the echo answers (discovery can take a while on Zenoh): sends pings until a
-/// pong arrives, up to `timeout`.
+/// Waits until the echo answers (discovery can take a while on Zenoh): sends `sample` as a
+/// ping until a pong arrives, up to `timeout`.
 pub fn handshake<M: Message, P: Publish<M>, S: Subscribe<M>>(
     ping: &mut P,
     pong: &mut S,
+    sample: &M,
     timeout: Duration,
 ) -> Result<bool, BusError> {
     let start = Instant::now();
     while start.elapsed() < timeout {
-        ping.publish_with(|m| m.header_mut().source = SRC_PING)?;
+        ping.publish(sample)?;
         if pong
             .recv_with(Duration::from_millis(100), |_| ())?
             .is_some()

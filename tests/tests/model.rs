@@ -1,0 +1,349 @@
+#![allow(clippy::unwrap_used)]
+//! End-to-end: `poserefer train`, `eval` and `reproduce` as processes on a small stand-in, with
+//! the real MiniLM (provisioned by the project itself).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use poserefer_tests::{bin, run};
+
+const TIMEOUT: Duration = Duration::from_secs(900);
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The shipped generator with 5 recordings of 24 references, optionally with renamed rooms.
+fn small_data(dir: &Path, name: &str, seed: u64, rename_rooms: bool) -> PathBuf {
+    let mut text = std::fs::read_to_string(repo().join("configs/synth.toml")).unwrap();
+    text = text
+        .replace("records = 4200", "records = 120")
+        .replace("sessions = 8", "sessions = 1")
+        .replace("takes_per_room = 2", "takes_per_room = 1");
+    if rename_rooms {
+        text = text.replace("FloorPlan2", "FloorPlan3");
+    }
+    let cfg = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.join(name);
+    let mut cmd = bin("poserefer");
+    cmd.args(["synth", "--out"])
+        .arg(&out)
+        .args(["--seed", &seed.to_string(), "--config"])
+        .arg(&cfg);
+    let o = run(cmd, TIMEOUT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+fn poserefer(args: &[&str]) -> (String, String) {
+    let mut cmd = bin("poserefer");
+    cmd.args(args);
+    let o = run(cmd, TIMEOUT);
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    );
+    assert!(o.status.success(), "poserefer {args:?} failed:\n{err}");
+    (out, err)
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .unwrap()
+}
+
+#[test]
+fn short_reproduction_has_the_tables_and_is_deterministic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = small_data(tmp.path(), "small", 1, false);
+    let d = data.to_str().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    for out in [&a, &b] {
+        poserefer(&[
+            "reproduce",
+            "--data",
+            d,
+            "--seeds",
+            "2",
+            "--epochs",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+    }
+    let t1 = read_json(&a.join("table1.json"));
+    let rows = t1["rows"].as_object().unwrap();
+    let names: Vec<&str> = rows.keys().map(String::as_str).collect();
+    assert_eq!(
+        names,
+        [
+            "Random",
+            "P",
+            "P_cat",
+            "T",
+            "T_minilm",
+            "PT_nocat",
+            "PT",
+            "PT_minilm",
+            "PT_minilm_both",
+            "PT_minilm_gated"
+        ]
+    );
+    for (name, r) in rows {
+        for k in ["top1", "top5"] {
+            let m = r[k]["mean"].as_f64().unwrap();
+            assert!((0.0..=100.0).contains(&m), "{name} {k} {m}");
+            assert!(r[k]["std"].as_f64().is_some());
+        }
+        let fused = name.starts_with("PT");
+        assert_eq!(
+            r.get("alpha").is_some(),
+            fused,
+            "{name}: alpha only for fused configurations"
+        );
+        if fused {
+            let folds = r["alpha"]["per_fold"].as_array().unwrap();
+            assert_eq!(folds.len(), 5);
+            assert!(
+                folds
+                    .iter()
+                    .all(|a| (0.0..=1.0).contains(&a.as_f64().unwrap()))
+            );
+        }
+    }
+    assert_eq!(t1["seeds"].as_u64(), Some(2));
+    assert_eq!(t1["epochs"].as_u64(), Some(2));
+    assert!(t1["n_references"].as_u64().unwrap() > 80);
+    // Random is computed: top-5 / top-1 is exactly 5 when every room has at least 5 candidates.
+    let r = &rows["Random"];
+    assert!(
+        (r["top5"]["mean"].as_f64().unwrap() / r["top1"]["mean"].as_f64().unwrap() - 5.0).abs()
+            < 1e-9
+    );
+    assert_eq!(r["top1"]["std"].as_f64(), Some(0.0));
+
+    let t2 = read_json(&a.join("table2.json"));
+    let tiers: Vec<&str> = t2["tiers"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    assert_eq!(tiers, ["T1", "T2", "T3", "T4", "T5"]);
+    let n: u64 = t2["tiers"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["n"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        n,
+        t1["n_references"].as_u64().unwrap(),
+        "every reference in one tier"
+    );
+    let t3 = read_json(&a.join("table3.json"));
+    let types: Vec<&str> = t3["types"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    assert_eq!(types, ["exact", "pronominal", "part"]);
+    let tt = read_json(&a.join("ttests.json"));
+    let tests = tt["tests"].as_array().unwrap();
+    assert_eq!(tests.len(), 4);
+    assert!(tests.iter().all(|t| t["df"].as_f64() == Some(1.0)));
+    assert!(
+        read_json(&a.join("oracle.json"))["top1"]["mean"]
+            .as_f64()
+            .is_some()
+    );
+    for plot in ["gate_per_fold.svg", "top1_by_tier.svg", "top1_by_type.svg"] {
+        assert!(
+            std::fs::read_to_string(a.join(plot))
+                .unwrap()
+                .starts_with("<svg"),
+            "{plot}"
+        );
+    }
+    // Same seeds, same tables and the same bundles, bit for bit.
+    for f in [
+        "table1.json",
+        "table2.json",
+        "table3.json",
+        "oracle.json",
+        "ttests.json",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between two runs"
+        );
+    }
+    let id = |p: &Path| {
+        read_json(&p.join("bundles/seed-0/manifest.json"))["bundle_id"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(id(&a), id(&b));
+    assert_eq!(
+        std::fs::read(a.join("bundles/seed-1/PT_minilm/fold-FloorPlan210/pose.safetensors"))
+            .unwrap(),
+        std::fs::read(b.join("bundles/seed-1/PT_minilm/fold-FloorPlan210/pose.safetensors"))
+            .unwrap()
+    );
+}
+
+#[test]
+fn train_then_eval_writes_decisions_and_scores_unseen_rooms() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = small_data(tmp.path(), "small", 2, false);
+    let other = small_data(tmp.path(), "other", 3, true);
+    let bundle = tmp.path().join("bundle");
+    let (d, o, b) = (
+        data.to_str().unwrap(),
+        other.to_str().unwrap(),
+        bundle.to_str().unwrap(),
+    );
+    poserefer(&[
+        "train",
+        "--config",
+        "PT_minilm",
+        "PT",
+        "--data",
+        d,
+        "--out",
+        b,
+        "--folds",
+        "all",
+        "--epochs",
+        "1",
+    ]);
+    let manifest = read_json(&bundle.join("manifest.json"));
+    for c in ["PT_minilm", "PT"] {
+        let models = manifest["configs"][c]["models"].as_array().unwrap();
+        assert_eq!(models.len(), 6, "five folds and the all-rooms model");
+    }
+    // Each pathway's parameters in its own file; the frozen vectors as a buffer beside them.
+    let fold = bundle.join("PT_minilm/fold-FloorPlan209");
+    for f in [
+        "pose.safetensors",
+        "text.safetensors",
+        "gate.safetensors",
+        "buffers.safetensors",
+    ] {
+        assert!(fold.join(f).exists(), "{f}");
+    }
+
+    let decisions = tmp.path().join("d.jsonl");
+    let (out, _) = poserefer(&[
+        "eval",
+        "--bundle",
+        b,
+        "--data",
+        d,
+        "--config",
+        "PT_minilm",
+        "--decisions-out",
+        decisions.to_str().unwrap(),
+    ]);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["bundle_id"], manifest["bundle_id"]);
+    let text = std::fs::read_to_string(&decisions).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        lines.len() as u64,
+        summary["results"][0]["n"].as_u64().unwrap()
+    );
+    let ids: Vec<&str> = lines
+        .iter()
+        .map(|l| l["reference_id"].as_str().unwrap())
+        .collect();
+    let mut sorted = ids.clone();
+    sorted.sort();
+    assert_eq!(ids, sorted, "sorted by reference id");
+    for l in &lines {
+        assert_eq!(l["mode"], "fused");
+        assert_eq!(l["config"], "PT_minilm");
+        let ranked = l["ranked"].as_array().unwrap();
+        let scores: Vec<f64> = l["scores"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_f64().unwrap())
+            .collect();
+        assert!(
+            ranked.len() >= 42 && ranked.len() == scores.len(),
+            "every candidate ranked"
+        );
+        assert!(scores.windows(2).all(|w| w[0] >= w[1]), "best first");
+        let c = l["confidence"].as_f64().unwrap();
+        assert!(c > 0.0 && c <= 1.0);
+    }
+    // --only pose: the pose pathway alone.
+    let pose_out = tmp.path().join("p.jsonl");
+    poserefer(&[
+        "eval",
+        "--bundle",
+        b,
+        "--data",
+        d,
+        "--config",
+        "PT_minilm",
+        "--only",
+        "pose",
+        "--decisions-out",
+        pose_out.to_str().unwrap(),
+    ]);
+    let first: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(&pose_out)
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(first["mode"], "pose_only");
+    // A dataset with rooms the bundle never saw: scored by the all-rooms model.
+    let (out, _) = poserefer(&["eval", "--bundle", b, "--data", o, "--config", "PT"]);
+    let s: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(s["results"][0]["n"].as_u64().unwrap() > 80);
+}
+
+#[test]
+fn eval_with_an_unknown_configuration_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = small_data(tmp.path(), "small", 4, false);
+    let bundle = tmp.path().join("bundle");
+    poserefer(&[
+        "train",
+        "--config",
+        "P",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        bundle.to_str().unwrap(),
+        "--epochs",
+        "1",
+    ]);
+    let mut cmd = bin("poserefer");
+    cmd.args(["eval", "--bundle"])
+        .arg(&bundle)
+        .arg("--data")
+        .arg(&data)
+        .args(["--config", "Nope"]);
+    let o = run(cmd, TIMEOUT);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no configuration \"Nope\"") && err.contains("P"),
+        "{err}"
+    );
+}

@@ -1,5 +1,5 @@
 //! `poserefer run`: the main job on the built-in default data. For now: generate the stand-in
-//! dataset if it is missing, check it, and summarise it.
+//! dataset if it is missing, check it, summarise it, and provision the MiniLM model.
 
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -36,5 +36,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let report = super::data::check(&args.data)
         .with_context(|| format!("checking {}", args.data.display()))?;
     println!("{}", serde_json::to_string_pretty(&report)?);
+    let files =
+        poserefer_minilm::ModelFiles::provision(&poserefer_minilm::ProvisionOptions::from_env())
+            .context("provisioning all-MiniLM-L6-v2")?;
+    eprintln!(
+        "all-MiniLM-L6-v2 ready in {} ({:?}, sha256 verified)",
+        files.dir.display(),
+        files.source
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -29,6 +29,10 @@ enum Command {
     Data(cmd::data::DataCommand),
     /// Embed texts with the frozen all-MiniLM-L6-v2 sentence encoder.
     Embed(cmd::embed::Args),
+    /// Benchmark the transports: ping-pong and streaming over iceoryx2, Zenoh and raw TCP.
+    Bench(cmd::bench::Args),
+    /// Make a lab's CA and mutual-TLS certificates for Zenoh between hosts.
+    Certs(cmd::certs::Args),
     /// Train a model bundle (one seed; every configuration's fold models).
     Train(cmd::train::Args),
     /// Evaluate a bundle on a dataset; optionally write every decision.
@@ -59,6 +63,8 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Data(args) => cmd::data::run(args),
         Command::Embed(args) => cmd::embed::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
+        Command::Certs(args) => cmd::certs::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),

@@ -13,6 +13,8 @@ fn every_subcommand_has_help() {
         &["synth", "--help"],
         &["data", "check", "--help"],
         &["embed", "--help"],
+        &["bench", "--help"],
+        &["certs", "--help"],
     ] {
         let out = Command::new(exe)
             .args(args)

@@ -1,5 +1,7 @@
 //! One module per subcommand.
 
+pub mod bench;
+pub mod certs;
 pub mod common;
 pub mod data;
 pub mod embed;

@@ -31,6 +31,12 @@ pub struct Blob<const D: usize> {
     pub data: [u8; D],
 }
 
+impl<const D: usize> Default for Blob<D> {
+    fn default() -> Self {
+        poserefer_messages::zeroed()
+    }
+}
+
 const fn blob_name(d: usize) -> &'static str {
     match d {
         32 => "poserefer/Blob64/v1",
@@ -271,10 +277,9 @@ pub fn tcp_drive(
 }
 
 /// Pins the calling thread (and the threads it starts afterwards) to `core`.
+/// (Not checked against the current mask: a child of a pinned parent may move elsewhere.)
 pub fn pin_to_core(core: usize) -> bool {
-    core_affinity::get_core_ids()
-        .and_then(|ids| ids.into_iter().find(|c| c.id == core))
-        .is_some_and(core_affinity::set_for_current)
+    core_affinity::set_for_current(core_affinity::CoreId { id: core })
 }
 
 #[cfg(test)]

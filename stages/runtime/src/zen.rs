@@ -1,6 +1,6 @@
 //! The bus over Zenoh: between hosts, carrying the same bytes as iceoryx2.
 //!
-//! Every session is a peer with multicast and gossip scouting off, connecting only to the
+//! Every session is a peer with multicast scouting off, connecting only to the
 //! endpoints it is given (loopback or a test's own network namespaces). A topic is the key
 //! `poserefer/<ns>/<topic>`; the payload is the message's wire bytes, validated on receipt.
 //! A latched topic's publisher also answers queries on its key with its last sample, and a new
@@ -68,7 +68,8 @@ impl ZenohOptions {
         let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
         set("mode", "\"peer\"".into())?;
         set("scouting/multicast/enabled", "false".into())?;
-        set("scouting/gossip/enabled", "false".into())?;
+        // Gossip stays on: it only travels over links already made (no multicast), and
+        // without it Zenoh cannot de-duplicate data between peers.
         set("listen/endpoints", list(&self.listen))?;
         set("connect/endpoints", list(&self.connect))?;
         set(

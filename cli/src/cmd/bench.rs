@@ -1,0 +1,231 @@
+//! `poserefer bench`: the transport benchmark (issue 5). For each transport (iceoryx2, Zenoh,
+//! raw TCP with TCP_NODELAY as the floor) and payload (64 B .. 64 KiB), a ping-pong between
+//! this process and a `poserefer-bus-peer` echo (p50/p99 one-way = round trip / 2), then a
+//! streaming run (messages per second). This process runs on core 0 and the echo on core 1
+//! (`--same-core` puts both on core 0). Writes `bench.json`.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use poserefer_runtime::bench::{self, Figures, SIZES, pong_topic};
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
+use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
+use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Fewer round trips (2,000 per size) and a shorter stream.
+    #[arg(long)]
+    quick: bool,
+    /// Where bench.json goes.
+    #[arg(long, default_value = "target/bench")]
+    out: PathBuf,
+    /// Run both processes on core 0 instead of cores 0 and 1.
+    #[arg(long)]
+    same_core: bool,
+    /// Zenoh's low-latency transport (payloads under 64 KiB only).
+    #[arg(long)]
+    zenoh_lowlatency: bool,
+}
+
+/// The echo child, killed and reaped on drop.
+struct Peer(Child);
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn peer_exe() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the poserefer binary")?;
+    let p = exe.with_file_name("poserefer-bus-peer");
+    if !p.exists() {
+        bail!(
+            "{} not found: build it with `cargo build --release -p poserefer-runtime`",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+fn spawn_peer(args: &[String]) -> anyhow::Result<Peer> {
+    use std::io::BufRead;
+    let mut child = Command::new(peer_exe()?)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("starting poserefer-bus-peer")?;
+    let out = child.stdout.take().context("peer stdout")?;
+    let peer = Peer(child);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.trim() == "ready" {
+                let _ = tx.send(());
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(20))
+        .context("poserefer-bus-peer did not get ready")?;
+    Ok(peer)
+}
+
+struct Plan {
+    warmup: usize,
+    iters: usize,
+    stream: usize,
+}
+
+fn drive_bus<B: Bus, M: Message + Default>(
+    bus: &B,
+    name: &'static str,
+    plan: &Plan,
+) -> Result<Figures, BusError> {
+    let mut pong = bus.subscriber(pong_topic::<M>())?;
+    let mut ping = bus.publisher(bench::ping_topic::<M>())?;
+    if !bench::handshake(&mut ping, &mut pong, &M::default(), Duration::from_secs(20))? {
+        return Err(BusError::Config(format!("{name}: the echo never answered")));
+    }
+    bench::drive(
+        name,
+        &mut ping,
+        &mut pong,
+        plan.warmup,
+        plan.iters,
+        plan.stream,
+    )
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+fn one(
+    transport: &str,
+    size: usize,
+    core: usize,
+    a: &Args,
+    plan: &Plan,
+) -> anyhow::Result<Figures> {
+    let ns = Namespace::unique("bench");
+    let mut args: Vec<String> = ["echo", "--transport", transport, "--ns", ns.as_str()]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend([
+        "--size".into(),
+        size.to_string(),
+        "--core".into(),
+        core.to_string(),
+    ]);
+    args.extend(["--idle-secs".into(), "20".into()]);
+    let fig = match transport {
+        "tcp" => {
+            let port = free_port()?;
+            args.extend(["--listen".into(), format!("127.0.0.1:{port}")]);
+            let _peer = spawn_peer(&args)?;
+            let s = std::net::TcpStream::connect(("127.0.0.1", port)).context("tcp connect")?;
+            bench::tcp_drive(s, size, plan.warmup, plan.iters, plan.stream)?
+        }
+        "iceoryx2" => {
+            let _peer = spawn_peer(&args)?;
+            let opts = IoxOptions {
+                max_subscribers: 2,
+                max_publishers: 2,
+                ..IoxOptions::default()
+            };
+            let bus = IoxBus::new(&ns, "bench", opts)?;
+            macro_rules! d {
+                ($m:ty) => {
+                    drive_bus::<_, $m>(&bus, "iceoryx2", plan)
+                };
+            }
+            with_blob!(size, d)?
+        }
+        "zenoh" => {
+            let port = free_port()?;
+            let ep = format!("tcp/127.0.0.1:{port}");
+            let lowlatency = a.zenoh_lowlatency && size < 65536;
+            let bus = ZenohBus::open(
+                &ns,
+                "bench",
+                &ZenohOptions {
+                    listen: vec![ep.clone()],
+                    lowlatency,
+                    ..ZenohOptions::default()
+                },
+            )?;
+            args.extend(["--connect".into(), ep]);
+            if lowlatency {
+                args.push("--lowlatency".into());
+            }
+            let _peer = spawn_peer(&args)?;
+            macro_rules! d {
+                ($m:ty) => {
+                    drive_bus::<_, $m>(&bus, "zenoh", plan)
+                };
+            }
+            with_blob!(size, d)?
+        }
+        t => bail!("unknown transport {t}"),
+    };
+    Ok(fig)
+}
+
+pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
+    let plan = if a.quick {
+        Plan {
+            warmup: 200,
+            iters: 2_000,
+            stream: 5_000,
+        }
+    } else {
+        Plan {
+            warmup: 1_000,
+            iters: 20_000,
+            stream: 50_000,
+        }
+    };
+    let cores = core_affinity::get_core_ids().map(|c| c.len()).unwrap_or(1);
+    let (mine, theirs) = if a.same_core || cores < 2 {
+        (0, 0)
+    } else {
+        (0, 1)
+    };
+    if !bench::pin_to_core(mine) {
+        tracing::warn!("could not pin the driver to core {mine}");
+    }
+    let mut figures = Vec::new();
+    for transport in ["tcp", "iceoryx2", "zenoh"] {
+        for size in SIZES {
+            let f = one(transport, size, theirs, &a, &plan)
+                .with_context(|| format!("{transport} at {size} bytes"))?;
+            eprintln!(
+                "{:<9} {:>6} B  p50 {:>8.2} us  p99 {:>8.2} us  {:>10.0} msg/s",
+                f.transport, f.payload_bytes, f.p50_us, f.p99_us, f.msgs_per_s
+            );
+            figures.push(f);
+        }
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let path = a.out.join("bench.json");
+    let doc = serde_json::json!({
+        "placement": if mine == theirs { "same core (0)" } else { "driver on core 0, echo on core 1" },
+        "round_trips_per_size": plan.iters,
+        "stream_messages": plan.stream,
+        "zenoh_lowlatency": a.zenoh_lowlatency,
+        "transport": figures,
+    });
+    std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("{}", path.display());
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,104 @@
+#![allow(clippy::unwrap_used)]
+//! Zenoh with mutual TLS and access control: a stage with a lab certificate connects and
+//! publishes; a peer without a certificate cannot connect; a peer with a valid certificate
+//! whose name is not one of the stages connects but cannot publish into the pipeline.
+
+mod common;
+
+use std::time::Duration;
+
+use common::free_port;
+use poserefer_runtime::certs::write_lab;
+use poserefer_runtime::messages::example as ex;
+use poserefer_runtime::zen::{Acl, TlsFiles, ZenohBus, ZenohOptions};
+use poserefer_runtime::{Bus, Namespace, Publish, Subscribe, topics};
+
+#[test]
+fn only_certified_stages_connect_and_publish() {
+    let dir = tempfile::tempdir().unwrap();
+    let names: Vec<String> = ["fusion", "affordance", "intruder"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let files = write_lab(dir.path(), &names, &[]).unwrap();
+    let tls = |n: &str| -> TlsFiles { files.iter().find(|(m, _)| m == n).unwrap().1.clone() };
+    let ns = Namespace::unique("tls");
+    let port = free_port();
+    let ep = format!("tls/localhost:{port}");
+    let acl = Acl {
+        stage_common_names: vec!["fusion".into(), "affordance".into()],
+    };
+    let opts = |n: &str, listen: bool| ZenohOptions {
+        listen: if listen { vec![ep.clone()] } else { vec![] },
+        connect: if listen { vec![] } else { vec![ep.clone()] },
+        tls: Some(tls(n)),
+        acl: Some(acl.clone()),
+        ..ZenohOptions::default()
+    };
+    let fusion = ZenohBus::open(&ns, "fusion", &opts("fusion", true)).unwrap();
+    let mut sub = fusion.subscriber(topics::DECISIONS).unwrap();
+
+    // A stage with its certificate: connects and publishes.
+    let stage = ZenohBus::open(&ns, "affordance", &opts("affordance", false)).unwrap();
+    assert!(
+        stage.wait_for_peers(1, Duration::from_secs(10)),
+        "the stage did not connect"
+    );
+    let mut p = stage.publisher(topics::DECISIONS).unwrap();
+    let mut got = None;
+    for _ in 0..50 {
+        p.publish(&ex::decision(1)).unwrap();
+        got = sub.recv(Duration::from_millis(100)).unwrap();
+        if got.is_some() {
+            break;
+        }
+    }
+    assert!(
+        got.is_some(),
+        "the certified stage's decision did not arrive"
+    );
+    while sub.recv(Duration::from_millis(100)).unwrap().is_some() {}
+
+    // No certificate: a plain TCP peer cannot open a session on the TLS port.
+    let plain = ZenohBus::open(
+        &ns,
+        "nocert",
+        &ZenohOptions {
+            connect: vec![format!("tcp/localhost:{port}")],
+            ..ZenohOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        !plain.wait_for_peers(1, Duration::from_secs(2)),
+        "plain TCP connected"
+    );
+
+    // A valid certificate, but not a stage: connects, its puts are dropped.
+    let intruder = ZenohBus::open(
+        &ns,
+        "intruder",
+        &ZenohOptions {
+            connect: vec![ep.clone()],
+            tls: Some(tls("intruder")),
+            ..ZenohOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        intruder.wait_for_peers(1, Duration::from_secs(10)),
+        "the intruder did not connect"
+    );
+    let mut ip = intruder.publisher(topics::DECISIONS).unwrap();
+    for _ in 0..20 {
+        ip.publish(&ex::decision(2)).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        sub.recv(Duration::from_millis(500)).unwrap().is_none(),
+        "a peer outside the rules published into the pipeline"
+    );
+    // The stage still gets through after the intruder tried.
+    p.publish(&ex::decision(3)).unwrap();
+    assert!(sub.recv(Duration::from_secs(5)).unwrap().is_some());
+}

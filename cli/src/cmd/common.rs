@@ -13,6 +13,8 @@ use poserefer_method::model::embed::MiniLmEmbedder;
 
 /// A dataset turned into model inputs.
 pub struct Loaded {
+    pub data: Dataset,
+    pub filtered: poserefer_method::dataset::Filtered,
     pub prep: Prepared,
     pub info: DataInfo,
     pub minilm_sha256: String,
@@ -40,6 +42,8 @@ pub fn load(dir: &Path, model_dir: Option<std::path::PathBuf>) -> anyhow::Result
         rooms: data.rooms.iter().map(|r| r.room_id.clone()).collect(),
     };
     Ok(Loaded {
+        data,
+        filtered,
         prep,
         info,
         minilm_sha256: embedder.model_sha256().to_string(),

@@ -30,7 +30,14 @@ pub struct Args {
     pub configs: Vec<String>,
     #[arg(long)]
     pub model_dir: Option<PathBuf>,
+    /// Instead of the tables: top-1 of P and PT_minilm with Gaussian noise of 0, 2, 5 and 10 cm
+    /// added to every joint (estimated rather than captured pose). Writes noise_sweep.json/.md.
+    #[arg(long)]
+    pub noise_sweep: bool,
 }
+
+/// The noise levels of the sweep, metres.
+const NOISE_LEVELS_M: [f32; 4] = [0.0, 0.02, 0.05, 0.10];
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !args
@@ -66,40 +73,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let started = std::time::Instant::now();
+    if args.noise_sweep {
+        return noise_sweep(&args, &loaded, &tc, n_seeds);
+    }
     let mut seeds = Vec::new();
     for seed in 0..n_seeds as u64 {
         let dir = args.out.join(format!("bundles/seed-{seed}"));
-        std::fs::create_dir_all(&dir)?;
-        let bar = super::common::bar(0, &format!("seed {}/{}", seed + 1, n_seeds));
-        let progress = |done: usize, total: usize| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        };
-        let manifest = train_bundle(&TrainRequest {
+        seeds.push(seed_scores(
             prep,
-            configs: &configs,
-            training: &tc,
+            &loaded,
+            &configs,
+            &tc,
             seed,
-            all_rooms: false,
-            data: loaded.info.clone(),
-            minilm_sha256: &loaded.minilm_sha256,
-            out: &dir,
-            progress: Some(&progress),
-        })?;
-        bar.finish_and_clear();
-        let mut by_config = BTreeMap::new();
-        for c in &configs {
-            let mode = match c.kind {
-                ModelKind::Pose => Mode::PoseOnly,
-                ModelKind::Text => Mode::TextOnly,
-                _ => Mode::Fused,
-            };
-            by_config.insert(
-                c.name.clone(),
-                evaluate(&dir, &manifest, prep, &c.name, mode, None)?,
-            );
-        }
-        seeds.push(SeedScores { seed, by_config });
+            &dir,
+            &format!("seed {}/{}", seed + 1, n_seeds),
+        )?);
     }
     let names: Vec<String> = configs.iter().map(|c| c.name.clone()).collect();
     let dataset = json!({"name": loaded.info.dataset, "root": loaded.info.root, "hash": loaded.info.hash, "rooms": loaded.info.rooms,
@@ -129,5 +117,112 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.out.display(),
         started.elapsed().as_secs_f64()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Trains and evaluates one seed's bundle of `configs` on `prep`; returns each configuration's
+/// held-out scores.
+fn seed_scores(
+    prep: &poserefer_method::model::Prepared,
+    loaded: &super::common::Loaded,
+    configs: &[ModelConfig],
+    tc: &TrainingConfig,
+    seed: u64,
+    dir: &std::path::Path,
+    label: &str,
+) -> anyhow::Result<SeedScores> {
+    std::fs::create_dir_all(dir)?;
+    let bar = super::common::bar(0, label);
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let manifest = train_bundle(&TrainRequest {
+        prep,
+        configs,
+        training: tc,
+        seed,
+        all_rooms: false,
+        data: loaded.info.clone(),
+        minilm_sha256: &loaded.minilm_sha256,
+        out: dir,
+        progress: Some(&progress),
+    })?;
+    bar.finish_and_clear();
+    let mut by_config = BTreeMap::new();
+    for c in configs {
+        let mode = match c.kind {
+            ModelKind::Pose => Mode::PoseOnly,
+            ModelKind::Text => Mode::TextOnly,
+            _ => Mode::Fused,
+        };
+        by_config.insert(
+            c.name.clone(),
+            evaluate(dir, &manifest, prep, &c.name, mode, None)?,
+        );
+    }
+    Ok(SeedScores { seed, by_config })
+}
+
+fn noise_sweep(
+    args: &Args,
+    loaded: &super::common::Loaded,
+    tc: &TrainingConfig,
+    n_seeds: usize,
+) -> anyhow::Result<ExitCode> {
+    let configs: Vec<ModelConfig> = ["P", "PT_minilm"]
+        .iter()
+        .map(|n| super::train::read_config(n))
+        .collect::<anyhow::Result<_>>()?;
+    let mut rows: BTreeMap<String, Vec<serde_json::Value>> = BTreeMap::new();
+    let mut md =
+        String::from("| joint noise (cm) | P top-1 (%) | PT_minilm top-1 (%) |\n|---|---|---|\n");
+    for sd in NOISE_LEVELS_M {
+        let prep = loaded
+            .prep
+            .with_joint_noise(&loaded.data, &loaded.filtered, sd, 0x6e6f_6973);
+        let mut seeds = Vec::new();
+        for seed in 0..n_seeds as u64 {
+            let dir = args
+                .out
+                .join(format!("noise/{:.0}cm/seed-{seed}", sd * 100.0));
+            seeds.push(seed_scores(
+                &prep,
+                loaded,
+                &configs,
+                tc,
+                seed,
+                &dir,
+                &format!("{:.0} cm, seed {}", sd * 100.0, seed + 1),
+            )?);
+        }
+        let names: Vec<String> = configs.iter().map(|c| c.name.clone()).collect();
+        let t = tables::table1(&prep, &seeds, &names, tc.epochs, json!({}));
+        let cell = |c: &str| {
+            format!(
+                "{:.1} ± {:.1}",
+                t["rows"][c]["top1"]["mean"].as_f64().unwrap_or(f64::NAN),
+                t["rows"][c]["top1"]["std"].as_f64().unwrap_or(f64::NAN)
+            )
+        };
+        md += &format!(
+            "| {:.0} | {} | {} |\n",
+            sd * 100.0,
+            cell("P"),
+            cell("PT_minilm")
+        );
+        for c in &names {
+            rows.entry(c.clone())
+                .or_default()
+                .push(t["rows"][c]["top1"].clone());
+        }
+    }
+    let out = json!({"levels_cm": NOISE_LEVELS_M.iter().map(|s| s * 100.0).collect::<Vec<_>>(), "top1": rows, "seeds": n_seeds, "epochs": tc.epochs});
+    std::fs::write(
+        args.out.join("noise_sweep.json"),
+        serde_json::to_string_pretty(&out)?,
+    )?;
+    std::fs::write(args.out.join("noise_sweep.md"), &md)?;
+    eprintln!("{md}");
     Ok(ExitCode::SUCCESS)
 }

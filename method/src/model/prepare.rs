@@ -152,6 +152,53 @@ impl Prepared {
         })
     }
 
+    /// Recomputes the affordance features with Gaussian noise of `sd_m` metres added to every
+    /// joint coordinate (estimated rather than captured pose), from a seeded generator.
+    pub fn with_joint_noise(
+        &self,
+        data: &Dataset,
+        filtered: &Filtered,
+        sd_m: f32,
+        seed: u64,
+    ) -> Self {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut noisy = data.clone();
+        if sd_m > 0.0 {
+            for (i, rec) in noisy.recordings.iter_mut().enumerate() {
+                if let (Some(m), Ok(normal)) = (rec.motion.as_mut(), Normal::new(0.0f32, sd_m)) {
+                    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                        seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                    );
+                    m.data
+                        .iter_mut()
+                        .for_each(|v| *v += normal.sample(&mut rng));
+                }
+            }
+        }
+        let mut out = self.clone();
+        for (s, r) in out.samples.iter_mut().zip(&filtered.references) {
+            let rec = &noisy.records[r.record];
+            let room = &noisy.rooms[r.room];
+            if let Some(m) = noisy.recordings[r.recording].motion.as_ref() {
+                let centres: Vec<Vec3> = room
+                    .candidates()
+                    .map(|o| Vec3::new(o.center[0] as f32, o.center[1] as f32, o.center[2] as f32))
+                    .collect();
+                s.features = affordance::features(
+                    m,
+                    noisy.metadata.joint_layout,
+                    r.hold_frame,
+                    rec.timing.phrase_start,
+                    rec.timing.phrase_end,
+                    &centres,
+                )
+                .concat();
+            }
+        }
+        out
+    }
+
     pub fn candidates(&self, sample: &Sample) -> usize {
         self.rooms[sample.room].candidate_ids.len()
     }

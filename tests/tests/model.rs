@@ -347,3 +347,39 @@ fn eval_with_an_unknown_configuration_is_a_clear_error() {
         "{err}"
     );
 }
+
+#[test]
+fn noise_sweep_reports_every_level() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = small_data(tmp.path(), "small", 5, false);
+    let out = tmp.path().join("sweep");
+    poserefer(&[
+        "reproduce",
+        "--data",
+        data.to_str().unwrap(),
+        "--seeds",
+        "1",
+        "--epochs",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+        "--noise-sweep",
+    ]);
+    let v = read_json(&out.join("noise_sweep.json"));
+    let levels: Vec<f64> = v["levels_cm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert_eq!(levels.len(), 4);
+    assert!((levels[3] - 10.0).abs() < 1e-4);
+    for c in ["P", "PT_minilm"] {
+        let row = v["top1"][c].as_array().unwrap();
+        assert_eq!(row.len(), 4, "{c}");
+        assert!(
+            row.iter()
+                .all(|m| (0.0..=100.0).contains(&m["mean"].as_f64().unwrap()))
+        );
+    }
+}

@@ -4,7 +4,7 @@
 //! forgotten peer never lingers.
 //!
 //! ```text
-//! poserefer-bus-peer echo --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
+//! poserefer-bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
 //!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
 //!     [--idle-secs N] [--lowlatency]
 //! ```
@@ -33,6 +33,8 @@ struct Args {
     core: Option<usize>,
     idle: Duration,
     lowlatency: bool,
+    /// `ping`: drive 20 pose frames through a remote echo, check them, exit 0.
+    ping: bool,
 }
 
 fn parse() -> Result<Args, String> {
@@ -44,9 +46,10 @@ fn parse() -> Result<Args, String> {
     let mut it = std::env::args().skip(1);
     match it.next().as_deref() {
         Some("echo") => {}
+        Some("ping") => a.ping = true,
         other => {
             return Err(format!(
-                "unknown command {other:?}; usage: echo --transport ..."
+                "unknown command {other:?}; usage: echo|ping --transport ..."
             ));
         }
     }
@@ -89,6 +92,34 @@ fn ready() {
     let mut o = std::io::stdout();
     let _ = writeln!(o, "ready");
     let _ = o.flush();
+}
+
+/// Sends 20 example frames to an echo and checks that each comes back whole.
+fn ping_frames<B: Bus>(bus: &B) -> Result<(), BusError> {
+    use poserefer_runtime::messages::example as ex;
+    use poserefer_runtime::{Publish, Subscribe};
+    let mut pong = bus.subscriber(pong_topic::<PoseFrame>())?;
+    let mut ping = bus.publisher(bench::ping_topic::<PoseFrame>())?;
+    if !bench::handshake(
+        &mut ping,
+        &mut pong,
+        &ex::pose_frame(1),
+        Duration::from_secs(20),
+    )? {
+        return Err(BusError::Config("the echo never answered".into()));
+    }
+    for i in 0..20 {
+        let sent = ex::pose_frame(100 + i);
+        ping.publish(&sent)?;
+        let got = pong
+            .recv(Duration::from_secs(10))?
+            .ok_or_else(|| BusError::Config(format!("frame {i} did not come back")))?;
+        if got.joints != sent.joints || got.frame_index != sent.frame_index {
+            return Err(BusError::Config(format!("frame {i} changed in transit")));
+        }
+    }
+    println!("ok 20 frames");
+    Ok(())
 }
 
 fn echo_on<B: Bus, M: Message>(bus: &B, idle: Duration) -> Result<(), BusError> {
@@ -172,7 +203,11 @@ fn run(a: Args) -> Result<(), BusError> {
                 lowlatency: a.lowlatency,
                 ..ZenohOptions::default()
             };
-            go!(ZenohBus::open(&ns, &a.stage, &opts)?)
+            let bus = ZenohBus::open(&ns, &a.stage, &opts)?;
+            if a.ping {
+                return ping_frames(&bus);
+            }
+            go!(bus)
         }
         t => Err(BusError::Config(format!("unknown transport {t:?}"))),
     }

@@ -1,0 +1,525 @@
+#![allow(clippy::unwrap_used)]
+//! Python interoperability (issue 5): a Python program using `eclipse-zenoh` 1.10 from PyPI
+//! and `messages/python/poserefer_wire.py` (plain `struct`) reads the frames and a decision
+//! that this Rust process publishes, and publishes frames, malformed frames and decisions
+//! that this process receives through the runtime's Zenoh subscriber and the Rust decoder.
+//!
+//! The venv lives in `target/py-venv` (made on first use, reused afterwards). Where python3,
+//! venv or pip is not available, or PyPI cannot be reached, the test says so on stderr and
+//! returns; with `POSEREFER_REQUIRE_PYTHON=1` it fails instead. The Python process has a hard
+//! deadline of its own and is killed and reaped by this test on every path.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::{Reaped, eventually, free_port};
+use poserefer_runtime::messages::{DecodeError, MAGIC, example as ex, kind};
+use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
+use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, topics};
+use serde_json::Value;
+use zenoh::Wait;
+
+/// The PyPI requirement the issue names.
+const ZENOH_REQUIREMENT: &str = "eclipse-zenoh==1.10.*";
+/// Valid frames each way.
+const N: usize = 20;
+const T: Duration = Duration::from_secs(30);
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn target_dir() -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace().join("target"))
+}
+
+/// Runs `cmd` to completion, killed after `timeout`. `Ok(stdout)` on success, `Err(text)`
+/// with its stderr otherwise (or why it could not run).
+fn run(cmd: &mut Command, timeout: Duration) -> Result<String, String> {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let child = cmd.spawn().map_err(|e| format!("{cmd:?}: {e}"))?;
+    let mut child = Reaped(child);
+    let mut out = child.0.stdout.take().unwrap();
+    let mut err = child.0.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        match child.0.try_wait() {
+            Ok(Some(s)) => break s,
+            Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(50)),
+            Ok(None) => {
+                child.kill_and_reap();
+                return Err(format!("{cmd:?}: still running after {timeout:?}, killed"));
+            }
+            Err(e) => return Err(format!("{cmd:?}: {e}")),
+        }
+    };
+    let (o, e) = (
+        t_out.join().unwrap_or_default(),
+        t_err.join().unwrap_or_default(),
+    );
+    if status.success() {
+        Ok(o)
+    } else {
+        Err(format!("{cmd:?}: {status}\n{e}"))
+    }
+}
+
+/// The venv's python with `eclipse-zenoh` 1.10 installed, or why there is none.
+fn python_with_zenoh() -> Result<PathBuf, String> {
+    let venv = target_dir().join("py-venv");
+    let py = venv.join("bin/python");
+    let check = "import importlib.metadata as m, zenoh; v = m.version('eclipse-zenoh'); \
+                 assert v.startswith('1.10.'), v; print(v)";
+    if py.exists() && run(Command::new(&py).args(["-c", check]), T).is_ok() {
+        return Ok(py);
+    }
+    run(Command::new("python3").arg("--version"), T)
+        .map_err(|e| format!("python3 is not available ({e})"))?;
+    run(
+        Command::new("python3").args(["-m", "venv"]).arg(&venv),
+        Duration::from_secs(180),
+    )
+    .map_err(|e| format!("`python3 -m venv` failed (python3-venv missing?): {e}"))?;
+    run(Command::new(&py).args(["-m", "pip", "--version"]), T)
+        .map_err(|e| format!("pip is not available in the venv: {e}"))?;
+    run(
+        Command::new(&py).args([
+            "-m",
+            "pip",
+            "install",
+            "--disable-pip-version-check",
+            "--quiet",
+            ZENOH_REQUIREMENT,
+        ]),
+        Duration::from_secs(600),
+    )
+    .map_err(|e| format!("`pip install {ZENOH_REQUIREMENT}` failed (PyPI unreachable?): {e}"))?;
+    run(Command::new(&py).args(["-c", check]), T)
+        .map_err(|e| format!("eclipse-zenoh 1.10 not importable after install: {e}"))?;
+    Ok(py)
+}
+
+fn python_or_skip() -> Option<PathBuf> {
+    match python_with_zenoh() {
+        Ok(p) => Some(p),
+        Err(why) if std::env::var_os("POSEREFER_REQUIRE_PYTHON").is_some() => {
+            panic!("POSEREFER_REQUIRE_PYTHON is set and Python is not usable: {why}")
+        }
+        Err(why) => {
+            eprintln!("SKIPPED python interoperability test: {why}");
+            None
+        }
+    }
+}
+
+/// The name of a `DecodeError` variant, as the Python module names its errors.
+fn variant(e: &DecodeError) -> &'static str {
+    match e {
+        DecodeError::Truncated { .. } => "Truncated",
+        DecodeError::TrailingBytes { .. } => "TrailingBytes",
+        DecodeError::Misaligned { .. } => "Misaligned",
+        DecodeError::Magic(_) => "Magic",
+        DecodeError::Version { .. } => "Version",
+        DecodeError::Kind { .. } => "Kind",
+        DecodeError::Length { .. } => "Length",
+        DecodeError::Utf8 { .. } => "Utf8",
+        DecodeError::NonZeroPadding { .. } => "NonZeroPadding",
+        DecodeError::NonFinite { .. } => "NonFinite",
+        DecodeError::Range { .. } => "Range",
+        DecodeError::Empty { .. } => "Empty",
+    }
+}
+
+/// The Python child: JSON lines from its stdout, its stderr kept for failure messages.
+struct Py {
+    child: Reaped,
+    stdin: std::process::ChildStdin,
+    lines: mpsc::Receiver<Value>,
+    stderr: std::sync::Arc<std::sync::Mutex<String>>,
+}
+
+impl Py {
+    fn spawn(mut cmd: Command) -> Self {
+        cmd.stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = Reaped(cmd.spawn().unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}")));
+        let stdin = child.0.stdin.take().unwrap();
+        let out = child.0.stdout.take().unwrap();
+        let err = child.0.stderr.take().unwrap();
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                match serde_json::from_str::<Value>(&line) {
+                    Ok(v) => {
+                        let _ = tx.send(v);
+                    }
+                    Err(_) => eprintln!("python: {line}"),
+                }
+            }
+        });
+        let stderr = std::sync::Arc::<std::sync::Mutex<String>>::default();
+        let e2 = stderr.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if let Ok(mut s) = e2.lock() {
+                    s.push_str(&line);
+                    s.push('\n');
+                }
+            }
+        });
+        Self {
+            child,
+            stdin,
+            lines,
+            stderr,
+        }
+    }
+
+    fn stderr(&self) -> String {
+        std::thread::sleep(Duration::from_millis(200));
+        self.stderr.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// The next JSON line, which must be `event`.
+    fn expect(&self, event: &str) -> Value {
+        let v = self.next();
+        assert_eq!(
+            v["event"],
+            event,
+            "python said {v}; stderr:\n{}",
+            self.stderr()
+        );
+        v
+    }
+
+    fn next(&self) -> Value {
+        match self.lines.recv_timeout(T) {
+            Ok(v) => v,
+            Err(_) => panic!(
+                "no line from python within {T:?}; stderr:\n{}",
+                self.stderr()
+            ),
+        }
+    }
+
+    fn say(&mut self, line: &str) {
+        writeln!(self.stdin, "{line}").unwrap();
+        self.stdin.flush().unwrap();
+    }
+}
+
+fn u64_of(v: &Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("not an integer: {v}"))
+}
+
+/// `joint_bits`, `score_bits`...: binary32 bit patterns as Python reports them.
+fn bits(v: &Value) -> Vec<u32> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not a list: {v}"))
+        .iter()
+        .map(|x| u32::try_from(u64_of(x)).unwrap())
+        .collect()
+}
+
+fn strings(v: &Value) -> Vec<String> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap().to_owned())
+        .collect()
+}
+
+#[test]
+fn python_reads_and_publishes_frames_over_zenoh() {
+    let Some(py) = python_or_skip() else {
+        return;
+    };
+    let ns = Namespace::unique("python");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let opts = ZenohOptions {
+        listen: vec![ep.clone()],
+        ..ZenohOptions::default()
+    };
+    let bus = ZenohBus::open(&ns, "rust-end", &opts).unwrap();
+    let frames_key = ns.zenoh_key(topics::POSE_FRAMES.name());
+    let decisions_key = ns.zenoh_key(topics::DECISIONS.name());
+
+    let mut cmd = Command::new(&py);
+    cmd.arg(workspace().join("messages/python/zenoh_interop.py"))
+        .args(["--connect", &ep])
+        .args(["--frames-key", &frames_key])
+        .args(["--decisions-key", &decisions_key])
+        .args(["--alive-key", &ns.zenoh_alive("py-capture")])
+        .args(["--count", &N.to_string(), "--deadline", "150"]);
+    if opts.lowlatency {
+        cmd.arg("--lowlatency");
+    }
+    let mut p = Py::spawn(cmd);
+    assert_eq!(p.expect("selftest")["ok"], true);
+    p.expect("ready");
+
+    // Python's liveliness token is seen like a stage's.
+    assert!(
+        eventually(T, || bus
+            .alive_stages()
+            .unwrap()
+            .contains(&"py-capture".to_owned())),
+        "the Python peer's liveliness token never appeared; stderr:\n{}",
+        p.stderr()
+    );
+    // Its subscribers have reached this session.
+    let session = bus.session();
+    for key in [&frames_key, &decisions_key] {
+        let probe = session.declare_publisher(key.clone()).wait().unwrap();
+        assert!(
+            eventually(T, || probe.matching_status().wait().unwrap().matching()),
+            "the Python subscriber on {key} never matched; stderr:\n{}",
+            p.stderr()
+        );
+    }
+
+    // --- Rust -> Python ------------------------------------------------------------------
+    let mut pub_frames = bus.publisher(topics::POSE_FRAMES).unwrap();
+    let sent: Vec<_> = (0..N as u64).map(|i| ex::pose_frame(10 + i)).collect();
+    for f in &sent {
+        pub_frames.publish(f).unwrap();
+    }
+    let mut bad = poserefer_runtime::messages::encode(&ex::pose_frame(99)).to_vec();
+    bad[..4].copy_from_slice(b"JUNK");
+    session.put(frames_key.clone(), bad).wait().unwrap();
+    let decision = ex::decision(3);
+    let mut pub_decisions = bus.publisher(topics::DECISIONS).unwrap();
+    pub_decisions.publish(&decision).unwrap();
+
+    let (mut frames, mut rejected, mut decisions) = (Vec::new(), Vec::new(), Vec::new());
+    while frames.len() < N || rejected.is_empty() || decisions.is_empty() {
+        let v = p.next();
+        match v["event"].as_str() {
+            Some("frame") => frames.push(v),
+            Some("rejected") => rejected.push(v),
+            Some("decision") => decisions.push(v),
+            _ => panic!("unexpected line from python: {v}; stderr:\n{}", p.stderr()),
+        }
+    }
+    let seqs: Vec<u64> = frames.iter().map(|f| u64_of(&f["sequence"])).collect();
+    assert_eq!(seqs, (0..N as u64).collect::<Vec<_>>(), "sequence order");
+    for (got, want) in frames.iter().zip(&sent) {
+        assert_eq!(u64_of(&got["frame_index"]), want.frame_index);
+        assert_eq!(
+            u64_of(&got["event_time_ns"]),
+            want.header.event_time_ns,
+            "{got}"
+        );
+        assert_eq!(u64_of(&got["joint_count"]), u64::from(want.joint_count));
+        assert_eq!(u64_of(&got["frame_rate_mhz"]), 30_000);
+        assert_eq!(got["recording_id"], want.recording_id.as_str());
+        let want_bits: Vec<u32> = want.joints.iter().flatten().map(|x| x.to_bits()).collect();
+        assert_eq!(
+            bits(&got["joint_bits"]),
+            want_bits,
+            "joints round-trip exactly"
+        );
+        assert_eq!(
+            u32::try_from(u64_of(&got["confidence_bits"])).unwrap(),
+            want.confidence.to_bits()
+        );
+    }
+    assert_eq!(rejected.len(), 1);
+    assert_eq!(rejected[0]["error"], "Magic", "{}", rejected[0]);
+    let d = &decisions[0];
+    assert_eq!(u64_of(&d["sequence"]), 0);
+    assert_eq!(d["reference_id"], decision.reference_id.as_str());
+    assert_eq!(d["recording_id"], decision.recording_id.as_str());
+    assert_eq!(d["bundle_id"], decision.bundle_id.as_str());
+    assert_eq!(d["config"], decision.config.as_str());
+    assert_eq!(u64_of(&d["mode"]), u64::from(decision.mode));
+    let n = decision.ranked_count as usize;
+    let idx: Vec<u64> = d["ranked_indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(u64_of)
+        .collect();
+    let want_idx: Vec<u64> = decision.ranked_indices[..n]
+        .iter()
+        .map(|&i| u64::from(i))
+        .collect();
+    assert_eq!(idx, want_idx);
+    let want_ids: Vec<String> = decision.ranked_ids[..n]
+        .iter()
+        .map(|t| t.as_str().to_owned())
+        .collect();
+    assert_eq!(strings(&d["ranked_ids"]), want_ids);
+    let want_scores: Vec<u32> = decision.ranked_scores[..n]
+        .iter()
+        .map(|x| x.to_bits())
+        .collect();
+    assert_eq!(bits(&d["score_bits"]), want_scores);
+    drop(pub_frames);
+    drop(pub_decisions);
+
+    // --- Python -> Rust ------------------------------------------------------------------
+    let mut sub_frames = bus.subscriber(topics::POSE_FRAMES).unwrap();
+    let mut sub_decisions = bus.subscriber(topics::DECISIONS).unwrap();
+    p.say("publish");
+    // What Python says it sent, in order, until `sent_all`.
+    let mut sent_lines = Vec::new();
+    loop {
+        let v = p.next();
+        if v["event"] == "sent_all" {
+            break;
+        }
+        sent_lines.push(v);
+    }
+    let frame_lines: Vec<&Value> = sent_lines
+        .iter()
+        .filter(|v| {
+            v["event"] == "sent_frame" || (v["event"] == "sent_bad" && v["case"] != "decision_mode")
+        })
+        .collect();
+    assert_eq!(
+        frame_lines
+            .iter()
+            .filter(|v| v["event"] == "sent_frame")
+            .count(),
+        N + 1
+    );
+    let mut valid_seqs = Vec::new();
+    for line in &frame_lines {
+        let got = sub_frames.recv(T);
+        match line["event"].as_str() {
+            Some("sent_frame") => {
+                let f = match got {
+                    Ok(Some(f)) => f,
+                    other => panic!("for {line}: {other:?}; stderr:\n{}", p.stderr()),
+                };
+                valid_seqs.push(f.header.sequence);
+                assert_eq!(f.header.sequence, u64_of(&line["sequence"]));
+                assert_eq!(f.header.kind, kind::POSE_FRAME);
+                assert_eq!(f.header.source, 0x9000);
+                assert_eq!(f.header.event_time_ns, u64_of(&line["event_time_ns"]));
+                assert_eq!(f.frame_index, u64_of(&line["frame_index"]));
+                assert_eq!(f.joint_count, 22);
+                assert_eq!(f.recording_id.as_str(), "py-capture-ünïcode");
+                assert_eq!(line["recording_id"], f.recording_id.as_str());
+                let got_bits: Vec<u32> = f.joints.iter().flatten().map(|x| x.to_bits()).collect();
+                let mut want_bits = bits(&line["joint_bits"]);
+                assert_eq!(want_bits.len(), 66);
+                want_bits.resize(165, 0);
+                assert_eq!(got_bits, want_bits, "joints round-trip exactly");
+                assert_eq!(f.confidence, 0.5);
+            }
+            _ => {
+                let e = match got {
+                    Err(BusError::Decode(e)) => e,
+                    other => panic!(
+                        "{line}: the Rust decoder accepted or lost it: {other:?}; stderr:\n{}",
+                        p.stderr()
+                    ),
+                };
+                assert_eq!(variant(&e), line["error"], "{line}: {e}");
+                let case = line["case"].as_str().unwrap();
+                match (case, &e) {
+                    ("magic", DecodeError::Magic(m)) => {
+                        assert_eq!(*m, u32::from_le_bytes(*b"XXXX"));
+                        assert_ne!(*m, MAGIC);
+                    }
+                    ("version", DecodeError::Version { got, want }) => {
+                        assert_eq!((*got, *want), (2, 1))
+                    }
+                    ("kind", DecodeError::Kind { got, want, .. }) => {
+                        assert_eq!((*got, *want), (kind::DECISION, kind::POSE_FRAME))
+                    }
+                    ("truncated", DecodeError::Truncated { got, want, .. }) => {
+                        assert_eq!((*got, *want), (775, 776))
+                    }
+                    ("trailing", DecodeError::TrailingBytes { extra, want, .. }) => {
+                        assert_eq!((*extra, *want), (1, 776))
+                    }
+                    ("joint_count", DecodeError::Length { field, len, cap }) => {
+                        assert_eq!((*field, *len, *cap), ("joint_count", 56, 55))
+                    }
+                    ("nan_joint", DecodeError::NonFinite { field, index }) => {
+                        assert_eq!((*field, *index), ("joints", 13))
+                    }
+                    ("unused_joint", DecodeError::NonZeroPadding { field }) => {
+                        assert_eq!(*field, "joints")
+                    }
+                    ("recording_id_utf8", DecodeError::Utf8 { field, .. }) => {
+                        assert_eq!(*field, "recording_id")
+                    }
+                    ("confidence", DecodeError::Range { field, .. }) => {
+                        assert_eq!(*field, "confidence")
+                    }
+                    _ => panic!("{case}: unexpected {e:?}"),
+                }
+            }
+        }
+    }
+    assert_eq!(valid_seqs, (0..=N as u64).collect::<Vec<_>>(), "in order");
+
+    // The decision, then the malformed one.
+    let want = sent_lines
+        .iter()
+        .find(|v| v["event"] == "sent_decision")
+        .unwrap();
+    let d = match sub_decisions.recv(T) {
+        Ok(Some(d)) => d,
+        other => panic!("decision from python: {other:?}; stderr:\n{}", p.stderr()),
+    };
+    assert_eq!(d.reference_id.as_str(), want["reference_id"]);
+    assert_eq!(u64::from(d.mode), u64_of(&want["mode"]));
+    assert_eq!(d.confidence, 0.625);
+    let n = d.ranked_count as usize;
+    assert_eq!(n, 3);
+    let idx: Vec<u64> = d.ranked_indices[..n]
+        .iter()
+        .map(|&i| u64::from(i))
+        .collect();
+    assert_eq!(idx, vec![4, 0, 9]);
+    let ids: Vec<String> = d.ranked_ids[..n]
+        .iter()
+        .map(|t| t.as_str().to_owned())
+        .collect();
+    assert_eq!(ids, strings(&want["ranked_ids"]));
+    let got_bits: Vec<u32> = d.ranked_scores[..n].iter().map(|x| x.to_bits()).collect();
+    assert_eq!(got_bits, bits(&want["score_bits"]));
+    match sub_decisions.recv(T) {
+        Err(BusError::Decode(DecodeError::Range { field, value })) => {
+            assert_eq!((field, value), ("mode", 3))
+        }
+        other => panic!("malformed decision: {other:?}"),
+    }
+
+    p.say("bye");
+    p.expect("bye");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = p.child.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < T, "python did not exit after bye");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "python exited with {status}");
+}

@@ -53,7 +53,8 @@ def config(connect: str, lowlatency: bool) -> zenoh.Config:
     c.insert_json5("connect/endpoints", json.dumps([connect]))
     c.insert_json5("timestamping/enabled", "false")
     if lowlatency:
-        # Must match the Rust side: a lowlatency peer and a default one do not connect.
+        # As the pipeline ships (ZenohOptions::default()). Without it the link still works:
+        # Zenoh negotiates it down to the default transport, at some cost in latency.
         c.insert_json5("transport/unicast/lowlatency", "true")
         c.insert_json5("transport/unicast/qos/enabled", "false")
     return c

@@ -3,6 +3,11 @@
 //! this process and a `poserefer-bus-peer` echo (p50/p99 one-way = round trip / 2), then a
 //! streaming run (messages per second). This process runs on core 0 and the echo on core 1
 //! (`--same-core` puts both on core 0). Writes `bench.json`.
+//!
+//! Zenoh is measured twice in the same run, size by size beside TCP: with the shipped
+//! configuration (`ZenohOptions::default()`, the low-latency transport, which cannot carry
+//! 64 KiB: it does not fragment) and with Zenoh's default transport. The ratios of their p50
+//! to TCP's p50 at each size go in `zenoh_vs_tcp`.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -11,7 +16,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use poserefer_runtime::bench::{self, Figures, SIZES, pong_topic};
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
-use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
+use poserefer_runtime::zen::{LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
 
 #[derive(Debug, clap::Args)]
@@ -25,9 +30,45 @@ pub struct Args {
     /// Run both processes on core 0 instead of cores 0 and 1.
     #[arg(long)]
     same_core: bool,
-    /// Zenoh's low-latency transport (payloads under 64 KiB only).
-    #[arg(long)]
-    zenoh_lowlatency: bool,
+}
+
+/// What one row of the run measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Run {
+    Tcp,
+    Iceoryx2,
+    /// Zenoh as the pipeline ships it (`ZenohOptions::default()`: low-latency transport).
+    ZenohShipped,
+    /// Zenoh's default transport (queues, batching, fragmentation).
+    ZenohDefault,
+}
+
+impl Run {
+    const ALL: [Run; 4] = [
+        Run::Tcp,
+        Run::Iceoryx2,
+        Run::ZenohShipped,
+        Run::ZenohDefault,
+    ];
+
+    fn label(self) -> &'static str {
+        match self {
+            Run::Tcp => "tcp",
+            Run::Iceoryx2 => "iceoryx2",
+            Run::ZenohShipped => "zenoh/ll",
+            Run::ZenohDefault => "zenoh/def",
+        }
+    }
+
+    /// Whether the configuration carries a message of `size` bytes.
+    fn carries(self, size: usize) -> bool {
+        match self {
+            Run::ZenohShipped if ZenohOptions::default().lowlatency => {
+                size <= LOWLATENCY_MAX_MESSAGE
+            }
+            _ => true,
+        }
+    }
 }
 
 /// The echo child, killed and reaped on drop.
@@ -108,14 +149,13 @@ fn free_port() -> anyhow::Result<u16> {
         .port())
 }
 
-fn one(
-    transport: &str,
-    size: usize,
-    core: usize,
-    a: &Args,
-    plan: &Plan,
-) -> anyhow::Result<Figures> {
+fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figures> {
     let ns = Namespace::unique("bench");
+    let transport = match run {
+        Run::Tcp => "tcp",
+        Run::Iceoryx2 => "iceoryx2",
+        Run::ZenohShipped | Run::ZenohDefault => "zenoh",
+    };
     let mut args: Vec<String> = ["echo", "--transport", transport, "--ns", ns.as_str()]
         .iter()
         .map(|s| s.to_string())
@@ -153,27 +193,36 @@ fn one(
         "zenoh" => {
             let port = free_port()?;
             let ep = format!("tcp/127.0.0.1:{port}");
-            let lowlatency = a.zenoh_lowlatency && size < 65536;
-            let bus = ZenohBus::open(
-                &ns,
-                "bench",
-                &ZenohOptions {
-                    listen: vec![ep.clone()],
-                    lowlatency,
-                    ..ZenohOptions::default()
-                },
-            )?;
-            args.extend(["--connect".into(), ep]);
-            if lowlatency {
-                args.push("--lowlatency".into());
+            let mut opts = ZenohOptions {
+                listen: vec![ep.clone()],
+                ..ZenohOptions::default()
+            };
+            if run == Run::ZenohDefault {
+                opts.lowlatency = false;
             }
+            let bus = ZenohBus::open(&ns, "bench", &opts)?;
+            args.extend(["--connect".into(), ep]);
+            args.push(
+                if opts.lowlatency {
+                    "--lowlatency"
+                } else {
+                    "--zenoh-default-transport"
+                }
+                .into(),
+            );
             let _peer = spawn_peer(&args)?;
             macro_rules! d {
                 ($m:ty) => {
                     drive_bus::<_, $m>(&bus, "zenoh", plan)
                 };
             }
-            with_blob!(size, d)?
+            let mut f = with_blob!(size, d)?;
+            f.config = Some(if opts.lowlatency {
+                "lowlatency"
+            } else {
+                "default"
+            });
+            f
         }
         t => bail!("unknown transport {t}"),
     };
@@ -203,17 +252,57 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     if !bench::pin_to_core(mine) {
         tracing::warn!("could not pin the driver to core {mine}");
     }
+    // Size by size, every configuration one after the other, so the ratios compare runs
+    // that are minutes apart at most on a shared machine.
     let mut figures = Vec::new();
-    for transport in ["tcp", "iceoryx2", "zenoh"] {
-        for size in SIZES {
-            let f = one(transport, size, theirs, &a, &plan)
-                .with_context(|| format!("{transport} at {size} bytes"))?;
+    let mut not_carried = Vec::new();
+    let mut ratios = Vec::new();
+    for size in SIZES {
+        let mut p50 = std::collections::HashMap::new();
+        for run in Run::ALL {
+            if !run.carries(size) {
+                eprintln!(
+                    "{:<9} {:>6} B  not carried (the low-latency transport does not fragment)",
+                    run.label(),
+                    size
+                );
+                not_carried.push(serde_json::json!({
+                    "transport": "zenoh",
+                    "config": "lowlatency",
+                    "payload_bytes": size,
+                    "why": "Zenoh's low-latency transport does not fragment: a message must fit one batch (64 KiB with framing)",
+                }));
+                continue;
+            }
+            let f = one(run, size, theirs, &plan)
+                .with_context(|| format!("{} at {size} bytes", run.label()))?;
             eprintln!(
                 "{:<9} {:>6} B  p50 {:>8.2} us  p99 {:>8.2} us  {:>10.0} msg/s",
-                f.transport, f.payload_bytes, f.p50_us, f.p99_us, f.msgs_per_s
+                run.label(),
+                f.payload_bytes,
+                f.p50_us,
+                f.p99_us,
+                f.msgs_per_s
             );
+            p50.insert(run, f.p50_us);
             figures.push(f);
         }
+        let ratio = |r: Run| {
+            p50.get(&r)
+                .zip(p50.get(&Run::Tcp))
+                .map(|(z, t)| (z / t * 100.0).round() / 100.0)
+        };
+        let (ll, def) = (ratio(Run::ZenohShipped), ratio(Run::ZenohDefault));
+        eprintln!(
+            "zenoh p50 / tcp p50 at {size} B: shipped (lowlatency) {}, default transport {}",
+            ll.map_or("not carried".into(), |x| format!("{x:.2}x")),
+            def.map_or("-".into(), |x| format!("{x:.2}x")),
+        );
+        ratios.push(serde_json::json!({
+            "payload_bytes": size,
+            "lowlatency": ll,
+            "default": def,
+        }));
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let path = a.out.join("bench.json");
@@ -221,8 +310,10 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
         "placement": if mine == theirs { "same core (0)" } else { "driver on core 0, echo on core 1" },
         "round_trips_per_size": plan.iters,
         "stream_messages": plan.stream,
-        "zenoh_lowlatency": a.zenoh_lowlatency,
+        "zenoh_shipped_config": "ZenohOptions::default(): transport/unicast/lowlatency = true, qos off",
         "transport": figures,
+        "not_carried": not_carried,
+        "zenoh_vs_tcp": ratios,
     });
     std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;

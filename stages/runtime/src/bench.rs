@@ -101,6 +101,10 @@ pub fn pong_topic<M>() -> Topic<M> {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Figures {
     pub transport: &'static str,
+    /// Which configuration of the transport, where it has several (Zenoh: `lowlatency`, the
+    /// shipped one, or `default`, Zenoh's default transport).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub config: Option<&'static str>,
     pub payload_bytes: usize,
     pub p50_us: f64,
     pub p99_us: f64,
@@ -206,6 +210,7 @@ pub fn drive<M: Message, P: Publish<M>, S: Subscribe<M>>(
     let secs = t0.elapsed().as_secs_f64();
     Ok(Figures {
         transport,
+        config: None,
         payload_bytes: core::mem::size_of::<M>(),
         p50_us: one_way_us(&h, 0.5),
         p99_us: one_way_us(&h, 0.99),
@@ -268,6 +273,7 @@ pub fn tcp_drive(
     let secs = t0.elapsed().as_secs_f64();
     Ok(Figures {
         transport: "tcp",
+        config: None,
         payload_bytes: size,
         p50_us: one_way_us(&h, 0.5),
         p99_us: one_way_us(&h, 0.99),

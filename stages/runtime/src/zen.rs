@@ -6,6 +6,8 @@
 //! A latched topic's publisher also answers queries on its key with its last sample, and a new
 //! subscriber queries once after subscribing. Each stage declares a liveliness token, which
 //! disappears when its session closes or its process dies (TCP reset, or the link lease).
+//! The shipped configuration uses Zenoh's low-latency unicast transport (every pipeline
+//! message fits one batch); see [`ZenohOptions::lowlatency`].
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -41,8 +43,16 @@ pub struct Acl {
     pub stage_common_names: Vec<String>,
 }
 
-/// How a Zenoh session connects.
-#[derive(Debug, Clone, Default)]
+/// The largest message the low-latency transport is allowed to carry here. Zenoh's
+/// low-latency transport does not fragment: a message and its framing must fit one batch
+/// (`transport/link/tx/batch_size`, 65,535 bytes by default), and a receiver that gets a
+/// longer one closes the link. 60 KiB leaves room for the framing and the key; every
+/// pipeline message is at most 5,736 bytes (`SceneGraph`).
+pub const LOWLATENCY_MAX_MESSAGE: usize = 60 * 1024;
+
+/// How a Zenoh session connects. [`ZenohOptions::default`] is the configuration the pipeline
+/// ships: no endpoints, no TLS, and Zenoh's low-latency unicast transport.
+#[derive(Debug, Clone)]
 pub struct ZenohOptions {
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` or `tls/10.0.0.1:7447`.
     pub listen: Vec<String>,
@@ -50,11 +60,31 @@ pub struct ZenohOptions {
     pub connect: Vec<String>,
     pub tls: Option<TlsFiles>,
     pub acl: Option<Acl>,
-    /// Zenoh's low-latency unicast transport (no QoS, no fragmentation: messages must fit a
-    /// batch, 64 KiB); both ends must agree.
+    /// Zenoh's low-latency unicast transport (on by default): the sending thread writes the
+    /// message to the link itself, with no transmission queue and no batching, and there is no
+    /// QoS (priorities) and no fragmentation, so a message must fit one batch (see
+    /// [`LOWLATENCY_MAX_MESSAGE`]; a publisher of a larger type is refused). It is negotiated
+    /// per link: with a peer that does not ask for it (a foreign program on Zenoh's default
+    /// configuration) the link falls back to the default transport and still works
+    /// (`tests/lowlatency.rs`). Liveliness, queries (the latched topics), TLS and access
+    /// control work on it as on the default transport (the conformance, cross-process,
+    /// Python, TLS and cross-host tests all run on it).
     pub lowlatency: bool,
     /// Link lease: a peer that stops answering is dropped after this long.
     pub lease: Option<Duration>,
+}
+
+impl Default for ZenohOptions {
+    fn default() -> Self {
+        Self {
+            listen: Vec::new(),
+            connect: Vec::new(),
+            tls: None,
+            acl: None,
+            lowlatency: true,
+            lease: None,
+        }
+    }
 }
 
 impl ZenohOptions {
@@ -149,6 +179,7 @@ fn acl_json(ns: &Namespace, acl: &Acl) -> String {
 pub struct ZenohBus {
     session: zenoh::Session,
     ns: Namespace,
+    lowlatency: bool,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -167,6 +198,7 @@ impl ZenohBus {
         Ok(Self {
             session,
             ns: ns.clone(),
+            lowlatency: opts.lowlatency,
             _token: token,
         })
     }
@@ -250,6 +282,15 @@ impl Bus for ZenohBus {
     fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<ZenohPublisher<M>, BusError> {
         topic.check()?;
         let key = self.ns.zenoh_key(topic.name());
+        if self.lowlatency && core::mem::size_of::<M>() > LOWLATENCY_MAX_MESSAGE {
+            return Err(BusError::Config(format!(
+                "{}: {} bytes do not fit Zenoh's low-latency transport (at most {} bytes, no \
+                 fragmentation); open the bus with `lowlatency: false` for this edge",
+                M::TYPE_NAME,
+                core::mem::size_of::<M>(),
+                LOWLATENCY_MAX_MESSAGE
+            )));
+        }
         let publisher = self
             .session
             .declare_publisher(key.clone())

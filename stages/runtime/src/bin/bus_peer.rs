@@ -6,8 +6,10 @@
 //! ```text
 //! poserefer-bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
 //!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
-//!     [--idle-secs N] [--lowlatency]
+//!     [--idle-secs N] [--lowlatency | --zenoh-default-transport]
 //! ```
+//! Zenoh runs the shipped configuration (`ZenohOptions::default()`, the low-latency transport)
+//! unless `--zenoh-default-transport` asks for Zenoh's default transport (needed for 64 KiB).
 //! It prints `ready` on stdout once its ports exist.
 
 use std::io::Write;
@@ -32,7 +34,8 @@ struct Args {
     tls: Option<TlsFiles>,
     core: Option<usize>,
     idle: Duration,
-    lowlatency: bool,
+    /// `None`: as `ZenohOptions::default()`.
+    lowlatency: Option<bool>,
     /// `ping`: drive 20 pose frames through a remote echo, check them, exit 0.
     ping: bool,
 }
@@ -55,7 +58,11 @@ fn parse() -> Result<Args, String> {
     }
     while let Some(flag) = it.next() {
         if flag == "--lowlatency" {
-            a.lowlatency = true;
+            a.lowlatency = Some(true);
+            continue;
+        }
+        if flag == "--zenoh-default-transport" {
+            a.lowlatency = Some(false);
             continue;
         }
         let v = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
@@ -196,13 +203,15 @@ fn run(a: Args) -> Result<(), BusError> {
     match a.transport.as_str() {
         "iceoryx2" => go!(IoxBus::new(&ns, &a.stage, IoxOptions::default())?),
         "zenoh" => {
-            let opts = ZenohOptions {
+            let mut opts = ZenohOptions {
                 listen: a.listen.clone(),
                 connect: a.connect.clone(),
                 tls: a.tls.clone(),
-                lowlatency: a.lowlatency,
                 ..ZenohOptions::default()
             };
+            if let Some(ll) = a.lowlatency {
+                opts.lowlatency = ll;
+            }
             let bus = ZenohBus::open(&ns, &a.stage, &opts)?;
             if a.ping {
                 return ping_frames(&bus);

@@ -122,3 +122,32 @@ pub fn tree_hash(dir: &std::path::Path) -> String {
     }
     hex::encode(h.finalize())
 }
+
+/// The repository's root.
+pub fn repo() -> PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Writes a small generator configuration into `dir`: the shipped one with one session and one
+/// take per room (5 recordings) and `records` references, rooms renamed `FloorPlan3xx` when
+/// `rename_rooms` (a dataset whose rooms a bundle never saw). Returns its path.
+pub fn small_synth_config(
+    dir: &std::path::Path,
+    name: &str,
+    records: usize,
+    rename_rooms: bool,
+) -> PathBuf {
+    let shipped = repo().join("configs/synth.toml");
+    let mut text =
+        std::fs::read_to_string(&shipped).unwrap_or_else(|e| panic!("{}: {e}", shipped.display()));
+    text = text
+        .replace("records = 4200", &format!("records = {records}"))
+        .replace("sessions = 8", "sessions = 1")
+        .replace("takes_per_room = 2", "takes_per_room = 1");
+    if rename_rooms {
+        text = text.replace("FloorPlan2", "FloorPlan3");
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    path
+}

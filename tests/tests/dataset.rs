@@ -5,24 +5,13 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use poserefer_tests::{bin, run, tree_hash};
+use poserefer_tests::{bin, repo, run, tree_hash};
 
 const TIMEOUT: Duration = Duration::from_secs(240);
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// A small generator configuration: the shipped one with 5 recordings of 12 references.
+/// A small generator configuration: 5 recordings of 12 references.
 fn small_config(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(repo().join("configs/synth.toml")).unwrap();
-    let text = text
-        .replace("records = 4200", "records = 60")
-        .replace("sessions = 8", "sessions = 1")
-        .replace("takes_per_room = 2", "takes_per_room = 1");
-    let path = dir.join("synth-small.toml");
-    std::fs::write(&path, text).unwrap();
-    path
+    poserefer_tests::small_synth_config(dir, "synth-small", 60, false)
 }
 
 fn synth(out: &Path, seed: u64, config: Option<&Path>, threads: &str) {

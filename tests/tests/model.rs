@@ -9,22 +9,9 @@ use poserefer_tests::{bin, run};
 
 const TIMEOUT: Duration = Duration::from_secs(900);
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
 /// The shipped generator with 5 recordings of 24 references, optionally with renamed rooms.
 fn small_data(dir: &Path, name: &str, seed: u64, rename_rooms: bool) -> PathBuf {
-    let mut text = std::fs::read_to_string(repo().join("configs/synth.toml")).unwrap();
-    text = text
-        .replace("records = 4200", "records = 120")
-        .replace("sessions = 8", "sessions = 1")
-        .replace("takes_per_room = 2", "takes_per_room = 1");
-    if rename_rooms {
-        text = text.replace("FloorPlan2", "FloorPlan3");
-    }
-    let cfg = dir.join(format!("{name}.toml"));
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = poserefer_tests::small_synth_config(dir, name, 120, rename_rooms);
     let out = dir.join(name);
     let mut cmd = bin("poserefer");
     cmd.args(["synth", "--out"])

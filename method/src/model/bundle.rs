@@ -237,6 +237,15 @@ pub fn load_model(
     })?;
     let mut tensors = HashMap::new();
     for part in &entry.parts {
+        // A part the manifest lists must be there: a missing file is an error, never a model
+        // left at its initial weights.
+        let path = dir.join(format!("{part}.safetensors"));
+        if !path.exists() {
+            return Err(BundleError::Format {
+                path,
+                message: "listed in the manifest but missing".into(),
+            });
+        }
         tensors.extend(load(&format!("{part}.safetensors"))?);
     }
     model.load(&tensors).map_err(|source| BundleError::Tensor {
@@ -244,4 +253,74 @@ pub fn load_model(
         source,
     })?;
     Ok(model)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::model::config::ModelConfig;
+
+    fn manifest(categories: usize) -> Manifest {
+        Manifest {
+            format: FORMAT.into(),
+            bundle_id: String::new(),
+            seed: 0,
+            training: TrainingConfig::shipped().unwrap(),
+            data: DataInfo {
+                dataset: "t".into(),
+                root: ".".into(),
+                hash: String::new(),
+                rooms: vec![],
+            },
+            minilm_sha256: String::new(),
+            code_version: String::new(),
+            categories: (0..categories).map(|i| format!("c{i}")).collect(),
+            configs: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn a_saved_model_loads_back_exactly_and_a_missing_part_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = ModelConfig::shipped("PT_minilm").unwrap().unwrap();
+        let tc = TrainingConfig::shipped().unwrap();
+        let frozen = Tensor::ones((3, TEXT_DIM), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let model = PoseRefer::new(&cfg, &tc, &frozen, 11).unwrap();
+        let parts = save_model(&model, dir.path()).unwrap();
+        assert_eq!(parts, ["pose", "text", "gate"]);
+        let entry = ModelEntry {
+            held_out: None,
+            dir: ".".into(),
+            parts,
+        };
+        let m = manifest(3);
+        let loaded = load_model(dir.path(), &m, &cfg, &entry).unwrap();
+        let flat = |p: &PoseRefer| -> Vec<Vec<f32>> {
+            p.vars()
+                .into_iter()
+                .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+                .collect()
+        };
+        assert_eq!(flat(&model), flat(&loaded));
+        std::fs::remove_file(dir.path().join("pose.safetensors")).unwrap();
+        let e = load_model(dir.path(), &m, &cfg, &entry).unwrap_err();
+        assert!(
+            e.to_string().contains("pose.safetensors") && e.to_string().contains("missing"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_manifest_of_another_format_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut m = manifest(1);
+        m.format = "something/v9".into();
+        m.write(dir.path()).unwrap();
+        let e = Manifest::read(dir.path()).unwrap_err();
+        assert!(
+            e.to_string().contains("manifest.json") && e.to_string().contains("something/v9"),
+            "{e}"
+        );
+    }
 }

@@ -247,15 +247,24 @@ pub fn compute_tiers(
     filtered: &Filtered,
     cfg: &TierConfig,
 ) -> Option<GestureTiers> {
+    compute_tiers_from(data, filtered, cfg, &features_of(data, filtered))
+}
+
+/// [`compute_tiers`] on features already computed (by [`features_of`]).
+fn compute_tiers_from(
+    data: &Dataset,
+    filtered: &Filtered,
+    cfg: &TierConfig,
+    feats: &[[f32; FEATURES]],
+) -> Option<GestureTiers> {
     let (train_labels, any_labels, source) = labels(data, filtered)?;
-    let feats = features_of(data, filtered);
-    let key = cache_key(&feats, &train_labels, cfg);
+    let key = cache_key(feats, &train_labels, cfg);
     let mut scores = vec![0.0f64; feats.len()];
     for room in 0..data.rooms.len() {
         let rows: Vec<([f32; FEATURES], bool)> = filtered
             .references
             .iter()
-            .zip(&feats)
+            .zip(feats)
             .zip(&train_labels)
             .filter(|((r, _), l)| r.room != room && l.is_some())
             .map(|((_, f), l)| (*f, l.unwrap_or(false)))
@@ -277,7 +286,7 @@ pub fn compute_tiers(
     };
     let tiers = scores
         .iter()
-        .zip(&feats)
+        .zip(feats)
         .map(|(s, f)| Tier::of(*s, both(f), &cfg.tiers))
         .collect();
     Some(GestureTiers {
@@ -341,7 +350,8 @@ pub fn tiers_cached(
     let Some((train_labels, _, _)) = labels(data, filtered) else {
         return Ok(None);
     };
-    let key = cache_key(&features_of(data, filtered), &train_labels, cfg);
+    let feats = features_of(data, filtered);
+    let key = cache_key(&feats, &train_labels, cfg);
     let path = data.root.join(CACHE_FILE);
     if let Ok(text) = std::fs::read_to_string(&path)
         && let Ok(cached) = serde_json::from_str::<GestureTiers>(&text)
@@ -349,7 +359,7 @@ pub fn tiers_cached(
     {
         return Ok(Some(cached));
     }
-    let Some(tiers) = compute_tiers(data, filtered, cfg) else {
+    let Some(tiers) = compute_tiers_from(data, filtered, cfg, &feats) else {
         return Ok(None);
     };
     write_atomic(&path, &serde_json::to_vec(&tiers).unwrap_or_default()).map_err(|source| {

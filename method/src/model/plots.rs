@@ -84,13 +84,7 @@ fn grouped_from(table: &Value, key: &str) -> (Vec<String>, Vec<(String, Vec<f64>
         return (Vec::new(), Vec::new());
     };
     let names: Vec<String> = groups.keys().cloned().collect();
-    let configs: Vec<String> = groups
-        .values()
-        .next()
-        .and_then(|g| g["rows"].as_object())
-        .map(|r| r.keys().cloned().collect())
-        .unwrap_or_default();
-    let series = configs
+    let series = super::tables::grouped_configs(table, key)
         .iter()
         .map(|c| {
             (

@@ -281,6 +281,16 @@ pub fn table1_md(t: &Value) -> String {
     s
 }
 
+/// The configurations (rows) of a grouped table (Table 2 or 3), in order.
+pub fn grouped_configs(t: &Value, key: &str) -> Vec<String> {
+    t[key]
+        .as_object()
+        .and_then(|groups| groups.values().next())
+        .and_then(|g| g["rows"].as_object())
+        .map(|r| r.keys().cloned().collect())
+        .unwrap_or_default()
+}
+
 /// Markdown of a grouped table (Table 2 or 3).
 pub fn grouped_md(t: &Value, key: &str) -> String {
     let Some(groups) = t[key].as_object() else {
@@ -296,13 +306,7 @@ pub fn grouped_md(t: &Value, key: &str) -> String {
             .join(" | "),
         "---|".repeat(names.len())
     );
-    let configs: Vec<String> = groups
-        .values()
-        .next()
-        .and_then(|g| g["rows"].as_object())
-        .map(|r| r.keys().cloned().collect())
-        .unwrap_or_default();
-    for c in configs {
+    for c in grouped_configs(t, key) {
         s += &format!(
             "| {c} | {} |\n",
             names

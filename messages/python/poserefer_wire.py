@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import List, Sequence, Tuple
 
 MAGIC = 0x46455250  # b"PREF" read as a little-endian u32
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 KIND_POSE_FRAME = 1
 KIND_SCENE_GRAPH = 2

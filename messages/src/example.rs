@@ -30,6 +30,7 @@ pub fn scene_graph(seed: u64, n: usize) -> SceneGraph {
     let mut m = zeroed::<SceneGraph>();
     m.header = Header::new::<SceneGraph>(seed, 0, 1);
     m.scene_id = id(&format!("room-{seed}"));
+    m.recording_id = id(&format!("rec-{seed}"));
     let n = n.min(MAX_OBJECTS);
     m.object_count = n as u32;
     for (i, o) in m.objects[..n].iter_mut().enumerate() {
@@ -165,5 +166,26 @@ pub fn stage_metrics(seed: u64) -> StageMetrics {
     m.latency_p50_us = 12.5;
     m.latency_p99_us = 40.0;
     m.busy_fraction = 0.25;
+    m
+}
+
+/// `ctl start affordance --set config=PT`.
+pub fn control(seed: u64) -> Control {
+    let mut m = zeroed::<Control>();
+    m.header = Header::new::<Control>(seed, 0, 0);
+    m.request_id = 1000 + seed;
+    m.command = command::START;
+    m.stage = id("affordance");
+    m.args = id("config=PT\nspin_us=50");
+    m
+}
+
+/// The launcher's answer to `control(seed)`.
+pub fn control_reply(seed: u64) -> ControlReply {
+    let mut m = zeroed::<ControlReply>();
+    m.header = Header::new::<ControlReply>(seed, 0, 0);
+    m.request_id = 1000 + seed;
+    m.status = reply::OK;
+    m.text = id("started affordance (pid 4243)");
     m
 }

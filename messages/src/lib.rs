@@ -28,7 +28,7 @@ pub use types::*;
 pub const MAGIC: u32 = u32::from_le_bytes(*b"PREF");
 /// The schema version this build writes and reads. A change of layout bumps it, and the
 /// versioned type names (`poserefer/<Type>/v<N>`) with it.
-pub const SCHEMA_VERSION: u16 = 1;
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// Why bytes are not a valid message. Every decoder returns this; none panics.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -98,6 +98,8 @@ pub mod kind {
     pub const END_OF_RECORDING: u16 = 8;
     pub const STAGE_HEALTH: u16 = 9;
     pub const STAGE_METRICS: u16 = 10;
+    pub const CONTROL: u16 = 11;
+    pub const CONTROL_REPLY: u16 = 12;
 }
 
 wire_struct! {
@@ -277,11 +279,14 @@ wire_struct! {
 }
 
 wire_struct! {
-    /// The objects of a room (5736 bytes). Latched: a late joiner gets the last one.
-    SceneGraph, type_name = "poserefer/SceneGraph/v1" {
+    /// The objects of a room as one recording sees them (5800 bytes). Latched: a late joiner
+    /// gets the last one. Published before the recording's first frame.
+    SceneGraph, type_name = "poserefer/SceneGraph/v2" {
         header: Header,
-        /// The room or recording this scene belongs to.
+        /// The room (which fold model scores its references).
         scene_id: IdText,
+        /// The recording this scene is the room of (cues name their recording, not the room).
+        recording_id: IdText,
         /// Objects used, 0..=64; the rest are zero.
         object_count: u32,
         /// Must be zero.
@@ -289,11 +294,12 @@ wire_struct! {
         objects: [SceneObject; MAX_OBJECTS],
     }
 }
-wire_impl!(SceneGraph, kind::SCENE_GRAPH, "poserefer/SceneGraph/v1");
+wire_impl!(SceneGraph, kind::SCENE_GRAPH, "poserefer/SceneGraph/v2");
 
 impl SceneGraph {
     fn check(&self) -> Result<(), DecodeError> {
         self.scene_id.validate_nonempty("scene_id")?;
+        self.recording_id.validate_nonempty("recording_id")?;
         zero_u32("reserved", self.reserved)?;
         let n = count("object_count", self.object_count, MAX_OBJECTS)?;
         for (i, o) in self.objects[..n].iter().enumerate() {
@@ -715,6 +721,95 @@ impl StageMetrics {
     }
 }
 
+/// `Control::command` values.
+pub mod command {
+    /// Stop the stage (if running) and start it again with its settings.
+    pub const RESTART: u32 = 0;
+    /// Stop the stage and keep it stopped (no respawn).
+    pub const STOP: u32 = 1;
+    /// Start a stopped stage, with `args` (`key=value` lines) over its settings.
+    pub const START: u32 = 2;
+    /// Reply with the stage's settings and their current values.
+    pub const SETTINGS: u32 = 3;
+    /// Reply with every stage's state.
+    pub const STATUS: u32 = 4;
+}
+
+/// `ControlReply::status` values.
+pub mod reply {
+    pub const OK: u32 = 0;
+    pub const ERROR: u32 = 1;
+}
+
+/// `key=value` lines of a control command (1 KiB).
+pub type ArgsText = Text<1020>;
+
+wire_struct! {
+    /// A command to a pipeline's launcher (`poserefer ctl`), 1104 bytes.
+    Control, type_name = "poserefer/Control/v1" {
+        header: Header,
+        /// Chosen by the sender; the reply carries it back.
+        request_id: u64,
+        /// One of [`command`].
+        command: u32,
+        /// Must be zero.
+        reserved: u32,
+        /// The stage the command is about (empty for `STATUS`).
+        stage: ShortText,
+        /// `key=value` lines, one per setting (`START` only).
+        args: ArgsText,
+    }
+}
+wire_impl!(Control, kind::CONTROL, "poserefer/Control/v1");
+
+impl Control {
+    fn check(&self) -> Result<(), DecodeError> {
+        if self.command > command::STATUS {
+            return Err(DecodeError::Range {
+                field: "command",
+                value: i64::from(self.command),
+            });
+        }
+        zero_u32("reserved", self.reserved)?;
+        self.stage.validate("stage")?;
+        if self.command != command::STATUS && self.stage.as_str().is_empty() {
+            return Err(DecodeError::Empty { field: "stage" });
+        }
+        self.args.validate("args")
+    }
+}
+
+wire_struct! {
+    /// The launcher's answer to a [`Control`] (2064 bytes).
+    ControlReply, type_name = "poserefer/ControlReply/v1" {
+        header: Header,
+        request_id: u64,
+        /// One of [`reply`].
+        status: u32,
+        /// Must be zero.
+        reserved: u32,
+        /// What was done, the settings asked for, or what was wrong.
+        text: StatusLongText,
+    }
+}
+wire_impl!(ControlReply, kind::CONTROL_REPLY, "poserefer/ControlReply/v1");
+
+/// The text of a control reply (2 KiB).
+pub type StatusLongText = Text<2012>;
+
+impl ControlReply {
+    fn check(&self) -> Result<(), DecodeError> {
+        if self.status > reply::ERROR {
+            return Err(DecodeError::Range {
+                field: "status",
+                value: i64::from(self.status),
+            });
+        }
+        zero_u32("reserved", self.reserved)?;
+        self.text.validate("text")
+    }
+}
+
 /// Calls `$m!(Type)` for every message type (tests, fuzz targets and docs iterate with it).
 #[macro_export]
 macro_rules! for_each_message {
@@ -729,5 +824,7 @@ macro_rules! for_each_message {
         $m!(EndOfRecording);
         $m!(StageHealth);
         $m!(StageMetrics);
+        $m!(Control);
+        $m!(ControlReply);
     };
 }

@@ -40,7 +40,7 @@ fn no_type_has_padding_and_sizes_are_pinned() {
     assert_eq!(size_of::<UtteranceText>(), 2048);
     let sizes = [
         (size_of::<PoseFrame>(), 776),
-        (size_of::<SceneGraph>(), 5736),
+        (size_of::<SceneGraph>(), 5800),
         (size_of::<ReferenceCue>(), 4288),
         (size_of::<GroundTruth>(), 192),
         (size_of::<PoseScores>(), 5168),
@@ -49,6 +49,8 @@ fn no_type_has_padding_and_sizes_are_pinned() {
         (size_of::<EndOfRecording>(), 112),
         (size_of::<StageHealth>(), 208),
         (size_of::<StageMetrics>(), 112),
+        (size_of::<Control>(), 1104),
+        (size_of::<ControlReply>(), 2064),
     ];
     for (got, want) in sizes {
         assert_eq!(got, want);
@@ -60,7 +62,7 @@ fn golden_end_of_recording_bytes() {
     let m = ex::end_of_recording(7);
     let mut want = Vec::new();
     want.extend_from_slice(b"PREF"); // magic
-    want.extend_from_slice(&1u16.to_le_bytes()); // schema version
+    want.extend_from_slice(&2u16.to_le_bytes()); // schema version
     want.extend_from_slice(&8u16.to_le_bytes()); // kind
     want.extend_from_slice(&7u64.to_le_bytes()); // sequence
     want.extend_from_slice(&3_300_000_000u64.to_le_bytes()); // event time
@@ -108,25 +110,29 @@ fn golden_hashes_pin_every_type() {
         fnv(encode(&ex::end_of_recording(1))),
         fnv(encode(&ex::stage_health(1))),
         fnv(encode(&ex::stage_metrics(1))),
+        fnv(encode(&ex::control(1))),
+        fnv(encode(&ex::control_reply(1))),
     ];
-    let want: [u64; 10] = GOLDEN;
+    let want: [u64; 12] = GOLDEN;
     assert_eq!(
         got, want,
         "the wire layout changed: bump SCHEMA_VERSION and the type names"
     );
 }
 
-const GOLDEN: [u64; 10] = [
-    12097677030132180733,
-    4254634861794816866,
-    16242106958986132741,
-    16721846962349719747,
-    12821473603305795180,
-    12242463719220292428,
-    17897701359679835640,
-    17131722374569387125,
-    10971747488735804511,
-    5592027936397783031,
+const GOLDEN: [u64; 12] = [
+    7328723516764836362,
+    5768956314788150280,
+    1850477437346767662,
+    8124125349860450756,
+    12222260143068494707,
+    7597977956882090275,
+    13014529698675498911,
+    1499591811372150366,
+    7175747425944332508,
+    5290305981506453752,
+    17559736143077422181,
+    17967365472392155017,
 ];
 
 #[test]
@@ -156,6 +162,8 @@ fn every_example_round_trips_by_copy_and_in_place() {
     rt!(ex::end_of_recording(1));
     rt!(ex::stage_health(1));
     rt!(ex::stage_metrics(1));
+    rt!(ex::control(1));
+    rt!(ex::control_reply(1));
 }
 
 #[test]
@@ -205,8 +213,8 @@ fn bad_headers_are_rejected() {
         Err(DecodeError::Magic(_))
     ));
     assert!(matches!(
-        corrupt(&m, 4, &2u16.to_le_bytes()),
-        Err(DecodeError::Version { got: 2, want: 1 })
+        corrupt(&m, 4, &1u16.to_le_bytes()),
+        Err(DecodeError::Version { got: 1, want: 2 })
     ));
     assert!(matches!(
         corrupt(&m, 6, &2u16.to_le_bytes()),
@@ -310,6 +318,21 @@ fn bad_bodies_are_rejected() {
     let mut t = ex::text_scores(1);
     t.scores[1][0] = 1.0; // past config_count
     assert!(t.validate().is_err());
+
+    let mut s = ex::scene_graph(1, 3);
+    s.recording_id = Text::empty();
+    assert!(s.validate().is_err());
+    let mut c = ex::control(1);
+    c.command = 9;
+    assert!(c.validate().is_err());
+    let mut c = ex::control(1);
+    c.stage = Text::empty();
+    assert!(c.validate().is_err());
+    c.command = command::STATUS;
+    assert!(c.validate().is_ok());
+    let mut r = ex::control_reply(1);
+    r.status = 2;
+    assert!(r.validate().is_err());
 }
 
 #[test]

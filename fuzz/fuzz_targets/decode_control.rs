@@ -1,0 +1,14 @@
+//! Feeds arbitrary bytes to the `Control` decoders: none may panic, and what decodes re-encodes
+//! to the same bytes.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use poserefer_messages::{Control, decode, decode_box, encode, view};
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(m) = decode::<Control>(data) {
+        assert_eq!(encode(&m), data);
+    }
+    let _ = decode_box::<Control>(data);
+    let _ = view::<Control>(data);
+});

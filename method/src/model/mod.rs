@@ -9,6 +9,7 @@ pub mod net;
 pub mod plots;
 pub mod prepare;
 pub mod runner;
+pub mod serve;
 pub mod tables;
 pub mod train;
 

@@ -197,7 +197,7 @@ pub struct PosePathway {
 }
 
 impl PosePathway {
-    fn new(
+    pub(crate) fn new(
         kind: CategoryEmbedding,
         tc: &TrainingConfig,
         n_categories: usize,
@@ -270,7 +270,7 @@ pub struct TextPathway {
 }
 
 impl TextPathway {
-    fn new(
+    pub(crate) fn new(
         kind: CategoryEmbedding,
         tc: &TrainingConfig,
         n_categories: usize,
@@ -349,7 +349,7 @@ pub struct Gate {
 }
 
 impl Gate {
-    fn new(kind: GateKind) -> Result<Self> {
+    pub(crate) fn new(kind: GateKind) -> Result<Self> {
         let n = if kind == GateKind::Gesture { 2 } else { 1 };
         Ok(Self {
             kind,

@@ -7,13 +7,16 @@
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ZeroCopySend;
 use poserefer_messages::{DecodeError, Header, Wire};
 
-use crate::{BusError, Message, Publish, Subscribe, Topic};
+use crate::zen::ZenohBus;
+use crate::{Bus, BusError, Message, Publish, Subscribe, Topic};
 
 /// Header `source` of a ping (any value but the two stream markers; echoed back as is).
 pub const SRC_PING: u32 = 0;
@@ -216,6 +219,204 @@ pub fn drive<M: Message, P: Publish<M>, S: Subscribe<M>>(
         p99_us: one_way_us(&h, 0.99),
         msgs_per_s: seen as f64 / secs,
         samples: h.len(),
+    })
+}
+
+/// Echo side over Zenoh with [`ZenohBus::subscribe_callback`]: each ping is copied back from
+/// inside the subscription's closure, on Zenoh's receive thread (as Zenoh's own `z_pong`
+/// does), so no other thread is woken per message. Calls `ready` once subscribed; returns
+/// after `idle` without a message.
+pub fn zenoh_callback_echo<M: Message>(
+    bus: &ZenohBus,
+    idle: Duration,
+    ready: impl FnOnce(),
+) -> Result<(), BusError> {
+    let mut pong = bus.publisher(pong_topic::<M>())?;
+    let seen = Arc::new(AtomicU64::new(0));
+    let failed: Arc<Mutex<Option<BusError>>> = Arc::default();
+    let (s, fail) = (seen.clone(), failed.clone());
+    let mut streamed = 0u64;
+    let _sub = bus.subscribe_callback(ping_topic::<M>(), move |m: Result<&M, BusError>| {
+        s.fetch_add(1, Ordering::Relaxed);
+        let Ok(m) = m else {
+            return; // an invalid message: nothing to echo
+        };
+        let r = match m.header().source {
+            SRC_STREAM => {
+                streamed += 1;
+                Ok(())
+            }
+            SRC_STREAM_END => {
+                let n = streamed + 1;
+                streamed = 0;
+                pong.publish_with(|p| {
+                    p.header_mut().source = SRC_STREAM_END;
+                    p.header_mut().event_time_ns = n;
+                })
+            }
+            _ => pong.publish(m),
+        };
+        if let Err(e) = r
+            && let Ok(mut g) = fail.lock()
+        {
+            g.get_or_insert(e);
+        }
+    })?;
+    ready();
+    let mut last = (seen.load(Ordering::Relaxed), Instant::now());
+    loop {
+        std::thread::sleep(Duration::from_millis(50).min(idle));
+        if let Some(e) = failed.lock().ok().and_then(|mut g| g.take()) {
+            return Err(e);
+        }
+        let n = seen.load(Ordering::Relaxed);
+        if n != last.0 {
+            last = (n, Instant::now());
+        } else if last.1.elapsed() >= idle {
+            return Ok(());
+        }
+    }
+}
+
+/// What the driver's pong closure tells the driving thread.
+enum CbEvent {
+    /// A pong outside a timed run (the handshake).
+    Pong,
+    /// The timed ping-pong is over.
+    Done,
+    /// The count the echo saw in a stream.
+    Streamed(u64),
+    Failed(BusError),
+}
+
+struct CbDriver<P> {
+    ping: P,
+    /// Round trips still to make in the timed run (0: not running).
+    left: usize,
+    warmup_left: usize,
+    t0: Instant,
+    hist: Histogram<u64>,
+    events: mpsc::Sender<CbEvent>,
+}
+
+/// Driver side over Zenoh with callbacks at both ends: the pong closure records the round
+/// trip and sends the next ping itself, on Zenoh's receive thread, so each one-way trip
+/// wakes exactly one thread (the peer's receive thread), as a blocking read does for raw
+/// TCP. Same round trips, stream and figures as [`drive`].
+pub fn zenoh_callback_drive<M: Message + Default>(
+    bus: &ZenohBus,
+    transport: &'static str,
+    warmup: usize,
+    iters: usize,
+    stream: usize,
+) -> Result<Figures, BusError> {
+    let (tx, rx) = mpsc::channel();
+    let state = Arc::new(Mutex::new(CbDriver {
+        ping: bus.publisher(ping_topic::<M>())?,
+        left: 0,
+        warmup_left: 0,
+        t0: Instant::now(),
+        hist: histogram()?,
+        events: tx,
+    }));
+    let st = state.clone();
+    let _sub = bus.subscribe_callback(pong_topic::<M>(), move |m: Result<&M, BusError>| {
+        let now = Instant::now();
+        let Ok(mut g) = st.lock() else { return };
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                let _ = g.events.send(CbEvent::Failed(e));
+                return;
+            }
+        };
+        if m.header().source == SRC_STREAM_END {
+            let _ = g.events.send(CbEvent::Streamed(m.header().event_time_ns));
+            return;
+        }
+        if g.left == 0 {
+            let _ = g.events.send(CbEvent::Pong);
+            return;
+        }
+        if g.warmup_left > 0 {
+            g.warmup_left -= 1;
+        } else {
+            let rtt = (now - g.t0).as_nanos().max(1) as u64;
+            let _ = g.hist.record(rtt);
+            g.left -= 1;
+            if g.left == 0 {
+                let _ = g.events.send(CbEvent::Done);
+                return;
+            }
+        }
+        g.t0 = Instant::now();
+        if let Err(e) = g.ping.publish_with(|p| p.header_mut().source = SRC_PING) {
+            g.left = 0;
+            let _ = g.events.send(CbEvent::Failed(e));
+        }
+    })?;
+    let lock = || {
+        state
+            .lock()
+            .map_err(|_| BusError::Config(format!("{transport}: driver state poisoned")))
+    };
+    // Handshake: ping until the echo answers, then let late pongs drain.
+    let start = Instant::now();
+    let mut answered = false;
+    while !answered && start.elapsed() < Duration::from_secs(20) {
+        lock()?.ping.publish(&M::default())?;
+        answered = matches!(
+            rx.recv_timeout(Duration::from_millis(100)),
+            Ok(CbEvent::Pong)
+        );
+    }
+    if !answered {
+        return Err(BusError::Config(format!("{transport}: the echo never answered")));
+    }
+    while rx.recv_timeout(Duration::from_millis(50)).is_ok() {}
+    {
+        let mut g = lock()?;
+        g.left = iters.max(1);
+        g.warmup_left = warmup;
+        g.t0 = Instant::now();
+        g.ping.publish_with(|p| p.header_mut().source = SRC_PING)?;
+    }
+    let timeout = Duration::from_secs(5) * (warmup + iters).max(1) as u32;
+    match rx.recv_timeout(timeout.min(Duration::from_secs(120))) {
+        Ok(CbEvent::Done) => {}
+        Ok(CbEvent::Failed(e)) => return Err(e),
+        _ => return Err(BusError::Config(format!("{transport}: ping-pong stalled"))),
+    }
+    let t0 = Instant::now();
+    {
+        let mut g = lock()?;
+        for i in 0..stream {
+            let src = if i + 1 == stream {
+                SRC_STREAM_END
+            } else {
+                SRC_STREAM
+            };
+            g.ping.publish_with(|m| m.header_mut().source = src)?;
+        }
+    }
+    let seen = loop {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(CbEvent::Streamed(n)) => break n,
+            Ok(CbEvent::Failed(e)) => return Err(e),
+            Ok(_) => continue,
+            Err(_) => return Err(BusError::Config(format!("{transport}: stream count lost"))),
+        }
+    };
+    let secs = t0.elapsed().as_secs_f64();
+    let g = lock()?;
+    Ok(Figures {
+        transport,
+        config: None,
+        payload_bytes: core::mem::size_of::<M>(),
+        p50_us: one_way_us(&g.hist, 0.5),
+        p99_us: one_way_us(&g.hist, 0.99),
+        msgs_per_s: seen as f64 / secs,
+        samples: g.hist.len(),
     })
 }
 

@@ -42,6 +42,10 @@ pub struct IoxOptions {
     /// Publishers and subscribers per topic.
     pub max_publishers: usize,
     pub max_subscribers: usize,
+    /// How long a publisher of a reliable topic waits for a full subscriber queue to make
+    /// room before it gives that subscriber up (a reader that is alive but stuck; a dead one
+    /// is cleaned up long before). The wait ends early when the stage is asked to stop.
+    pub give_up: Duration,
 }
 
 impl Default for IoxOptions {
@@ -51,6 +55,7 @@ impl Default for IoxOptions {
             buffer: 64,
             max_publishers: 4,
             max_subscribers: 8,
+            give_up: Duration::from_secs(120),
         }
     }
 }
@@ -100,7 +105,7 @@ impl IoxBus {
             .max_subscribers(self.opts.max_subscribers)
             .subscriber_max_buffer_size(self.opts.buffer)
             .history_size(usize::from(topic.is_latched()))
-            .enable_safe_overflow(true);
+            .enable_safe_overflow(topic.is_lossy());
         b.open_or_create()
             .map_err(|e| BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e))
     }
@@ -163,9 +168,35 @@ impl Bus for IoxBus {
 
     fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<IoxPublisher<M>, BusError> {
         let service = self.pubsub(topic)?;
+        let mut builder = service.publisher_builder();
+        if !topic.is_lossy() {
+            // Back-pressure: wait for room, first spinning, then sleeping in short naps so a
+            // held-back publisher costs little CPU; give up on a reader that stays stuck.
+            let give_up = self.opts.give_up;
+            let name = topic.name();
+            builder = builder
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                    if crate::shutdown::requested() || info.elapsed_time >= give_up {
+                        tracing::warn!(
+                            topic = name,
+                            waited_ms = info.elapsed_time.as_millis() as u64,
+                            "a subscriber's queue stayed full: this message is not delivered to it"
+                        );
+                        return iceoryx2::port::BackpressureAction::DiscardData;
+                    }
+                    if info.retries > 64 {
+                        std::thread::sleep(Duration::from_micros(
+                            (info.retries.min(1000) * 2).max(50),
+                        ));
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                    iceoryx2::port::BackpressureAction::Retry
+                });
+        }
         let publisher = Arc::new(
-            service
-                .publisher_builder()
+            builder
                 .create()
                 .map_err(|e| BusError::iox("create publisher", e))?,
         );

@@ -16,10 +16,13 @@
 
 pub mod bench;
 pub mod certs;
+pub mod inbox;
 mod error;
 pub mod iox;
 pub mod names;
 pub mod placement;
+pub mod shutdown;
+pub mod stage;
 pub mod zen;
 
 use std::time::Duration;

@@ -141,6 +141,7 @@ pub fn check_stage(name: &str) -> Result<(), NameError> {
 pub struct Topic<M> {
     name: &'static str,
     latched: bool,
+    lossy: bool,
     _m: PhantomData<fn() -> M>,
 }
 
@@ -153,19 +154,34 @@ impl<M> Copy for Topic<M> {}
 
 impl<M> Topic<M> {
     /// A topic; the name must pass the same rule as namespaces (checked when a port is made).
+    /// A reliable topic: a full subscriber queue holds the publisher back (no message is
+    /// dropped), which is what gives replay at `--speed 0` its back-pressure.
     pub const fn new(name: &'static str) -> Self {
         Self {
             name,
             latched: false,
+            lossy: false,
             _m: PhantomData,
         }
     }
 
-    /// A latched topic (the scene graph).
+    /// A latched topic (the scene graph): a late joiner gets the last message.
     pub const fn latched(name: &'static str) -> Self {
         Self {
             name,
             latched: true,
+            lossy: true,
+            _m: PhantomData,
+        }
+    }
+
+    /// A lossy topic (health, metrics): a full queue loses its oldest message instead of
+    /// holding the publisher back, so a stalled reader never slows a stage down.
+    pub const fn lossy(name: &'static str) -> Self {
+        Self {
+            name,
+            latched: false,
+            lossy: true,
             _m: PhantomData,
         }
     }
@@ -176,6 +192,11 @@ impl<M> Topic<M> {
 
     pub fn is_latched(&self) -> bool {
         self.latched
+    }
+
+    /// Whether a full queue drops the oldest message (latched and lossy topics).
+    pub fn is_lossy(&self) -> bool {
+        self.lossy
     }
 
     pub(crate) fn check(&self) -> Result<(), NameError> {
@@ -194,8 +215,25 @@ pub mod topics {
     pub const TEXT_SCORES: Topic<msg::TextScores> = Topic::new("text-scores");
     pub const DECISIONS: Topic<msg::Decision> = Topic::new("decisions");
     pub const END_OF_RECORDING: Topic<msg::EndOfRecording> = Topic::new("end-of-recording");
-    pub const HEALTH: Topic<msg::StageHealth> = Topic::new("health");
-    pub const METRICS: Topic<msg::StageMetrics> = Topic::new("metrics");
+    /// pose-replay: no frame of the recording follows (`frame_count` frames were sent).
+    pub const POSE_END: Topic<msg::EndOfRecording> = Topic::new("pose-end");
+    /// speech-replay: no cue of the recording follows (`frame_count` counts the cues sent);
+    /// the recording id [`END_OF_STREAM`] ends the replay.
+    pub const CUES_END: Topic<msg::EndOfRecording> = Topic::new("cues-end");
+    /// affordance: every cue of the recording that it saw has its pose scores.
+    pub const POSE_SCORES_END: Topic<msg::EndOfRecording> = Topic::new("pose-scores-end");
+    /// text-encoder: every cue of the recording that it saw has its text scores.
+    pub const TEXT_SCORES_END: Topic<msg::EndOfRecording> = Topic::new("text-scores-end");
+    /// fusion: every cue of the recording has its decision.
+    pub const DECISIONS_END: Topic<msg::EndOfRecording> = Topic::new("decisions-end");
+    pub const HEALTH: Topic<msg::StageHealth> = Topic::lossy("health");
+    pub const METRICS: Topic<msg::StageMetrics> = Topic::lossy("metrics");
+    /// `poserefer ctl` to the launcher, and its answers.
+    pub const CONTROL: Topic<msg::Control> = Topic::new("control");
+    pub const CONTROL_REPLY: Topic<msg::ControlReply> = Topic::lossy("control-reply");
+
+    /// The recording id of the end-of-recording mark that ends a whole replay.
+    pub const END_OF_STREAM: &str = "*";
 }
 
 #[cfg(test)]

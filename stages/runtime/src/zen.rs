@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use poserefer_messages::{decode_box, encode, zeroed_box};
+use poserefer_messages::{DecodeError, decode_box, encode, view, zeroed_box};
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
@@ -235,6 +235,103 @@ impl ZenohBus {
             sub,
             prefix: self.ns.zenoh_alive_prefix(),
         })
+    }
+}
+
+impl ZenohBus {
+    /// Subscribes to `topic` with a closure that Zenoh runs on its own receive thread, for
+    /// each message as it is read off the link (validated; an invalid message is
+    /// `Err(BusError::Decode)` and the next one still comes). Unlike [`Bus::subscriber`]
+    /// there is no channel and no wake-up of another thread between the link and the code
+    /// that handles the message, which saves a thread hop per message (about 10 us on these
+    /// machines; see docs/PERFORMANCE.md). The closure must be quick and must not wait for
+    /// other messages of this session (it holds up the link's receive task); it may publish,
+    /// e.g. with a [`ZenohPublisher`] moved into it. Calls are serialised.
+    ///
+    /// A latched topic's last sample is queried once, as for [`Bus::subscriber`], and handed
+    /// to the closure on the calling thread before this returns, unless a live message has
+    /// already arrived (which is then as new or newer). The subscription lasts until the
+    /// returned handle is dropped.
+    pub fn subscribe_callback<M, F>(
+        &self,
+        topic: Topic<M>,
+        f: F,
+    ) -> Result<ZenohCallbackSubscriber, BusError>
+    where
+        M: Message,
+        F: FnMut(Result<&M, BusError>) + Send + 'static,
+    {
+        topic.check()?;
+        let key = self.ns.zenoh_key(topic.name());
+        let state = Arc::new(Mutex::new(CallbackState { f, live: false }));
+        let s = state.clone();
+        let sub = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample: Sample| {
+                let Ok(mut g) = s.lock() else { return };
+                g.live = true;
+                g.deliver::<M>(&sample.payload().to_bytes());
+            })
+            .wait()
+            .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        if topic.is_latched() {
+            let replies = self
+                .session
+                .get(key.clone())
+                .timeout(Duration::from_secs(2))
+                .wait()
+                .map_err(|e| BusError::zenoh(format!("query latched {key}"), e))?;
+            while let Ok(r) = replies.recv() {
+                if let Ok(sample) = r.into_result()
+                    && let Ok(mut g) = state.lock()
+                    && !g.live
+                {
+                    g.deliver::<M>(&sample.payload().to_bytes());
+                }
+            }
+        }
+        Ok(ZenohCallbackSubscriber {
+            _sub: sub,
+            type_name: M::TYPE_NAME,
+        })
+    }
+}
+
+struct CallbackState<F> {
+    f: F,
+    /// A live message has been delivered (a latched reply arriving later is older).
+    live: bool,
+}
+
+impl<F> CallbackState<F> {
+    fn deliver<M: Message>(&mut self, bytes: &[u8])
+    where
+        F: FnMut(Result<&M, BusError>),
+    {
+        // In place when Zenoh's buffer happens to be aligned for `M`, else one copy.
+        match view::<M>(bytes) {
+            Ok(m) => (self.f)(Ok(m)),
+            Err(DecodeError::Misaligned { .. }) => match decode_box::<M>(bytes) {
+                Ok(m) => (self.f)(Ok(&m)),
+                Err(e) => (self.f)(Err(e.into())),
+            },
+            Err(e) => (self.f)(Err(e.into())),
+        }
+    }
+}
+
+/// A subscription made with [`ZenohBus::subscribe_callback`]; dropping it undeclares it.
+pub struct ZenohCallbackSubscriber {
+    _sub: zenoh::pubsub::Subscriber<()>,
+    type_name: &'static str,
+}
+
+impl std::fmt::Debug for ZenohCallbackSubscriber {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohCallbackSubscriber")
+            .field("type", &self.type_name)
+            .finish()
     }
 }
 

@@ -6,10 +6,12 @@
 //! ```text
 //! poserefer-bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
 //!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
-//!     [--idle-secs N] [--lowlatency | --zenoh-default-transport]
+//!     [--idle-secs N] [--lowlatency | --zenoh-default-transport] [--callback]
 //! ```
 //! Zenoh runs the shipped configuration (`ZenohOptions::default()`, the low-latency transport)
 //! unless `--zenoh-default-transport` asks for Zenoh's default transport (needed for 64 KiB).
+//! With `--callback` a Zenoh echo answers from inside a callback subscription, on Zenoh's
+//! receive thread (`bench::zenoh_callback_echo`), instead of a thread of its own.
 //! It prints `ready` on stdout once its ports exist.
 
 use std::io::Write;
@@ -38,6 +40,8 @@ struct Args {
     lowlatency: Option<bool>,
     /// `ping`: drive 20 pose frames through a remote echo, check them, exit 0.
     ping: bool,
+    /// Zenoh echo from a callback subscription.
+    callback: bool,
 }
 
 fn parse() -> Result<Args, String> {
@@ -63,6 +67,10 @@ fn parse() -> Result<Args, String> {
         }
         if flag == "--zenoh-default-transport" {
             a.lowlatency = Some(false);
+            continue;
+        }
+        if flag == "--callback" {
+            a.callback = true;
             continue;
         }
         let v = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
@@ -215,6 +223,17 @@ fn run(a: Args) -> Result<(), BusError> {
             let bus = ZenohBus::open(&ns, &a.stage, &opts)?;
             if a.ping {
                 return ping_frames(&bus);
+            }
+            if a.callback {
+                let Some(s) = size else {
+                    return Err(BusError::Config("--callback needs a --size".into()));
+                };
+                macro_rules! cb {
+                    ($m:ty) => {
+                        bench::zenoh_callback_echo::<$m>(&bus, a.idle, ready)
+                    };
+                }
+                return with_blob!(s, cb);
             }
             go!(bus)
         }

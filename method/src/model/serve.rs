@@ -1,0 +1,366 @@
+//! Serving one part of a bundle, one reference at a time: what the stages run.
+//!
+//! A stage loads only its own part (`pose`, `text` or `gate`) of each configuration it serves,
+//! for every fold of the bundle, and scores each reference with the fold model that never saw
+//! its room (else the fold named, else the all-rooms model), as `poserefer eval` does. The
+//! arithmetic is the offline model's own (the same pathway `forward`, the same `znorm` and
+//! gate), on a batch of one reference, so the decisions of the processes equal the offline
+//! evaluator's.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+
+use super::bundle::{BundleError, Manifest, ModelEntry};
+use super::config::{CategoryEmbedding, ModelConfig, ModelKind};
+use super::net::{
+    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway,
+    masked, znorm,
+};
+
+/// A part of a model, in its own file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    Pose,
+    Text,
+    Gate,
+}
+
+impl Part {
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Pose => "pose",
+            Part::Text => "text",
+            Part::Gate => "gate",
+        }
+    }
+}
+
+/// Errors of serving.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Bundle(#[from] BundleError),
+    #[error("configuration {0:?} is not in the bundle (it has: {1})")]
+    UnknownConfig(String, String),
+    #[error("configuration {config:?} has no {part} part")]
+    NoPart { config: String, part: &'static str },
+    #[error(
+        "configuration {0:?} gates on the gesture classifier's score, which the pipeline does not carry"
+    )]
+    GestureGate(String),
+    #[error("configuration {config:?}: no model for room {room:?} (and no fold or all-rooms model)")]
+    NoModel { config: String, room: String },
+    #[error("category {0:?} is not in the bundle's vocabulary")]
+    UnknownCategory(String),
+    #[error("{what}: {got} values, expected {want}")]
+    Shape {
+        what: &'static str,
+        got: usize,
+        want: usize,
+    },
+    #[error("scoring: {0}")]
+    Tensor(#[from] candle_core::Error),
+}
+
+/// One part of one configuration, for every fold of the bundle.
+#[derive(Debug)]
+pub struct ServedPart {
+    pub config: ModelConfig,
+    pub part: Part,
+    models: Vec<(ModelEntry, PoseRefer)>,
+    znorm_eps: f64,
+}
+
+/// Loads `part` of `config` from every model of the bundle; nothing else is read.
+pub fn load_part(
+    bundle: &Path,
+    manifest: &Manifest,
+    config: &str,
+    part: Part,
+) -> Result<ServedPart, ServeError> {
+    let entry = manifest.configs.get(config).ok_or_else(|| {
+        ServeError::UnknownConfig(
+            config.into(),
+            manifest.configs.keys().cloned().collect::<Vec<_>>().join(", "),
+        )
+    })?;
+    let cfg = entry.config.clone();
+    let has = match part {
+        Part::Pose => cfg.uses_pose() && cfg.pose.is_some(),
+        Part::Text => cfg.uses_text() && cfg.text.is_some(),
+        Part::Gate => cfg.kind == ModelKind::Fused,
+    };
+    if !has {
+        return Err(ServeError::NoPart {
+            config: config.into(),
+            part: part.name(),
+        });
+    }
+    if part == Part::Gate && cfg.gate == super::config::GateKind::Gesture {
+        return Err(ServeError::GestureGate(config.into()));
+    }
+    let mut models = Vec::new();
+    for m in &entry.models {
+        models.push((m.clone(), load_one(bundle, manifest, &cfg, m, part)?));
+    }
+    Ok(ServedPart {
+        config: cfg,
+        part,
+        models,
+        znorm_eps: manifest.training.znorm_eps,
+    })
+}
+
+fn tensor_err(path: &Path) -> impl Fn(candle_core::Error) -> BundleError + '_ {
+    move |source| BundleError::Tensor {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn load_one(
+    bundle: &Path,
+    manifest: &Manifest,
+    cfg: &ModelConfig,
+    entry: &ModelEntry,
+    part: Part,
+) -> Result<PoseRefer, ServeError> {
+    let dir = bundle.join(&entry.dir);
+    let file = dir.join(format!("{}.safetensors", part.name()));
+    if !entry.parts.iter().any(|p| p == part.name()) || !file.exists() {
+        return Err(BundleError::Format {
+            path: file,
+            message: "the part is missing".into(),
+        }
+        .into());
+    }
+    let tensors = candle_core::safetensors::load(&file, &Device::Cpu).map_err(tensor_err(&file))?;
+    let n = manifest.categories.len();
+    let category = match part {
+        Part::Pose => cfg.pose.map(|p| p.category),
+        Part::Text => cfg.text.map(|p| p.category),
+        Part::Gate => None,
+    };
+    // The frozen category vectors are the part's own constant buffer.
+    let frozen = if category == Some(CategoryEmbedding::Minilm) {
+        let path = dir.join("buffers.safetensors");
+        let buffers =
+            candle_core::safetensors::load(&path, &Device::Cpu).map_err(tensor_err(&path))?;
+        buffers
+            .get(&format!("{}.category_vectors", part.name()))
+            .cloned()
+            .ok_or_else(|| BundleError::Format {
+                path: path.clone(),
+                message: format!("no {}.category_vectors", part.name()),
+            })?
+    } else {
+        Tensor::zeros((n.max(1), TEXT_DIM), DType::F32, &Device::Cpu).map_err(tensor_err(&dir))?
+    };
+    let tc = &manifest.training;
+    let mut rng = super::net::Rng64::new(0);
+    let mut model = PoseRefer {
+        config: cfg.clone(),
+        znorm_eps: tc.znorm_eps,
+        pose: None,
+        text: None,
+        gate: None,
+    };
+    match (part, category) {
+        (Part::Pose, Some(c)) => {
+            model.pose = Some(
+                PosePathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
+            );
+        }
+        (Part::Text, Some(c)) => {
+            model.text = Some(
+                TextPathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
+            );
+        }
+        _ => model.gate = Some(Gate::new(cfg.gate).map_err(tensor_err(&dir))?),
+    }
+    // Every parameter of the part must come from the file, never from the initialiser.
+    for (name, _) in model.vars() {
+        if !tensors.contains_key(&name) {
+            return Err(BundleError::Format {
+                path: file,
+                message: format!("{name} is missing"),
+            }
+            .into());
+        }
+    }
+    model.load(&tensors).map_err(tensor_err(&file))?;
+    Ok(model)
+}
+
+/// One reference's input to a pathway.
+#[derive(Debug, Clone, Copy)]
+pub struct Reference<'a> {
+    /// The room (which fold model scores it).
+    pub room: &'a str,
+    /// Each candidate's index into the bundle's categories.
+    pub categories: &'a [u32],
+}
+
+impl ServedPart {
+    /// The model for a reference of `room`: the fold that held it out, else `fold`, else the
+    /// all-rooms model (as `Manifest::model_for`).
+    fn model_for(&self, room: &str, fold: Option<&str>) -> Result<&PoseRefer, ServeError> {
+        let by_room = |r: &str| {
+            self.models
+                .iter()
+                .find(|(e, _)| e.held_out.as_deref() == Some(r))
+        };
+        by_room(room)
+            .or_else(|| fold.and_then(by_room))
+            .or_else(|| self.models.iter().find(|(e, _)| e.held_out.is_none()))
+            .map(|(_, m)| m)
+            .ok_or_else(|| ServeError::NoModel {
+                config: self.config.name.clone(),
+                room: room.into(),
+            })
+    }
+
+    /// The pathway's raw scores of one reference's candidates. `features`: `n x 6`
+    /// affordance features (pose part); `utterance`: the 384-D embedding (text part).
+    pub fn score(
+        &self,
+        r: Reference<'_>,
+        fold: Option<&str>,
+        features: &[f32],
+        utterance: &[f32],
+    ) -> Result<Vec<f32>, ServeError> {
+        let n = r.categories.len();
+        let model = self.model_for(r.room, fold)?;
+        let batch = batch_of_one(n, features, utterance, r.categories)?;
+        let s = match (self.part, &model.pose, &model.text) {
+            (Part::Pose, Some(p), _) => p.forward(&batch, &mut None)?,
+            (Part::Text, _, Some(t)) => t.forward(&batch, &mut None)?,
+            _ => {
+                return Err(ServeError::NoPart {
+                    config: self.config.name.clone(),
+                    part: self.part.name(),
+                });
+            }
+        };
+        Ok(s.flatten_all()?.to_vec1()?)
+    }
+
+    /// Fusion's scores for one reference from the pathways' raw scores (either may be
+    /// absent), and the mode they were decided in. Single-pathway configurations pass their
+    /// pathway's scores through; fused ones z-normalise and gate, or z-normalise the one
+    /// pathway present, exactly as the offline model.
+    pub fn fuse(
+        &self,
+        room: &str,
+        fold: Option<&str>,
+        pose: Option<&[f32]>,
+        text: Option<&[f32]>,
+    ) -> Result<Option<(Vec<f32>, Mode)>, ServeError> {
+        let z = |s: &[f32]| -> Result<Tensor, ServeError> {
+            let n = s.len();
+            let t = Tensor::from_slice(s, (1, n), &Device::Cpu)?;
+            let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
+            Ok(znorm(&t, &mask, self.znorm_eps)?)
+        };
+        let flat = |t: Tensor| -> Result<Vec<f32>, ServeError> {
+            let n = t.dim(1)?;
+            let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
+            Ok(masked(&t, &mask)?.flatten_all()?.to_vec1()?)
+        };
+        Ok(match (self.config.kind, pose, text) {
+            (ModelKind::Pose, Some(p), _) => Some((p.to_vec(), Mode::PoseOnly)),
+            (ModelKind::Text, _, Some(t)) => Some((t.to_vec(), Mode::TextOnly)),
+            (ModelKind::Fused, Some(p), Some(t)) => {
+                if p.len() != t.len() {
+                    return Err(ServeError::Shape {
+                        what: "text scores",
+                        got: t.len(),
+                        want: p.len(),
+                    });
+                }
+                let model = self.model_for(room, fold)?;
+                let Some(gate) = &model.gate else {
+                    return Err(ServeError::NoPart {
+                        config: self.config.name.clone(),
+                        part: "gate",
+                    });
+                };
+                let a = candle_nn::ops::sigmoid(&gate.w.as_tensor().reshape((1, 1))?)?;
+                let logits = z(p)?
+                    .broadcast_mul(&a)?
+                    .add(&z(t)?.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
+                Some((flat(logits)?, Mode::Fused))
+            }
+            (ModelKind::Fused, Some(p), None) => Some((flat(z(p)?)?, Mode::PoseOnly)),
+            (ModelKind::Fused, None, Some(t)) => Some((flat(z(t)?)?, Mode::TextOnly)),
+            _ => None,
+        })
+    }
+
+    /// The gate `a = sigmoid(w)` of the model serving `room`, for fused configurations.
+    pub fn alpha(&self, room: &str, fold: Option<&str>) -> Option<f32> {
+        let g = self.model_for(room, fold).ok()?.gate.as_ref()?;
+        let w: f32 = g.w.as_tensor().flatten_all().ok()?.to_vec1::<f32>().ok()?[0];
+        Some(1.0 / (1.0 + (-w).exp()))
+    }
+}
+
+fn batch_of_one(
+    n: usize,
+    features: &[f32],
+    utterance: &[f32],
+    categories: &[u32],
+) -> Result<Batch, ServeError> {
+    let dev = Device::Cpu;
+    let features = if features.is_empty() {
+        vec![0.0; n * POSE_FEATURES]
+    } else if features.len() == n * POSE_FEATURES {
+        features.to_vec()
+    } else {
+        return Err(ServeError::Shape {
+            what: "affordance features",
+            got: features.len(),
+            want: n * POSE_FEATURES,
+        });
+    };
+    let utterance = if utterance.is_empty() {
+        vec![0.0; TEXT_DIM]
+    } else if utterance.len() == TEXT_DIM {
+        utterance.to_vec()
+    } else {
+        return Err(ServeError::Shape {
+            what: "utterance embedding",
+            got: utterance.len(),
+            want: TEXT_DIM,
+        });
+    };
+    Ok(Batch {
+        features: Tensor::from_vec(features, (1, n, POSE_FEATURES), &dev)?,
+        utterance: Tensor::from_vec(utterance, (1, TEXT_DIM), &dev)?,
+        categories: Tensor::from_slice(categories, n, &dev)?,
+        mask: Tensor::ones((1, n), DType::F32, &dev)?,
+        targets: Tensor::zeros(1, DType::U32, &dev)?,
+        gesture: Tensor::zeros((1, 1), DType::F32, &dev)?,
+        b: 1,
+        n,
+    })
+}
+
+/// Each candidate's index into the bundle's categories.
+pub fn category_indices(
+    manifest: &Manifest,
+    names: &[&str],
+) -> Result<Vec<u32>, ServeError> {
+    names
+        .iter()
+        .map(|c| {
+            manifest
+                .categories
+                .iter()
+                .position(|x| x == c)
+                .map(|i| i as u32)
+                .ok_or_else(|| ServeError::UnknownCategory((*c).to_string()))
+        })
+        .collect()
+}

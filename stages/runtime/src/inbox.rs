@@ -1,0 +1,172 @@
+//! Fan-in of several subscriptions into one stage loop, with back-pressure kept.
+//!
+//! Each subscription gets a reader thread that blocks on its transport (an iceoryx2 event or a
+//! Zenoh channel: no polling) and copies each validated message into a bounded queue of its
+//! own, then rings the stage's one bell. The stage loop takes from the queues it wants and
+//! sleeps on the bell otherwise. A queue the loop leaves alone fills up; its reader then stops
+//! taking from the transport, whose own queue fills, and the publisher is held back: that is
+//! how "as fast as the consumers take it" reaches the replays without a message dropped.
+//!
+//! The copy out of shared memory is the one the stages need anyway: every stage keeps what it
+//! received (frames until their windows close, cues until scored, scores until fused).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam_channel::{Receiver, SendTimeoutError, Sender, bounded};
+
+use crate::{BusError, Message, Subscribe};
+
+/// How often a reader thread looks at the stop flag while its transport is idle.
+const READER_TICK: Duration = Duration::from_millis(200);
+
+#[derive(Debug, Default)]
+struct Bell {
+    rung: Mutex<u64>,
+    cv: Condvar,
+}
+
+impl Bell {
+    fn ring(&self) {
+        if let Ok(mut n) = self.rung.lock() {
+            *n += 1;
+            self.cv.notify_all();
+        }
+    }
+}
+
+/// One subscription's queue in the stage loop.
+#[derive(Debug)]
+pub struct Queue<M> {
+    rx: Receiver<Box<M>>,
+    held: Option<Box<M>>,
+    decode_errors: Arc<AtomicU64>,
+    received: u64,
+}
+
+impl<M> Queue<M> {
+    /// The next message, if one is waiting.
+    pub fn pop(&mut self) -> Option<Box<M>> {
+        let m = self.held.take().or_else(|| self.rx.try_recv().ok());
+        if m.is_some() {
+            self.received += 1;
+        }
+        m
+    }
+
+    /// The next message, left in the queue.
+    pub fn peek(&mut self) -> Option<&M> {
+        if self.held.is_none() {
+            self.held = self.rx.try_recv().ok();
+        }
+        self.held.as_deref()
+    }
+
+    /// Messages that failed validation and were skipped (each logged with its topic).
+    pub fn decode_errors(&self) -> u64 {
+        self.decode_errors.load(Ordering::Relaxed)
+    }
+
+    /// Messages popped so far.
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+}
+
+/// The stage loop's side of its subscriptions.
+#[derive(Debug, Default)]
+pub struct Inbox {
+    bell: Arc<Bell>,
+    seen: u64,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Inbox {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Starts reading `sub` into a queue of `capacity` messages. `topic` names it in logs.
+    pub fn add<M, S>(
+        &mut self,
+        topic: &'static str,
+        mut sub: S,
+        capacity: usize,
+    ) -> Result<Queue<M>, BusError>
+    where
+        M: Message + Send + 'static,
+        S: Subscribe<M> + Send + 'static,
+    {
+        let (tx, rx): (Sender<Box<M>>, Receiver<Box<M>>) = bounded(capacity.max(1));
+        let decode_errors = Arc::new(AtomicU64::new(0));
+        let (bell, stop, errors) = (self.bell.clone(), self.stop.clone(), decode_errors.clone());
+        let thread = std::thread::Builder::new()
+            .name(format!("rx-{topic}"))
+            .spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    match sub.recv(READER_TICK) {
+                        Ok(None) => {}
+                        Ok(Some(m)) => {
+                            let mut m = m;
+                            loop {
+                                match tx.send_timeout(m, READER_TICK) {
+                                    Ok(()) => break,
+                                    Err(SendTimeoutError::Timeout(back)) => {
+                                        if stop.load(Ordering::Relaxed) {
+                                            return;
+                                        }
+                                        bell.ring();
+                                        m = back;
+                                    }
+                                    Err(SendTimeoutError::Disconnected(_)) => return,
+                                }
+                            }
+                            bell.ring();
+                        }
+                        Err(BusError::Decode(e)) => {
+                            errors.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!(topic, error = %e, "skipped an invalid message");
+                        }
+                        Err(e) => {
+                            tracing::error!(topic, error = %e, "receiving failed; retrying");
+                            std::thread::sleep(READER_TICK);
+                        }
+                    }
+                }
+            })
+            .map_err(|e| BusError::io(format!("spawn the reader of {topic}"), e))?;
+        self.threads.push(thread);
+        Ok(Queue {
+            rx,
+            held: None,
+            decode_errors,
+            received: 0,
+        })
+    }
+
+    /// Sleeps until some reader delivered a message since the last call, or `timeout` passed.
+    pub fn wait(&mut self, timeout: Duration) {
+        let Ok(guard) = self.bell.rung.lock() else {
+            return;
+        };
+        let seen = self.seen;
+        let (guard, _) = self
+            .bell
+            .cv
+            .wait_timeout_while(guard, timeout, |n| *n == seen)
+            .unwrap_or_else(|p| p.into_inner());
+        self.seen = *guard;
+    }
+}
+
+impl Drop for Inbox {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,0 +1,451 @@
+//! What every stage process shares: its bus settings (flags), the pipeline's graph (who
+//! writes and who reads each topic), ports that pick their transport from where the two ends
+//! of an edge run, and the metrics a stage reports.
+//!
+//! A stage says which topics it publishes and subscribes; [`Endpoints`] decides per edge:
+//! iceoryx2 when the other end is on this host, Zenoh when it is on another, both when a
+//! topic has readers here and elsewhere. Stage code does not change with the placement.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use poserefer_messages::{self as msg, Text};
+
+use crate::inbox::{Inbox, Queue};
+use crate::iox::{IoxBus, IoxOptions, IoxPublisher};
+use crate::names::{Namespace, Topic};
+use crate::placement::{Placement, Transport};
+use crate::zen::{TlsFiles, ZenohBus, ZenohOptions, ZenohPublisher};
+use crate::{Bus, BusError, Message, Publish};
+
+/// The stage names of the pipeline.
+pub mod stage {
+    pub const POSE_REPLAY: &str = "pose-replay";
+    pub const SPEECH_REPLAY: &str = "speech-replay";
+    pub const AFFORDANCE: &str = "affordance";
+    pub const TEXT_ENCODER: &str = "text-encoder";
+    pub const FUSION: &str = "fusion";
+    pub const SCORER: &str = "scorer";
+    pub const ALL: [&str; 6] = [
+        POSE_REPLAY,
+        SPEECH_REPLAY,
+        AFFORDANCE,
+        TEXT_ENCODER,
+        FUSION,
+        SCORER,
+    ];
+}
+
+/// The pipeline's graph: for each topic, the stages that write it and those that read it.
+/// Health and metrics are read by the launcher on the writer's own host (not listed).
+pub const GRAPH: &[(&str, &[&str], &[&str])] = {
+    use stage::*;
+    &[
+        ("pose-frames", &[POSE_REPLAY], &[AFFORDANCE]),
+        ("pose-end", &[POSE_REPLAY], &[AFFORDANCE]),
+        ("scene", &[POSE_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
+        ("cues", &[SPEECH_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
+        ("cues-end", &[SPEECH_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
+        ("ground-truth", &[SPEECH_REPLAY], &[SCORER]),
+        ("pose-scores", &[AFFORDANCE], &[FUSION]),
+        ("pose-scores-end", &[AFFORDANCE], &[FUSION]),
+        ("text-scores", &[TEXT_ENCODER], &[FUSION]),
+        ("text-scores-end", &[TEXT_ENCODER], &[FUSION]),
+        ("decisions", &[FUSION], &[SCORER]),
+        ("decisions-end", &[FUSION], &[SCORER]),
+    ]
+};
+
+fn edge(topic: &str) -> (&'static [&'static str], &'static [&'static str]) {
+    GRAPH
+        .iter()
+        .find(|(t, _, _)| *t == topic)
+        .map_or((&[], &[]), |(_, w, r)| (*w, *r))
+}
+
+/// A stage's bus settings, the same flags for every stage (the launcher passes them).
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// The pipeline's namespace: two pipelines on one host never meet.
+    #[arg(long, env = "POSEREFER_PIPELINE", default_value = "default")]
+    pub pipeline: String,
+    /// This machine's name in the placement (default: the host name).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// Where another stage runs, `stage=host`; unplaced stages are taken to be on this host.
+    #[arg(long = "place", value_name = "STAGE=HOST")]
+    pub place: Vec<String>,
+    /// Zenoh endpoints to connect to for edges that leave this host (e.g. the host's router).
+    #[arg(long)]
+    pub zenoh_connect: Vec<String>,
+    /// Zenoh endpoints to listen on.
+    #[arg(long)]
+    pub zenoh_listen: Vec<String>,
+    /// Directory with the lab's certificates (`ca.pem`, `<stage>.pem`, `<stage>.key`, from
+    /// `poserefer certs`): Zenoh then runs over mutual TLS.
+    #[arg(long)]
+    pub tls_dir: Option<PathBuf>,
+}
+
+impl BusArgs {
+    /// This host's name.
+    pub fn host_name(&self) -> String {
+        self.host.clone().unwrap_or_else(local_host)
+    }
+
+    /// The placement the flags describe, with `me` on this host.
+    pub fn placement(&self, me: &str) -> Result<Placement, BusError> {
+        let host = self.host_name();
+        let mut p = Placement::new();
+        for s in stage::ALL {
+            p = p.with(s, &host);
+        }
+        for entry in &self.place {
+            let Some((s, h)) = entry.split_once('=') else {
+                return Err(BusError::Config(format!(
+                    "--place {entry:?}: expected STAGE=HOST"
+                )));
+            };
+            if !stage::ALL.contains(&s) {
+                return Err(BusError::Config(format!(
+                    "--place {entry:?}: no stage {s:?} (stages: {})",
+                    stage::ALL.join(", ")
+                )));
+            }
+            p = p.with(s, h);
+        }
+        Ok(p.with(me, &host))
+    }
+}
+
+/// This machine's host name.
+pub fn local_host() -> String {
+    hostname::get()
+        .ok()
+        .and_then(|h| h.into_string().ok())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// One stage's ports onto the pipeline.
+pub struct Endpoints {
+    pub stage: &'static str,
+    pub ns: Namespace,
+    pub placement: Placement,
+    pub iox: IoxBus,
+    pub zenoh: Option<ZenohBus>,
+}
+
+impl std::fmt::Debug for Endpoints {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Endpoints")
+            .field("stage", &self.stage)
+            .field("ns", &self.ns)
+            .field("zenoh", &self.zenoh.is_some())
+            .finish()
+    }
+}
+
+impl Endpoints {
+    /// Opens the stage's node (iceoryx2, always: health, metrics and local edges) and, when
+    /// an edge of the stage leaves the host, its Zenoh session.
+    pub fn open(stage: &'static str, args: &BusArgs) -> Result<Self, BusError> {
+        let ns = Namespace::new(&args.pipeline)?;
+        let placement = args.placement(stage)?;
+        let iox = IoxBus::new(&ns, stage, IoxOptions::default())?;
+        let remote = GRAPH.iter().any(|(_, w, r)| {
+            (w.contains(&stage) && r.iter().any(|x| placement.edge(stage, x) == Some(Transport::Zenoh)))
+                || (r.contains(&stage)
+                    && w.iter().any(|x| placement.edge(x, stage) == Some(Transport::Zenoh)))
+        });
+        let zenoh = if remote || !args.zenoh_connect.is_empty() || !args.zenoh_listen.is_empty() {
+            let tls = args.tls_dir.as_ref().map(|d| TlsFiles {
+                ca: d.join("ca.pem"),
+                cert: d.join(format!("{stage}.pem")),
+                key: d.join(format!("{stage}.key")),
+                verify_name: false,
+            });
+            let opts = ZenohOptions {
+                listen: args.zenoh_listen.clone(),
+                connect: args.zenoh_connect.clone(),
+                tls,
+                ..ZenohOptions::default()
+            };
+            Some(ZenohBus::open(&ns, stage, &opts)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            stage,
+            ns,
+            placement,
+            iox,
+            zenoh,
+        })
+    }
+
+    /// A publisher of `topic`, on each transport one of its readers needs.
+    pub fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<Out<M>, BusError> {
+        let (_, readers) = edge(topic.name());
+        let remote = readers
+            .iter()
+            .any(|r| self.placement.edge(self.stage, r) == Some(Transport::Zenoh));
+        let local = readers.is_empty()
+            || readers
+                .iter()
+                .any(|r| self.placement.edge(self.stage, r) != Some(Transport::Zenoh));
+        let iox = if local {
+            Some(self.iox.publisher(topic)?)
+        } else {
+            None
+        };
+        let zenoh = match (&self.zenoh, remote) {
+            (Some(z), true) => Some(z.publisher(topic)?),
+            (None, true) => {
+                return Err(BusError::Config(format!(
+                    "{}: readers on another host but no Zenoh session",
+                    topic.name()
+                )));
+            }
+            _ => None,
+        };
+        Ok(Out { iox, zenoh })
+    }
+
+    /// Subscribes to `topic` into `inbox`: iceoryx2 when its writer runs here, Zenoh when it
+    /// runs elsewhere.
+    pub fn subscribe<M: Message + Send + 'static>(
+        &self,
+        inbox: &mut Inbox,
+        topic: Topic<M>,
+        capacity: usize,
+    ) -> Result<Queue<M>, BusError> {
+        let (writers, _) = edge(topic.name());
+        let remote = writers
+            .iter()
+            .any(|w| self.placement.edge(w, self.stage) == Some(Transport::Zenoh));
+        match (&self.zenoh, remote) {
+            (Some(z), true) => inbox.add(topic.name(), z.subscriber(topic)?, capacity),
+            (None, true) => Err(BusError::Config(format!(
+                "{}: its writer is on another host but there is no Zenoh session",
+                topic.name()
+            ))),
+            _ => inbox.add(topic.name(), self.iox.subscriber(topic)?, capacity),
+        }
+    }
+
+    /// The stages that are alive: iceoryx2 nodes on this host, Zenoh liveliness elsewhere.
+    pub fn alive(&self) -> Result<Vec<String>, BusError> {
+        let mut out = self.iox.alive_stages()?;
+        if let Some(z) = &self.zenoh {
+            out.extend(z.alive_stages()?);
+        }
+        out.sort();
+        out.dedup();
+        Ok(out)
+    }
+
+    /// Whether `stage` is alive, asking only the transport its edge uses.
+    pub fn is_alive(&self, stage: &str) -> Result<bool, BusError> {
+        match (self.placement.edge(stage, self.stage), &self.zenoh) {
+            (Some(Transport::Zenoh), Some(z)) => Ok(z.alive_stages()?.iter().any(|s| s == stage)),
+            _ => Ok(self.iox.alive_stages()?.iter().any(|s| s == stage)),
+        }
+    }
+}
+
+/// A publisher on one or both transports.
+pub struct Out<M: Message> {
+    iox: Option<IoxPublisher<M>>,
+    zenoh: Option<ZenohPublisher<M>>,
+}
+
+impl<M: Message> std::fmt::Debug for Out<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Out")
+            .field("iox", &self.iox.is_some())
+            .field("zenoh", &self.zenoh.is_some())
+            .finish()
+    }
+}
+
+impl<M: Message> Out<M> {
+    /// Publishes `m` (header restamped by each transport).
+    pub fn send(&mut self, m: &M) -> Result<(), BusError> {
+        if let Some(p) = &mut self.iox {
+            p.publish(m)?;
+        }
+        if let Some(p) = &mut self.zenoh {
+            p.publish(m)?;
+        }
+        Ok(())
+    }
+
+    /// Fills a message in place and publishes it.
+    pub fn send_with(&mut self, fill: impl Fn(&mut M)) -> Result<(), BusError> {
+        if let Some(p) = &mut self.iox {
+            p.publish_with(&fill)?;
+        }
+        if let Some(p) = &mut self.zenoh {
+            p.publish_with(&fill)?;
+        }
+        Ok(())
+    }
+}
+
+/// A stage's counters and processing-latency histogram, published on the metrics topic
+/// every second and printed on exit.
+#[derive(Debug)]
+pub struct Metrics {
+    stage: &'static str,
+    pub messages_in: u64,
+    pub messages_out: u64,
+    pub decode_errors: u64,
+    pub dropped: u64,
+    latency_us: Histogram<u64>,
+    busy: Duration,
+    started: Instant,
+    last_report: Instant,
+    out: Option<Out<msg::StageMetrics>>,
+    health: Option<Out<msg::StageHealth>>,
+}
+
+impl Metrics {
+    pub fn new(stage: &'static str, ends: &Endpoints) -> Self {
+        let out = ends
+            .publisher(crate::topics::METRICS)
+            .map_err(|e| tracing::warn!(%e, "no metrics topic"))
+            .ok();
+        let health = ends
+            .publisher(crate::topics::HEALTH)
+            .map_err(|e| tracing::warn!(%e, "no health topic"))
+            .ok();
+        let now = Instant::now();
+        let mut m = Self {
+            stage,
+            messages_in: 0,
+            messages_out: 0,
+            decode_errors: 0,
+            dropped: 0,
+            latency_us: Histogram::new_with_bounds(1, 60_000_000, 3)
+                .unwrap_or_else(|_| Histogram::new(3).unwrap_or_else(|_| unreachable_hist())),
+            busy: Duration::ZERO,
+            started: now,
+            last_report: now,
+            out,
+            health,
+        };
+        m.health_state(msg::health::RUNNING, "running");
+        m
+    }
+
+    /// Records the processing time of one unit of work (a message, a reference).
+    pub fn record(&mut self, took: Duration) {
+        self.busy += took;
+        let us = took.as_micros().clamp(1, 60_000_000) as u64;
+        let _ = self.latency_us.record(us);
+    }
+
+    pub fn p50_us(&self) -> f64 {
+        self.latency_us.value_at_quantile(0.5) as f64
+    }
+
+    pub fn p99_us(&self) -> f64 {
+        self.latency_us.value_at_quantile(0.99) as f64
+    }
+
+    /// Publishes the metrics if a second has passed since the last time.
+    pub fn tick(&mut self) {
+        if self.last_report.elapsed() >= Duration::from_secs(1) {
+            self.publish();
+        }
+    }
+
+    fn publish(&mut self) {
+        self.last_report = Instant::now();
+        let wall = self.started.elapsed().as_secs_f64().max(1e-9);
+        let busy = (self.busy.as_secs_f64() / wall).clamp(0.0, 1.0) as f32;
+        let (stage, i, o, d, x) = (
+            self.stage,
+            self.messages_in,
+            self.messages_out,
+            self.decode_errors,
+            self.dropped,
+        );
+        let (p50, p99) = (self.p50_us() as f32, self.p99_us() as f32);
+        if let Some(out) = &mut self.out {
+            let r = out.send_with(|m| {
+                m.stage = short(stage);
+                m.messages_in = i;
+                m.messages_out = o;
+                m.decode_errors = d;
+                m.dropped = x;
+                m.latency_p50_us = p50;
+                m.latency_p99_us = p99;
+                m.busy_fraction = busy;
+            });
+            if let Err(e) = r {
+                tracing::warn!(%e, "publishing metrics");
+            }
+        }
+        self.health_state(msg::health::RUNNING, "running");
+    }
+
+    fn health_state(&mut self, state: u32, status: &str) {
+        let (stage, up) = (self.stage, self.started.elapsed().as_nanos() as u64);
+        if let Some(h) = &mut self.health {
+            let _ = h.send_with(|m| {
+                m.stage = short(stage);
+                m.state = state;
+                m.pid = std::process::id();
+                m.uptime_ns = up;
+                m.status.set_truncated(status);
+            });
+        }
+    }
+
+    /// The summary printed on exit (one JSON line on stdout).
+    pub fn summary(&self) -> serde_json::Value {
+        let wall = self.started.elapsed().as_secs_f64().max(1e-9);
+        serde_json::json!({
+            "stage": self.stage,
+            "messages_in": self.messages_in,
+            "messages_out": self.messages_out,
+            "decode_errors": self.decode_errors,
+            "dropped": self.dropped,
+            "latency_p50_us": self.p50_us(),
+            "latency_p99_us": self.p99_us(),
+            "latency_max_us": self.latency_us.max(),
+            "work_items": self.latency_us.len(),
+            "out_per_s": self.messages_out as f64 / wall,
+            "busy_fraction": (self.busy.as_secs_f64() / wall).min(1.0),
+            "wall_s": wall,
+        })
+    }
+
+    /// Publishes the last metrics, says the stage is stopping and prints the summary.
+    pub fn finish(&mut self) {
+        self.publish();
+        self.health_state(msg::health::STOPPING, "stopping");
+        println!("{}", self.summary());
+    }
+}
+
+fn unreachable_hist() -> Histogram<u64> {
+    // `Histogram::new(3)` only fails for a precision above 5.
+    Histogram::new(2).unwrap_or_else(|_| std::process::abort())
+}
+
+/// Short text, cut at a character boundary if too long.
+pub fn short(s: &str) -> msg::ShortText {
+    let mut t = Text::empty();
+    t.set_truncated(s);
+    t
+}
+
+/// Id text, cut at a character boundary if too long.
+pub fn id_text(s: &str) -> msg::IdText {
+    let mut t = Text::empty();
+    t.set_truncated(s);
+    t
+}

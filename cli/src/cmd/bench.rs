@@ -30,6 +30,10 @@ pub struct Args {
     /// Run both processes on core 0 instead of cores 0 and 1.
     #[arg(long)]
     same_core: bool,
+    /// Measure only these rows (comma-separated labels: tcp, iceoryx2, zenoh/ll, zenoh/cb,
+    /// zenoh/def), e.g. to profile one of them; all by default.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
 }
 
 /// What one row of the run measures.
@@ -41,13 +45,18 @@ enum Run {
     ZenohShipped,
     /// Zenoh's default transport (queues, batching, fragmentation).
     ZenohDefault,
+    /// The shipped configuration with callback subscriptions at both ends
+    /// (`ZenohBus::subscribe_callback`): each message is handled, and answered, on Zenoh's
+    /// receive thread, with no hop to another thread (as raw TCP reads in its own thread).
+    ZenohCallback,
 }
 
 impl Run {
-    const ALL: [Run; 4] = [
+    const ALL: [Run; 5] = [
         Run::Tcp,
         Run::Iceoryx2,
         Run::ZenohShipped,
+        Run::ZenohCallback,
         Run::ZenohDefault,
     ];
 
@@ -57,13 +66,14 @@ impl Run {
             Run::Iceoryx2 => "iceoryx2",
             Run::ZenohShipped => "zenoh/ll",
             Run::ZenohDefault => "zenoh/def",
+            Run::ZenohCallback => "zenoh/cb",
         }
     }
 
     /// Whether the configuration carries a message of `size` bytes.
     fn carries(self, size: usize) -> bool {
         match self {
-            Run::ZenohShipped if ZenohOptions::default().lowlatency => {
+            Run::ZenohShipped | Run::ZenohCallback if ZenohOptions::default().lowlatency => {
                 size <= LOWLATENCY_MAX_MESSAGE
             }
             _ => true,
@@ -154,7 +164,7 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
     let transport = match run {
         Run::Tcp => "tcp",
         Run::Iceoryx2 => "iceoryx2",
-        Run::ZenohShipped | Run::ZenohDefault => "zenoh",
+        Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
     };
     let mut args: Vec<String> = ["echo", "--transport", transport, "--ns", ns.as_str()]
         .iter()
@@ -210,17 +220,31 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
                 }
                 .into(),
             );
+            let callback = run == Run::ZenohCallback;
+            if callback {
+                args.push("--callback".into());
+            }
             let _peer = spawn_peer(&args)?;
             macro_rules! d {
                 ($m:ty) => {
-                    drive_bus::<_, $m>(&bus, "zenoh", plan)
+                    if callback {
+                        bench::zenoh_callback_drive::<$m>(
+                            &bus,
+                            "zenoh",
+                            plan.warmup,
+                            plan.iters,
+                            plan.stream,
+                        )
+                    } else {
+                        drive_bus::<_, $m>(&bus, "zenoh", plan)
+                    }
                 };
             }
             let mut f = with_blob!(size, d)?;
-            f.config = Some(if opts.lowlatency {
-                "lowlatency"
-            } else {
-                "default"
+            f.config = Some(match (opts.lowlatency, callback) {
+                (true, true) => "lowlatency+callback",
+                (true, false) => "lowlatency",
+                (false, _) => "default",
             });
             f
         }
@@ -260,6 +284,9 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     for size in SIZES {
         let mut p50 = std::collections::HashMap::new();
         for run in Run::ALL {
+            if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
+                continue;
+            }
             if !run.carries(size) {
                 eprintln!(
                     "{:<9} {:>6} B  not carried (the low-latency transport does not fragment)",
@@ -268,7 +295,7 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
                 );
                 not_carried.push(serde_json::json!({
                     "transport": "zenoh",
-                    "config": "lowlatency",
+                    "config": if run == Run::ZenohCallback { "lowlatency+callback" } else { "lowlatency" },
                     "payload_bytes": size,
                     "why": "Zenoh's low-latency transport does not fragment: a message must fit one batch (64 KiB with framing)",
                 }));
@@ -292,15 +319,23 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
                 .zip(p50.get(&Run::Tcp))
                 .map(|(z, t)| (z / t * 100.0).round() / 100.0)
         };
-        let (ll, def) = (ratio(Run::ZenohShipped), ratio(Run::ZenohDefault));
+        let (ll, cb, def) = (
+            ratio(Run::ZenohShipped),
+            ratio(Run::ZenohCallback),
+            ratio(Run::ZenohDefault),
+        );
+        let show = |x: Option<f64>| x.map_or("not carried".into(), |x| format!("{x:.2}x"));
         eprintln!(
-            "zenoh p50 / tcp p50 at {size} B: shipped (lowlatency) {}, default transport {}",
-            ll.map_or("not carried".into(), |x| format!("{x:.2}x")),
-            def.map_or("-".into(), |x| format!("{x:.2}x")),
+            "zenoh p50 / tcp p50 at {size} B: shipped (lowlatency) {}, lowlatency+callback {}, \
+             default transport {}",
+            show(ll),
+            show(cb),
+            show(def),
         );
         ratios.push(serde_json::json!({
             "payload_bytes": size,
             "lowlatency": ll,
+            "lowlatency_callback": cb,
             "default": def,
         }));
     }

@@ -371,7 +371,9 @@ pub fn zenoh_callback_drive<M: Message + Default>(
         );
     }
     if !answered {
-        return Err(BusError::Config(format!("{transport}: the echo never answered")));
+        return Err(BusError::Config(format!(
+            "{transport}: the echo never answered"
+        )));
     }
     while rx.recv_timeout(Duration::from_millis(50)).is_ok() {}
     {

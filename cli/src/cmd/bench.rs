@@ -4,10 +4,16 @@
 //! streaming run (messages per second). This process runs on core 0 and the echo on core 1
 //! (`--same-core` puts both on core 0). Writes `bench.json`.
 //!
-//! Zenoh is measured twice in the same run, size by size beside TCP: with the shipped
+//! Zenoh is measured three times in the same run, size by size beside TCP: with the shipped
 //! configuration (`ZenohOptions::default()`, the low-latency transport, which cannot carry
-//! 64 KiB: it does not fragment) and with Zenoh's default transport. The ratios of their p50
-//! to TCP's p50 at each size go in `zenoh_vs_tcp`.
+//! 64 KiB: it does not fragment) read by a thread of the program's own (a `Subscribe`r, as a
+//! stage's main loop does), the same with callback subscriptions at both ends (the message is
+//! handled and answered on Zenoh's receive thread, as raw TCP is read and answered on the
+//! thread that waits for it: the like-for-like comparison with the floor), and with Zenoh's
+//! default transport. The ratios of their p50 to TCP's p50 at each size go in
+//! `zenoh_vs_tcp`. Both processes run Zenoh on one runtime with one worker
+//! (`zen::SINGLE_RUNTIME`) unless `--zenoh-runtime zenoh-default`; `bench.json` records
+//! the layout.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -16,7 +22,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use poserefer_runtime::bench::{self, Figures, SIZES, pong_topic};
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
-use poserefer_runtime::zen::{LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
+use poserefer_runtime::zen::{self, LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
 
 #[derive(Debug, clap::Args)]
@@ -34,6 +40,11 @@ pub struct Args {
     /// zenoh/def), e.g. to profile one of them; all by default.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
+    /// Zenoh's runtime layout in both processes: `single` (one runtime, one worker:
+    /// `zen::SINGLE_RUNTIME`, what the pipeline's processes use) or `zenoh-default` (Zenoh's
+    /// own five runtimes). A `ZENOH_RUNTIME` in the environment overrides both.
+    #[arg(long, default_value = "single", value_parser = ["single", "zenoh-default"])]
+    zenoh_runtime: String,
 }
 
 /// What one row of the run measures.
@@ -254,6 +265,22 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
 }
 
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
+    // The layout is read once per process, when Zenoh starts; the echo processes inherit it.
+    if std::env::var_os(zen::ZENOH_RUNTIME_ENV).is_none() {
+        // SAFETY: nothing has started a thread yet (the command's first statement; `main`
+        // only parsed arguments and set up logging), so no thread can read the environment
+        // concurrently.
+        unsafe {
+            if a.zenoh_runtime == "single" {
+                zen::use_single_runtime();
+            } else {
+                // Zenoh's defaults, stated explicitly so the echo keeps them too.
+                std::env::set_var(zen::ZENOH_RUNTIME_ENV, "()");
+            }
+        }
+    }
+    let zenoh_runtime = zen::runtime_layout().unwrap_or_default();
+    eprintln!("Zenoh runtime layout (ZENOH_RUNTIME): {zenoh_runtime}");
     let plan = if a.quick {
         Plan {
             warmup: 200,
@@ -346,6 +373,7 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
         "round_trips_per_size": plan.iters,
         "stream_messages": plan.stream,
         "zenoh_shipped_config": "ZenohOptions::default(): transport/unicast/lowlatency = true, qos off",
+        "zenoh_runtime": zenoh_runtime,
         "transport": figures,
         "not_carried": not_carried,
         "zenoh_vs_tcp": ratios,

@@ -7,7 +7,10 @@
 //! subscriber queries once after subscribing. Each stage declares a liveliness token, which
 //! disappears when its session closes or its process dies (TCP reset, or the link lease).
 //! The shipped configuration uses Zenoh's low-latency unicast transport (every pipeline
-//! message fits one batch); see [`ZenohOptions::lowlatency`].
+//! message fits one batch); see [`ZenohOptions::lowlatency`]. A process that opens sessions
+//! should call [`use_single_runtime`] at the start of `main` (one Zenoh runtime with one
+//! worker, so a received message does not cross threads inside Zenoh before it reaches the
+//! subscriber).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -243,8 +246,11 @@ impl ZenohBus {
     /// each message as it is read off the link (validated; an invalid message is
     /// `Err(BusError::Decode)` and the next one still comes). Unlike [`Bus::subscriber`]
     /// there is no channel and no wake-up of another thread between the link and the code
-    /// that handles the message, which saves a thread hop per message (about 10 us on these
-    /// machines; see docs/PERFORMANCE.md). The closure must be quick and must not wait for
+    /// that handles the message, which saves a thread hop per message (1-2 us one-way in the
+    /// benchmark on these machines; see docs/PERFORMANCE.md). A publish from inside the
+    /// closure costs a hand-over of Zenoh's worker to another thread (Zenoh's low-latency
+    /// transport writes through `tokio::task::block_in_place`), so an echo gains less than
+    /// the hop. The closure must be quick and must not wait for
     /// other messages of this session (it holds up the link's receive task); it may publish,
     /// e.g. with a [`ZenohPublisher`] moved into it. Calls are serialised.
     ///

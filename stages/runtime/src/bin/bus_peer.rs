@@ -10,8 +10,10 @@
 //! ```
 //! Zenoh runs the shipped configuration (`ZenohOptions::default()`, the low-latency transport)
 //! unless `--zenoh-default-transport` asks for Zenoh's default transport (needed for 64 KiB).
-//! With `--callback` a Zenoh echo answers from inside a callback subscription, on Zenoh's
-//! receive thread (`bench::zenoh_callback_echo`), instead of a thread of its own.
+//! Its Zenoh sessions run on one runtime with one worker (`zen::use_single_runtime`) unless
+//! `ZENOH_RUNTIME` says otherwise. With `--callback` a Zenoh echo answers from inside a
+//! callback subscription, on Zenoh's receive thread (`bench::zenoh_callback_echo`), instead
+//! of a thread of its own.
 //! It prints `ready` on stdout once its ports exist.
 
 use std::io::Write;
@@ -242,6 +244,10 @@ fn run(a: Args) -> Result<(), BusError> {
 }
 
 fn main() -> ExitCode {
+    // SAFETY: the first thing in `main`: no other thread exists that could read the
+    // environment. An explicit ZENOH_RUNTIME (the benchmark's comparison of Zenoh's default
+    // layout) is kept.
+    unsafe { poserefer_runtime::zen::use_single_runtime() };
     poserefer_runtime::init_logging();
     let args = match parse() {
         Ok(a) => a,

@@ -53,6 +53,48 @@ pub struct Acl {
 /// pipeline message is at most 5,736 bytes (`SceneGraph`).
 pub const LOWLATENCY_MAX_MESSAGE: usize = 60 * 1024;
 
+/// The environment variable Zenoh reads its runtime layout from, once, on first use.
+pub const ZENOH_RUNTIME_ENV: &str = "ZENOH_RUNTIME";
+
+/// Zenoh's runtime layout for the lowest latency on these hosts (RON, as Zenoh reads it from
+/// [`ZENOH_RUNTIME_ENV`]): every Zenoh runtime handed over to one with a single worker
+/// thread. By default Zenoh 1.10 starts five tokio runtimes (`app`, `acc`, `tx`, `net`, and
+/// `rx` with two workers). A link's socket is registered with the I/O driver of the runtime
+/// that made it, while the link's receive task runs on `rx`, so each received message first
+/// wakes one thread (the I/O driver's, which sees the socket readable), which wakes an `rx`
+/// worker (which in turn wakes the other `rx` worker), before it reaches the subscriber. With
+/// one runtime and one worker, the thread that waits on the socket is the one that reads it.
+/// Blocking calls inside Zenoh (`block_in_place`) hand the worker over to another thread, so
+/// one worker does not serialise them.
+pub const SINGLE_RUNTIME: &str = "(app: (worker_threads: 1), acc: (handover: app), \
+    tx: (handover: app), rx: (handover: app), net: (handover: app))";
+
+/// Makes this process's Zenoh sessions run on [`SINGLE_RUNTIME`], unless
+/// [`ZENOH_RUNTIME_ENV`] is already set (an explicit layout wins). Returns the layout in
+/// effect. Zenoh reads the variable once, when the first session starts its runtime, so this
+/// must come first; child processes inherit it.
+///
+/// # Safety
+///
+/// It sets an environment variable, which is sound only while no other thread reads or
+/// writes the environment: call it at the start of `main`, before any thread is started.
+pub unsafe fn use_single_runtime() -> String {
+    match std::env::var(ZENOH_RUNTIME_ENV) {
+        Ok(v) => v,
+        Err(_) => {
+            // SAFETY: the caller guarantees that no other thread touches the environment.
+            unsafe { std::env::set_var(ZENOH_RUNTIME_ENV, SINGLE_RUNTIME) };
+            SINGLE_RUNTIME.to_owned()
+        }
+    }
+}
+
+/// The Zenoh runtime layout this process asks for: `ZENOH_RUNTIME` if set, else `None`
+/// (Zenoh's default layout).
+pub fn runtime_layout() -> Option<String> {
+    std::env::var(ZENOH_RUNTIME_ENV).ok()
+}
+
 /// How a Zenoh session connects. [`ZenohOptions::default`] is the configuration the pipeline
 /// ships: no endpoints, no TLS, and Zenoh's low-latency unicast transport.
 #[derive(Debug, Clone)]

@@ -20,7 +20,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use poserefer_runtime::bench::{self, Figures, SIZES, pong_topic};
+use poserefer_runtime::bench::{
+    self, BusDriver, Driver, Figures, SIZES, TcpDriver, ZenohCallbackDriver, pong_topic,
+};
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::zen::{self, LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
@@ -144,24 +146,34 @@ struct Plan {
     stream: usize,
 }
 
-fn drive_bus<B: Bus, M: Message + Default>(
+/// How many blocks the round trips of each size are split into: the rows of one size are
+/// measured in turns, block by block (the order rotating), so load that comes and goes on a
+/// shared machine falls on TCP and the others alike.
+const BLOCKS: usize = 10;
+
+/// One configuration's driver, with what it needs alive (its bus and its echo process).
+/// Fields drop in order: the driver, then the bus, then the echo (killed and reaped).
+struct Row {
+    run: Run,
+    driver: Box<dyn Driver>,
+    _bus: Box<dyn std::any::Any>,
+    _peer: Peer,
+}
+
+fn bus_driver<B: Bus, M: Message + Default>(
     bus: &B,
     name: &'static str,
-    plan: &Plan,
-) -> Result<Figures, BusError> {
+) -> Result<Box<dyn Driver>, BusError>
+where
+    B::Publisher<M>: 'static,
+    B::Subscriber<M>: 'static,
+{
     let mut pong = bus.subscriber(pong_topic::<M>())?;
     let mut ping = bus.publisher(bench::ping_topic::<M>())?;
     if !bench::handshake(&mut ping, &mut pong, &M::default(), Duration::from_secs(20))? {
         return Err(BusError::Config(format!("{name}: the echo never answered")));
     }
-    bench::drive(
-        name,
-        &mut ping,
-        &mut pong,
-        plan.warmup,
-        plan.iters,
-        plan.stream,
-    )
+    Ok(Box::new(BusDriver::<M, _, _>::new(name, ping, pong)))
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -170,13 +182,29 @@ fn free_port() -> anyhow::Result<u16> {
         .port())
 }
 
-fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figures> {
+impl Run {
+    fn transport(self) -> &'static str {
+        match self {
+            Run::Tcp => "tcp",
+            Run::Iceoryx2 => "iceoryx2",
+            Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
+        }
+    }
+
+    fn config(self) -> Option<&'static str> {
+        match self {
+            Run::Tcp | Run::Iceoryx2 => None,
+            Run::ZenohShipped => Some("lowlatency"),
+            Run::ZenohCallback => Some("lowlatency+callback"),
+            Run::ZenohDefault => Some("default"),
+        }
+    }
+}
+
+/// Starts the echo of `run` at `size` on `core` and connects a driver to it.
+fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
     let ns = Namespace::unique("bench");
-    let transport = match run {
-        Run::Tcp => "tcp",
-        Run::Iceoryx2 => "iceoryx2",
-        Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
-    };
+    let transport = run.transport();
     let mut args: Vec<String> = ["echo", "--transport", transport, "--ns", ns.as_str()]
         .iter()
         .map(|s| s.to_string())
@@ -188,16 +216,21 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
         core.to_string(),
     ]);
     args.extend(["--idle-secs".into(), "20".into()]);
-    let fig = match transport {
-        "tcp" => {
+    let row = match run {
+        Run::Tcp => {
             let port = free_port()?;
             args.extend(["--listen".into(), format!("127.0.0.1:{port}")]);
-            let _peer = spawn_peer(&args)?;
+            let peer = spawn_peer(&args)?;
             let s = std::net::TcpStream::connect(("127.0.0.1", port)).context("tcp connect")?;
-            bench::tcp_drive(s, size, plan.warmup, plan.iters, plan.stream)?
+            Row {
+                run,
+                driver: Box::new(TcpDriver::new(s, size)?),
+                _bus: Box::new(()),
+                _peer: peer,
+            }
         }
-        "iceoryx2" => {
-            let _peer = spawn_peer(&args)?;
+        Run::Iceoryx2 => {
+            let peer = spawn_peer(&args)?;
             let opts = IoxOptions {
                 max_subscribers: 2,
                 max_publishers: 2,
@@ -206,12 +239,18 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
             let bus = IoxBus::new(&ns, "bench", opts)?;
             macro_rules! d {
                 ($m:ty) => {
-                    drive_bus::<_, $m>(&bus, "iceoryx2", plan)
+                    bus_driver::<_, $m>(&bus, "iceoryx2")
                 };
             }
-            with_blob!(size, d)?
+            let driver = with_blob!(size, d)?;
+            Row {
+                run,
+                driver,
+                _bus: Box::new(bus),
+                _peer: peer,
+            }
         }
-        "zenoh" => {
+        Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => {
             let port = free_port()?;
             let ep = format!("tcp/127.0.0.1:{port}");
             let mut opts = ZenohOptions {
@@ -235,33 +274,67 @@ fn one(run: Run, size: usize, core: usize, plan: &Plan) -> anyhow::Result<Figure
             if callback {
                 args.push("--callback".into());
             }
-            let _peer = spawn_peer(&args)?;
+            let peer = spawn_peer(&args)?;
             macro_rules! d {
                 ($m:ty) => {
                     if callback {
-                        bench::zenoh_callback_drive::<$m>(
-                            &bus,
-                            "zenoh",
-                            plan.warmup,
-                            plan.iters,
-                            plan.stream,
-                        )
+                        ZenohCallbackDriver::<$m>::new(&bus, "zenoh")
+                            .map(|d| Box::new(d) as Box<dyn Driver>)
                     } else {
-                        drive_bus::<_, $m>(&bus, "zenoh", plan)
+                        bus_driver::<_, $m>(&bus, "zenoh")
                     }
                 };
             }
-            let mut f = with_blob!(size, d)?;
-            f.config = Some(match (opts.lowlatency, callback) {
-                (true, true) => "lowlatency+callback",
-                (true, false) => "lowlatency",
-                (false, _) => "default",
-            });
-            f
+            let driver = with_blob!(size, d)?;
+            Row {
+                run,
+                driver,
+                _bus: Box::new(bus),
+                _peer: peer,
+            }
         }
-        t => bail!("unknown transport {t}"),
     };
-    Ok(fig)
+    Ok(row)
+}
+
+/// Measures the rows of one size: warm-up each, then the round trips in [`BLOCKS`] turns,
+/// then a stream each.
+fn measure(rows: &mut [Row], plan: &Plan) -> anyhow::Result<Vec<Figures>> {
+    for r in rows.iter_mut() {
+        r.driver
+            .pingpong(plan.warmup, None)
+            .with_context(|| format!("{} warm-up", r.run.label()))?;
+    }
+    let mut hists = rows
+        .iter()
+        .map(|_| bench::histogram())
+        .collect::<Result<Vec<_>, _>>()?;
+    let per_block = plan.iters.div_ceil(BLOCKS);
+    let mut done = 0;
+    let mut block = 0;
+    while done < plan.iters {
+        let n = per_block.min(plan.iters - done);
+        for k in 0..rows.len() {
+            let i = (block + k) % rows.len();
+            rows[i]
+                .driver
+                .pingpong(n, Some(&mut hists[i]))
+                .with_context(|| format!("{} round trips", rows[i].run.label()))?;
+        }
+        done += n;
+        block += 1;
+    }
+    let mut out = Vec::new();
+    for (r, h) in rows.iter_mut().zip(&hists) {
+        let rate = r
+            .driver
+            .stream(plan.stream)
+            .with_context(|| format!("{} stream", r.run.label()))?;
+        let mut f = Figures::from_histogram(r.run.transport(), r.driver.payload_bytes(), h, rate);
+        f.config = r.run.config();
+        out.push(f);
+    }
+    Ok(out)
 }
 
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
@@ -310,6 +383,7 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     let mut ratios = Vec::new();
     for size in SIZES {
         let mut p50 = std::collections::HashMap::new();
+        let mut rows = Vec::new();
         for run in Run::ALL {
             if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
                 continue;
@@ -322,25 +396,31 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
                 );
                 not_carried.push(serde_json::json!({
                     "transport": "zenoh",
-                    "config": if run == Run::ZenohCallback { "lowlatency+callback" } else { "lowlatency" },
+                    "config": run.config(),
                     "payload_bytes": size,
                     "why": "Zenoh's low-latency transport does not fragment: a message must fit one batch (64 KiB with framing)",
                 }));
                 continue;
             }
-            let f = one(run, size, theirs, &plan)
-                .with_context(|| format!("{} at {size} bytes", run.label()))?;
+            rows.push(
+                open_row(run, size, theirs)
+                    .with_context(|| format!("{} at {size} bytes", run.label()))?,
+            );
+        }
+        let figs = measure(&mut rows, &plan).with_context(|| format!("at {size} bytes"))?;
+        for (r, f) in rows.iter().zip(figs) {
             eprintln!(
                 "{:<9} {:>6} B  p50 {:>8.2} us  p99 {:>8.2} us  {:>10.0} msg/s",
-                run.label(),
+                r.run.label(),
                 f.payload_bytes,
                 f.p50_us,
                 f.p99_us,
                 f.msgs_per_s
             );
-            p50.insert(run, f.p50_us);
+            p50.insert(r.run, f.p50_us);
             figures.push(f);
         }
+        drop(rows);
         let ratio = |r: Run| {
             p50.get(&r)
                 .zip(p50.get(&Run::Tcp))

@@ -120,9 +120,114 @@ fn one_way_us(h: &Histogram<u64>, q: f64) -> f64 {
     h.value_at_quantile(q) as f64 / 2000.0
 }
 
-fn histogram() -> Result<Histogram<u64>, BusError> {
+/// A histogram for round trips in nanoseconds (1 ns .. 10 s, 3 significant digits).
+pub fn histogram() -> Result<Histogram<u64>, BusError> {
     Histogram::new_with_bounds(1, 10_000_000_000, 3)
         .map_err(|e| BusError::Config(format!("histogram: {e}")))
+}
+
+impl Figures {
+    /// The figures of recorded round trips `h` (nanoseconds) and a stream rate.
+    pub fn from_histogram(
+        transport: &'static str,
+        payload_bytes: usize,
+        h: &Histogram<u64>,
+        msgs_per_s: f64,
+    ) -> Self {
+        Figures {
+            transport,
+            config: None,
+            payload_bytes,
+            p50_us: one_way_us(h, 0.5),
+            p99_us: one_way_us(h, 0.99),
+            msgs_per_s,
+            samples: h.len(),
+        }
+    }
+}
+
+/// The driving end of one transport's ping-pong and stream against an echo, in pieces, so
+/// that several transports can be measured in alternating blocks of round trips (on a shared
+/// machine, load that comes and goes then falls on all of them alike).
+pub trait Driver {
+    /// `n` round trips, each one's duration in nanoseconds recorded into `h` if given.
+    fn pingpong(&mut self, n: usize, h: Option<&mut Histogram<u64>>) -> Result<(), BusError>;
+    /// Streams `n` messages (at least 1) and returns the rate at which the echo counted them
+    /// (messages per second).
+    fn stream(&mut self, n: usize) -> Result<f64, BusError>;
+    /// The size of one message in bytes.
+    fn payload_bytes(&self) -> usize;
+}
+
+/// [`Driver`] over a [`Bus`]'s publisher and subscriber (the echo runs [`echo`] or a copy).
+pub struct BusDriver<M, P, S> {
+    transport: &'static str,
+    ping: P,
+    pong: S,
+    _m: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M, P, S> std::fmt::Debug for BusDriver<M, P, S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BusDriver")
+            .field("transport", &self.transport)
+            .finish()
+    }
+}
+
+impl<M: Message, P: Publish<M>, S: Subscribe<M>> BusDriver<M, P, S> {
+    /// Wraps ports whose echo has answered (see [`handshake`]).
+    pub fn new(transport: &'static str, ping: P, pong: S) -> Self {
+        Self {
+            transport,
+            ping,
+            pong,
+            _m: std::marker::PhantomData,
+        }
+    }
+}
+
+impl<M: Message, P: Publish<M>, S: Subscribe<M>> Driver for BusDriver<M, P, S> {
+    fn pingpong(&mut self, n: usize, mut h: Option<&mut Histogram<u64>>) -> Result<(), BusError> {
+        let timeout = Duration::from_secs(5);
+        for i in 0..n {
+            let t0 = Instant::now();
+            self.ping
+                .publish_with(|m| m.header_mut().source = SRC_PING)?;
+            if self.pong.recv_with(timeout, |_| ())?.is_none() {
+                return Err(BusError::Config(format!(
+                    "{}: pong {i} lost",
+                    self.transport
+                )));
+            }
+            if let Some(h) = h.as_deref_mut() {
+                let _ = h.record(t0.elapsed().as_nanos().max(1) as u64);
+            }
+        }
+        Ok(())
+    }
+
+    fn stream(&mut self, n: usize) -> Result<f64, BusError> {
+        let n = n.max(1);
+        let t0 = Instant::now();
+        for i in 0..n {
+            let src = if i + 1 == n {
+                SRC_STREAM_END
+            } else {
+                SRC_STREAM
+            };
+            self.ping.publish_with(|m| m.header_mut().source = src)?;
+        }
+        let seen = self
+            .pong
+            .recv_with(Duration::from_secs(30), |m| m.header().event_time_ns)?
+            .ok_or_else(|| BusError::Config(format!("{}: stream count lost", self.transport)))?;
+        Ok(seen as f64 / t0.elapsed().as_secs_f64())
+    }
+
+    fn payload_bytes(&self) -> usize {
+        core::mem::size_of::<M>()
+    }
 }
 
 /// Echo side: answers every ping with the same message and every stream end with a count.
@@ -186,40 +291,47 @@ pub fn drive<M: Message, P: Publish<M>, S: Subscribe<M>>(
     iters: usize,
     stream: usize,
 ) -> Result<Figures, BusError> {
+    let mut d = BusDriver::<M, _, _>::new(transport, ByRef(ping), ByRef(pong));
+    run_driver(transport, &mut d, warmup, iters, stream)
+}
+
+/// A port used through a borrow.
+struct ByRef<'a, T>(&'a mut T);
+
+impl<M: Message, T: Publish<M>> Publish<M> for ByRef<'_, T> {
+    fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
+        self.0.publish_with(fill)
+    }
+}
+
+impl<M: Message, T: Subscribe<M>> Subscribe<M> for ByRef<'_, T> {
+    fn recv_with<R>(
+        &mut self,
+        timeout: Duration,
+        read: impl FnOnce(&M) -> R,
+    ) -> Result<Option<R>, BusError> {
+        self.0.recv_with(timeout, read)
+    }
+}
+
+/// Warm-up, `iters` recorded round trips, then a stream, on one driver.
+pub fn run_driver(
+    transport: &'static str,
+    d: &mut dyn Driver,
+    warmup: usize,
+    iters: usize,
+    stream: usize,
+) -> Result<Figures, BusError> {
     let mut h = histogram()?;
-    let timeout = Duration::from_secs(5);
-    for i in 0..warmup + iters {
-        let t0 = Instant::now();
-        ping.publish_with(|m| m.header_mut().source = SRC_PING)?;
-        if pong.recv_with(timeout, |_| ())?.is_none() {
-            return Err(BusError::Config(format!("{transport}: pong {i} lost")));
-        }
-        if i >= warmup {
-            let _ = h.record(t0.elapsed().as_nanos().max(1) as u64);
-        }
-    }
-    let t0 = Instant::now();
-    for i in 0..stream {
-        let src = if i + 1 == stream {
-            SRC_STREAM_END
-        } else {
-            SRC_STREAM
-        };
-        ping.publish_with(|m| m.header_mut().source = src)?;
-    }
-    let seen = pong
-        .recv_with(Duration::from_secs(30), |m| m.header().event_time_ns)?
-        .ok_or_else(|| BusError::Config(format!("{transport}: stream count lost")))?;
-    let secs = t0.elapsed().as_secs_f64();
-    Ok(Figures {
+    d.pingpong(warmup, None)?;
+    d.pingpong(iters, Some(&mut h))?;
+    let rate = d.stream(stream)?;
+    Ok(Figures::from_histogram(
         transport,
-        config: None,
-        payload_bytes: core::mem::size_of::<M>(),
-        p50_us: one_way_us(&h, 0.5),
-        p99_us: one_way_us(&h, 0.99),
-        msgs_per_s: seen as f64 / secs,
-        samples: h.len(),
-    })
+        d.payload_bytes(),
+        &h,
+        rate,
+    ))
 }
 
 /// Echo side over Zenoh with [`ZenohBus::subscribe_callback`]: each ping is copied back from
@@ -282,27 +394,195 @@ pub fn zenoh_callback_echo<M: Message>(
 enum CbEvent {
     /// A pong outside a timed run (the handshake).
     Pong,
-    /// The timed ping-pong is over.
+    /// The block of round trips is over.
     Done,
     /// The count the echo saw in a stream.
     Streamed(u64),
     Failed(BusError),
 }
 
-struct CbDriver<P> {
+struct CbState<P> {
     ping: P,
-    /// Round trips still to make in the timed run (0: not running).
+    /// Round trips still to make in the current block (0: none running).
     left: usize,
-    warmup_left: usize,
     t0: Instant,
-    hist: Histogram<u64>,
+    /// Where the block's round trips go (`None`: a warm-up).
+    hist: Option<Histogram<u64>>,
     events: mpsc::Sender<CbEvent>,
 }
 
-/// Driver side over Zenoh with callbacks at both ends: the pong closure records the round
-/// trip and sends the next ping itself, on Zenoh's receive thread, so each one-way trip
-/// wakes exactly one thread (the peer's receive thread), as a blocking read does for raw
-/// TCP. Same round trips, stream and figures as [`drive`].
+/// [`Driver`] over Zenoh with callbacks at both ends (the echo runs
+/// [`zenoh_callback_echo`]): the pong closure records the round trip and sends the next ping
+/// itself, on Zenoh's receive thread, so each one-way trip wakes exactly one thread (the
+/// peer's receive thread), as a blocking read does for raw TCP.
+pub struct ZenohCallbackDriver<M: Message> {
+    transport: &'static str,
+    state: Arc<Mutex<CbState<crate::zen::ZenohPublisher<M>>>>,
+    events: mpsc::Receiver<CbEvent>,
+    _sub: crate::zen::ZenohCallbackSubscriber,
+}
+
+impl<M: Message> std::fmt::Debug for ZenohCallbackDriver<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohCallbackDriver")
+            .field("type", &M::TYPE_NAME)
+            .finish()
+    }
+}
+
+impl<M: Message + Default> ZenohCallbackDriver<M> {
+    /// Subscribes to the pongs, publishes pings, and waits (up to 20 s) until the echo
+    /// answers.
+    pub fn new(bus: &ZenohBus, transport: &'static str) -> Result<Self, BusError> {
+        let (tx, rx) = mpsc::channel();
+        let state = Arc::new(Mutex::new(CbState {
+            ping: bus.publisher(ping_topic::<M>())?,
+            left: 0,
+            t0: Instant::now(),
+            hist: None,
+            events: tx,
+        }));
+        let st = state.clone();
+        let sub = bus.subscribe_callback(pong_topic::<M>(), move |m: Result<&M, BusError>| {
+            let now = Instant::now();
+            let Ok(mut g) = st.lock() else { return };
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => {
+                    let _ = g.events.send(CbEvent::Failed(e));
+                    return;
+                }
+            };
+            if m.header().source == SRC_STREAM_END {
+                let _ = g.events.send(CbEvent::Streamed(m.header().event_time_ns));
+                return;
+            }
+            if g.left == 0 {
+                let _ = g.events.send(CbEvent::Pong);
+                return;
+            }
+            let rtt = (now - g.t0).as_nanos().max(1) as u64;
+            if let Some(h) = g.hist.as_mut() {
+                let _ = h.record(rtt);
+            }
+            g.left -= 1;
+            if g.left == 0 {
+                let _ = g.events.send(CbEvent::Done);
+                return;
+            }
+            g.t0 = Instant::now();
+            if let Err(e) = g.ping.publish_with(|p| p.header_mut().source = SRC_PING) {
+                g.left = 0;
+                let _ = g.events.send(CbEvent::Failed(e));
+            }
+        })?;
+        let d = Self {
+            transport,
+            state,
+            events: rx,
+            _sub: sub,
+        };
+        // Handshake: ping until the echo answers, then let late pongs drain.
+        let start = Instant::now();
+        let mut answered = false;
+        while !answered && start.elapsed() < Duration::from_secs(20) {
+            d.lock()?.ping.publish(&M::default())?;
+            answered = matches!(
+                d.events.recv_timeout(Duration::from_millis(100)),
+                Ok(CbEvent::Pong)
+            );
+        }
+        if !answered {
+            return Err(BusError::Config(format!(
+                "{transport}: the echo never answered"
+            )));
+        }
+        while d.events.recv_timeout(Duration::from_millis(50)).is_ok() {}
+        Ok(d)
+    }
+}
+
+impl<M: Message> ZenohCallbackDriver<M> {
+    fn lock(
+        &self,
+    ) -> Result<std::sync::MutexGuard<'_, CbState<crate::zen::ZenohPublisher<M>>>, BusError> {
+        self.state
+            .lock()
+            .map_err(|_| BusError::Config(format!("{}: driver state poisoned", self.transport)))
+    }
+}
+
+impl<M: Message> Driver for ZenohCallbackDriver<M> {
+    fn pingpong(&mut self, n: usize, h: Option<&mut Histogram<u64>>) -> Result<(), BusError> {
+        if n == 0 {
+            return Ok(());
+        }
+        {
+            let mut g = self.lock()?;
+            g.left = n;
+            g.hist = match &h {
+                Some(h) => Some(Histogram::new_from(&**h)),
+                None => None,
+            };
+            g.t0 = Instant::now();
+            g.ping.publish_with(|p| p.header_mut().source = SRC_PING)?;
+        }
+        let timeout = (Duration::from_secs(5) * n as u32).min(Duration::from_secs(120));
+        match self.events.recv_timeout(timeout) {
+            Ok(CbEvent::Done) => {}
+            Ok(CbEvent::Failed(e)) => return Err(e),
+            _ => {
+                return Err(BusError::Config(format!(
+                    "{}: ping-pong stalled",
+                    self.transport
+                )));
+            }
+        }
+        let block = self.lock()?.hist.take();
+        if let (Some(h), Some(block)) = (h, block) {
+            h.add(&block)
+                .map_err(|e| BusError::Config(format!("histogram: {e}")))?;
+        }
+        Ok(())
+    }
+
+    fn stream(&mut self, n: usize) -> Result<f64, BusError> {
+        let n = n.max(1);
+        let t0 = Instant::now();
+        {
+            let mut g = self.lock()?;
+            for i in 0..n {
+                let src = if i + 1 == n {
+                    SRC_STREAM_END
+                } else {
+                    SRC_STREAM
+                };
+                g.ping.publish_with(|m| m.header_mut().source = src)?;
+            }
+        }
+        let seen = loop {
+            match self.events.recv_timeout(Duration::from_secs(30)) {
+                Ok(CbEvent::Streamed(n)) => break n,
+                Ok(CbEvent::Failed(e)) => return Err(e),
+                Ok(_) => continue,
+                Err(_) => {
+                    return Err(BusError::Config(format!(
+                        "{}: stream count lost",
+                        self.transport
+                    )));
+                }
+            }
+        };
+        Ok(seen as f64 / t0.elapsed().as_secs_f64())
+    }
+
+    fn payload_bytes(&self) -> usize {
+        core::mem::size_of::<M>()
+    }
+}
+
+/// Warm-up, round trips and stream over Zenoh with callbacks at both ends
+/// ([`ZenohCallbackDriver`]); the same figures as [`drive`].
 pub fn zenoh_callback_drive<M: Message + Default>(
     bus: &ZenohBus,
     transport: &'static str,
@@ -310,116 +590,8 @@ pub fn zenoh_callback_drive<M: Message + Default>(
     iters: usize,
     stream: usize,
 ) -> Result<Figures, BusError> {
-    let (tx, rx) = mpsc::channel();
-    let state = Arc::new(Mutex::new(CbDriver {
-        ping: bus.publisher(ping_topic::<M>())?,
-        left: 0,
-        warmup_left: 0,
-        t0: Instant::now(),
-        hist: histogram()?,
-        events: tx,
-    }));
-    let st = state.clone();
-    let _sub = bus.subscribe_callback(pong_topic::<M>(), move |m: Result<&M, BusError>| {
-        let now = Instant::now();
-        let Ok(mut g) = st.lock() else { return };
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                let _ = g.events.send(CbEvent::Failed(e));
-                return;
-            }
-        };
-        if m.header().source == SRC_STREAM_END {
-            let _ = g.events.send(CbEvent::Streamed(m.header().event_time_ns));
-            return;
-        }
-        if g.left == 0 {
-            let _ = g.events.send(CbEvent::Pong);
-            return;
-        }
-        if g.warmup_left > 0 {
-            g.warmup_left -= 1;
-        } else {
-            let rtt = (now - g.t0).as_nanos().max(1) as u64;
-            let _ = g.hist.record(rtt);
-            g.left -= 1;
-            if g.left == 0 {
-                let _ = g.events.send(CbEvent::Done);
-                return;
-            }
-        }
-        g.t0 = Instant::now();
-        if let Err(e) = g.ping.publish_with(|p| p.header_mut().source = SRC_PING) {
-            g.left = 0;
-            let _ = g.events.send(CbEvent::Failed(e));
-        }
-    })?;
-    let lock = || {
-        state
-            .lock()
-            .map_err(|_| BusError::Config(format!("{transport}: driver state poisoned")))
-    };
-    // Handshake: ping until the echo answers, then let late pongs drain.
-    let start = Instant::now();
-    let mut answered = false;
-    while !answered && start.elapsed() < Duration::from_secs(20) {
-        lock()?.ping.publish(&M::default())?;
-        answered = matches!(
-            rx.recv_timeout(Duration::from_millis(100)),
-            Ok(CbEvent::Pong)
-        );
-    }
-    if !answered {
-        return Err(BusError::Config(format!(
-            "{transport}: the echo never answered"
-        )));
-    }
-    while rx.recv_timeout(Duration::from_millis(50)).is_ok() {}
-    {
-        let mut g = lock()?;
-        g.left = iters.max(1);
-        g.warmup_left = warmup;
-        g.t0 = Instant::now();
-        g.ping.publish_with(|p| p.header_mut().source = SRC_PING)?;
-    }
-    let timeout = Duration::from_secs(5) * (warmup + iters).max(1) as u32;
-    match rx.recv_timeout(timeout.min(Duration::from_secs(120))) {
-        Ok(CbEvent::Done) => {}
-        Ok(CbEvent::Failed(e)) => return Err(e),
-        _ => return Err(BusError::Config(format!("{transport}: ping-pong stalled"))),
-    }
-    let t0 = Instant::now();
-    {
-        let mut g = lock()?;
-        for i in 0..stream {
-            let src = if i + 1 == stream {
-                SRC_STREAM_END
-            } else {
-                SRC_STREAM
-            };
-            g.ping.publish_with(|m| m.header_mut().source = src)?;
-        }
-    }
-    let seen = loop {
-        match rx.recv_timeout(Duration::from_secs(30)) {
-            Ok(CbEvent::Streamed(n)) => break n,
-            Ok(CbEvent::Failed(e)) => return Err(e),
-            Ok(_) => continue,
-            Err(_) => return Err(BusError::Config(format!("{transport}: stream count lost"))),
-        }
-    };
-    let secs = t0.elapsed().as_secs_f64();
-    let g = lock()?;
-    Ok(Figures {
-        transport,
-        config: None,
-        payload_bytes: core::mem::size_of::<M>(),
-        p50_us: one_way_us(&g.hist, 0.5),
-        p99_us: one_way_us(&g.hist, 0.99),
-        msgs_per_s: seen as f64 / secs,
-        samples: g.hist.len(),
-    })
+    let mut d = ZenohCallbackDriver::<M>::new(bus, transport)?;
+    run_driver(transport, &mut d, warmup, iters, stream)
 }
 
 /// Raw TCP echo: reads `size`-byte frames and writes each back; a frame whose first byte is
@@ -442,47 +614,72 @@ pub fn tcp_echo(listener: TcpListener, size: usize) -> Result<(), BusError> {
     }
 }
 
+/// [`Driver`] over raw TCP (`TCP_NODELAY`) against [`tcp_echo`].
+#[derive(Debug)]
+pub struct TcpDriver {
+    s: TcpStream,
+    buf: Vec<u8>,
+}
+
+impl TcpDriver {
+    pub fn new(s: TcpStream, size: usize) -> Result<Self, BusError> {
+        s.set_nodelay(true)
+            .map_err(|e| BusError::io("nodelay", e))?;
+        Ok(Self {
+            s,
+            buf: vec![0u8; size],
+        })
+    }
+}
+
+impl Driver for TcpDriver {
+    fn pingpong(&mut self, n: usize, mut h: Option<&mut Histogram<u64>>) -> Result<(), BusError> {
+        for _ in 0..n {
+            self.buf[0] = 0;
+            let t0 = Instant::now();
+            self.s
+                .write_all(&self.buf)
+                .map_err(|e| BusError::io("tcp write", e))?;
+            self.s
+                .read_exact(&mut self.buf)
+                .map_err(|e| BusError::io("tcp read", e))?;
+            if let Some(h) = h.as_deref_mut() {
+                let _ = h.record(t0.elapsed().as_nanos().max(1) as u64);
+            }
+        }
+        Ok(())
+    }
+
+    fn stream(&mut self, n: usize) -> Result<f64, BusError> {
+        let n = n.max(1);
+        let t0 = Instant::now();
+        for i in 0..n {
+            self.buf[0] = if i + 1 == n { 2 } else { 1 };
+            self.s
+                .write_all(&self.buf)
+                .map_err(|e| BusError::io("tcp write", e))?;
+        }
+        self.s
+            .read_exact(&mut self.buf)
+            .map_err(|e| BusError::io("tcp read", e))?;
+        Ok(n as f64 / t0.elapsed().as_secs_f64())
+    }
+
+    fn payload_bytes(&self) -> usize {
+        self.buf.len()
+    }
+}
+
 /// Raw TCP driver, as [`drive`].
 pub fn tcp_drive(
-    mut s: TcpStream,
+    s: TcpStream,
     size: usize,
     warmup: usize,
     iters: usize,
     stream: usize,
 ) -> Result<Figures, BusError> {
-    s.set_nodelay(true)
-        .map_err(|e| BusError::io("nodelay", e))?;
-    let mut h = histogram()?;
-    let mut buf = vec![0u8; size];
-    for i in 0..warmup + iters {
-        buf[0] = 0;
-        let t0 = Instant::now();
-        s.write_all(&buf)
-            .map_err(|e| BusError::io("tcp write", e))?;
-        s.read_exact(&mut buf)
-            .map_err(|e| BusError::io("tcp read", e))?;
-        if i >= warmup {
-            let _ = h.record(t0.elapsed().as_nanos().max(1) as u64);
-        }
-    }
-    let t0 = Instant::now();
-    for i in 0..stream {
-        buf[0] = if i + 1 == stream { 2 } else { 1 };
-        s.write_all(&buf)
-            .map_err(|e| BusError::io("tcp write", e))?;
-    }
-    s.read_exact(&mut buf)
-        .map_err(|e| BusError::io("tcp read", e))?;
-    let secs = t0.elapsed().as_secs_f64();
-    Ok(Figures {
-        transport: "tcp",
-        config: None,
-        payload_bytes: size,
-        p50_us: one_way_us(&h, 0.5),
-        p99_us: one_way_us(&h, 0.99),
-        msgs_per_s: stream as f64 / secs,
-        samples: h.len(),
-    })
+    let mut d = TcpDriver::new(s, size)?;
+    run_driver("tcp", &mut d, warmup, iters, stream)
 }
 
 /// Pins the calling thread (and the threads it starts afterwards) to `core`.

@@ -42,12 +42,13 @@ MODE_POSE_ONLY = 1
 MODE_TEXT_ONLY = 2
 
 POSE_FRAME_TYPE_NAME = "poserefer/PoseFrame/v1"
-DECISION_TYPE_NAME = "poserefer/Decision/v1"
+DECISION_TYPE_NAME = "poserefer/Decision/v2"
 HEADER_TYPE_NAME = "poserefer/Header/v1"
 
 # Text<N> is a u32 length and N bytes; these are the N of each text type.
 SHORT_TEXT = 28
 ID_TEXT = 60
+OBJECT_ID_TEXT = 60
 BUNDLE_TEXT = 68
 
 # --- layouts (offsets as in LAYOUT.md) --------------------------------------------------------
@@ -68,13 +69,13 @@ DECISION = struct.Struct(
     "I60s" "I60s" "I68s" "I28s"
     "IIfI"
     f"{MAX_OBJECTS}I"
-    + "I28s" * MAX_OBJECTS
+    + "I60s" * MAX_OBJECTS
     + f"{MAX_OBJECTS}f"
 )
-assert DECISION.size == 2840
+assert DECISION.size == 4888
 DECISION_INDICES_OFFSET = 280
 DECISION_IDS_OFFSET = 536
-DECISION_SCORES_OFFSET = 2584
+DECISION_SCORES_OFFSET = 4632
 
 
 # --- errors (named like poserefer_messages::DecodeError) -------------------------------------
@@ -359,8 +360,8 @@ def decode_decision(b: bytes) -> Decision:
         raise NonZeroPadding("ranked_indices: bytes past the length are not zero", "ranked_indices")
     ids = []
     for k in range(n):
-        ids.append(_text("ranked_ids", ids_flat[2 * k], ids_flat[2 * k + 1], SHORT_TEXT, False))
-    _zero_bytes("ranked_ids", b[DECISION_IDS_OFFSET + 32 * n : DECISION_SCORES_OFFSET])
+        ids.append(_text("ranked_ids", ids_flat[2 * k], ids_flat[2 * k + 1], OBJECT_ID_TEXT, False))
+    _zero_bytes("ranked_ids", b[DECISION_IDS_OFFSET + 64 * n : DECISION_SCORES_OFFSET])
     _finite("ranked_scores", scores[:n])
     _zero_bytes("ranked_scores", b[DECISION_SCORES_OFFSET + 4 * n :])
     return Decision(
@@ -380,7 +381,7 @@ def decode_decision(b: bytes) -> Decision:
 
 
 def encode_decision(d: Decision) -> bytes:
-    """The 2840 wire bytes of `d`; raises `WireError` when the Rust decoder would reject them."""
+    """The 4888 wire bytes of `d`; raises `WireError` when the Rust decoder would reject them."""
     n = len(d.ranked_indices)
     if len(d.ranked_ids) != n or len(d.ranked_scores) != n:
         raise Length("ranked_*: indices, ids and scores must have one entry each", "ranked_count")
@@ -391,8 +392,8 @@ def encode_decision(d: Decision) -> bytes:
         _text_field(d.bundle_id, BUNDLE_TEXT, "bundle_id"),
         _text_field(d.config, SHORT_TEXT, "config"),
     ]
-    ids = [_text_field(s, SHORT_TEXT, "ranked_ids") for s in d.ranked_ids]
-    ids += [(0, b"\0" * SHORT_TEXT)] * (MAX_OBJECTS - n)
+    ids = [_text_field(s, OBJECT_ID_TEXT, "ranked_ids") for s in d.ranked_ids]
+    ids += [(0, b"\0" * OBJECT_ID_TEXT)] * (MAX_OBJECTS - n)
     b = DECISION.pack(
         MAGIC, SCHEMA_VERSION, KIND_DECISION, d.sequence, d.event_time_ns, d.source, 0,
         *[x for t in texts for x in t],

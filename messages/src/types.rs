@@ -20,6 +20,8 @@ pub const AFFORDANCE_FEATURES: usize = 6;
 pub type ShortText = Text<28>;
 /// Recording and reference ids: up to 60 bytes (64 on the wire).
 pub type IdText = Text<60>;
+/// An object's id in its room (MM-Conv's are up to 25 bytes, the stand-in's up to 29).
+pub type ObjectIdText = Text<60>;
 /// Bundle ids (a sha256 in hex is 64 characters): up to 68 bytes (72 on the wire).
 pub type BundleText = Text<68>;
 /// The utterance: 2044 bytes of UTF-8 (2 KiB on the wire), all the text encoder keeps.
@@ -265,10 +267,10 @@ impl PoseFrame {
 }
 
 wire_struct! {
-    /// One object of a scene (88 bytes).
+    /// One object of a scene (120 bytes).
     SceneObject {
         /// The object's id in the room, unique within the scene.
-        id: ShortText,
+        id: ObjectIdText,
         /// Its category from the vocabulary (`coffee table`).
         category: ShortText,
         /// Centroid, metres.
@@ -279,7 +281,7 @@ wire_struct! {
 }
 
 wire_struct! {
-    /// The objects of a room as one recording sees them (5800 bytes). Latched: a late joiner
+    /// The objects of a room as one recording sees them (7848 bytes). Latched: a late joiner
     /// gets the last one. Published before the recording's first frame.
     SceneGraph, type_name = "poserefer/SceneGraph/v2" {
         header: Header,
@@ -321,7 +323,8 @@ impl SceneGraph {
             }
         }
         for o in &self.objects[n..] {
-            empty_texts("objects", &[o.id, o.category])?;
+            empty_texts("objects", &[o.id])?;
+            empty_texts("objects", &[o.category])?;
             zero_f32("objects", o.centre.into_iter().chain(o.size))?;
         }
         Ok(())
@@ -432,15 +435,15 @@ impl ReferenceCue {
 }
 
 wire_struct! {
-    /// The annotated target of a reference, for scoring only (192 bytes).
-    GroundTruth, type_name = "poserefer/GroundTruth/v1" {
+    /// The annotated target of a reference, for scoring only (224 bytes).
+    GroundTruth, type_name = "poserefer/GroundTruth/v2" {
         header: Header,
         reference_id: IdText,
         recording_id: IdText,
-        target_object_id: ShortText,
+        target_object_id: ObjectIdText,
     }
 }
-wire_impl!(GroundTruth, kind::GROUND_TRUTH, "poserefer/GroundTruth/v1");
+wire_impl!(GroundTruth, kind::GROUND_TRUTH, "poserefer/GroundTruth/v2");
 
 impl GroundTruth {
     fn check(&self) -> Result<(), DecodeError> {
@@ -548,8 +551,8 @@ pub const MODE_POSE_ONLY: u32 = 1;
 pub const MODE_TEXT_ONLY: u32 = 2;
 
 wire_struct! {
-    /// Fusion's answer for one reference (2840 bytes): objects ranked best first.
-    Decision, type_name = "poserefer/Decision/v1" {
+    /// Fusion's answer for one reference (4888 bytes): objects ranked best first.
+    Decision, type_name = "poserefer/Decision/v2" {
         header: Header,
         reference_id: IdText,
         recording_id: IdText,
@@ -566,12 +569,12 @@ wire_struct! {
         reserved: u32,
         /// Indices into the scene's objects, best first, unique.
         ranked_indices: [u32; MAX_OBJECTS],
-        ranked_ids: [ShortText; MAX_OBJECTS],
+        ranked_ids: [ObjectIdText; MAX_OBJECTS],
         /// Fused scores, in ranked order.
         ranked_scores: [f32; MAX_OBJECTS],
     }
 }
-wire_impl!(Decision, kind::DECISION, "poserefer/Decision/v1");
+wire_impl!(Decision, kind::DECISION, "poserefer/Decision/v2");
 
 impl Decision {
     fn check(&self) -> Result<(), DecodeError> {
@@ -792,7 +795,11 @@ wire_struct! {
         text: StatusLongText,
     }
 }
-wire_impl!(ControlReply, kind::CONTROL_REPLY, "poserefer/ControlReply/v1");
+wire_impl!(
+    ControlReply,
+    kind::CONTROL_REPLY,
+    "poserefer/ControlReply/v1"
+);
 
 /// The text of a control reply (2 KiB).
 pub type StatusLongText = Text<2012>;

@@ -40,12 +40,12 @@ fn no_type_has_padding_and_sizes_are_pinned() {
     assert_eq!(size_of::<UtteranceText>(), 2048);
     let sizes = [
         (size_of::<PoseFrame>(), 776),
-        (size_of::<SceneGraph>(), 5800),
+        (size_of::<SceneGraph>(), 7848),
         (size_of::<ReferenceCue>(), 4288),
-        (size_of::<GroundTruth>(), 192),
+        (size_of::<GroundTruth>(), 224),
         (size_of::<PoseScores>(), 5168),
         (size_of::<TextScores>(), 3632),
-        (size_of::<Decision>(), 2840),
+        (size_of::<Decision>(), 4888),
         (size_of::<EndOfRecording>(), 112),
         (size_of::<StageHealth>(), 208),
         (size_of::<StageMetrics>(), 112),
@@ -122,12 +122,12 @@ fn golden_hashes_pin_every_type() {
 
 const GOLDEN: [u64; 12] = [
     7328723516764836362,
-    5768956314788150280,
+    15331464468743602696,
     1850477437346767662,
-    8124125349860450756,
+    2002722753715078084,
     12222260143068494707,
     7597977956882090275,
-    13014529698675498911,
+    715455759397081887,
     1499591811372150366,
     7175747425944332508,
     5290305981506453752,

@@ -258,7 +258,9 @@ pub fn evaluate(
     for (_, (m, idx)) in by_model {
         let model = bundle::load_model(bundle_dir, manifest, &entry.config, &m)?;
         out.extend(
-            train::score(&model, prep, &idx, mode, 64).map_err(|source| RunError::Score {
+            // One reference per forward pass, as the stages score: the same arithmetic gives
+            // the same bits, so online and offline rankings agree even between tied candidates.
+            train::score(&model, prep, &idx, mode, 1).map_err(|source| RunError::Score {
                 config: config.into(),
                 source: Box::new(source),
             })?,

@@ -14,8 +14,7 @@ use candle_core::{DType, Device, Tensor};
 use super::bundle::{BundleError, Manifest, ModelEntry};
 use super::config::{CategoryEmbedding, ModelConfig, ModelKind};
 use super::net::{
-    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway,
-    masked, znorm,
+    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, masked, znorm,
 };
 
 /// A part of a model, in its own file.
@@ -49,7 +48,9 @@ pub enum ServeError {
         "configuration {0:?} gates on the gesture classifier's score, which the pipeline does not carry"
     )]
     GestureGate(String),
-    #[error("configuration {config:?}: no model for room {room:?} (and no fold or all-rooms model)")]
+    #[error(
+        "configuration {config:?}: no model for room {room:?} (and no fold or all-rooms model)"
+    )]
     NoModel { config: String, room: String },
     #[error("category {0:?} is not in the bundle's vocabulary")]
     UnknownCategory(String),
@@ -82,7 +83,12 @@ pub fn load_part(
     let entry = manifest.configs.get(config).ok_or_else(|| {
         ServeError::UnknownConfig(
             config.into(),
-            manifest.configs.keys().cloned().collect::<Vec<_>>().join(", "),
+            manifest
+                .configs
+                .keys()
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", "),
         )
     })?;
     let cfg = entry.config.clone();
@@ -168,14 +174,12 @@ fn load_one(
     };
     match (part, category) {
         (Part::Pose, Some(c)) => {
-            model.pose = Some(
-                PosePathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
-            );
+            model.pose =
+                Some(PosePathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
         }
         (Part::Text, Some(c)) => {
-            model.text = Some(
-                TextPathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
-            );
+            model.text =
+                Some(TextPathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
         }
         _ => model.gate = Some(Gate::new(cfg.gate).map_err(tensor_err(&dir))?),
     }
@@ -348,10 +352,7 @@ fn batch_of_one(
 }
 
 /// Each candidate's index into the bundle's categories.
-pub fn category_indices(
-    manifest: &Manifest,
-    names: &[&str],
-) -> Result<Vec<u32>, ServeError> {
+pub fn category_indices(manifest: &Manifest, names: &[&str]) -> Result<Vec<u32>, ServeError> {
     names
         .iter()
         .map(|c| {
@@ -363,4 +364,84 @@ pub fn category_indices(
                 .ok_or_else(|| ServeError::UnknownCategory((*c).to_string()))
         })
         .collect()
+}
+
+/// The configurations a stage serves: `*` for every one of the bundle that has `part` (and can
+/// be served: not chance, not gated on the gesture score), else a comma-separated list.
+pub fn select_configs(
+    manifest: &Manifest,
+    spec: &str,
+    part: Part,
+) -> Result<Vec<String>, ServeError> {
+    let has = |c: &ModelConfig| match part {
+        Part::Pose => c.uses_pose() && c.pose.is_some(),
+        Part::Text => c.uses_text() && c.text.is_some(),
+        Part::Gate => c.kind != ModelKind::Random,
+    };
+    let servable =
+        |c: &ModelConfig| c.kind != ModelKind::Random && c.gate != super::config::GateKind::Gesture;
+    if spec.trim() == "*" {
+        return Ok(manifest
+            .configs
+            .iter()
+            .filter(|(_, e)| has(&e.config) && servable(&e.config))
+            .map(|(n, _)| n.clone())
+            .collect());
+    }
+    let mut out = Vec::new();
+    for name in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let e = manifest.configs.get(name).ok_or_else(|| {
+            ServeError::UnknownConfig(
+                name.into(),
+                manifest
+                    .configs
+                    .keys()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            )
+        })?;
+        if e.config.gate == super::config::GateKind::Gesture {
+            return Err(ServeError::GestureGate(name.into()));
+        }
+        if !has(&e.config) {
+            return Err(ServeError::NoPart {
+                config: name.into(),
+                part: part.name(),
+            });
+        }
+        if !out.iter().any(|x| x == name) {
+            out.push(name.to_string());
+        }
+    }
+    Ok(out)
+}
+
+/// What fusion needs of a configuration: the gate of a fused one (every fold), nothing for a
+/// single-pathway one (its pathway's scores pass through).
+pub fn load_fusion(
+    bundle: &Path,
+    manifest: &Manifest,
+    config: &str,
+) -> Result<ServedPart, ServeError> {
+    let entry = manifest.configs.get(config).ok_or_else(|| {
+        ServeError::UnknownConfig(
+            config.into(),
+            manifest
+                .configs
+                .keys()
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", "),
+        )
+    })?;
+    if entry.config.kind == ModelKind::Fused {
+        return load_part(bundle, manifest, config, Part::Gate);
+    }
+    Ok(ServedPart {
+        config: entry.config.clone(),
+        part: Part::Gate,
+        models: Vec::new(),
+        znorm_eps: manifest.training.znorm_eps,
+    })
 }

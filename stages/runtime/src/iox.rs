@@ -46,6 +46,12 @@ pub struct IoxOptions {
     /// room before it gives that subscriber up (a reader that is alive but stuck; a dead one
     /// is cleaned up long before). The wait ends early when the stage is asked to stop.
     pub give_up: Duration,
+    /// How long a new publisher of a reliable topic lets its subscribers attach before it
+    /// sends. iceoryx2 creates a connection's sending end with the publisher, but a subscriber
+    /// attaches its end only the next time it receives; until then a full queue drops instead
+    /// of blocking. The publisher rings the subscribers' wake event, which makes them receive
+    /// (and attach) at once, and waits this long.
+    pub settle: Duration,
 }
 
 impl Default for IoxOptions {
@@ -53,9 +59,11 @@ impl Default for IoxOptions {
         Self {
             spin: Duration::from_micros(50),
             buffer: 64,
-            max_publishers: 4,
-            max_subscribers: 8,
+            // Every stage publishes health and metrics; a topic may have readers on each stage.
+            max_publishers: 16,
+            max_subscribers: 16,
             give_up: Duration::from_secs(120),
+            settle: Duration::from_millis(100),
         }
     }
 }
@@ -216,6 +224,13 @@ impl Bus for IoxBus {
         } else {
             None
         };
+        if !topic.is_lossy() {
+            publisher
+                .update_connections()
+                .map_err(|e| BusError::iox("connect publisher", e))?;
+            notifier.notify().map_err(|e| BusError::iox("notify", e))?;
+            std::thread::sleep(self.opts.settle);
+        }
         Ok(IoxPublisher {
             publisher,
             notifier,

@@ -16,11 +16,13 @@
 
 pub mod bench;
 pub mod certs;
-pub mod inbox;
 mod error;
+pub mod inbox;
 pub mod iox;
 pub mod names;
 pub mod placement;
+pub mod scenes;
+pub mod settings;
 pub mod shutdown;
 pub mod stage;
 pub mod zen;

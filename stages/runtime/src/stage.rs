@@ -45,8 +45,16 @@ pub const GRAPH: &[(&str, &[&str], &[&str])] = {
         ("pose-frames", &[POSE_REPLAY], &[AFFORDANCE]),
         ("pose-end", &[POSE_REPLAY], &[AFFORDANCE]),
         ("scene", &[POSE_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
-        ("cues", &[SPEECH_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
-        ("cues-end", &[SPEECH_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
+        (
+            "cues",
+            &[SPEECH_REPLAY],
+            &[AFFORDANCE, TEXT_ENCODER, FUSION],
+        ),
+        (
+            "cues-end",
+            &[SPEECH_REPLAY],
+            &[AFFORDANCE, TEXT_ENCODER, FUSION],
+        ),
         ("ground-truth", &[SPEECH_REPLAY], &[SCORER]),
         ("pose-scores", &[AFFORDANCE], &[FUSION]),
         ("pose-scores-end", &[AFFORDANCE], &[FUSION]),
@@ -154,9 +162,12 @@ impl Endpoints {
         let placement = args.placement(stage)?;
         let iox = IoxBus::new(&ns, stage, IoxOptions::default())?;
         let remote = GRAPH.iter().any(|(_, w, r)| {
-            (w.contains(&stage) && r.iter().any(|x| placement.edge(stage, x) == Some(Transport::Zenoh)))
+            (w.contains(&stage)
+                && r.iter()
+                    .any(|x| placement.edge(stage, x) == Some(Transport::Zenoh)))
                 || (r.contains(&stage)
-                    && w.iter().any(|x| placement.edge(x, stage) == Some(Transport::Zenoh)))
+                    && w.iter()
+                        .any(|x| placement.edge(x, stage) == Some(Transport::Zenoh)))
         });
         let zenoh = if remote || !args.zenoh_connect.is_empty() || !args.zenoh_listen.is_empty() {
             let tls = args.tls_dir.as_ref().map(|d| TlsFiles {
@@ -243,6 +254,31 @@ impl Endpoints {
         out.sort();
         out.dedup();
         Ok(out)
+    }
+
+    /// Waits until every stage that reads one of `topics` is alive (up to `timeout`); the
+    /// ones still missing. Replays wait for their readers: at `--speed 0` "as fast as the
+    /// readers take it" needs readers.
+    pub fn wait_for_readers(&self, topics: &[&str], timeout: Duration) -> Vec<String> {
+        let mut want: Vec<&str> = topics
+            .iter()
+            .flat_map(|t| edge(t).1.iter().copied())
+            .collect();
+        want.sort_unstable();
+        want.dedup();
+        let start = Instant::now();
+        loop {
+            let alive = self.alive().unwrap_or_default();
+            let missing: Vec<String> = want
+                .iter()
+                .filter(|s| !alive.iter().any(|a| a == *s))
+                .map(|s| s.to_string())
+                .collect();
+            if missing.is_empty() || start.elapsed() >= timeout || crate::shutdown::requested() {
+                return missing;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     /// Whether `stage` is alive, asking only the transport its edge uses.
@@ -448,4 +484,82 @@ pub fn id_text(s: &str) -> msg::IdText {
     let mut t = Text::empty();
     t.set_truncated(s);
     t
+}
+
+/// The flags every stage takes besides its own.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// A settings file over the stage's shipped one (`configs/stages/<stage>.toml`).
+    #[arg(long)]
+    pub settings: Option<PathBuf>,
+    /// One setting, `key=value`, over everything else (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Print the resolved settings as TOML and exit.
+    #[arg(long)]
+    pub print_settings: bool,
+}
+
+impl CommonArgs {
+    /// Resolves the settings: shipped, `--settings`, the stage's flags (`flags`, already as
+    /// key/value pairs), then `--set`.
+    pub fn resolve<S: serde::de::DeserializeOwned>(
+        &self,
+        stage: &str,
+        shipped: &str,
+        flags: Vec<(String, toml::Value)>,
+    ) -> Result<(S, toml::Table), crate::settings::SettingsError> {
+        let mut all = flags;
+        for kv in &self.set {
+            all.push(crate::settings::parse_set(stage, kv)?);
+        }
+        crate::settings::resolve(stage, shipped, self.settings.as_deref(), &all)
+    }
+}
+
+/// Sleeps until `deadline` in short naps, returning early (false) when asked to stop.
+pub fn sleep_until(deadline: Instant) -> bool {
+    loop {
+        if crate::shutdown::requested() {
+            return false;
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return true;
+        }
+        std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
+    }
+}
+
+/// A stage's `main`: logging, the stop flag on SIGINT/SIGTERM, flags, then `run`; an error
+/// is printed with its causes and the exit code is 1.
+pub fn main_of<A: clap::Parser>(
+    run: impl FnOnce(A) -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
+) -> std::process::ExitCode {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: no other thread exists yet. A stage shares two cores with five others:
+        // one thread each, and the same arithmetic as the single-threaded evaluator.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
+    crate::init_logging();
+    if let Err(e) = crate::shutdown::install() {
+        eprintln!("error: installing the signal handlers: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
+    let args = A::parse();
+    match run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            let mut msg = format!("error: {e}");
+            let mut src = e.source();
+            while let Some(s) = src {
+                msg.push_str(&format!(": {s}"));
+                src = s.source();
+            }
+            eprintln!("{msg}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

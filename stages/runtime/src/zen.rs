@@ -50,7 +50,7 @@ pub struct Acl {
 /// low-latency transport does not fragment: a message and its framing must fit one batch
 /// (`transport/link/tx/batch_size`, 65,535 bytes by default), and a receiver that gets a
 /// longer one closes the link. 60 KiB leaves room for the framing and the key; every
-/// pipeline message is at most 5,736 bytes (`SceneGraph`).
+/// pipeline message is at most 7,848 bytes (`SceneGraph`).
 pub const LOWLATENCY_MAX_MESSAGE: usize = 60 * 1024;
 
 /// The environment variable Zenoh reads its runtime layout from, once, on first use.

@@ -1,0 +1,212 @@
+//! pose-replay: a dataset's motion as the pipeline's pose capture.
+//!
+//! For each recording, in the order of their ids: the room's scene graph (latched; it names
+//! the recording), every frame as a `PoseFrame` (event time = frame / fps), then an
+//! end-of-recording mark with the frame count. After the last recording, a mark with the
+//! recording id `*`. At `speed` 1 frames leave at the recording's own rate; at 0 as fast as the
+//! readers take them (the topic is reliable: a full reader queue holds this stage back).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use poserefer_messages as msg;
+use poserefer_method::dataset::{Dataset, Recording};
+use poserefer_runtime::stage::{
+    CommonArgs, Endpoints, Metrics, id_text, short, sleep_until, stage,
+};
+use poserefer_runtime::{shutdown, topics};
+
+pub const SHIPPED: &str = include_str!("../../../configs/stages/pose-replay.toml");
+
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "poserefer-pose-replay",
+    about = "Replays a dataset's motion as PoseFrames."
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// The dataset directory.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// 1 = real time, 0 = as fast as the readers take it.
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Start at this recording.
+    #[arg(long)]
+    pub start_recording: Option<String>,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    pub data: PathBuf,
+    pub speed: f64,
+    pub start_recording: String,
+    pub recordings: usize,
+    pub linger: bool,
+    pub wait_for_readers_s: f64,
+}
+
+impl Args {
+    fn flags(&self) -> Vec<(String, toml::Value)> {
+        let mut v = Vec::new();
+        if let Some(d) = &self.data {
+            v.push(("data".into(), toml::Value::String(d.display().to_string())));
+        }
+        if let Some(s) = self.speed {
+            v.push(("speed".into(), toml::Value::Float(s)));
+        }
+        if let Some(r) = &self.start_recording {
+            v.push(("start_recording".into(), toml::Value::String(r.clone())));
+        }
+        v
+    }
+}
+
+/// The recordings to replay, in order: sorted by id, from `start` on, at most `limit` (0: all).
+pub fn replay_order<'a>(
+    data: &'a Dataset,
+    start: &str,
+    limit: usize,
+) -> anyhow::Result<Vec<&'a Recording>> {
+    let mut recs: Vec<&Recording> = data
+        .recordings
+        .iter()
+        .filter(|r| r.motion.is_some())
+        .collect();
+    recs.sort_by(|a, b| a.recording_id.cmp(&b.recording_id));
+    if !start.is_empty() {
+        let at = recs
+            .iter()
+            .position(|r| r.recording_id == start)
+            .with_context(|| format!("start_recording {start:?}: no such recording with motion"))?;
+        recs.drain(..at);
+    }
+    if limit > 0 {
+        recs.truncate(limit);
+    }
+    Ok(recs)
+}
+
+/// The scene graph of a recording: the room's candidate objects, in the room's order.
+pub fn scene_graph(data: &Dataset, rec: &Recording) -> anyhow::Result<Box<msg::SceneGraph>> {
+    let room = data
+        .room(&rec.room_id)
+        .with_context(|| format!("recording {}: no room {}", rec.recording_id, rec.room_id))?;
+    let mut g = msg::zeroed_box::<msg::SceneGraph>();
+    g.scene_id = id_text(&room.room_id);
+    g.recording_id = id_text(&rec.recording_id);
+    let mut n = 0;
+    for o in room.candidates() {
+        if n == msg::MAX_OBJECTS {
+            anyhow::bail!(
+                "room {}: more than {} candidate objects",
+                room.room_id,
+                msg::MAX_OBJECTS
+            );
+        }
+        let slot = &mut g.objects[n];
+        slot.id = id_text(&o.id);
+        slot.category = short(&o.category);
+        slot.centre = o.center.map(|v| v as f32);
+        slot.size = o.size.map(|v| v.max(0.0) as f32);
+        n += 1;
+    }
+    g.object_count = n as u32;
+    Ok(g)
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (s, table): (Settings, _) =
+        args.common
+            .resolve(stage::POSE_REPLAY, SHIPPED, args.flags())?;
+    if args.common.print_settings {
+        print!("{}", toml::to_string(&table)?);
+        return Ok(());
+    }
+    if !(s.speed >= 0.0 && s.speed.is_finite()) {
+        anyhow::bail!(
+            "speed {}: must be 0 (as fast as possible) or positive",
+            s.speed
+        );
+    }
+    let data = Dataset::load(&s.data)
+        .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
+    let order = replay_order(&data, &s.start_recording, s.recordings)?;
+    let ends = Endpoints::open(stage::POSE_REPLAY, &args.common.bus)?;
+    let mut scene = ends.publisher(topics::SCENE)?;
+    let mut frames = ends.publisher(topics::POSE_FRAMES)?;
+    let mut end = ends.publisher(topics::POSE_END)?;
+    if s.wait_for_readers_s > 0.0 {
+        let missing = ends.wait_for_readers(
+            &["pose-frames", "pose-end", "scene"],
+            Duration::from_secs_f64(s.wait_for_readers_s),
+        );
+        if !missing.is_empty() {
+            tracing::warn!(?missing, "starting without these readers");
+        }
+    }
+    let mut metrics = Metrics::new(stage::POSE_REPLAY, &ends);
+    tracing::info!(
+        recordings = order.len(),
+        speed = s.speed,
+        "replaying motion"
+    );
+    'recordings: for rec in &order {
+        let Some(m) = rec.motion.as_ref() else {
+            continue;
+        };
+        let joints = m.joints.min(msg::MAX_JOINTS);
+        let g = scene_graph(&data, rec)?;
+        scene.send(&g)?;
+        let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
+        let recording_id = id_text(&rec.recording_id);
+        let t0 = Instant::now();
+        for t in 0..m.frames {
+            if s.speed > 0.0
+                && !sleep_until(t0 + Duration::from_secs_f64(t as f64 / m.fps / s.speed))
+            {
+                break 'recordings;
+            }
+            if shutdown::requested() {
+                break 'recordings;
+            }
+            let started = Instant::now();
+            let event_ns = (t as f64 / m.fps * 1e9) as u64;
+            let row = &m.data[t * m.joints * 3..(t + 1) * m.joints * 3];
+            frames.send_with(|f| {
+                f.header.event_time_ns = event_ns;
+                f.frame_index = t as u64;
+                f.joint_count = joints as u32;
+                f.frame_rate_mhz = rate_mhz;
+                f.recording_id = recording_id;
+                for (j, p) in f.joints[..joints].iter_mut().enumerate() {
+                    *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
+                }
+                f.confidence = 1.0;
+            })?;
+            metrics.messages_out += 1;
+            metrics.record(started.elapsed());
+            metrics.tick();
+        }
+        let frames_sent = m.frames as u64;
+        let end_ns = (m.frames as f64 / m.fps * 1e9) as u64;
+        end.send_with(|e| {
+            e.header.event_time_ns = end_ns;
+            e.recording_id = recording_id;
+            e.frame_count = frames_sent;
+        })?;
+    }
+    if !shutdown::requested() {
+        end.send_with(|e| e.recording_id = id_text(topics::END_OF_STREAM))?;
+        tracing::info!("every recording sent");
+    }
+    while s.linger && !shutdown::requested() {
+        std::thread::sleep(Duration::from_millis(100));
+        metrics.tick();
+    }
+    metrics.finish();
+    Ok(())
+}

@@ -1,0 +1,269 @@
+//! scorer: the pipeline's results, online.
+//!
+//! Each Decision is matched with its reference's ground truth (speech-replay's own topic,
+//! never seen by the pathways) and counted per configuration and mode; a line of the running
+//! table goes to stderr every `report_period_s`. Every decision is appended to
+//! `decisions_out` as it comes (nothing is lost if the stage is killed), and the file is
+//! rewritten sorted by reference id when the stream ends, in the form of `poserefer eval
+//! --decisions-out` plus `bundle_id`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use poserefer_messages as msg;
+use poserefer_method::model::eval::confidence;
+use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, stage};
+use poserefer_runtime::{shutdown, topics};
+
+pub const SHIPPED: &str = include_str!("../../../configs/stages/scorer.toml");
+
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "poserefer-scorer",
+    about = "Scores decisions against the ground truth."
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[arg(long)]
+    pub decisions_out: Option<PathBuf>,
+    /// Exit once every reference is decided.
+    #[arg(long)]
+    pub exit_when_done: bool,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    pub decisions_out: String,
+    pub exit_when_done: bool,
+    pub report_period_s: f64,
+}
+
+/// One decision as written (eval's form plus the bundle id).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Line {
+    pub reference_id: String,
+    pub config: String,
+    pub mode: String,
+    pub ranked: Vec<String>,
+    pub scores: Vec<f32>,
+    pub confidence: f64,
+    pub bundle_id: String,
+}
+
+pub fn mode_name(m: u32) -> &'static str {
+    match m {
+        msg::MODE_FUSED => "fused",
+        msg::MODE_POSE_ONLY => "pose_only",
+        _ => "text_only",
+    }
+}
+
+impl Line {
+    pub fn of(d: &msg::Decision) -> Self {
+        let n = d.ranked_count as usize;
+        let scores = d.ranked_scores[..n].to_vec();
+        Self {
+            reference_id: d.reference_id.as_str().into(),
+            config: d.config.as_str().into(),
+            mode: mode_name(d.mode).into(),
+            ranked: d.ranked_ids[..n]
+                .iter()
+                .map(|t| t.as_str().to_string())
+                .collect(),
+            // The same softmax as the offline evaluator, of the same scores.
+            confidence: confidence(&scores),
+            scores,
+            bundle_id: d.bundle_id.as_str().into(),
+        }
+    }
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct Tally {
+    n: u64,
+    top1: u64,
+    top5: u64,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut flags = Vec::new();
+    if let Some(p) = &args.decisions_out {
+        flags.push((
+            "decisions_out".to_string(),
+            toml::Value::String(p.display().to_string()),
+        ));
+    }
+    if args.exit_when_done {
+        flags.push(("exit_when_done".to_string(), toml::Value::Boolean(true)));
+    }
+    let (s, table): (Settings, _) = args.common.resolve(stage::SCORER, SHIPPED, flags)?;
+    if args.common.print_settings {
+        print!("{}", toml::to_string(&table)?);
+        return Ok(());
+    }
+    let ends = Endpoints::open(stage::SCORER, &args.common.bus)?;
+    let mut inbox = Inbox::new();
+    let mut truth_in = ends.subscribe(&mut inbox, topics::GROUND_TRUTH, 256)?;
+    let mut decisions_in = ends.subscribe(&mut inbox, topics::DECISIONS, 256)?;
+    let mut end_in = ends.subscribe(&mut inbox, topics::DECISIONS_END, 64)?;
+    let mut metrics = Metrics::new(stage::SCORER, &ends);
+    let out_path = (!s.decisions_out.is_empty()).then(|| PathBuf::from(&s.decisions_out));
+    let mut out = match &out_path {
+        Some(p) => {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
+            Some(std::io::BufWriter::new(
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+            ))
+        }
+        None => None,
+    };
+    let mut truth: HashMap<String, String> = HashMap::new();
+    let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
+    let mut lines: Vec<Line> = Vec::new();
+    let mut tallies: BTreeMap<(String, String), Tally> = BTreeMap::new();
+    let mut last_report = Instant::now();
+    let mut done = false;
+    let mut decided: Option<u64> = None;
+    let mut unscored = 0u64;
+    let period = Duration::from_secs_f64(s.report_period_s.max(0.1));
+    while !shutdown::requested() {
+        let mut progressed = false;
+        while let Some(t) = truth_in.pop() {
+            truth.insert(
+                t.reference_id.as_str().into(),
+                t.target_object_id.as_str().into(),
+            );
+            progressed = true;
+        }
+        while let Some(d) = decisions_in.pop() {
+            waiting.push(d);
+            progressed = true;
+        }
+        // A decision is scored once its ground truth is in (they come on different topics).
+        let mut keep = Vec::new();
+        for d in waiting.drain(..) {
+            let line = Line::of(&d);
+            let Some(target) = truth.get(&line.reference_id) else {
+                if done {
+                    unscored += 1;
+                    tracing::warn!(reference = %line.reference_id, "no ground truth for this decision");
+                } else {
+                    keep.push(d);
+                    continue;
+                }
+                continue;
+            };
+            let t = tallies
+                .entry((line.config.clone(), line.mode.clone()))
+                .or_default();
+            t.n += 1;
+            if line.ranked.first() == Some(target) {
+                t.top1 += 1;
+            }
+            if line.ranked.iter().take(5).any(|x| x == target) {
+                t.top5 += 1;
+            }
+            if let Some(w) = &mut out {
+                serde_json::to_writer(&mut *w, &line)?;
+                w.write_all(b"\n")?;
+            }
+            metrics.messages_in += 1;
+            lines.push(line);
+        }
+        waiting = keep;
+        while let Some(e) = end_in.pop() {
+            if e.recording_id.as_str() == topics::END_OF_STREAM {
+                decided = Some(e.frame_count);
+            }
+            progressed = true;
+        }
+        // The mark and the decisions travel on different topics: done once all it counts came.
+        if let Some(n) = decided
+            && metrics.messages_in + waiting.len() as u64 >= n
+        {
+            done = true;
+        }
+        if last_report.elapsed() >= period {
+            last_report = Instant::now();
+            eprintln!("scorer: {}", report(&tallies));
+            if let Some(w) = &mut out {
+                w.flush()?;
+            }
+        }
+        metrics.tick();
+        if done && waiting.is_empty() && truth_in.peek().is_none() && decisions_in.peek().is_none()
+        {
+            if s.exit_when_done {
+                break;
+            }
+        }
+        if !progressed {
+            inbox.wait(Duration::from_millis(200));
+        }
+    }
+    if let (Some(w), Some(p)) = (&mut out, &out_path) {
+        w.flush()?;
+        if done {
+            // The whole stream: rewrite sorted, as `poserefer eval --decisions-out`.
+            lines.sort_by(|a, b| {
+                a.reference_id
+                    .cmp(&b.reference_id)
+                    .then(a.config.cmp(&b.config))
+            });
+            let tmp = p.with_extension("jsonl.tmp");
+            let mut f = std::io::BufWriter::new(
+                std::fs::File::create(&tmp)
+                    .with_context(|| format!("creating {}", tmp.display()))?,
+            );
+            for l in &lines {
+                serde_json::to_writer(&mut f, l)?;
+                f.write_all(b"\n")?;
+            }
+            f.flush()?;
+            std::fs::rename(&tmp, p)
+                .with_context(|| format!("renaming {} to {}", tmp.display(), p.display()))?;
+        }
+    }
+    let summary = serde_json::json!({
+        "scorer": {
+            "decisions": lines.len(),
+            "complete": done,
+            "without_ground_truth": unscored,
+            "rows": tallies.iter().map(|((c, m), t)| serde_json::json!({
+                "config": c, "mode": m, "n": t.n,
+                "top1": 100.0 * t.top1 as f64 / t.n.max(1) as f64,
+                "top5": 100.0 * t.top5 as f64 / t.n.max(1) as f64,
+            })).collect::<Vec<_>>(),
+        }
+    });
+    println!("{summary}");
+    eprintln!("scorer: {}", report(&tallies));
+    metrics.finish();
+    Ok(())
+}
+
+fn report(t: &BTreeMap<(String, String), Tally>) -> String {
+    if t.is_empty() {
+        return "no decisions yet".into();
+    }
+    t.iter()
+        .map(|((c, m), x)| {
+            format!(
+                "{c} {m}: n={} top1={:.1}% top5={:.1}%",
+                x.n,
+                100.0 * x.top1 as f64 / x.n.max(1) as f64,
+                100.0 * x.top5 as f64 / x.n.max(1) as f64
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(" | ")
+}

@@ -1,0 +1,264 @@
+//! speech-replay: a dataset's references as the pipeline's speech alignment.
+//!
+//! For each recording, in the order of their ids (the order pose-replay uses): each reference
+//! that passes the dataset's validity filter (the references `poserefer eval` scores), in the
+//! order of its phrase's end, as a `ReferenceCue` sent at that end (event time = phrase end),
+//! its ground truth on the scorer's own topic just before it, then an end-of-recording mark
+//! with the number of cues. After the last recording, a mark with the recording id `*`.
+//!
+//! A cue carries the hold frame where the data gives one (annotation or sample table); else
+//! -1, and the affordance stage applies the documented hold-frame rule, as offline.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use poserefer_method::dataset::{Dataset, HoldSource, Reference};
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, sleep_until, stage};
+use poserefer_runtime::{shutdown, topics};
+
+pub const SHIPPED: &str = include_str!("../../../configs/stages/speech-replay.toml");
+
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "poserefer-speech-replay",
+    about = "Replays a dataset's references as ReferenceCues."
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// 1 = real time, 0 = as fast as the readers take it.
+    #[arg(long)]
+    pub speed: Option<f64>,
+    #[arg(long)]
+    pub start_recording: Option<String>,
+    #[arg(long)]
+    pub start_reference: Option<String>,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    pub data: PathBuf,
+    pub speed: f64,
+    pub start_recording: String,
+    pub start_reference: String,
+    pub recordings: usize,
+    pub linger: bool,
+    pub wait_for_readers_s: f64,
+}
+
+impl Args {
+    fn flags(&self) -> Vec<(String, toml::Value)> {
+        let mut v = Vec::new();
+        let mut put = |k: &str, x: Option<String>| {
+            if let Some(x) = x {
+                v.push((k.to_string(), toml::Value::String(x)));
+            }
+        };
+        put("data", self.data.as_ref().map(|d| d.display().to_string()));
+        put("start_recording", self.start_recording.clone());
+        put("start_reference", self.start_reference.clone());
+        if let Some(s) = self.speed {
+            v.push(("speed".into(), toml::Value::Float(s)));
+        }
+        v
+    }
+}
+
+/// Each replayed recording with its references in sending order.
+pub fn schedule<'a>(
+    data: &'a Dataset,
+    refs: &'a [Reference],
+    s: &Settings,
+) -> anyhow::Result<Vec<(usize, Vec<&'a Reference>)>> {
+    let mut recs: Vec<usize> = (0..data.recordings.len())
+        .filter(|&i| data.recordings[i].motion.is_some())
+        .collect();
+    recs.sort_by(|&a, &b| {
+        data.recordings[a]
+            .recording_id
+            .cmp(&data.recordings[b].recording_id)
+    });
+    if !s.start_recording.is_empty() {
+        let at = recs
+            .iter()
+            .position(|&i| data.recordings[i].recording_id == s.start_recording)
+            .with_context(|| {
+                format!(
+                    "start_recording {:?}: no such recording with motion",
+                    s.start_recording
+                )
+            })?;
+        recs.drain(..at);
+    }
+    if s.recordings > 0 {
+        recs.truncate(s.recordings);
+    }
+    let mut out = Vec::new();
+    for (k, &rec) in recs.iter().enumerate() {
+        let mut mine: Vec<&Reference> = refs.iter().filter(|r| r.recording == rec).collect();
+        mine.sort_by(|a, b| {
+            let (ra, rb) = (&data.records[a.record], &data.records[b.record]);
+            ra.timing
+                .phrase_end
+                .total_cmp(&rb.timing.phrase_end)
+                .then(ra.reference_id.cmp(&rb.reference_id))
+        });
+        if k == 0 && !s.start_reference.is_empty() {
+            let at = mine
+                .iter()
+                .position(|r| data.records[r.record].reference_id == s.start_reference)
+                .with_context(|| {
+                    format!(
+                        "start_reference {:?}: not a replayed reference of recording {}",
+                        s.start_reference, data.recordings[rec].recording_id
+                    )
+                })?;
+            mine.drain(..at);
+        }
+        out.push((rec, mine));
+    }
+    Ok(out)
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (s, table): (Settings, _) =
+        args.common
+            .resolve(stage::SPEECH_REPLAY, SHIPPED, args.flags())?;
+    if args.common.print_settings {
+        print!("{}", toml::to_string(&table)?);
+        return Ok(());
+    }
+    if !(s.speed >= 0.0 && s.speed.is_finite()) {
+        anyhow::bail!(
+            "speed {}: must be 0 (as fast as possible) or positive",
+            s.speed
+        );
+    }
+    let data = Dataset::load(&s.data)
+        .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
+    let filtered = data.filter();
+    let plan = schedule(&data, &filtered.references, &s)?;
+    let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.common.bus)?;
+    let mut truth = ends.publisher(topics::GROUND_TRUTH)?;
+    let mut cues = ends.publisher(topics::CUES)?;
+    let mut end = ends.publisher(topics::CUES_END)?;
+    if s.wait_for_readers_s > 0.0 {
+        let missing = ends.wait_for_readers(
+            &["cues", "cues-end", "ground-truth"],
+            Duration::from_secs_f64(s.wait_for_readers_s),
+        );
+        if !missing.is_empty() {
+            tracing::warn!(?missing, "starting without these readers");
+        }
+    }
+    let mut metrics = Metrics::new(stage::SPEECH_REPLAY, &ends);
+    let total: usize = plan.iter().map(|(_, r)| r.len()).sum();
+    tracing::info!(
+        recordings = plan.len(),
+        references = total,
+        speed = s.speed,
+        "replaying references"
+    );
+    let mut sent_all = true;
+    'recordings: for (rec, refs) in &plan {
+        let recording = &data.recordings[*rec];
+        let recording_id = id_text(&recording.recording_id);
+        let t0 = Instant::now();
+        let at = |secs: f64| t0 + Duration::from_secs_f64(secs.max(0.0) / s.speed);
+        for r in refs {
+            let record = &data.records[r.record];
+            if s.speed > 0.0 && !sleep_until(at(record.timing.phrase_end)) {
+                sent_all = false;
+                break 'recordings;
+            }
+            if shutdown::requested() {
+                sent_all = false;
+                break 'recordings;
+            }
+            let started = Instant::now();
+            let event_ns = (record.timing.phrase_end.max(0.0) * 1e9) as u64;
+            let room = &data.rooms[r.room];
+            let target = &room.objects[r.target].id;
+            truth.send_with(|g| {
+                g.header.event_time_ns = event_ns;
+                g.reference_id = id_text(&record.reference_id);
+                g.recording_id = recording_id;
+                g.target_object_id = id_text(target);
+            })?;
+            let hold = match r.hold_source {
+                HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
+                HoldSource::Rule => -1,
+            };
+            cues.send_with(|c| {
+                c.header.event_time_ns = event_ns;
+                c.reference_id = id_text(&record.reference_id);
+                c.recording_id = recording_id;
+                c.hold_frame = hold;
+                c.phrase_start_s = record.timing.phrase_start;
+                c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
+                c.utterance.set_truncated(&record.utterance);
+                fill_words(c, &record.words);
+            })?;
+            metrics.messages_out += 1;
+            metrics.record(started.elapsed());
+            metrics.tick();
+        }
+        let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
+        if s.speed > 0.0 && !sleep_until(at(duration)) {
+            sent_all = false;
+            break;
+        }
+        let n = refs.len() as u64;
+        end.send_with(|e| {
+            e.header.event_time_ns = (duration * 1e9) as u64;
+            e.recording_id = recording_id;
+            e.frame_count = n;
+        })?;
+    }
+    if sent_all {
+        end.send_with(|e| {
+            e.recording_id = id_text(topics::END_OF_STREAM);
+            e.frame_count = total as u64;
+        })?;
+        tracing::info!(references = total, "every reference sent");
+    }
+    while s.linger && !shutdown::requested() {
+        std::thread::sleep(Duration::from_millis(100));
+        metrics.tick();
+    }
+    metrics.finish();
+    Ok(())
+}
+
+/// The word timings that fit: each word found in the utterance after the previous one.
+fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_method::dataset::Word]) {
+    let text = c.utterance.as_str().to_string();
+    let mut from = 0usize;
+    let mut n = 0usize;
+    for w in words {
+        if n == poserefer_messages::MAX_WORDS {
+            break;
+        }
+        let Some(at) = text.get(from..).and_then(|t| t.find(w.word.as_str())) else {
+            continue;
+        };
+        let (a, b) = (from + at, from + at + w.word.len());
+        let (start, end) = (w.start as f32, (w.end.max(w.start)) as f32);
+        if !(start.is_finite() && end.is_finite()) {
+            continue;
+        }
+        c.words[n] = poserefer_messages::WordTiming {
+            start_byte: a as u32,
+            end_byte: b as u32,
+            start_s: start,
+            end_s: end,
+        };
+        n += 1;
+        from = b;
+    }
+    c.word_count = n as u32;
+}

@@ -1,0 +1,244 @@
+//! text-encoder: the text pathway as a process.
+//!
+//! Each cue's utterance goes through the frozen all-MiniLM-L6-v2 (behind the project's
+//! embedding cache, the one training and `poserefer eval` use), then the text pathway of each
+//! configuration served scores the candidates of the cue's recording (its scene graph).
+//! Nothing here waits on the pose stream: a cue is scored as soon as its recording's scene is
+//! known. A cue whose scene will not come (this stage joined after it) is skipped; fusion then
+//! decides it from the pose pathway.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use poserefer_messages as msg;
+use poserefer_method::model::TextEmbedder;
+use poserefer_method::model::bundle::Manifest;
+use poserefer_method::model::embed::MiniLmEmbedder;
+use poserefer_method::model::serve::{self, Part, Reference};
+use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::scenes::Scenes;
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, short, stage};
+use poserefer_runtime::{shutdown, topics};
+
+pub const SHIPPED: &str = include_str!("../../../configs/stages/text-encoder.toml");
+
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "poserefer-text-encoder",
+    about = "MiniLM and the text pathway."
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
+    /// The configuration(s) whose text pathway to run.
+    #[arg(long)]
+    pub config: Option<String>,
+    #[arg(long)]
+    pub fold: Option<String>,
+    #[arg(long)]
+    pub model_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    pub bundle: PathBuf,
+    pub config: String,
+    pub fold: String,
+    pub model_dir: String,
+}
+
+impl Args {
+    fn flags(&self) -> Vec<(String, toml::Value)> {
+        let mut v = Vec::new();
+        let mut put = |k: &str, x: Option<String>| {
+            if let Some(x) = x {
+                v.push((k.to_string(), toml::Value::String(x)));
+            }
+        };
+        put(
+            "bundle",
+            self.bundle.as_ref().map(|d| d.display().to_string()),
+        );
+        put("config", self.config.clone());
+        put("fold", self.fold.clone());
+        put(
+            "model_dir",
+            self.model_dir.as_ref().map(|d| d.display().to_string()),
+        );
+        v
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (s, table): (Settings, _) =
+        args.common
+            .resolve(stage::TEXT_ENCODER, SHIPPED, args.flags())?;
+    if args.common.print_settings {
+        print!("{}", toml::to_string(&table)?);
+        return Ok(());
+    }
+    let manifest = Manifest::read(&s.bundle)
+        .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
+    let names = serve::select_configs(&manifest, &s.config, Part::Text)?;
+    if names.is_empty() || names.len() > msg::MAX_CONFIGS {
+        anyhow::bail!(
+            "config {:?}: {} configurations to serve (1..={})",
+            s.config,
+            names.len(),
+            msg::MAX_CONFIGS
+        );
+    }
+    let served = names
+        .iter()
+        .map(|n| serve::load_part(&s.bundle, &manifest, n, Part::Text))
+        .collect::<Result<Vec<_>, _>>()?;
+    let model_dir = (!s.model_dir.is_empty()).then(|| PathBuf::from(&s.model_dir));
+    let embedder = MiniLmEmbedder::provision(model_dir).context("provisioning all-MiniLM-L6-v2")?;
+    if embedder.model_sha256() != manifest.minilm_sha256 && !manifest.minilm_sha256.is_empty() {
+        tracing::warn!(
+            model = embedder.model_sha256(),
+            bundle = %manifest.minilm_sha256,
+            "the MiniLM here differs from the one the bundle was trained with"
+        );
+    }
+    let ends = Endpoints::open(stage::TEXT_ENCODER, &args.common.bus)?;
+    let mut inbox = Inbox::new();
+    let mut scenes_in = ends.subscribe(&mut inbox, topics::SCENE, 16)?;
+    let mut cues_in = ends.subscribe(&mut inbox, topics::CUES, 64)?;
+    let mut cues_end_in = ends.subscribe(&mut inbox, topics::CUES_END, 16)?;
+    let mut scores = ends.publisher(topics::TEXT_SCORES)?;
+    let mut scores_end = ends.publisher(topics::TEXT_SCORES_END)?;
+    let mut metrics = Metrics::new(stage::TEXT_ENCODER, &ends);
+    let mut scenes = Scenes::default();
+    let fold = (!s.fold.is_empty()).then(|| s.fold.clone());
+    let bundle = id_text(&manifest.bundle_id);
+    // Cues in arrival order; the end marks are applied once every cue before them is done.
+    let mut waiting: VecDeque<Box<msg::ReferenceCue>> = VecDeque::new();
+    let mut scored_in: std::collections::HashMap<String, u64> = Default::default();
+    // Cues received per recording, and the latest recording a cue came from: a recording's
+    // end mark is passed on once all its cues came (by count: the mark and the cues travel on
+    // different topics) or a later recording's cue did (this stage joined late).
+    let mut received: std::collections::HashMap<String, u64> = Default::default();
+    let mut latest: Option<String> = None;
+    tracing::info!(configs = ?names, bundle = %manifest.bundle_id, "serving the text pathway");
+    while !shutdown::requested() {
+        let mut progressed = false;
+        while let Some(g) = scenes_in.pop() {
+            scenes.insert(g);
+            progressed = true;
+        }
+        while waiting.len() < 64 {
+            let Some(c) = cues_in.pop() else { break };
+            let r = c.recording_id.as_str().to_string();
+            *received.entry(r.clone()).or_default() += 1;
+            if latest.as_deref().is_none_or(|l| r.as_str() > l) {
+                latest = Some(r);
+            }
+            waiting.push_back(c);
+            progressed = true;
+        }
+        while let Some(cue) = waiting.front() {
+            let rec = cue.recording_id.as_str().to_string();
+            let Some(scene) = scenes.get(&rec) else {
+                if scenes.passed(&rec) {
+                    tracing::warn!(reference = cue.reference_id.as_str(), recording = %rec, "not scored: this stage never saw the recording's scene");
+                    waiting.pop_front();
+                    progressed = true;
+                    continue;
+                }
+                break;
+            };
+            let started = Instant::now();
+            let objects = scene.objects();
+            let names_: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
+            let room = scene.scene_id.as_str().to_string();
+            let n = objects.len();
+            match serve::category_indices(&manifest, &names_) {
+                Err(e) => {
+                    tracing::error!(reference = cue.reference_id.as_str(), scene = %room, "not scored: {e}")
+                }
+                Ok(cats) => {
+                    let u = embedder.embed(&[cue.utterance.as_str()]).map_err(|e| {
+                        anyhow::anyhow!("embedding {}: {e}", cue.reference_id.as_str())
+                    })?;
+                    let u = u.into_iter().next().unwrap_or_default();
+                    let mut rows = Vec::with_capacity(served.len());
+                    for part in &served {
+                        let sc = part
+                            .score(
+                                Reference {
+                                    room: &room,
+                                    categories: &cats,
+                                },
+                                fold.as_deref(),
+                                &[],
+                                &u,
+                            )
+                            .with_context(|| {
+                                format!(
+                                    "{}: scoring {}",
+                                    part.config.name,
+                                    cue.reference_id.as_str()
+                                )
+                            })?;
+                        rows.push((part.config.name.clone(), sc));
+                    }
+                    let (rid, t) = (cue.reference_id, cue.header.event_time_ns);
+                    scores.send_with(|p| {
+                        p.header.event_time_ns = t;
+                        p.reference_id = rid;
+                        p.bundle_id.set_truncated(bundle.as_str());
+                        p.object_count = n as u32;
+                        p.config_count = rows.len() as u32;
+                        for (c, (name, sc)) in rows.iter().enumerate() {
+                            p.configs[c] = short(name);
+                            p.scores[c][..n].copy_from_slice(sc);
+                        }
+                    })?;
+                    metrics.messages_out += 1;
+                    *scored_in.entry(rec.clone()).or_default() += 1;
+                }
+            }
+            metrics.record(started.elapsed());
+            waiting.pop_front();
+            progressed = true;
+        }
+        // A recording's end mark is passed on once none of its cues waits any more.
+        while let Some(e) = cues_end_in.peek() {
+            let (r, sent) = (e.recording_id.as_str().to_string(), e.frame_count);
+            if waiting
+                .iter()
+                .any(|c| c.recording_id.as_str() == r || r == topics::END_OF_STREAM)
+            {
+                break;
+            }
+            let all_came = r == topics::END_OF_STREAM
+                || received.get(&r).copied().unwrap_or(0) >= sent
+                || latest.as_deref().is_some_and(|l| l > r.as_str());
+            if !all_came {
+                break;
+            }
+            cues_end_in.pop();
+            received.remove(&r);
+            let n = scored_in.remove(&r).unwrap_or(0);
+            scores_end.send_with(|m| {
+                m.recording_id = id_text(&r);
+                m.frame_count = n;
+            })?;
+            progressed = true;
+        }
+        metrics.messages_in = cues_in.received();
+        metrics.decode_errors = cues_in.decode_errors() + scenes_in.decode_errors();
+        metrics.tick();
+        if !progressed {
+            inbox.wait(Duration::from_millis(200));
+        }
+    }
+    metrics.finish();
+    Ok(())
+}

@@ -39,6 +39,10 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Train and evaluate every configuration over seeds; write the paper's tables and plots.
     Reproduce(cmd::reproduce::Args),
+    /// Start the stages a launch file puts on this host, keep them up, stop them on Ctrl-C.
+    Launch(cmd::launch::Args),
+    /// Control a running pipeline through its launcher (restart, stop, start a stage).
+    Ctl(cmd::ctl::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -68,6 +72,8 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Launch(args) => cmd::launch::run(args),
+        Command::Ctl(args) => cmd::ctl::run(args),
     };
     match result {
         Ok(code) => code,

@@ -3,10 +3,13 @@
 pub mod bench;
 pub mod certs;
 pub mod common;
+pub mod ctl;
 pub mod data;
 pub mod embed;
 pub mod eval;
+pub mod launch;
 pub mod reproduce;
+pub mod router;
 pub mod run;
 pub mod synth;
 pub mod train;

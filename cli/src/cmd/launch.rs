@@ -1,0 +1,632 @@
+//! `poserefer launch FILE`: starts the stages a launch file puts on this host, reaps and
+//! respawns them by their restart policy, shows their status, obeys `poserefer ctl`, and
+//! stops them all cleanly on Ctrl-C (SIGTERM to each, SIGKILL after a grace period).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
+use poserefer_runtime::messages::{self as msg, command, reply};
+use poserefer_runtime::stage::{local_host, stage};
+use poserefer_runtime::{Bus, Namespace, Publish, shutdown, topics};
+use serde::Deserialize;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The launch file (launch/local.toml, launch/two-hosts.toml).
+    pub file: PathBuf,
+    /// This host's name in the file (default: the machine's host name).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// The pipeline's namespace (default: the file's `pipeline`).
+    #[arg(long)]
+    pub pipeline: Option<String>,
+    /// The dataset the replays read.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The model bundle the pathways and fusion serve.
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
+    /// The configuration to run (the text-encoder's; fusion follows it).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Replay speed: 1 = real time, 0 = as fast as the stages take it.
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Stop everything once every reference has its decision.
+    #[arg(long)]
+    pub until_done: bool,
+    /// Where the scorer writes every decision (JSON lines).
+    #[arg(long)]
+    pub decisions_out: Option<PathBuf>,
+    /// Write each stage's log (stderr) to DIR/<stage>.log instead of this terminal.
+    #[arg(long)]
+    pub log_dir: Option<PathBuf>,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 2.0)]
+    pub status_period: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    Never,
+    OnFailure,
+    Always,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Defaults {
+    #[serde(default = "default_restart")]
+    pub restart: Restart,
+    #[serde(default = "default_backoff")]
+    pub backoff_s: f64,
+    #[serde(default = "default_backoff_max")]
+    pub backoff_max_s: f64,
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+}
+
+fn default_restart() -> Restart {
+    Restart::OnFailure
+}
+fn default_backoff() -> f64 {
+    0.5
+}
+fn default_backoff_max() -> f64 {
+    8.0
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+
+impl Default for Defaults {
+    fn default() -> Self {
+        Self {
+            restart: default_restart(),
+            backoff_s: default_backoff(),
+            backoff_max_s: default_backoff_max(),
+            max_restarts: default_max_restarts(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageEntry {
+    pub name: String,
+    /// The host it runs on (default: the launching host).
+    pub host: Option<String>,
+    #[serde(default)]
+    pub args: Vec<String>,
+    pub restart: Option<Restart>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostEntry {
+    /// The Zenoh endpoint of this host's router (its launcher).
+    pub zenoh: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchFile {
+    pub pipeline: String,
+    #[serde(default)]
+    pub tls_dir: Option<PathBuf>,
+    #[serde(default)]
+    pub hosts: BTreeMap<String, HostEntry>,
+    #[serde(default)]
+    pub defaults: Defaults,
+    pub stages: Vec<StageEntry>,
+}
+
+impl LaunchFile {
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the launch file {}", path.display()))?;
+        let f: LaunchFile =
+            toml::from_str(&text).with_context(|| format!("launch file {}", path.display()))?;
+        for (i, s) in f.stages.iter().enumerate() {
+            if !stage::ALL.contains(&s.name.as_str()) {
+                anyhow::bail!(
+                    "launch file {}: stages[{i}]: no stage {:?} (stages: {})",
+                    path.display(),
+                    s.name,
+                    stage::ALL.join(", ")
+                );
+            }
+            if f.stages[..i].iter().any(|o| o.name == s.name) {
+                anyhow::bail!(
+                    "launch file {}: stage {:?} listed twice",
+                    path.display(),
+                    s.name
+                );
+            }
+            if let Some(h) = &s.host
+                && !f.hosts.is_empty()
+                && !f.hosts.contains_key(h)
+            {
+                anyhow::bail!(
+                    "launch file {}: stage {:?} is on host {h:?}, which [hosts] does not list",
+                    path.display(),
+                    s.name
+                );
+            }
+        }
+        if f.defaults.backoff_s <= 0.0 || f.defaults.backoff_max_s < f.defaults.backoff_s {
+            anyhow::bail!(
+                "launch file {}: backoff_s must be > 0 and at most backoff_max_s",
+                path.display()
+            );
+        }
+        Ok(f)
+    }
+}
+
+/// One stage under the launcher.
+struct Supervised {
+    entry: StageEntry,
+    args: Vec<String>,
+    /// `--set` overrides from `ctl start`, kept for its respawns.
+    overrides: Vec<String>,
+    child: Option<Child>,
+    /// Stopped by `ctl stop` (or done): not respawned.
+    held: bool,
+    failures: u32,
+    next_start: Option<Instant>,
+    starts: u32,
+    last_exit: Option<String>,
+}
+
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("finding the poserefer binary")?;
+    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
+}
+
+fn stage_binary(name: &str) -> anyhow::Result<PathBuf> {
+    let p = bin_dir()?.join(format!("poserefer-{name}"));
+    if !p.exists() {
+        anyhow::bail!(
+            "{} not found: stage binaries are found beside the poserefer binary (build the workspace: cargo build --release --workspace --bins)",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+impl Supervised {
+    fn spawn(&mut self, log_dir: Option<&Path>) -> anyhow::Result<()> {
+        let mut cmd = Command::new(stage_binary(&self.entry.name)?);
+        cmd.args(&self.args);
+        for kv in &self.overrides {
+            cmd.arg("--set").arg(kv);
+        }
+        cmd.stdin(Stdio::null());
+        if let Some(dir) = log_dir {
+            let path = dir.join(format!("{}.log", self.entry.name));
+            let f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .with_context(|| format!("opening {}", path.display()))?;
+            cmd.stderr(f);
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {}", self.entry.name))?;
+        tracing::info!(stage = %self.entry.name, pid = child.id(), "started");
+        self.child = Some(child);
+        self.starts += 1;
+        self.next_start = None;
+        Ok(())
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`; always reaped.
+    fn stop(&mut self, grace: Duration) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        let start = Instant::now();
+        loop {
+            match child.try_wait() {
+                Ok(Some(st)) => {
+                    self.last_exit = Some(st.to_string());
+                    return;
+                }
+                Ok(None) if start.elapsed() < grace => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                _ => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    self.last_exit = Some("killed".into());
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// What each stage reported last on the metrics topic.
+#[derive(Default, Clone)]
+struct Seen {
+    out: u64,
+    at: Option<Instant>,
+    rate: f64,
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    shutdown::install().context("installing the signal handlers")?;
+    let file = LaunchFile::read(&a.file)?;
+    let host = a.host.clone().unwrap_or_else(local_host);
+    if !file.hosts.is_empty() && !file.hosts.contains_key(&host) {
+        anyhow::bail!(
+            "host {host:?} is not in the launch file's [hosts] ({}); say which with --host",
+            file.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+        );
+    }
+    let pipeline = a.pipeline.clone().unwrap_or_else(|| file.pipeline.clone());
+    let ns = Namespace::new(&pipeline).with_context(|| format!("pipeline {pipeline:?}"))?;
+    if let Some(dir) = &a.log_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    // Where every stage runs, for the stages' transport choices.
+    let place: Vec<String> = file
+        .stages
+        .iter()
+        .map(|s| {
+            format!(
+                "{}={}",
+                s.name,
+                s.host.clone().unwrap_or_else(|| host.clone())
+            )
+        })
+        .collect();
+    let mine: Vec<&StageEntry> = file
+        .stages
+        .iter()
+        .filter(|s| s.host.as_deref().is_none_or(|h| h == host))
+        .collect();
+    if mine.is_empty() {
+        anyhow::bail!("the launch file puts no stage on host {host:?}");
+    }
+    let zenoh = file.hosts.get(&host).map(|h| h.zenoh.clone());
+    let mut stages: Vec<Supervised> = mine
+        .iter()
+        .map(|e| {
+            let mut args = vec![
+                "--pipeline".to_string(),
+                pipeline.clone(),
+                "--host".into(),
+                host.clone(),
+            ];
+            for p in &place {
+                args.push("--place".into());
+                args.push(p.clone());
+            }
+            if let Some(z) = &zenoh {
+                args.push("--zenoh-connect".into());
+                args.push(z.replacen("0.0.0.0", "127.0.0.1", 1));
+            }
+            if let (Some(t), Some(_)) = (&file.tls_dir, &zenoh) {
+                args.push("--tls-dir".into());
+                args.push(t.display().to_string());
+            }
+            args.extend(stage_flags(&e.name, &a));
+            args.extend(e.args.iter().cloned());
+            Supervised {
+                entry: (*e).clone(),
+                args,
+                overrides: Vec::new(),
+                child: None,
+                held: false,
+                failures: 0,
+                next_start: Some(Instant::now()),
+                starts: 0,
+                last_exit: None,
+            }
+        })
+        .collect();
+    let router = match (&zenoh, file.hosts.len() > 1) {
+        (Some(listen), true) => Some(super::router::open(&ns, &host, listen, &file)?),
+        _ => None,
+    };
+    let bus = IoxBus::new(&ns, "launcher", IoxOptions::default())?;
+    let mut inbox = Inbox::new();
+    let mut metrics_in = inbox.add("metrics", bus.subscriber(topics::METRICS)?, 256)?;
+    let mut control_in = inbox.add("control", bus.subscriber(topics::CONTROL)?, 16)?;
+    let mut replies = bus.publisher(topics::CONTROL_REPLY)?;
+    let mut seen: BTreeMap<String, Seen> = BTreeMap::new();
+    let period = Duration::from_secs_f64(a.status_period.max(0.2));
+    let mut last_status = Instant::now();
+    let defaults = file.defaults.clone();
+    let mut outcome = ExitCode::SUCCESS;
+    eprintln!(
+        "launch: pipeline {pipeline} on host {host}: {}",
+        stages
+            .iter()
+            .map(|s| s.entry.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    'run: while !shutdown::requested() {
+        // Start what is due.
+        for s in stages.iter_mut() {
+            if s.child.is_none() && !s.held && s.next_start.is_some_and(|t| Instant::now() >= t) {
+                if let Err(e) = s.spawn(a.log_dir.as_deref()) {
+                    eprintln!("launch: {e:#}");
+                    outcome = ExitCode::FAILURE;
+                    break 'run;
+                }
+            }
+        }
+        // Reap and apply the restart policy.
+        for s in stages.iter_mut() {
+            let Some(child) = s.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            s.child = None;
+            s.last_exit = Some(status.to_string());
+            let ok = status.success();
+            let name = s.entry.name.clone();
+            if ok && a.until_done && name == stage::SCORER {
+                eprintln!("launch: every reference has its decision; stopping");
+                break 'run;
+            }
+            let policy = s.entry.restart.unwrap_or(defaults.restart);
+            let again = match policy {
+                Restart::Never => false,
+                Restart::OnFailure => !ok,
+                Restart::Always => true,
+            };
+            if !ok {
+                s.failures += 1;
+            } else {
+                s.failures = 0;
+            }
+            eprintln!("launch: {name} exited ({status})");
+            if again {
+                if s.failures > defaults.max_restarts {
+                    eprintln!(
+                        "launch: {name} failed {} times in a row; stopping the pipeline",
+                        s.failures
+                    );
+                    outcome = ExitCode::FAILURE;
+                    break 'run;
+                }
+                let backoff = (defaults.backoff_s * 2f64.powi(s.failures.saturating_sub(1) as i32))
+                    .min(defaults.backoff_max_s);
+                eprintln!("launch: restarting {name} in {backoff:.1} s");
+                s.next_start = Some(Instant::now() + Duration::from_secs_f64(backoff));
+            } else {
+                s.held = true;
+            }
+        }
+        // Metrics and control.
+        while let Some(m) = metrics_in.pop() {
+            let e = seen.entry(m.stage.as_str().to_string()).or_default();
+            let now = Instant::now();
+            if let Some(t) = e.at {
+                let dt = now.duration_since(t).as_secs_f64();
+                if dt > 0.0 {
+                    e.rate = m.messages_out.saturating_sub(e.out) as f64 / dt;
+                }
+            }
+            e.out = m.messages_out;
+            e.at = Some(now);
+        }
+        while let Some(c) = control_in.pop() {
+            let (status, text) = control(&c, &mut stages, a.log_dir.as_deref());
+            let id = c.request_id;
+            if let Err(e) = replies.publish_with(|r| {
+                r.request_id = id;
+                r.status = status;
+                r.text.set_truncated(&text);
+            }) {
+                eprintln!("launch: replying to ctl: {e}");
+            }
+        }
+        if last_status.elapsed() >= period {
+            last_status = Instant::now();
+            eprintln!("launch: {}", status_line(&stages, &seen));
+        }
+        inbox.wait(Duration::from_millis(100));
+    }
+    for s in stages.iter_mut().rev() {
+        s.stop(Duration::from_secs(5));
+    }
+    drop(router);
+    eprintln!("launch: {}", status_line(&stages, &seen));
+    Ok(outcome)
+}
+
+/// The launch's own flags, as each stage's flags.
+fn stage_flags(name: &str, a: &Args) -> Vec<String> {
+    let mut v = Vec::new();
+    let mut put = |flag: &str, val: String| {
+        v.push(flag.to_string());
+        v.push(val);
+    };
+    match name {
+        stage::POSE_REPLAY | stage::SPEECH_REPLAY => {
+            if let Some(d) = &a.data {
+                put("--data", d.display().to_string());
+            }
+            if let Some(s) = a.speed {
+                put("--speed", s.to_string());
+            }
+        }
+        stage::AFFORDANCE | stage::TEXT_ENCODER | stage::FUSION => {
+            if let Some(b) = &a.bundle {
+                put("--bundle", b.display().to_string());
+            }
+            if name != stage::AFFORDANCE
+                && let Some(c) = &a.config
+            {
+                put("--config", c.clone());
+            }
+        }
+        stage::SCORER => {
+            if let Some(p) = &a.decisions_out {
+                put("--decisions-out", p.display().to_string());
+            }
+            if a.until_done {
+                v.push("--exit-when-done".into());
+            }
+        }
+        _ => {}
+    }
+    v
+}
+
+fn status_line(stages: &[Supervised], seen: &BTreeMap<String, Seen>) -> String {
+    let mut parts: Vec<String> = stages
+        .iter()
+        .map(|s| {
+            let state = if s.child.is_some() {
+                "up"
+            } else if s.held {
+                "stopped"
+            } else {
+                "down"
+            };
+            let m = seen.get(&s.entry.name).cloned().unwrap_or_default();
+            format!("{} {state} ({} out, {:.0}/s)", s.entry.name, m.out, m.rate)
+        })
+        .collect();
+    let decisions = seen.get(stage::SCORER).map_or(0, |_| 0);
+    let _ = decisions;
+    if let Some(f) = seen.get(stage::FUSION) {
+        parts.push(format!("decisions {}", f.out));
+    }
+    parts.join(" | ")
+}
+
+/// Applies one `ctl` command; the reply's status and text.
+fn control(c: &msg::Control, stages: &mut [Supervised], log_dir: Option<&Path>) -> (u32, String) {
+    if c.command == command::STATUS {
+        let text = stages
+            .iter()
+            .map(|s| {
+                format!(
+                    "{} {} (pid {}, started {} times{})",
+                    s.entry.name,
+                    if s.child.is_some() {
+                        "up"
+                    } else if s.held {
+                        "stopped"
+                    } else {
+                        "down"
+                    },
+                    s.child.as_ref().map_or(0, Child::id),
+                    s.starts,
+                    s.last_exit
+                        .as_ref()
+                        .map(|e| format!(", last exit: {e}"))
+                        .unwrap_or_default()
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        return (reply::OK, text);
+    }
+    let name = c.stage.as_str();
+    let Some(s) = stages.iter_mut().find(|s| s.entry.name == name) else {
+        return (
+            reply::ERROR,
+            format!(
+                "no stage {name:?} under this launcher (it runs: {})",
+                stages
+                    .iter()
+                    .map(|s| s.entry.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        );
+    };
+    let sets: Vec<String> = c
+        .args
+        .as_str()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    match c.command {
+        command::STOP => {
+            s.held = true;
+            s.stop(Duration::from_secs(5));
+            (reply::OK, format!("stopped {name}"))
+        }
+        command::RESTART | command::START => {
+            if c.command == command::START && s.child.is_some() {
+                return (
+                    reply::ERROR,
+                    format!("{name} is running: stop it first, or restart it"),
+                );
+            }
+            if c.command == command::START {
+                // Check the settings before stopping anything: a bad key is an error here.
+                if let Err(e) = print_settings(s, &sets) {
+                    return (reply::ERROR, e);
+                }
+                s.overrides = sets;
+            }
+            s.stop(Duration::from_secs(5));
+            s.held = false;
+            s.failures = 0;
+            match s.spawn(log_dir) {
+                Ok(()) => (
+                    reply::OK,
+                    format!(
+                        "started {name} (pid {}){}",
+                        s.child.as_ref().map_or(0, Child::id),
+                        if s.overrides.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" with {}", s.overrides.join(", "))
+                        }
+                    ),
+                ),
+                Err(e) => (reply::ERROR, format!("{e:#}")),
+            }
+        }
+        command::SETTINGS => match print_settings(s, &sets) {
+            Ok(t) => (reply::OK, t),
+            Err(e) => (reply::ERROR, e),
+        },
+        other => (reply::ERROR, format!("unknown command {other}")),
+    }
+}
+
+/// The stage's resolved settings with its launch arguments (and `sets`), from the stage
+/// binary itself.
+fn print_settings(s: &Supervised, sets: &[String]) -> Result<String, String> {
+    let bin = stage_binary(&s.entry.name).map_err(|e| format!("{e:#}"))?;
+    let mut cmd = Command::new(bin);
+    cmd.args(&s.args).arg("--print-settings");
+    for kv in s.overrides.iter().chain(sets) {
+        cmd.arg("--set").arg(kv);
+    }
+    let out = cmd
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("running {} --print-settings: {e}", s.entry.name))?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).trim().to_string())
+    }
+}

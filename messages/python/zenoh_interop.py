@@ -97,7 +97,7 @@ def malformed_frames(good: bytes):
     """(case, bytes, the Rust DecodeError variant it must raise)."""
     return [
         ("magic", b"XXXX" + good[4:], "Magic"),
-        ("version", patched(good, 4, "<H", 2), "Version"),
+        ("version", patched(good, 4, "<H", w.SCHEMA_VERSION + 1), "Version"),
         ("kind", patched(good, 6, "<H", w.KIND_DECISION), "Kind"),
         ("truncated", good[:-1], "Truncated"),
         ("trailing", good + b"\0", "TrailingBytes"),

@@ -11,7 +11,7 @@ use anyhow::Context;
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::{self as msg, command, reply};
-use poserefer_runtime::stage::{local_host, stage};
+use poserefer_runtime::stage::{local_host, name as stage};
 use poserefer_runtime::{Bus, Namespace, Publish, shutdown, topics};
 use serde::Deserialize;
 
@@ -361,12 +361,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     'run: while !shutdown::requested() {
         // Start what is due.
         for s in stages.iter_mut() {
-            if s.child.is_none() && !s.held && s.next_start.is_some_and(|t| Instant::now() >= t) {
-                if let Err(e) = s.spawn(a.log_dir.as_deref()) {
-                    eprintln!("launch: {e:#}");
-                    outcome = ExitCode::FAILURE;
-                    break 'run;
-                }
+            if s.child.is_none()
+                && !s.held
+                && s.next_start.is_some_and(|t| Instant::now() >= t)
+                && let Err(e) = s.spawn(a.log_dir.as_deref())
+            {
+                eprintln!("launch: {e:#}");
+                outcome = ExitCode::FAILURE;
+                break 'run;
             }
         }
         // Reap and apply the restart policy.
@@ -506,8 +508,6 @@ fn status_line(stages: &[Supervised], seen: &BTreeMap<String, Seen>) -> String {
             format!("{} {state} ({} out, {:.0}/s)", s.entry.name, m.out, m.rate)
         })
         .collect();
-    let decisions = seen.get(stage::SCORER).map_or(0, |_| 0);
-    let _ = decisions;
     if let Some(f) = seen.get(stage::FUSION) {
         parts.push(format!("decisions {}", f.out));
     }

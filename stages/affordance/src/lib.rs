@@ -28,7 +28,9 @@ use poserefer_method::model::serve::{self, Part, Reference, ServedPart};
 use poserefer_method::skeleton::JointLayout;
 use poserefer_runtime::inbox::{Inbox, Queue};
 use poserefer_runtime::scenes::Scenes;
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, Out, id_text, short, stage};
+use poserefer_runtime::stage::{
+    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
+};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/affordance.toml");
@@ -358,9 +360,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             st.scenes.insert(g);
             progressed = true;
         }
-        if cur.is_none() && !stream_ended {
-            if let Some(e) = cues_end_in.peek()
-                && e.recording_id.as_str() == topics::END_OF_STREAM
+        if cur.is_none()
+            && !stream_ended
+            && let Some(e) = cues_end_in.peek()
+            && e.recording_id.as_str() == topics::END_OF_STREAM
+        {
             {
                 cues_end_in.pop();
                 let n = st.metrics.messages_out;

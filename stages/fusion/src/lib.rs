@@ -21,7 +21,7 @@ use poserefer_method::model::eval::{confidence, ranking};
 use poserefer_method::model::serve::{self, Part, ServedPart};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::scenes::Scenes;
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, short, stage};
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/fusion.toml");

@@ -13,7 +13,7 @@ use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Recording};
 use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, id_text, short, sleep_until, stage,
+    CommonArgs, Endpoints, Metrics, id_text, name as stage, short, sleep_until,
 };
 use poserefer_runtime::{shutdown, topics};
 

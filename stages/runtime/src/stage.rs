@@ -20,7 +20,7 @@ use crate::zen::{TlsFiles, ZenohBus, ZenohOptions, ZenohPublisher};
 use crate::{Bus, BusError, Message, Publish};
 
 /// The stage names of the pipeline.
-pub mod stage {
+pub mod name {
     pub const POSE_REPLAY: &str = "pose-replay";
     pub const SPEECH_REPLAY: &str = "speech-replay";
     pub const AFFORDANCE: &str = "affordance";
@@ -40,7 +40,7 @@ pub mod stage {
 /// The pipeline's graph: for each topic, the stages that write it and those that read it.
 /// Health and metrics are read by the launcher on the writer's own host (not listed).
 pub const GRAPH: &[(&str, &[&str], &[&str])] = {
-    use stage::*;
+    use name::*;
     &[
         ("pose-frames", &[POSE_REPLAY], &[AFFORDANCE]),
         ("pose-end", &[POSE_REPLAY], &[AFFORDANCE]),
@@ -106,7 +106,7 @@ impl BusArgs {
     pub fn placement(&self, me: &str) -> Result<Placement, BusError> {
         let host = self.host_name();
         let mut p = Placement::new();
-        for s in stage::ALL {
+        for s in name::ALL {
             p = p.with(s, &host);
         }
         for entry in &self.place {
@@ -115,10 +115,10 @@ impl BusArgs {
                     "--place {entry:?}: expected STAGE=HOST"
                 )));
             };
-            if !stage::ALL.contains(&s) {
+            if !name::ALL.contains(&s) {
                 return Err(BusError::Config(format!(
                     "--place {entry:?}: no stage {s:?} (stages: {})",
-                    stage::ALL.join(", ")
+                    name::ALL.join(", ")
                 )));
             }
             p = p.with(s, h);
@@ -543,6 +543,8 @@ pub fn main_of<A: clap::Parser>(
         // one thread each, and the same arithmetic as the single-threaded evaluator.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
+    // SAFETY: as above, before any thread: Zenoh's one-runtime layout (docs/PERFORMANCE.md).
+    unsafe { crate::zen::use_single_runtime() };
     crate::init_logging();
     if let Err(e) = crate::shutdown::install() {
         eprintln!("error: installing the signal handlers: {e}");

@@ -38,7 +38,7 @@ fn a_slow_reader_gets_every_frame_in_order() {
             Some(f) => {
                 assert_eq!(f.frame_index, next, "a frame was dropped or reordered");
                 next += 1;
-                if next % 100 == 0 {
+                if next.is_multiple_of(100) {
                     std::thread::sleep(Duration::from_millis(20));
                 }
             }

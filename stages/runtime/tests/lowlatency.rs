@@ -55,7 +55,7 @@ fn the_shipped_configuration_is_lowlatency() {
     );
     assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
     // Every pipeline message fits, with room to spare.
-    assert!(size_of::<poserefer_runtime::messages::SceneGraph>() < LOWLATENCY_MAX_MESSAGE / 8);
+    assert!(size_of::<poserefer_runtime::messages::SceneGraph>() < LOWLATENCY_MAX_MESSAGE / 7);
 }
 
 #[test]

@@ -16,7 +16,7 @@ use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::model::eval::confidence;
 use poserefer_runtime::inbox::Inbox;
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, stage};
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, name as stage};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/scorer.toml");
@@ -200,11 +200,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         metrics.tick();
-        if done && waiting.is_empty() && truth_in.peek().is_none() && decisions_in.peek().is_none()
+        if s.exit_when_done
+            && done
+            && waiting.is_empty()
+            && truth_in.peek().is_none()
+            && decisions_in.peek().is_none()
         {
-            if s.exit_when_done {
-                break;
-            }
+            break;
         }
         if !progressed {
             inbox.wait(Duration::from_millis(200));

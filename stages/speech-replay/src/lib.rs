@@ -14,7 +14,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_method::dataset::{Dataset, HoldSource, Reference};
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, sleep_until, stage};
+use poserefer_runtime::stage::{
+    CommonArgs, Endpoints, Metrics, id_text, name as stage, sleep_until,
+};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/speech-replay.toml");

@@ -151,3 +151,90 @@ pub fn small_synth_config(
     std::fs::write(&path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     path
 }
+
+/// A long-running child (a launcher) whose output goes to files, stopped on drop with SIGTERM
+/// (so it stops its own children cleanly), then SIGKILL after a grace period; always reaped.
+#[derive(Debug)]
+pub struct Stoppable {
+    pub child: Child,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
+
+impl Stoppable {
+    pub fn spawn(mut cmd: Command, dir: &std::path::Path, name: &str) -> Self {
+        let stdout = dir.join(format!("{name}.out"));
+        let stderr = dir.join(format!("{name}.err"));
+        let file = |p: &PathBuf| {
+            std::fs::File::create(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        };
+        cmd.stdin(Stdio::null())
+            .stdout(file(&stdout))
+            .stderr(file(&stderr));
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}"));
+        Self {
+            child,
+            stdout,
+            stderr,
+        }
+    }
+
+    /// Waits up to `timeout` for the child to exit by itself; its status, or a panic with its
+    /// stderr.
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(s)) => return s,
+                Ok(None) if start.elapsed() > timeout => {
+                    self.stop();
+                    panic!(
+                        "timed out after {timeout:?}; stderr:\n{}",
+                        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+                    );
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(50)),
+                Err(e) => panic!("waiting: {e}"),
+            }
+        }
+    }
+
+    /// SIGTERM, up to 20 s to exit, then SIGKILL; reaped.
+    pub fn stop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(self.child.id().to_string())
+                .status();
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(20) {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+
+    pub fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+}
+
+impl Drop for Stoppable {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// A namespace for one test's pipeline: unique on this host.
+pub fn unique_pipeline(prefix: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!("{prefix}-{}-{nanos:x}", std::process::id())
+}

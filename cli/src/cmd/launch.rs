@@ -49,6 +49,9 @@ pub struct Args {
     /// Seconds between status lines.
     #[arg(long, default_value_t = 2.0)]
     pub status_period: f64,
+    /// A stage's setting, `STAGE.KEY=VALUE` (e.g. `pose-replay.recordings=1`), repeatable.
+    #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -209,6 +212,15 @@ impl Supervised {
             cmd.arg("--set").arg(kv);
         }
         cmd.stdin(Stdio::null());
+        // A stage dies with its launcher, even a killed one: no orphan keeps the namespace.
+        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(|| {
+                nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+                    .map_err(std::io::Error::from)
+            });
+        }
         if let Some(dir) = log_dir {
             let path = dir.join(format!("{}.log", self.entry.name));
             let f = std::fs::OpenOptions::new()
@@ -274,6 +286,17 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             file.hosts.keys().cloned().collect::<Vec<_>>().join(", ")
         );
     }
+    for kv in &a.set {
+        let ok = kv
+            .split_once('.')
+            .is_some_and(|(st, rest)| stage::ALL.contains(&st) && rest.contains('='));
+        if !ok {
+            anyhow::bail!(
+                "--set {kv:?}: expected STAGE.KEY=VALUE with STAGE one of {}",
+                stage::ALL.join(", ")
+            );
+        }
+    }
     let pipeline = a.pipeline.clone().unwrap_or_else(|| file.pipeline.clone());
     let ns = Namespace::new(&pipeline).with_context(|| format!("pipeline {pipeline:?}"))?;
     if let Some(dir) = &a.log_dir {
@@ -323,6 +346,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             }
             args.extend(stage_flags(&e.name, &a));
             args.extend(e.args.iter().cloned());
+            for kv in &a.set {
+                if let Some(rest) = kv.strip_prefix(&format!("{}.", e.name)) {
+                    args.push("--set".into());
+                    args.push(rest.to_string());
+                }
+            }
             Supervised {
                 entry: (*e).clone(),
                 args,

@@ -1,0 +1,371 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The pipeline as real processes (`poserefer launch` and the six stage binaries on
+//! iceoryx2), against the offline evaluator:
+//! - online equals offline on the whole stand-in at `--speed 0`, and in real time (`--speed
+//!   1`) on a short recording: the same references, the same full ranking, scores within
+//!   1e-5, mode `fused`;
+//! - swapping and ablating a pathway by restarting one stage (`poserefer ctl`): every decision
+//!   equals `poserefer eval --config C [--only pose]` for its own configuration and mode.
+//!
+//! One dataset and one bundle (PT_minilm and PT, 1 epoch: the comparison does not need a good
+//! model) are made once for the file. Every process runs under a hard timeout and is reaped.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use poserefer_tests::{Stoppable, bin, run, small_synth_config, unique_pipeline};
+use serde_json::Value;
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    standin: PathBuf,
+    short: PathBuf,
+    bundle: PathBuf,
+}
+
+fn ok(out: &std::process::Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let standin = root.join("standin");
+        let mut c = bin("poserefer");
+        c.args(["synth", "--out"]).arg(&standin);
+        ok(&run(c, Duration::from_secs(300)), "synth (stand-in)");
+        // A short dataset: one recording per room of five references (about 20 s each).
+        let cfg = small_synth_config(&root, "short", 25, false);
+        let short = root.join("short");
+        let mut c = bin("poserefer");
+        c.args(["synth", "--out"])
+            .arg(&short)
+            .arg("--config")
+            .arg(&cfg);
+        ok(&run(c, Duration::from_secs(300)), "synth (short)");
+        let bundle = root.join("bundle");
+        let mut c = bin("poserefer");
+        c.args([
+            "train",
+            "--config",
+            "PT_minilm",
+            "PT",
+            "--epochs",
+            "1",
+            "--data",
+        ])
+        .arg(&standin)
+        .arg("--out")
+        .arg(&bundle);
+        ok(&run(c, Duration::from_secs(1800)), "train");
+        Fixture {
+            _dir: dir,
+            root,
+            standin,
+            short,
+            bundle,
+        }
+    })
+}
+
+/// `poserefer eval` decisions, by reference id.
+fn eval(f: &Fixture, data: &Path, config: &str, only_pose: bool) -> BTreeMap<String, Value> {
+    let name = format!(
+        "eval-{}-{config}{}.jsonl",
+        data.file_name().unwrap().to_string_lossy(),
+        if only_pose { "-pose" } else { "" }
+    );
+    let path = f.root.join(name);
+    if !path.exists() {
+        let mut c = bin("poserefer");
+        c.args(["eval", "--bundle"])
+            .arg(&f.bundle)
+            .arg("--data")
+            .arg(data)
+            .args(["--config", config, "--decisions-out"])
+            .arg(&path);
+        if only_pose {
+            c.args(["--only", "pose"]);
+        }
+        ok(&run(c, Duration::from_secs(600)), "eval");
+    }
+    lines(&path)
+}
+
+fn lines(path: &Path) -> BTreeMap<String, Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}"));
+            (v["reference_id"].as_str().unwrap().to_string(), v)
+        })
+        .collect()
+}
+
+/// One online decision equals the offline one: same ranking, scores and confidence within
+/// 1e-5, same configuration and mode.
+fn same(online: &Value, offline: &Value) {
+    let id = &online["reference_id"];
+    assert_eq!(
+        online["ranked"], offline["ranked"],
+        "{id}: the ranking differs"
+    );
+    assert_eq!(online["config"], offline["config"], "{id}");
+    assert_eq!(online["mode"], offline["mode"], "{id}");
+    let (a, b) = (
+        online["scores"].as_array().unwrap(),
+        offline["scores"].as_array().unwrap(),
+    );
+    assert_eq!(a.len(), b.len(), "{id}");
+    for (x, y) in a.iter().zip(b) {
+        let d = (x.as_f64().unwrap() - y.as_f64().unwrap()).abs();
+        assert!(d <= 1e-5, "{id}: scores differ by {d}");
+    }
+    let d =
+        (online["confidence"].as_f64().unwrap() - offline["confidence"].as_f64().unwrap()).abs();
+    assert!(d <= 1e-5, "{id}: confidence differs by {d}");
+    assert!(
+        !online["bundle_id"].as_str().unwrap_or("").is_empty(),
+        "{id}: no bundle id"
+    );
+}
+
+fn launch(
+    f: &Fixture,
+    pipeline: &str,
+    data: &Path,
+    speed: &str,
+    out: &Path,
+    extra: &[&str],
+) -> Stoppable {
+    let mut c = bin("poserefer");
+    c.arg("launch")
+        .arg(poserefer_tests::repo().join("launch/local.toml"))
+        .args([
+            "--pipeline",
+            pipeline,
+            "--speed",
+            speed,
+            "--config",
+            "PT_minilm",
+        ])
+        .arg("--data")
+        .arg(data)
+        .arg("--bundle")
+        .arg(&f.bundle)
+        .arg("--decisions-out")
+        .arg(out)
+        .arg("--log-dir")
+        .arg(out.with_extension("logs"))
+        .args(extra);
+    Stoppable::spawn(c, &f.root, pipeline)
+}
+
+#[test]
+fn online_equals_offline_on_the_whole_standin_at_speed_0() {
+    let f = fixture();
+    let offline = eval(f, &f.standin, "PT_minilm", false);
+    let out = f.root.join("speed0.jsonl");
+    let mut l = launch(
+        f,
+        &unique_pipeline("e2e0"),
+        &f.standin,
+        "0",
+        &out,
+        &["--until-done"],
+    );
+    let status = l.wait(Duration::from_secs(600));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let online = lines(&out);
+    assert_eq!(
+        online.keys().collect::<Vec<_>>(),
+        offline.keys().collect::<Vec<_>>(),
+        "the online references are not the offline ones"
+    );
+    assert!(online.len() > 3000, "{} references", online.len());
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+    // The file is sorted by reference id, as eval's.
+    let text = std::fs::read_to_string(&out).unwrap();
+    let ids: Vec<&str> = text
+        .lines()
+        .map(|l| l.split('"').nth(3).unwrap_or(""))
+        .collect();
+    assert!(
+        ids.windows(2).all(|w| w[0] <= w[1]),
+        "not sorted by reference id"
+    );
+}
+
+#[test]
+fn online_equals_offline_in_real_time_on_a_short_recording() {
+    let f = fixture();
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    let out = f.root.join("speed1.jsonl");
+    let mut l = launch(
+        f,
+        &unique_pipeline("e2e1"),
+        &f.short,
+        "1",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=1",
+            "--set",
+            "speech-replay.recordings=1",
+        ],
+    );
+    let status = l.wait(Duration::from_secs(300));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let online = lines(&out);
+    // The first recording in id order is the one replayed; its references are its id's.
+    let first = online.keys().next().expect("no decision").clone();
+    let rec = first.rsplit_once("_r").map(|(r, _)| r.to_string()).unwrap();
+    let want: Vec<&String> = offline
+        .keys()
+        .filter(|k| k.starts_with(&format!("{rec}_r")))
+        .collect();
+    assert_eq!(online.keys().collect::<Vec<_>>(), want);
+    assert!(!want.is_empty());
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+}
+
+fn ctl(pipeline: &str, args: &[&str]) -> String {
+    let mut c = bin("poserefer");
+    c.args(["ctl", "--pipeline", pipeline]).args(args);
+    let out = run(c, Duration::from_secs(60));
+    ok(&out, &format!("ctl {args:?}"));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Waits until the decisions file holds `n` decisions that satisfy `pred`.
+fn wait_for(path: &Path, n: usize, pred: impl Fn(&Value) -> bool, l: &Stoppable, what: &str) {
+    let start = Instant::now();
+    loop {
+        let got = lines(path).values().filter(|v| pred(v)).count();
+        if got >= n {
+            return;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(240),
+            "{what}: {got} of {n} after 240 s\n{}",
+            l.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn swap_and_ablate_by_restarting_the_text_encoder() {
+    let f = fixture();
+    let pipeline = unique_pipeline("e2e-swap");
+    let out = f.root.join("swap.jsonl");
+    // Three recordings (about 15 min of data) at 20x: about 45 s, long enough to act in.
+    let mut l = launch(
+        f,
+        &pipeline,
+        &f.standin,
+        "20",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=3",
+            "--set",
+            "speech-replay.recordings=3",
+            "--set",
+            "scorer.report_period_s=0.2",
+        ],
+    );
+    let mode =
+        |m: &'static str, c: &'static str| move |v: &Value| v["mode"] == m && v["config"] == c;
+    wait_for(
+        &out,
+        5,
+        mode("fused", "PT_minilm"),
+        &l,
+        "fused under PT_minilm",
+    );
+    let settings = ctl(&pipeline, &["settings", "text-encoder"]);
+    assert!(settings.contains("config = \"PT_minilm\""), "{settings}");
+    ctl(&pipeline, &["stop", "text-encoder"]);
+    assert!(ctl(&pipeline, &["status"]).contains("text-encoder stopped"));
+    wait_for(
+        &out,
+        5,
+        mode("pose_only", "PT_minilm"),
+        &l,
+        "pose only while the text-encoder is down",
+    );
+    ctl(&pipeline, &["start", "text-encoder", "--set", "config=PT"]);
+    let status = l.wait(Duration::from_secs(600));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let online = lines(&out);
+    let fused_pt = online.values().filter(|v| mode("fused", "PT")(v)).count();
+    assert!(
+        fused_pt >= 5,
+        "{fused_pt} fused decisions under PT after the restart"
+    );
+    // Every decision is the offline one of its own configuration and mode.
+    let offline: BTreeMap<(&str, &str), BTreeMap<String, Value>> = [
+        (
+            ("PT_minilm", "fused"),
+            eval(f, &f.standin, "PT_minilm", false),
+        ),
+        (
+            ("PT_minilm", "pose_only"),
+            eval(f, &f.standin, "PT_minilm", true),
+        ),
+        (("PT", "fused"), eval(f, &f.standin, "PT", false)),
+        (("PT", "pose_only"), eval(f, &f.standin, "PT", true)),
+    ]
+    .into_iter()
+    .collect();
+    let all = eval(f, &f.standin, "PT_minilm", false);
+    let first_three: std::collections::BTreeSet<String> = {
+        let mut recs: Vec<String> = all
+            .keys()
+            .filter_map(|k| k.rsplit_once("_r").map(|(r, _)| r.to_string()))
+            .collect();
+        recs.sort();
+        recs.dedup();
+        recs.into_iter().take(3).collect()
+    };
+    let want: Vec<&String> = all
+        .keys()
+        .filter(|k| {
+            k.rsplit_once("_r")
+                .is_some_and(|(r, _)| first_three.contains(r))
+        })
+        .collect();
+    assert_eq!(
+        online.keys().collect::<Vec<_>>(),
+        want,
+        "one decision per reference"
+    );
+    for (id, d) in &online {
+        let key = (d["config"].as_str().unwrap(), d["mode"].as_str().unwrap());
+        let table = offline
+            .get(&key)
+            .unwrap_or_else(|| panic!("{id}: unexpected {key:?}"));
+        same(d, &table[id]);
+    }
+}

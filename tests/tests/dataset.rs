@@ -403,14 +403,45 @@ fn real_mmconv_fixture_reads() {
 }
 
 #[test]
-fn main_job_generates_and_checks() {
+fn main_job_generates_checks_trains_and_runs_the_pipeline() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("standin");
+    let bundle = tmp.path().join("bundle");
+    let decisions = tmp.path().join("run/decisions.jsonl");
     let mut cmd = bin("poserefer");
-    cmd.args(["run", "--data"]).arg(&data);
-    let o = run(cmd, TIMEOUT);
+    cmd.args(["run", "--epochs", "1", "--data"])
+        .arg(&data)
+        .arg("--bundle")
+        .arg(&bundle)
+        .arg("--decisions-out")
+        .arg(&decisions)
+        .arg("--launch")
+        .arg(poserefer_tests::repo().join("launch/local.toml"));
+    let o = run(cmd, Duration::from_secs(1800));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["rooms"].as_array().map(Vec::len), Some(5));
+    // stdout: the data check, then the scorer's results and each stage's figures.
+    let values: Vec<serde_json::Value> = serde_json::Deserializer::from_slice(&o.stdout)
+        .into_iter()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let check = &values[0];
+    assert_eq!(check["rooms"].as_array().map(Vec::len), Some(5));
     assert!(data.join("metadata.json").exists());
+    assert!(bundle.join("manifest.json").exists());
+    let refs = check["references"].as_u64().unwrap();
+    let scorer = values
+        .iter()
+        .find_map(|v| v.get("scorer"))
+        .expect("no online results");
+    assert_eq!(scorer["decisions"].as_u64(), Some(refs), "one decision per reference");
+    assert_eq!(scorer["complete"], true);
+    for st in ["pose-replay", "speech-replay", "affordance", "text-encoder", "fusion", "scorer"] {
+        let m = values
+            .iter()
+            .find(|v| v["stage"] == st)
+            .unwrap_or_else(|| panic!("no figures from {st}"));
+        assert!(m["latency_p99_us"].is_number(), "{st}: {m}");
+    }
+    let lines = std::fs::read_to_string(&decisions).unwrap();
+    assert_eq!(lines.lines().count() as u64, refs);
 }

@@ -43,6 +43,8 @@ enum Command {
     Launch(cmd::launch::Args),
     /// Control a running pipeline through its launcher (restart, stop, start a stage).
     Ctl(cmd::ctl::Args),
+    /// Measure a running pipeline's decision latency after the last frame each one needs.
+    Observe(cmd::observe::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -74,6 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::Reproduce(args) => cmd::reproduce::run(args),
         Command::Launch(args) => cmd::launch::run(args),
         Command::Ctl(args) => cmd::ctl::run(args),
+        Command::Observe(args) => cmd::observe::run(args),
     };
     match result {
         Ok(code) => code,

@@ -8,6 +8,7 @@ pub mod data;
 pub mod embed;
 pub mod eval;
 pub mod launch;
+pub mod observe;
 pub mod reproduce;
 pub mod router;
 pub mod run;

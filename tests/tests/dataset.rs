@@ -433,9 +433,20 @@ fn main_job_generates_checks_trains_and_runs_the_pipeline() {
         .iter()
         .find_map(|v| v.get("scorer"))
         .expect("no online results");
-    assert_eq!(scorer["decisions"].as_u64(), Some(refs), "one decision per reference");
+    assert_eq!(
+        scorer["decisions"].as_u64(),
+        Some(refs),
+        "one decision per reference"
+    );
     assert_eq!(scorer["complete"], true);
-    for st in ["pose-replay", "speech-replay", "affordance", "text-encoder", "fusion", "scorer"] {
+    for st in [
+        "pose-replay",
+        "speech-replay",
+        "affordance",
+        "text-encoder",
+        "fusion",
+        "scorer",
+    ] {
         let m = values
             .iter()
             .find(|v| v["stage"] == st)

@@ -5,7 +5,10 @@
 //!   1`) on a short recording: the same references, the same full ranking, scores within
 //!   1e-5, mode `fused`;
 //! - swapping and ablating a pathway by restarting one stage (`poserefer ctl`): every decision
-//!   equals `poserefer eval --config C [--only pose]` for its own configuration and mode.
+//!   equals `poserefer eval --config C [--only pose]` for its own configuration and mode;
+//! - `launch/two-hosts.toml` across two network namespaces joined by a veth pair (the text
+//!   pathway on the second "host", Zenoh with mutual TLS between the hosts' routers), again
+//!   equal to the offline decisions. Skips, saying so, where namespaces cannot be made.
 //!
 //! One dataset and one bundle (PT_minilm and PT, 1 epoch: the comparison does not need a good
 //! model) are made once for the file. Every process runs under a hard timeout and is reaped.
@@ -367,5 +370,133 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
             .get(&key)
             .unwrap_or_else(|| panic!("{id}: unexpected {key:?}"));
         same(d, &table[id]);
+    }
+}
+
+/// Deletes network namespaces (and their veth pair) on drop.
+struct Netns(Vec<String>);
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for n in &self.0 {
+            let _ = std::process::Command::new("ip")
+                .args(["netns", "del", n])
+                .status();
+        }
+    }
+}
+
+fn ip(args: &[&str]) -> bool {
+    std::process::Command::new("ip")
+        .args(args)
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+#[test]
+fn two_hosts_over_zenoh_with_tls_equal_offline() {
+    let f = fixture();
+    let id = std::process::id() % 100_000;
+    let (a, b) = (format!("prla{id}"), format!("prlb{id}"));
+    let _guard = Netns(vec![a.clone(), b.clone()]);
+    if !ip(&["netns", "add", &a]) || !ip(&["netns", "add", &b]) {
+        eprintln!("SKIP: cannot create network namespaces here (needs root and iproute2)");
+        return;
+    }
+    let (o2, o3) = ((id / 64) % 256, (id % 64) * 4);
+    let (ip_a, ip_b) = (format!("10.{o2}.{o3}.1"), format!("10.{o2}.{o3}.2"));
+    let (va, vb) = (format!("pla{id}"), format!("plb{id}"));
+    let ok = ip(&[
+        "link", "add", &va, "netns", &a, "type", "veth", "peer", "name", &vb, "netns", &b,
+    ]) && ip(&["-n", &a, "addr", "add", &format!("{ip_a}/30"), "dev", &va])
+        && ip(&["-n", &b, "addr", "add", &format!("{ip_b}/30"), "dev", &vb])
+        && ip(&["-n", &a, "link", "set", &va, "up"])
+        && ip(&["-n", &b, "link", "set", &vb, "up"])
+        && ip(&["-n", &a, "link", "set", "lo", "up"])
+        && ip(&["-n", &b, "link", "set", "lo", "up"]);
+    assert!(ok, "could not set up the veth pair");
+    // The lab's certificates, as the launch file's comment says to make them.
+    let certs = f.root.join(format!("certs-{id}"));
+    let mut c = bin("poserefer");
+    c.args(["certs", "--out"]).arg(&certs);
+    for n in [
+        "robot",
+        "workstation",
+        "pose-replay",
+        "speech-replay",
+        "affordance",
+        "text-encoder",
+        "fusion",
+        "scorer",
+    ] {
+        c.args(["--name", n]);
+    }
+    c.args(["--san", &ip_a, "--san", &ip_b]);
+    ok(&run(c, Duration::from_secs(60)), "certs");
+    // The shipped two-host file with this test's addresses and certificates.
+    let shipped =
+        std::fs::read_to_string(poserefer_tests::repo().join("launch/two-hosts.toml")).unwrap();
+    let file = f.root.join(format!("two-hosts-{id}.toml"));
+    std::fs::write(
+        &file,
+        shipped
+            .replace("192.168.1.10", &ip_a)
+            .replace("192.168.1.20", &ip_b)
+            .replace(
+                "tls_dir = \"certs/lab\"",
+                &format!("tls_dir = {:?}", certs.display().to_string()),
+            ),
+    )
+    .unwrap();
+    let pipeline = unique_pipeline("e2e-2h");
+    let out = f.root.join(format!("two-hosts-{id}.jsonl"));
+    let launcher = |netns: &str, host: &str, extra: &[&str]| {
+        let mut c = std::process::Command::new("ip");
+        c.args(["netns", "exec", netns])
+            .arg(poserefer_tests::bin_dir().join("poserefer"))
+            .arg("launch")
+            .arg(&file)
+            .args([
+                "--host",
+                host,
+                "--pipeline",
+                &pipeline,
+                "--speed",
+                "0",
+                "--config",
+                "PT_minilm",
+            ])
+            .arg("--data")
+            .arg(&f.short)
+            .arg("--bundle")
+            .arg(&f.bundle)
+            .arg("--log-dir")
+            .arg(f.root.join(format!("two-hosts-{id}-{host}.logs")))
+            .args(extra);
+        Stoppable::spawn(c, &f.root, &format!("{pipeline}-{host}"))
+    };
+    let mut ws = launcher(&b, "workstation", &[]);
+    let out_s = out.display().to_string();
+    let mut robot = launcher(&a, "robot", &["--until-done", "--decisions-out", &out_s]);
+    let status = robot.wait(Duration::from_secs(300));
+    assert!(
+        status.success(),
+        "robot's launch failed:\n{}\nworkstation:\n{}",
+        robot.stderr_text(),
+        ws.stderr_text()
+    );
+    ws.stop();
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    let online = lines(&out);
+    assert_eq!(
+        online.keys().collect::<Vec<_>>(),
+        offline.keys().collect::<Vec<_>>()
+    );
+    for (id, d) in &online {
+        assert_eq!(
+            d["mode"], "fused",
+            "{id}: the text pathway on the other host was not used"
+        );
+        same(d, &offline[id]);
     }
 }

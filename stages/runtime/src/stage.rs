@@ -62,6 +62,9 @@ pub const GRAPH: &[(&str, &[&str], &[&str])] = {
         ("text-scores-end", &[TEXT_ENCODER], &[FUSION]),
         ("decisions", &[FUSION], &[SCORER]),
         ("decisions-end", &[FUSION], &[SCORER]),
+        // Readiness: the replays wait for their readers' first "running" (sent once a stage
+        // has made its subscriptions, then every second), wherever those run.
+        ("health", &ALL, &[POSE_REPLAY, SPEECH_REPLAY]),
     ]
 };
 
@@ -256,9 +259,10 @@ impl Endpoints {
         Ok(out)
     }
 
-    /// Waits until every stage that reads one of `topics` is alive (up to `timeout`); the
-    /// ones still missing. Replays wait for their readers: at `--speed 0` "as fast as the
-    /// readers take it" needs readers.
+    /// Waits until every stage that reads one of `topics` has said it is running (its
+    /// subscriptions made; up to `timeout`); the ones still missing. Replays wait for their
+    /// readers: at `--speed 0` "as fast as the readers take it" needs readers, and a message
+    /// sent before a reader subscribed never reaches it.
     pub fn wait_for_readers(&self, topics: &[&str], timeout: Duration) -> Vec<String> {
         let mut want: Vec<&str> = topics
             .iter()
@@ -266,19 +270,39 @@ impl Endpoints {
             .collect();
         want.sort_unstable();
         want.dedup();
-        let start = Instant::now();
-        loop {
-            let alive = self.alive().unwrap_or_default();
-            let missing: Vec<String> = want
-                .iter()
-                .filter(|s| !alive.iter().any(|a| a == *s))
-                .map(|s| s.to_string())
-                .collect();
-            if missing.is_empty() || start.elapsed() >= timeout || crate::shutdown::requested() {
-                return missing;
-            }
-            std::thread::sleep(Duration::from_millis(50));
+        let mut missing: Vec<String> = want.iter().map(|s| s.to_string()).collect();
+        // Readers on this host say so on iceoryx2, readers elsewhere on Zenoh.
+        let mut inbox = Inbox::new();
+        let mut queues = Vec::new();
+        let local = self
+            .iox
+            .subscriber(crate::topics::HEALTH)
+            .and_then(|s| inbox.add("health", s, 256));
+        match local {
+            Ok(q) => queues.push(q),
+            Err(e) => tracing::warn!(%e, "cannot hear the local readers' health"),
         }
+        if let Some(z) = &self.zenoh {
+            match z
+                .subscriber(crate::topics::HEALTH)
+                .and_then(|s| inbox.add("health", s, 256))
+            {
+                Ok(q) => queues.push(q),
+                Err(e) => tracing::warn!(%e, "cannot hear the remote readers' health"),
+            }
+        }
+        let start = Instant::now();
+        while !missing.is_empty() && start.elapsed() < timeout && !crate::shutdown::requested() {
+            for q in &mut queues {
+                while let Some(h) = q.pop() {
+                    if h.state == msg::health::RUNNING {
+                        missing.retain(|m| m != h.stage.as_str());
+                    }
+                }
+            }
+            inbox.wait(Duration::from_millis(100));
+        }
+        missing
     }
 
     /// Whether `stage` is alive, asking only the transport its edge uses.

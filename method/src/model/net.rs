@@ -11,13 +11,17 @@
 //! own seeded generator (candle cannot seed its CPU generator).
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use candle_core::{D, DType, Device, Result, Tensor, Var};
-use rand::{Rng, RngCore, SeedableRng};
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
+
+mod fused;
+use fused::{Epilogue, Linear, PairSum};
 
 /// Affordance features per candidate.
 pub const POSE_FEATURES: usize = crate::affordance::FEATURES;
@@ -47,22 +51,21 @@ impl Rng64 {
     /// takes 16 random bits (drawn in bulk: a draw per element cost more than the layers), so
     /// the rate is `p` rounded to a multiple of 1/65536.
     pub fn dropout_mask(&mut self, shape: (usize, usize), p: f32) -> Result<Tensor> {
-        let n = shape.0 * shape.1;
+        let v = self.dropout_values(shape.0 * shape.1, p);
+        Tensor::from_vec(v, shape, &Device::Cpu)
+    }
+
+    /// The factors of [`Rng64::dropout_mask`] as a vector (the same draws).
+    pub fn dropout_values(&mut self, n: usize, p: f32) -> Vec<f32> {
         let threshold = (f64::from(p) * 65536.0).round() as u32;
         let keep = (65536.0 / (65536.0 - f64::from(threshold))) as f32;
-        let mut bytes = vec![0u8; 2 * n];
-        self.0.fill_bytes(&mut bytes);
-        let v: Vec<f32> = bytes
-            .chunks_exact(2)
-            .map(|b| {
-                if u32::from(u16::from_le_bytes([b[0], b[1]])) < threshold {
-                    0.0
-                } else {
-                    keep
-                }
-            })
-            .collect();
-        Tensor::from_vec(v, shape, &Device::Cpu)
+        // Little-endian u16 words of the byte stream, as `fill_bytes` would give them.
+        let mut words = vec![0u16; n];
+        rand::Rng::fill(&mut self.0, &mut words[..]);
+        words
+            .iter()
+            .map(|&w| if u32::from(w) < threshold { 0.0 } else { keep })
+            .collect()
     }
 }
 
@@ -93,12 +96,32 @@ impl Dense {
         Ok(Self { weight, bias })
     }
 
-    /// `x: [rows, in]` -> `[rows, out]`.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(&self.weight.as_tensor().t()?)?;
+    /// The fused layer `act(x W^T + b) * mask` (see [`fused`]); `addend` replaces the bias by a
+    /// table of rows (`[A, out]`, the bias folded in) gathered by `idx`, one per row of `x`.
+    fn fused(
+        &self,
+        x: &Tensor,
+        addend: Option<(&Tensor, &Arc<Vec<u32>>)>,
+        epi: Epilogue,
+    ) -> Result<Tensor> {
+        let w = self.weight.as_tensor();
+        let (a, idx) = match addend {
+            Some((a, idx)) => (a.clone(), Some(idx.clone())),
+            None => (self.bias_row()?, None),
+        };
+        x.contiguous()?
+            .apply_op3(w, &a.contiguous()?, Linear { idx, epi })
+    }
+
+    /// The bias as one row `[1, out]` (zeros without a bias).
+    fn bias_row(&self) -> Result<Tensor> {
         match &self.bias {
-            Some(b) => y.broadcast_add(b.as_tensor()),
-            None => Ok(y),
+            Some(b) => b.as_tensor().reshape((1, b.as_tensor().dim(0)?)),
+            None => Tensor::zeros(
+                (1, self.weight.as_tensor().dim(0)?),
+                DType::F32,
+                &Device::Cpu,
+            ),
         }
     }
 
@@ -174,15 +197,18 @@ pub struct Dropout<'a> {
     pub p: f32,
 }
 
-fn drop(x: Tensor, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
-    match dropout {
-        Some(d) if d.p > 0.0 => {
-            let (r, c) = x.dims2()?;
-            let m = d.rng.dropout_mask((r, c), d.p)?;
-            x.mul(&m)
-        }
-        _ => Ok(x),
-    }
+/// A hidden layer's epilogue: ReLU, then dropout when training (masks drawn in layer order).
+fn hidden(rows: usize, cols: usize, dropout: &mut Option<Dropout<'_>>) -> Epilogue {
+    let mask = match dropout {
+        Some(d) if d.p > 0.0 => Some(Arc::new(d.rng.dropout_values(rows * cols, d.p))),
+        _ => None,
+    };
+    Epilogue { relu: true, mask }
+}
+
+/// Each candidate's category index, for the fused layers' gathers.
+fn category_indices(batch: &Batch) -> Result<Arc<Vec<u32>>> {
+    Ok(Arc::new(batch.categories.to_vec1::<u32>()?))
 }
 
 /// The pose pathway: (6 + |E_pose|) -> 128 -> 128 encoder, 128 -> 128 -> 1 scorer.
@@ -233,15 +259,30 @@ impl PosePathway {
     pub fn forward(&self, batch: &Batch, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
         let rows = batch.b * batch.n;
         let x = batch.features.reshape((rows, POSE_FEATURES))?;
-        let mut h = self.l1_features.forward(&x)?;
-        if let (Some(table), Some(l)) = (self.categories.table(), &self.l1_category) {
-            let per_category = l.forward(&table)?;
-            h = h.add(&per_category.index_select(&batch.categories, 0)?)?;
-        }
-        let h = drop(h.relu()?, dropout)?;
-        let h = drop(self.l2.forward(&h)?.relu()?, dropout)?;
-        let h = drop(self.l3.forward(&h)?.relu()?, dropout)?;
-        self.l4.forward(&h)?.reshape((batch.b, batch.n))
+        let h = self.l1_features.weight.as_tensor().dim(0)?;
+        let h = match (self.categories.table(), &self.l1_category) {
+            (Some(table), Some(l)) => {
+                // The category part once per category, the first layer's bias folded in, then
+                // gathered for each candidate inside the fused layer.
+                let per_category = l.fused(
+                    &table,
+                    Some((
+                        &self.l1_features.bias_row()?,
+                        &Arc::new(vec![0; table.dim(0)?]),
+                    )),
+                    Epilogue::default(),
+                )?;
+                let idx = category_indices(batch)?;
+                self.l1_features
+                    .fused(&x, Some((&per_category, &idx)), hidden(rows, h, dropout))?
+            }
+            _ => self.l1_features.fused(&x, None, hidden(rows, h, dropout))?,
+        };
+        let h = self.l2.fused(&h, None, hidden(rows, h.dim(1)?, dropout))?;
+        let h = self.l3.fused(&h, None, hidden(rows, h.dim(1)?, dropout))?;
+        self.l4
+            .fused(&h, None, Epilogue::default())?
+            .reshape((batch.b, batch.n))
     }
 
     fn vars(&self, out: &mut Vec<(String, Var)>) {
@@ -301,19 +342,33 @@ impl TextPathway {
 
     /// Scores `[B, n]`.
     pub fn forward(&self, batch: &Batch, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
-        let p = self.projection.forward(&batch.utterance)?;
-        let u = self.l1_utterance.forward(&p)?; // [B, H]
-        let hidden = u.dim(1)?;
-        let mut h = u
-            .unsqueeze(1)?
-            .broadcast_as((batch.b, batch.n, hidden))?
-            .reshape((batch.b * batch.n, hidden))?;
-        if let (Some(table), Some(l)) = (self.categories.table(), &self.l1_category) {
-            let per_category = l.forward(&table)?;
-            h = h.add(&per_category.index_select(&batch.categories, 0)?)?;
-        }
-        let h = drop(h.relu()?, dropout)?;
-        self.out.forward(&h)?.reshape((batch.b, batch.n))
+        let p = self
+            .projection
+            .fused(&batch.utterance, None, Epilogue::default())?;
+        // The utterance part once per sample, `[B, H]` (with the layer's bias).
+        let u = self.l1_utterance.fused(&p, None, Epilogue::default())?;
+        let width = u.dim(1)?;
+        let rows = batch.b * batch.n;
+        // The category part once per category (zero without categories), then the two parts
+        // summed for each candidate inside the fused layer.
+        let (per_category, idx) = match (self.categories.table(), &self.l1_category) {
+            (Some(table), Some(l)) => (
+                l.fused(&table, None, Epilogue::default())?,
+                Some(category_indices(batch)?),
+            ),
+            _ => (Tensor::zeros((1, width), DType::F32, &Device::Cpu)?, None),
+        };
+        let h = u.apply_op2(
+            &per_category,
+            PairSum {
+                per: batch.n,
+                idx,
+                epi: hidden(rows, width, dropout),
+            },
+        )?;
+        self.out
+            .fused(&h, None, Epilogue::default())?
+            .reshape((batch.b, batch.n))
     }
 
     fn vars(&self, out: &mut Vec<(String, Var)>) {
@@ -640,6 +695,26 @@ mod tests {
             .unwrap();
         let want = -(1f32.exp() / (1.0 + 1f32.exp())).ln();
         assert!((ce - want).abs() < 1e-5, "{ce} {want}");
+    }
+
+    #[test]
+    fn dropout_values_are_the_byte_stream_read_as_little_endian_words() {
+        // The stream the masks were first drawn from: 2 bytes per decision.
+        let mut bytes = vec![0u8; 2 * 1001];
+        rand::RngCore::fill_bytes(&mut Rng64::new(11).0, &mut bytes);
+        let threshold = (0.3f64 * 65536.0).round() as u32;
+        let keep = (65536.0 / (65536.0 - f64::from(threshold))) as f32;
+        let want: Vec<f32> = bytes
+            .chunks_exact(2)
+            .map(|b| {
+                if u32::from(u16::from_le_bytes([b[0], b[1]])) < threshold {
+                    0.0
+                } else {
+                    keep
+                }
+            })
+            .collect();
+        assert_eq!(Rng64::new(11).dropout_values(1001, 0.3), want);
     }
 
     #[test]

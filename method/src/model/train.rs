@@ -5,8 +5,9 @@
 //! order of samples and batches, the initial weights and the dropout masks all come from the
 //! project's seeded generator: a seed and a thread count give the same bits.
 
-use candle_core::{Device, Result, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_core::backprop::GradStore;
+use candle_core::{Device, Result, Tensor, Var};
+use candle_nn::ParamsAdamW;
 use rand::seq::SliceRandom;
 
 use super::config::{ModelConfig, TrainingConfig};
@@ -85,6 +86,102 @@ pub fn category_tensor(prep: &Prepared) -> Result<Tensor> {
     )
 }
 
+/// AdamW, the same update as `candle_nn::AdamW` and in the same order of f32 operations, but
+/// over plain vectors: candle's does about a dozen tensor ops (each allocating and sweeping its
+/// output) per parameter per step, which cost more than this model's small layers.
+#[derive(Debug)]
+pub struct AdamW {
+    vars: Vec<Var>,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+    params: ParamsAdamW,
+    t: i32,
+}
+
+impl AdamW {
+    pub fn new(vars: Vec<Var>, params: ParamsAdamW) -> Result<Self> {
+        let sizes: Vec<usize> = vars.iter().map(|v| v.as_tensor().elem_count()).collect();
+        Ok(Self {
+            m: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            v: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            vars,
+            params,
+            t: 0,
+        })
+    }
+
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.params.lr = lr;
+    }
+
+    /// Backpropagates `loss` and updates every parameter that has a gradient.
+    pub fn backward_step(&mut self, loss: &Tensor) -> Result<()> {
+        let grads = loss.backward()?;
+        self.step(&grads)
+    }
+
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.t += 1;
+        let p = &self.params;
+        // As candle-nn computes them: the scalars in f64, then each applied as an f32 factor.
+        let scale_m = (1f64 / (1f64 - p.beta1.powi(self.t))) as f32;
+        let scale_v = (1f64 / (1f64 - p.beta2.powi(self.t))) as f32;
+        let decay = (1f64 - p.lr * p.weight_decay) as f32;
+        let (b1, c1) = (p.beta1 as f32, (1.0 - p.beta1) as f32);
+        let (b2, c2) = (p.beta2 as f32, (1.0 - p.beta2) as f32);
+        let (eps, lr) = (p.eps as f32, p.lr as f32);
+        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = g.flatten_all()?.to_vec1::<f32>()?;
+            let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            for (((th, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(&g) {
+                *m = *m * b1 + g * c1;
+                *v = *v * b2 + (g * g) * c2;
+                let m_hat = *m * scale_m;
+                let v_hat = *v * scale_v;
+                *th = *th * decay - (m_hat / (v_hat.sqrt() + eps)) * lr;
+            }
+            var.set(&Tensor::from_vec(
+                theta,
+                var.as_tensor().shape(),
+                &Device::Cpu,
+            )?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Keeps freed memory in the process instead of returning it to the system after every step.
+///
+/// A training step allocates and frees tensors of about 800 KB (`rows x 128` floats). glibc
+/// serves blocks that size with `mmap` and returns them with `munmap` (and trims the heap top
+/// past 128 KB free), so every step faulted in and zeroed the same pages again: about a fifth of
+/// an epoch's time here. Raising the thresholds (once per process, before training) makes the
+/// heap reuse them. Other allocators and platforms are left as they are.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            unsafe extern "C" {
+                fn mallopt(param: i32, value: i32) -> i32;
+            }
+            const M_TRIM_THRESHOLD: i32 = -1;
+            const M_TOP_PAD: i32 = -2;
+            const M_MMAP_THRESHOLD: i32 = -3;
+            // SAFETY: mallopt only changes glibc's allocation thresholds; it is called once,
+            // before this process's training allocates.
+            unsafe {
+                mallopt(M_MMAP_THRESHOLD, 64 << 20);
+                mallopt(M_TRIM_THRESHOLD, 256 << 20);
+                mallopt(M_TOP_PAD, 16 << 20);
+            }
+        });
+    }
+}
+
 /// Called after every optimiser step with (step, total steps, loss).
 pub type Progress<'a> = &'a dyn Fn(usize, usize, f32);
 
@@ -97,6 +194,7 @@ pub fn train(
     seed: u64,
     progress: Option<Progress<'_>>,
 ) -> Result<PoseRefer> {
+    keep_freed_memory();
     let cats = category_tensor(prep)?;
     let model = PoseRefer::new(config, tc, &cats, seed)?;
     let vars: Vec<_> = model.vars().into_iter().map(|(_, v)| v).collect();
@@ -251,6 +349,51 @@ mod tests {
             .into_iter()
             .map(|(n, v)| (n, v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()))
             .collect()
+    }
+
+    #[test]
+    fn adamw_equals_candle_nn_adamw_bit_for_bit() {
+        use candle_nn::Optimizer;
+        let params = ParamsAdamW {
+            lr: 1e-2,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-4,
+        };
+        let mut rng = Rng64::new(1);
+        let init: Vec<f32> = (0..300)
+            .map(|_| rand::Rng::random::<f32>(&mut rng.0) - 0.5)
+            .collect();
+        let target = Tensor::from_vec(
+            init.iter().map(|x| x * 3.0).collect(),
+            (3, 100),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let ours = Var::from_vec(init.clone(), (3, 100), &Device::Cpu).unwrap();
+        let theirs = Var::from_vec(init, (3, 100), &Device::Cpu).unwrap();
+        let mut a = AdamW::new(vec![ours.clone()], params.clone()).unwrap();
+        let mut b = candle_nn::AdamW::new(vec![theirs.clone()], params).unwrap();
+        for step in 0..20 {
+            let lr = 1e-2 / f64::from(step + 1);
+            a.set_learning_rate(lr);
+            b.set_learning_rate(lr);
+            let loss = |v: &Var| {
+                v.as_tensor()
+                    .sub(&target)
+                    .unwrap()
+                    .sqr()
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+            };
+            a.backward_step(&loss(&ours)).unwrap();
+            b.backward_step(&loss(&theirs)).unwrap();
+            let x: Vec<f32> = ours.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            let y: Vec<f32> = theirs.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(x, y, "step {step}");
+        }
     }
 
     #[test]

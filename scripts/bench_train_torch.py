@@ -8,10 +8,15 @@ on [6 affordance features, 16-D category]; text MLP on [128-D projection, 384-D 
 vector]), z-normalisation, the scalar gate, cross-entropy, AdamW. Usage, from the repository root
 after `cargo build --release -p poserefer-method --example train_epoch`:
 
-    python scripts/bench_train_torch.py [DATA_DIR] [EPOCHS]
+    python scripts/bench_train_torch.py [DATA_DIR] [EPOCHS] [ROUNDS]
 
-(needs torch; any venv with it).
+(needs torch; any venv with it). With ROUNDS > 1 (default 3) the two alternate, round by round, so
+both see the same load on a shared machine; it prints every round, the ratio of the medians and the
+ratio of the best times. The candle side runs single-threaded (CANDLE_NUM_THREADS=1, as poserefer
+trains: one job per core), PyTorch on 2 threads.
 """
+import os
+import statistics
 import subprocess
 import sys
 import time
@@ -46,9 +51,7 @@ class PT(nn.Module):
         return a * z(sp) + (1 - a) * z(st)
 
 
-def torch_epoch_seconds(epochs):
-    model = PT()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+def torch_data():
     per_room = N // len(ROOMS)
     data = []
     for n in ROOMS:
@@ -56,6 +59,10 @@ def torch_epoch_seconds(epochs):
         for start in range(0, per_room, 32):
             b = min(32, per_room - start)
             data.append((torch.rand(b, n, 6), cats.expand(b, n), torch.randn(b, D), torch.randint(0, n, (b,))))
+    return data
+
+
+def torch_epoch_seconds(model, opt, data, epochs):
     loss_fn = nn.CrossEntropyLoss()
     t = time.perf_counter()
     for _ in range(epochs):
@@ -68,8 +75,9 @@ def torch_epoch_seconds(epochs):
 
 
 def candle_epoch_seconds(data_dir, epochs):
+    env = dict(os.environ, CANDLE_NUM_THREADS="1")
     out = subprocess.run(["target/release/examples/train_epoch", data_dir, "PT_minilm", str(epochs)],
-                         check=True, capture_output=True, text=True).stdout
+                         check=True, capture_output=True, text=True, env=env).stdout
     for line in out.splitlines():
         if "s/epoch" in line:
             return float(line.split("(")[1].split(" s/epoch")[0])
@@ -79,8 +87,18 @@ def candle_epoch_seconds(data_dir, epochs):
 if __name__ == "__main__":
     data_dir = sys.argv[1] if len(sys.argv) > 1 else "data/standin"
     epochs = int(sys.argv[2]) if len(sys.argv) > 2 else 2
-    pt = torch_epoch_seconds(epochs)
-    cd = candle_epoch_seconds(data_dir, epochs)
-    print(f"PyTorch plain loop, PT_minilm: {pt:.3f} s/epoch (torch {torch.__version__}, 2 threads)")
-    print(f"poserefer (candle), PT_minilm: {cd:.3f} s/epoch")
-    print(f"ratio torch / candle: {pt / cd:.2f}x")
+    rounds = int(sys.argv[3]) if len(sys.argv) > 3 else 3
+    model = PT()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+    data = torch_data()
+    pts, cds = [], []
+    for r in range(rounds):
+        pts.append(torch_epoch_seconds(model, opt, data, epochs))
+        cds.append(candle_epoch_seconds(data_dir, epochs))
+        print(f"round {r + 1}: PyTorch {pts[-1]:.3f} s/epoch, poserefer {cds[-1]:.3f} s/epoch, "
+              f"ratio {pts[-1] / cds[-1]:.2f}x", flush=True)
+    pt, cd = statistics.median(pts), statistics.median(cds)
+    print(f"PyTorch plain loop, PT_minilm: {pt:.3f} s/epoch median, {min(pts):.3f} best "
+          f"(torch {torch.__version__}, 2 threads)")
+    print(f"poserefer (candle), PT_minilm: {cd:.3f} s/epoch median, {min(cds):.3f} best (1 thread)")
+    print(f"ratio torch / candle: {pt / cd:.2f}x of the medians, {min(pts) / min(cds):.2f}x of the best")

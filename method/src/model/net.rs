@@ -57,15 +57,21 @@ impl Rng64 {
 
     /// The factors of [`Rng64::dropout_mask`] as a vector (the same draws).
     pub fn dropout_values(&mut self, n: usize, p: f32) -> Vec<f32> {
+        self.dropout_words(n, p).factors()
+    }
+
+    /// The same draws as random words and a threshold, as the fused layers read them.
+    fn dropout_words(&mut self, n: usize, p: f32) -> fused::Mask {
         let threshold = (f64::from(p) * 65536.0).round() as u32;
         let keep = (65536.0 / (65536.0 - f64::from(threshold))) as f32;
         // Little-endian u16 words of the byte stream, as `fill_bytes` would give them.
         let mut words = vec![0u16; n];
         rand::Rng::fill(&mut self.0, &mut words[..]);
-        words
-            .iter()
-            .map(|&w| if u32::from(w) < threshold { 0.0 } else { keep })
-            .collect()
+        fused::Mask {
+            words,
+            threshold,
+            keep,
+        }
     }
 }
 
@@ -200,7 +206,7 @@ pub struct Dropout<'a> {
 /// A hidden layer's epilogue: ReLU, then dropout when training (masks drawn in layer order).
 fn hidden(rows: usize, cols: usize, dropout: &mut Option<Dropout<'_>>) -> Epilogue {
     let mask = match dropout {
-        Some(d) if d.p > 0.0 => Some(Arc::new(d.rng.dropout_values(rows * cols, d.p))),
+        Some(d) if d.p > 0.0 => Some(Arc::new(d.rng.dropout_words(rows * cols, d.p))),
         _ => None,
     };
     Epilogue { relu: true, mask }

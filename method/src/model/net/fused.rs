@@ -22,8 +22,35 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Device, Layout, Result, Shap
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Epilogue {
     pub relu: bool,
-    /// Inverted-dropout factors, one per output element (0 or `1 / (1 - p)`).
-    pub mask: Option<Arc<Vec<f32>>>,
+    pub mask: Option<Arc<Mask>>,
+}
+
+/// An inverted-dropout mask kept as its random words: element `i` is dropped (factor 0) when
+/// `words[i] < threshold`, else scaled by `keep` (see `Rng64::dropout_values`, the same rule).
+#[derive(Debug, Clone)]
+pub(crate) struct Mask {
+    pub words: Vec<u16>,
+    pub threshold: u32,
+    pub keep: f32,
+}
+
+impl Mask {
+    fn len(&self) -> usize {
+        self.words.len()
+    }
+
+    fn factor(&self, w: u16) -> f32 {
+        if u32::from(w) < self.threshold {
+            0.0
+        } else {
+            self.keep
+        }
+    }
+
+    /// The factors as floats (what candle's unfused layers multiply by).
+    pub fn factors(&self) -> Vec<f32> {
+        self.words.iter().map(|&w| self.factor(w)).collect()
+    }
 }
 
 /// `act(x W^T + a[idx(r)]) * mask`: `x: [R, K]`, `w: [N, K]`, `a: [A, N]`; row `r` adds row
@@ -90,28 +117,40 @@ impl Epilogue {
         }
     }
 
-    fn apply(&self, out: &mut [f32]) {
+    /// Applies the epilogue to `out`, whose element `i` is element `offset + i` of the layer.
+    fn apply_at(&self, out: &mut [f32], offset: usize) {
         match (&self.mask, self.relu) {
-            (Some(m), true) => out
-                .iter_mut()
-                .zip(m.iter())
-                .for_each(|(o, &k)| *o = o.max(0.0) * k),
-            (Some(m), false) => out.iter_mut().zip(m.iter()).for_each(|(o, &k)| *o *= k),
+            (Some(m), relu) => {
+                let words = &m.words[offset..offset + out.len()];
+                out.iter_mut().zip(words).for_each(|(o, &w)| {
+                    let v = if relu { o.max(0.0) } else { *o };
+                    *o = v * m.factor(w);
+                })
+            }
             (None, true) => out.iter_mut().for_each(|o| *o = o.max(0.0)),
             (None, false) => {}
         }
+    }
+
+    fn apply(&self, out: &mut [f32]) {
+        self.apply_at(out, 0);
     }
 
     /// The gradient before the epilogue, from the output and the gradient after it.
     fn grad(&self, res: &[f32], g: &[f32]) -> Vec<f32> {
         let mut out = g.to_vec();
         match (&self.mask, self.relu) {
+            // The output is positive exactly where the ReLU passed and dropout kept.
             (Some(m), true) => {
-                for ((o, &r), &k) in out.iter_mut().zip(res).zip(m.iter()) {
-                    *o *= if r > 0.0 { k } else { 0.0 };
+                let keep = m.keep;
+                for (o, &r) in out.iter_mut().zip(res) {
+                    *o *= if r > 0.0 { keep } else { 0.0 };
                 }
             }
-            (Some(m), false) => out.iter_mut().zip(m.iter()).for_each(|(o, &k)| *o *= k),
+            (Some(m), false) => out
+                .iter_mut()
+                .zip(&m.words)
+                .for_each(|(o, &w)| *o *= m.factor(w)),
             (None, true) => {
                 for (o, &r) in out.iter_mut().zip(res) {
                     *o = if r > 0.0 { *o } else { 0.0 };
@@ -169,8 +208,7 @@ impl CustomOp3 for Linear {
             out.extend_from_slice(&a[ar * n..(ar + 1) * n]);
         }
         let wt = transpose(w, n, k);
-        gemm(rows, n, k, x, k, 1, &wt, &mut out);
-        self.epi.apply(&mut out);
+        gemm_epi(rows, n, k, x, k, 1, &wt, &mut out, Some(&self.epi));
         Ok((CpuStorage::F32(out), Shape::from((rows, n))))
     }
 
@@ -325,21 +363,48 @@ pub(crate) fn gemm(
     b: &[f32],
     c: &mut [f32],
 ) {
+    gemm_epi(m, n, k, a, rs, cs, b, c, None);
+}
+
+/// [`gemm`], then the epilogue on each element of `c` (applied as the result is stored).
+#[allow(clippy::too_many_arguments)]
+fn gemm_epi(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    rs: usize,
+    cs: usize,
+    b: &[f32],
+    c: &mut [f32],
+    epi: Option<&Epilogue>,
+) {
     assert!(c.len() >= m * n && b.len() >= k * n);
-    if m == 0 || n == 0 || k == 0 {
+    if let Some(Epilogue { mask: Some(mk), .. }) = epi {
+        assert!(mk.len() >= m * n);
+    }
+    let epi = epi.filter(|e| e.relu || e.mask.is_some());
+    if m == 0 || n == 0 {
         return;
     }
-    assert!(a.len() > (m - 1) * rs + (k - 1) * cs);
+    assert!(k == 0 || a.len() > (m - 1) * rs + (k - 1) * cs);
     let mut col0 = 0;
     #[cfg(target_arch = "x86_64")]
-    if avx512() {
+    if avx512() && k > 0 {
         let full = n / NR * NR;
         // SAFETY: the CPU has AVX-512F (checked); the asserts above bound every access.
-        unsafe { avx512::gemm(m, n, k, a, rs, cs, b, c, full) };
+        unsafe { avx512::gemm(m, n, k, a, rs, cs, b, c, full, epi) };
         col0 = full;
     }
     if col0 < n {
-        gemm_portable(m, n, k, a, rs, cs, b, c, col0);
+        if k > 0 {
+            gemm_portable(m, n, k, a, rs, cs, b, c, col0);
+        }
+        if let Some(e) = epi {
+            for i in 0..m {
+                e.apply_at(&mut c[i * n + col0..(i + 1) * n], i * n + col0);
+            }
+        }
     }
 }
 
@@ -405,7 +470,7 @@ fn gemm_portable(
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::NR;
+    use super::{Epilogue, NR};
 
     /// Rows per micro-kernel: 6 x 4 accumulators, 4 loads of `b` and a broadcast of `a` fit
     /// the 32 registers.
@@ -424,34 +489,58 @@ mod avx512 {
         b: &[f32],
         c: &mut [f32],
         full: usize,
+        epi: Option<&Epilogue>,
     ) {
         let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        // The epilogue as the kernel applies it: ReLU, and the mask's words beside `c`.
+        let relu = epi.is_some_and(|e| e.relu);
+        let mask = epi.and_then(|e| e.mask.as_deref());
+        let (wp, threshold, keep) = match mask {
+            Some(m) => (m.words.as_ptr(), m.threshold, m.keep),
+            None => (std::ptr::null(), 0, 1.0),
+        };
+        let e = Epi {
+            relu,
+            words: wp,
+            threshold,
+            keep,
+        };
         let mut j = 0;
         while j < full {
             let mut i = 0;
             while i + MR <= m {
                 // SAFETY: rows i..i+MR and columns j..j+NR are inside a, b and c.
-                unsafe { block::<MR>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)) };
+                unsafe { block::<MR>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e) };
                 i += MR;
             }
             // SAFETY: as above, for the remaining rows.
             unsafe {
                 match m - i {
                     0 => {}
-                    1 => block::<1>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)),
-                    2 => block::<2>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)),
-                    3 => block::<3>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)),
-                    4 => block::<4>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)),
-                    _ => block::<5>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp.add(i * n + j)),
+                    1 => block::<1>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
+                    2 => block::<2>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
+                    3 => block::<3>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
+                    4 => block::<4>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
+                    _ => block::<5>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
                 }
             }
             j += NR;
         }
     }
 
-    /// `R` rows by 64 columns: `c += A b`, accumulating over `k` in registers.
+    /// The epilogue in raw form; `words` is null without dropout.
+    struct Epi {
+        relu: bool,
+        words: *const u16,
+        threshold: u32,
+        keep: f32,
+    }
+
+    /// `R` rows by 64 columns from element `off` of `c`: `c += A b`, accumulating over `k` in
+    /// registers, then the epilogue as the block is stored.
     #[target_feature(enable = "avx512f")]
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn block<const R: usize>(
         k: usize,
         a: *const f32,
@@ -459,11 +548,15 @@ mod avx512 {
         cs: usize,
         b: *const f32,
         ldb: usize,
-        c: *mut f32,
+        c0: *mut f32,
+        off: usize,
+        e: &Epi,
     ) {
         // SAFETY: the caller guarantees R rows of a (stride rs, k entries at stride cs), k rows
-        // of 64 floats of b at stride ldb, and R rows of 64 floats of c at stride ldb.
+        // of 64 floats of b at stride ldb, R rows of 64 floats of c at stride ldb from `off`,
+        // and (when not null) mask words laid out as c.
         unsafe {
+            let c = c0.add(off);
             let mut acc = [[_mm512_setzero_ps(); 4]; R];
             for (r, row) in acc.iter_mut().enumerate() {
                 for (v, x) in row.iter_mut().enumerate() {
@@ -484,9 +577,22 @@ mod avx512 {
                     row[3] = _mm512_fmadd_ps(av, b3, row[3]);
                 }
             }
+            let zero = _mm512_setzero_ps();
+            let keep = _mm512_set1_ps(e.keep);
+            let threshold = _mm512_set1_epi32(e.threshold as i32);
             for (r, row) in acc.iter().enumerate() {
                 for (v, x) in row.iter().enumerate() {
-                    _mm512_storeu_ps(c.add(r * ldb + v * 16), *x);
+                    let mut x = *x;
+                    if e.relu {
+                        x = _mm512_max_ps(x, zero);
+                    }
+                    let at = r * ldb + v * 16;
+                    if !e.words.is_null() {
+                        let w = _mm256_loadu_si256(e.words.add(off + at).cast());
+                        let kept = _mm512_cmpge_epu32_mask(_mm512_cvtepu16_epi32(w), threshold);
+                        x = _mm512_maskz_mul_ps(kept, x, keep);
+                    }
+                    _mm512_storeu_ps(c.add(at), x);
                 }
             }
         }
@@ -587,16 +693,13 @@ mod tests {
         y
     }
 
-    fn mask_of(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                if rng.random::<f32>() < 0.3 {
-                    0.0
-                } else {
-                    1.0 / 0.7
-                }
-            })
-            .collect()
+    fn mask_of(rng: &mut ChaCha8Rng, n: usize) -> Mask {
+        let threshold = (0.3f64 * 65536.0).round() as u32;
+        Mask {
+            words: (0..n).map(|_| rng.random::<u16>()).collect(),
+            threshold,
+            keep: (65536.0 / (65536.0 - f64::from(threshold))) as f32,
+        }
     }
 
     #[test]
@@ -611,6 +714,7 @@ mod tests {
             (45, 128, 1, 1, false, false, false),
             (3, 384, 128, 1, false, false, false),
             (9, 16, 70, 5, true, false, true),
+            (31, 128, 200, 1, false, true, true),
         ] {
             let x =
                 candle_core::Var::from_vec(rand_vec(&mut rng, rows * k), (rows, k), &dev).unwrap();
@@ -635,7 +739,7 @@ mod tests {
                 .as_tensor()
                 .apply_op3(w.as_tensor(), a.as_tensor(), op)
                 .unwrap();
-            let mask_t = mask.map(|m| Tensor::from_vec(m, (rows, n), &dev).unwrap());
+            let mask_t = mask.map(|m| Tensor::from_vec(m.factors(), (rows, n), &dev).unwrap());
             let plain = unfused_linear(
                 x.as_tensor(),
                 w.as_tensor(),
@@ -727,7 +831,7 @@ mod tests {
             .unwrap()
             .relu()
             .unwrap()
-            .mul(&Tensor::from_vec(mask, (rows, n), &dev).unwrap())
+            .mul(&Tensor::from_vec(mask.factors(), (rows, n), &dev).unwrap())
             .unwrap();
         close(&flat(&fused), &flat(&plain), 1e-6, "pair sum");
         let gf = fused
@@ -750,6 +854,40 @@ mod tests {
                 &flat(gp.get(v.as_tensor()).unwrap()),
                 1e-5,
                 &format!("pair sum d{name}"),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod bench {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// `cargo test --release -p poserefer-method gemm_speed -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn gemm_speed() {
+        let (r, h) = (1600usize, 128usize);
+        let x = vec![0.5f32; r * h];
+        let w = vec![0.25f32; h * h];
+        let mut out = vec![0f32; r * h];
+        let mut dw = vec![0f32; h * h];
+        let reps = 200;
+        for (name, f) in [("fwd  1600x128x128", 0), ("dW   128x128x1600", 1)] {
+            let t = std::time::Instant::now();
+            for _ in 0..reps {
+                if f == 0 {
+                    gemm(r, h, h, &x, h, 1, &w, &mut out);
+                } else {
+                    gemm(h, h, r, &x, 1, h, &x, &mut dw);
+                }
+            }
+            let s = t.elapsed().as_secs_f64() / reps as f64;
+            println!(
+                "{name}: {:.1} us, {:.1} GFLOP/s",
+                s * 1e6,
+                2.0 * (r * h * h) as f64 / s / 1e9
             );
         }
     }

@@ -141,6 +141,7 @@ pub fn end_of_recording(seed: u64) -> EndOfRecording {
     m.header = Header::new::<EndOfRecording>(seed, 3_300_000_000, 1);
     m.recording_id = id(&format!("rec-{seed}"));
     m.frame_count = 100;
+    m.next_sequence = 250;
     m
 }
 

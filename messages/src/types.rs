@@ -618,32 +618,28 @@ impl Decision {
 
 wire_struct! {
     /// The end of a recording: no frame or cue of it follows (112 bytes). The header's event
-    /// time is the watermark: everything up to it has been sent.
-    EndOfRecording, type_name = "poserefer/EndOfRecording/v1" {
+    /// time is the watermark: everything up to it has been sent. The mark travels on a topic
+    /// of its own, so it can overtake the last items: a reader knows it has them all once it
+    /// has received an item whose header sequence is at least `next_sequence - 1`.
+    EndOfRecording, type_name = "poserefer/EndOfRecording/v2" {
         header: Header,
         recording_id: IdText,
-        /// Frames sent for the recording.
+        /// Items (frames, cues, scores, decisions) sent for the recording.
         frame_count: u64,
-        /// Must be zero.
-        reserved: u64,
+        /// The data topic's next header sequence when the mark was sent: every item of the
+        /// recording has a smaller one (0: nothing was ever sent on it).
+        next_sequence: u64,
     }
 }
 wire_impl!(
     EndOfRecording,
     kind::END_OF_RECORDING,
-    "poserefer/EndOfRecording/v1"
+    "poserefer/EndOfRecording/v2"
 );
 
 impl EndOfRecording {
     fn check(&self) -> Result<(), DecodeError> {
-        self.recording_id.validate_nonempty("recording_id")?;
-        if self.reserved != 0 {
-            return Err(DecodeError::Range {
-                field: "reserved",
-                value: 1,
-            });
-        }
-        Ok(())
+        self.recording_id.validate_nonempty("recording_id")
     }
 }
 

@@ -73,7 +73,7 @@ fn golden_end_of_recording_bytes() {
     id[..5].copy_from_slice(b"rec-7");
     want.extend_from_slice(&id);
     want.extend_from_slice(&100u64.to_le_bytes()); // frame_count
-    want.extend_from_slice(&0u64.to_le_bytes()); // reserved
+    want.extend_from_slice(&250u64.to_le_bytes()); // next_sequence
     assert_eq!(encode(&m), &want[..]);
     assert_eq!(decode::<EndOfRecording>(&want).unwrap(), m);
 }
@@ -128,7 +128,7 @@ const GOLDEN: [u64; 12] = [
     12222260143068494707,
     7597977956882090275,
     715455759397081887,
-    1499591811372150366,
+    1152506723218825956,
     7175747425944332508,
     5290305981506453752,
     17559736143077422181,

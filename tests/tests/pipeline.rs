@@ -83,10 +83,20 @@ fn fixture() -> &'static Fixture {
 
 /// `poserefer eval` decisions, by reference id.
 fn eval(f: &Fixture, data: &Path, config: &str, only_pose: bool) -> BTreeMap<String, Value> {
+    eval_only(f, data, config, only_pose.then_some("pose"))
+}
+
+/// `poserefer eval [--only pose|text]` decisions, by reference id.
+fn eval_only(
+    f: &Fixture,
+    data: &Path,
+    config: &str,
+    only: Option<&str>,
+) -> BTreeMap<String, Value> {
     let name = format!(
-        "eval-{}-{config}{}.jsonl",
+        "eval-{}-{config}-{}.jsonl",
         data.file_name().unwrap().to_string_lossy(),
-        if only_pose { "-pose" } else { "" }
+        only.unwrap_or("fused")
     );
     let path = f.root.join(name);
     if !path.exists() {
@@ -97,8 +107,8 @@ fn eval(f: &Fixture, data: &Path, config: &str, only_pose: bool) -> BTreeMap<Str
             .arg(data)
             .args(["--config", config, "--decisions-out"])
             .arg(&path);
-        if only_pose {
-            c.args(["--only", "pose"]);
+        if let Some(o) = only {
+            c.args(["--only", o]);
         }
         ok(&run(c, Duration::from_secs(600)), "eval");
     }
@@ -406,7 +416,7 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     let (o2, o3) = ((id / 64) % 256, (id % 64) * 4);
     let (ip_a, ip_b) = (format!("10.{o2}.{o3}.1"), format!("10.{o2}.{o3}.2"));
     let (va, vb) = (format!("pla{id}"), format!("plb{id}"));
-    let ok = ip(&[
+    let linked = ip(&[
         "link", "add", &va, "netns", &a, "type", "veth", "peer", "name", &vb, "netns", &b,
     ]) && ip(&["-n", &a, "addr", "add", &format!("{ip_a}/30"), "dev", &va])
         && ip(&["-n", &b, "addr", "add", &format!("{ip_b}/30"), "dev", &vb])
@@ -414,7 +424,7 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
         && ip(&["-n", &b, "link", "set", &vb, "up"])
         && ip(&["-n", &a, "link", "set", "lo", "up"])
         && ip(&["-n", &b, "link", "set", "lo", "up"]);
-    assert!(ok, "could not set up the veth pair");
+    assert!(linked, "could not set up the veth pair");
     // The lab's certificates, as the launch file's comment says to make them.
     let certs = f.root.join(format!("certs-{id}"));
     let mut c = bin("poserefer");
@@ -499,4 +509,133 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
         );
         same(d, &offline[id]);
     }
+}
+
+/// The references of the first `n` recordings (in id order) of a dataset's offline decisions.
+fn first_recordings(all: &BTreeMap<String, Value>, n: usize) -> Vec<String> {
+    let rec = |k: &str| k.rsplit_once("_r").map(|(r, _)| r.to_string());
+    let mut recs: Vec<String> = all.keys().filter_map(|k| rec(k)).collect();
+    recs.sort();
+    recs.dedup();
+    recs.truncate(n);
+    all.keys()
+        .filter(|k| rec(k).is_some_and(|r| recs.contains(&r)))
+        .cloned()
+        .collect()
+}
+
+/// `ctl status`'s pid of a stage (0 when it is not running).
+fn pid_of(status: &str, stage: &str) -> u32 {
+    status
+        .lines()
+        .find(|l| l.starts_with(&format!("{stage} ")))
+        .and_then(|l| l.split("pid ").nth(1))
+        .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
+    let f = fixture();
+    let pipeline = unique_pipeline("e2e-kill");
+    let out = f.root.join("kill.jsonl");
+    let mut l = launch(
+        f,
+        &pipeline,
+        &f.standin,
+        "20",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=2",
+            "--set",
+            "speech-replay.recordings=2",
+            "--set",
+            "scorer.report_period_s=0.2",
+        ],
+    );
+    let fused = |v: &Value| v["mode"] == "fused";
+    wait_for(&out, 5, fused, &l, "fused decisions before the kill");
+    let before = pid_of(&ctl(&pipeline, &["status"]), "affordance");
+    assert!(before > 0);
+    let killed = std::process::Command::new("kill")
+        .args(["-KILL", &before.to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    // The launcher reaps it and starts it again (the policy of launch/local.toml).
+    let start = Instant::now();
+    loop {
+        let after = pid_of(&ctl(&pipeline, &["status"]), "affordance");
+        if after != 0 && after != before {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "affordance was not respawned"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let status = l.wait(Duration::from_secs(600));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    assert!(
+        l.stderr_text().contains("affordance exited"),
+        "{}",
+        l.stderr_text()
+    );
+    let online = lines(&out);
+    let all = eval(f, &f.standin, "PT_minilm", false);
+    let want = first_recordings(&all, 2);
+    assert_eq!(
+        online.keys().cloned().collect::<Vec<_>>(),
+        want,
+        "one decision per reference"
+    );
+    let offline: BTreeMap<&str, BTreeMap<String, Value>> = [
+        ("fused", all.clone()),
+        (
+            "pose_only",
+            eval_only(f, &f.standin, "PT_minilm", Some("pose")),
+        ),
+        (
+            "text_only",
+            eval_only(f, &f.standin, "PT_minilm", Some("text")),
+        ),
+    ]
+    .into_iter()
+    .collect();
+    for (id, d) in &online {
+        assert_eq!(d["config"], "PT_minilm", "{id}");
+        same(d, &offline[d["mode"].as_str().unwrap()][id]);
+    }
+    assert!(
+        online.values().any(|v| v["mode"] == "text_only"),
+        "no decision without the pose pathway"
+    );
+    assert!(online.values().filter(|v| fused(v)).count() >= 5);
+}
+
+#[test]
+fn a_bad_launch_file_is_refused_with_what_is_wrong() {
+    let f = fixture();
+    let bad = f.root.join("bad-launch.toml");
+    std::fs::write(&bad, "pipeline = \"x\"\n[[stages]]\nname = \"afordance\"\n").unwrap();
+    let mut c = bin("poserefer");
+    c.arg("launch").arg(&bad);
+    let o = run(c, Duration::from_secs(60));
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("afordance") && e.contains("stages[0]") && e.contains("bad-launch.toml"),
+        "{e}"
+    );
+    let mut c = bin("poserefer");
+    c.arg("launch")
+        .arg(poserefer_tests::repo().join("launch/local.toml"))
+        .args(["--set", "nosuchstage.x=1"]);
+    let o = run(c, Duration::from_secs(60));
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nosuchstage"));
 }

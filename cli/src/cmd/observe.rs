@@ -83,7 +83,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     });
     println!("{v}");
     if let Some(p) = &a.out {
-        std::fs::write(p, v.to_string() + "\n").with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, v.to_string() + "\n")
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(ExitCode::SUCCESS)
 }

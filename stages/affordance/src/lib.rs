@@ -85,11 +85,15 @@ struct Current {
     id: String,
     motion: Option<Motion>,
     layout: Option<JointLayout>,
-    /// Frames the pose-end mark says were sent (once it arrived).
-    expected: Option<u64>,
-    /// Cues the cues-end mark says were sent (once it arrived).
-    expected_cues: Option<u64>,
-    cues_taken: u64,
+    /// The pose-end mark's `next_sequence` (once it arrived): every frame of the recording
+    /// has a smaller header sequence.
+    pose_mark: Option<u64>,
+    /// Every frame of the recording has been taken (by the mark, or a later one is next).
+    frames_all_in: bool,
+    /// The cues-end mark's `next_sequence`, once it arrived.
+    cue_mark: Option<u64>,
+    /// Every cue of the recording has been taken.
+    cues_all_in: bool,
     cues: VecDeque<Box<msg::ReferenceCue>>,
     /// Joined mid-recording (first frame not 0), or frames this stage cannot use.
     unusable: Option<String>,
@@ -103,9 +107,10 @@ impl Current {
             id: id.to_string(),
             motion: None,
             layout: None,
-            expected: None,
-            expected_cues: None,
-            cues_taken: 0,
+            pose_mark: None,
+            frames_all_in: false,
+            cue_mark: None,
+            cues_all_in: false,
             cues: VecDeque::new(),
             unusable: None,
             scored: 0,
@@ -113,17 +118,12 @@ impl Current {
         }
     }
 
-    fn frames(&self) -> usize {
-        self.motion.as_ref().map_or(0, |m| m.frames)
-    }
-
     fn pose_done(&self) -> bool {
-        self.expected
-            .is_some_and(|n| self.frames() as u64 >= n || self.unusable.is_some())
+        self.frames_all_in
     }
 
     fn cues_done(&self) -> bool {
-        self.expected_cues.is_some_and(|n| self.cues_taken >= n)
+        self.cues_all_in
     }
 
     /// Adds a frame; frames must come in order from 0 (a gap repeats the last frame, with a
@@ -184,6 +184,12 @@ impl Current {
     }
 }
 
+/// Whether every item before `next` (a mark's `next_sequence`) has been taken, given the
+/// latest item's sequence.
+fn all_in(latest: Option<u64>, next: u64) -> bool {
+    next == 0 || latest.is_some_and(|s| s + 1 >= next)
+}
+
 /// The last frame a cue needs (hold known, or the hold rule's window otherwise).
 fn last_needed(fps: f64, cue: &msg::ReferenceCue) -> usize {
     let hold = match cue.hold() {
@@ -203,6 +209,9 @@ struct Stage {
     scenes: Scenes,
     /// pose-replay's end-of-stream mark was seen.
     pose_ended: bool,
+    /// Header sequences of the latest frame and cue taken.
+    frame_seq: Option<u64>,
+    cue_seq: Option<u64>,
     fill_gaps: bool,
 }
 
@@ -335,6 +344,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         metrics: Metrics::new(stage::AFFORDANCE, &ends),
         scenes: Scenes::default(),
         pose_ended: false,
+        frame_seq: None,
+        cue_seq: None,
         fill_gaps: s.fill_gaps,
     };
     tracing::info!(configs = ?names, bundle = %st.manifest.bundle_id, "serving the pose pathway");
@@ -367,10 +378,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         {
             {
                 cues_end_in.pop();
-                let n = st.metrics.messages_out;
+                let (n, next) = (st.metrics.messages_out, st.scores.next_sequence());
                 st.scores_end.send_with(|m| {
                     m.recording_id = id_text(topics::END_OF_STREAM);
                     m.frame_count = n;
+                    m.next_sequence = next;
                 })?;
                 stream_ended = true;
                 tracing::info!("end of the stream: every cue handled");
@@ -445,59 +457,81 @@ fn step(
     let Some(c) = cur.as_mut() else {
         return Ok(false);
     };
-    // Frames of this recording.
+    // Frames of this recording (leftovers of an earlier one, after joining late, are dropped).
     while let Some(f) = frames_in.peek() {
-        if f.recording_id.as_str() != c.id {
+        let r = f.recording_id.as_str();
+        if r > c.id.as_str() {
+            c.frames_all_in = c.pose_mark.is_some();
             break;
         }
+        let mine = r == c.id;
         if let Some(f) = frames_in.pop() {
-            c.push(&f);
+            st.frame_seq = Some(f.header.sequence);
+            if mine {
+                c.push(&f);
+            }
         }
         progressed = true;
     }
-    if c.expected.is_none()
+    if c.pose_mark.is_none()
         && let Some(e) = pose_end_in.peek()
-        && e.recording_id.as_str() == c.id
+        && (e.recording_id.as_str() == c.id || e.recording_id.as_str() == topics::END_OF_STREAM)
     {
-        c.expected = Some(e.frame_count);
-        pose_end_in.pop();
+        c.pose_mark = Some(e.next_sequence);
+        if e.recording_id.as_str() == c.id {
+            pose_end_in.pop();
+        }
+        progressed = true;
+    }
+    if let Some(next) = c.pose_mark
+        && !c.frames_all_in
+        && all_in(st.frame_seq, next)
+    {
+        c.frames_all_in = true;
         progressed = true;
     }
     // Cues of this recording (earlier recordings' cues are not scored: their frames passed).
     while c.cues.len() < max_pending {
         let Some(q) = cues_in.peek() else { break };
         let r = q.recording_id.as_str().to_string();
-        if r == c.id {
-            if let Some(q) = cues_in.pop() {
-                c.cues.push_back(q);
-                c.cues_taken += 1;
-            }
-        } else if r.as_str() < c.id.as_str() {
-            if let Some(q) = cues_in.pop() {
-                tracing::warn!(reference = q.reference_id.as_str(), recording = %r, "not scored: its recording's frames were not seen");
-            }
-        } else {
-            // A cue of a later recording: no more of this one will come (this stage may
-            // have joined after its first cues and never get the count right).
-            if c.expected_cues.is_none() {
-                c.expected_cues = Some(c.cues_taken);
+        if r.as_str() > c.id.as_str() {
+            // A cue of a later recording: every cue of this one has been taken (this stage
+            // may have joined after its mark).
+            if !c.cues_all_in {
+                c.cues_all_in = true;
                 progressed = true;
             }
             break;
         }
+        if let Some(q) = cues_in.pop() {
+            st.cue_seq = Some(q.header.sequence);
+            if r == c.id {
+                c.cues.push_back(q);
+            } else {
+                tracing::warn!(reference = q.reference_id.as_str(), recording = %r, "not scored: its recording's frames were not seen");
+            }
+        }
         progressed = true;
     }
-    while c.expected_cues.is_none() {
+    while c.cue_mark.is_none() {
         let Some(e) = cues_end_in.peek() else { break };
-        let (r, n) = (e.recording_id.as_str().to_string(), e.frame_count);
+        let (r, next) = (e.recording_id.as_str().to_string(), e.next_sequence);
         if r == c.id {
-            c.expected_cues = Some(n);
+            c.cue_mark = Some(next);
         } else if r == topics::END_OF_STREAM || r.as_str() > c.id.as_str() {
-            // speech-replay has no cue of this recording (or started after it).
-            c.expected_cues = Some(c.cues_taken);
+            // This stage joined after the recording's mark (or speech-replay has none):
+            // wait for what was sent before the later mark.
+            c.cue_mark = Some(next);
             break;
         }
         cues_end_in.pop();
+        progressed = true;
+    }
+    if let Some(next) = c.cue_mark
+        && !c.cues_all_in
+        && all_in(st.cue_seq, next)
+    {
+        c.cues_all_in = true;
         progressed = true;
     }
     // Score every cue whose frames are in.
@@ -520,10 +554,11 @@ fn step(
         progressed = true;
     }
     if c.pose_done() && c.cues_done() && c.cues.is_empty() {
-        let (id, n) = (id_text(&c.id), c.scored);
+        let (id, n, next) = (id_text(&c.id), c.scored, st.scores.next_sequence());
         st.scores_end.send_with(|e| {
             e.recording_id = id;
             e.frame_count = n;
+            e.next_sequence = next;
         })?;
         tracing::debug!(recording = %c.id, scored = n, "recording done");
         *cur = None;

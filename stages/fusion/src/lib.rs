@@ -90,12 +90,13 @@ struct Pathway {
     alive: bool,
     /// The index of the latest cue it scored.
     progress: Option<u64>,
-    /// Recordings it marked done, once all the scores it says it sent for them came.
+    /// Recordings it marked done, once every score before the mark came.
     done: HashSet<String>,
-    /// Marks that came before all their scores did (they travel on different topics).
+    /// Marks that came before the scores they close (they travel on different topics):
+    /// recording -> the mark's `next_sequence`.
     marks: HashMap<String, u64>,
-    /// Scores received per recording.
-    counts: HashMap<String, u64>,
+    /// The latest score's header sequence.
+    seq: Option<u64>,
 }
 
 impl Pathway {
@@ -105,21 +106,26 @@ impl Pathway {
             || self.done.contains(p.cue.recording_id.as_str())
     }
 
-    /// Counts a score of a reference of `recording` and applies a mark it completes.
-    fn count(&mut self, recording: &str) {
-        let n = self.counts.entry(recording.to_string()).or_default();
-        *n += 1;
-        if self.marks.get(recording).is_some_and(|m| *n >= *m) {
-            self.marks.remove(recording);
-            self.done.insert(recording.to_string());
+    /// A score with this header sequence came: apply the marks it completes.
+    fn scored(&mut self, seq: u64) {
+        self.seq = Some(seq);
+        let done: Vec<String> = self
+            .marks
+            .iter()
+            .filter(|(_, next)| seq + 1 >= **next)
+            .map(|(r, _)| r.clone())
+            .collect();
+        for r in done {
+            self.marks.remove(&r);
+            self.done.insert(r);
         }
     }
 
-    fn mark(&mut self, recording: &str, sent: u64) {
-        if self.counts.get(recording).copied().unwrap_or(0) >= sent {
+    fn mark(&mut self, recording: &str, next: u64) {
+        if next == 0 || self.seq.is_some_and(|s| s + 1 >= next) {
             self.done.insert(recording.to_string());
         } else {
-            self.marks.insert(recording.to_string(), sent);
+            self.marks.insert(recording.to_string(), next);
         }
     }
 }
@@ -172,7 +178,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Per recording: cues seen, and (once the mark came) cues sent.
     let mut seen: HashMap<String, u64> = HashMap::new();
     let mut sent: HashMap<String, u64> = HashMap::new();
-    let mut stream_end: Option<u64> = None;
+    let mut stream_end: Option<(u64, u64)> = None;
+    // The latest cue's header sequence: a cue mark is complete once the cues before it came.
+    let mut cue_seq: Option<u64> = None;
+    let all_in = |seq: Option<u64>, next: u64| next == 0 || seq.is_some_and(|s| s + 1 >= next);
     let mut decided_total = 0u64;
     let mut refused = 0u64;
     let mut last_liveness = Instant::now() - Duration::from_secs(60);
@@ -192,6 +201,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         while let Some(c) = cues_in.pop() {
             let rid = c.reference_id.as_str().to_string();
             let rec = c.recording_id.as_str().to_string();
+            cue_seq = Some(c.header.sequence);
             if latest.as_deref().is_none_or(|l| rec.as_str() > l) {
                 latest = Some(rec.clone());
             }
@@ -200,11 +210,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             recording_of.insert(rid.clone(), c.recording_id.as_str().to_string());
             if pose_scores.contains_key(&rid) {
                 pose.progress = pose.progress.max(Some(next_index));
-                pose.count(c.recording_id.as_str());
             }
             if text_scores.contains_key(&rid) {
                 text.progress = text.progress.max(Some(next_index));
-                text.count(c.recording_id.as_str());
             }
             pending.push_back(Pending {
                 cue: c,
@@ -225,9 +233,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(&i) = index_of.get(&rid) {
                 pose.progress = pose.progress.max(Some(i));
             }
-            if let Some(r) = recording_of.get(&rid) {
-                pose.count(r);
-            }
+            pose.scored(p.header.sequence);
             pose_scores.insert(rid, p);
         }
         while let Some(t) = text_in.pop() {
@@ -241,16 +247,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(&i) = index_of.get(&rid) {
                 text.progress = text.progress.max(Some(i));
             }
-            if let Some(r) = recording_of.get(&rid) {
-                text.count(r);
-            }
+            text.scored(t.header.sequence);
             text_scores.insert(rid, t);
         }
         for (q, pw) in [(&mut pose_end_in, &mut pose), (&mut text_end_in, &mut text)] {
             while let Some(e) = q.pop() {
                 let r = e.recording_id.as_str();
                 if r != topics::END_OF_STREAM {
-                    pw.mark(r, e.frame_count);
+                    pw.mark(r, e.next_sequence);
                 }
                 progressed = true;
             }
@@ -258,9 +262,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         while let Some(e) = cues_end_in.pop() {
             let r = e.recording_id.as_str();
             if r == topics::END_OF_STREAM {
-                stream_end = Some(e.frame_count);
+                stream_end = Some((e.frame_count, e.next_sequence));
             } else {
-                sent.insert(r.to_string(), e.frame_count);
+                sent.insert(r.to_string(), e.next_sequence);
             }
             progressed = true;
         }
@@ -376,8 +380,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let done: Vec<String> = sent
             .iter()
             .filter(|(r, n)| {
-                (seen.get(*r).copied().unwrap_or(0) >= **n
-                    || latest.as_deref().is_some_and(|l| l > r.as_str()))
+                (all_in(cue_seq, **n) || latest.as_deref().is_some_and(|l| l > r.as_str()))
                     && !pending
                         .iter()
                         .any(|p| p.cue.recording_id.as_str() == r.as_str())
@@ -387,19 +390,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for r in done {
             sent.remove(&r);
             let n = seen.remove(&r).unwrap_or(0);
+            let next = decisions.next_sequence();
             decisions_end.send_with(|e| {
                 e.recording_id = id_text(&r);
                 e.frame_count = n;
+                e.next_sequence = next;
             })?;
             progressed = true;
         }
-        if let Some(total) = stream_end
+        if let Some((total, next)) = stream_end
+            && all_in(cue_seq, next)
             && sent.is_empty()
             && pending.is_empty()
         {
+            let next = decisions.next_sequence();
             decisions_end.send_with(|e| {
                 e.recording_id = id_text(topics::END_OF_STREAM);
                 e.frame_count = decided_total;
+                e.next_sequence = next;
             })?;
             tracing::info!(
                 decided = decided_total,

@@ -193,14 +193,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let frames_sent = m.frames as u64;
         let end_ns = (m.frames as f64 / m.fps * 1e9) as u64;
+        let next = frames.next_sequence();
         end.send_with(|e| {
             e.header.event_time_ns = end_ns;
             e.recording_id = recording_id;
             e.frame_count = frames_sent;
+            e.next_sequence = next;
         })?;
     }
     if !shutdown::requested() {
-        end.send_with(|e| e.recording_id = id_text(topics::END_OF_STREAM))?;
+        let next = frames.next_sequence();
+        end.send_with(|e| {
+            e.recording_id = id_text(topics::END_OF_STREAM);
+            e.next_sequence = next;
+        })?;
         tracing::info!("every recording sent");
     }
     while s.linger && !shutdown::requested() {

@@ -223,7 +223,11 @@ impl Endpoints {
             }
             _ => None,
         };
-        Ok(Out { iox, zenoh })
+        Ok(Out {
+            iox,
+            zenoh,
+            next: 0,
+        })
     }
 
     /// Subscribes to `topic` into `inbox`: iceoryx2 when its writer runs here, Zenoh when it
@@ -318,6 +322,7 @@ impl Endpoints {
 pub struct Out<M: Message> {
     iox: Option<IoxPublisher<M>>,
     zenoh: Option<ZenohPublisher<M>>,
+    next: u64,
 }
 
 impl<M: Message> std::fmt::Debug for Out<M> {
@@ -332,13 +337,7 @@ impl<M: Message> std::fmt::Debug for Out<M> {
 impl<M: Message> Out<M> {
     /// Publishes `m` (header restamped by each transport).
     pub fn send(&mut self, m: &M) -> Result<(), BusError> {
-        if let Some(p) = &mut self.iox {
-            p.publish(m)?;
-        }
-        if let Some(p) = &mut self.zenoh {
-            p.publish(m)?;
-        }
-        Ok(())
+        self.send_with(|slot| *slot = *m)
     }
 
     /// Fills a message in place and publishes it.
@@ -349,7 +348,14 @@ impl<M: Message> Out<M> {
         if let Some(p) = &mut self.zenoh {
             p.publish_with(&fill)?;
         }
+        self.next += 1;
         Ok(())
+    }
+
+    /// The header sequence the next message will carry (each transport counts from 0, one per
+    /// message), for end marks: every message sent so far has a smaller one.
+    pub fn next_sequence(&self) -> u64 {
+        self.next
     }
 }
 

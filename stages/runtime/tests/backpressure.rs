@@ -48,3 +48,41 @@ fn a_slow_reader_gets_every_frame_in_order() {
     assert_eq!(next, N, "frames missing after 60 s");
     w.join().unwrap();
 }
+
+#[test]
+fn an_invalid_message_is_counted_and_skipped_and_the_next_one_comes() {
+    let ns = Namespace::unique("bad");
+    let reader = IoxBus::new(&ns, "affordance", IoxOptions::default()).unwrap();
+    let writer = IoxBus::new(&ns, "pose-replay", IoxOptions::default()).unwrap();
+    let mut inbox = Inbox::new();
+    let mut q = inbox
+        .add(
+            "pose-frames",
+            reader.subscriber(topics::POSE_FRAMES).unwrap(),
+            8,
+        )
+        .unwrap();
+    let mut p = writer.publisher(topics::POSE_FRAMES).unwrap();
+    // A writer that puts a NaN into a joint (a foreign or broken publisher).
+    p.publish_with(|f| {
+        *f = ex::pose_frame(1);
+        f.joints[3][1] = f32::NAN;
+    })
+    .unwrap();
+    let mut good = ex::pose_frame(2);
+    good.frame_index = 7;
+    p.publish(&good).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let got = loop {
+        if let Some(f) = q.pop() {
+            break f;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the valid frame never came"
+        );
+        inbox.wait(Duration::from_millis(50));
+    };
+    assert_eq!(got.frame_index, 7);
+    assert_eq!(q.decode_errors(), 1);
+}

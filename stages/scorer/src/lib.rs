@@ -133,6 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut last_report = Instant::now();
     let mut done = false;
     let mut decided: Option<u64> = None;
+    let mut decision_seq: Option<u64> = None;
     let mut unscored = 0u64;
     let period = Duration::from_secs_f64(s.report_period_s.max(0.1));
     while !shutdown::requested() {
@@ -145,6 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             progressed = true;
         }
         while let Some(d) = decisions_in.pop() {
+            decision_seq = Some(d.header.sequence);
             waiting.push(d);
             progressed = true;
         }
@@ -182,13 +184,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         waiting = keep;
         while let Some(e) = end_in.pop() {
             if e.recording_id.as_str() == topics::END_OF_STREAM {
-                decided = Some(e.frame_count);
+                decided = Some(e.next_sequence);
             }
             progressed = true;
         }
         // The mark and the decisions travel on different topics: done once all it counts came.
-        if let Some(n) = decided
-            && metrics.messages_in + waiting.len() as u64 >= n
+        if let Some(next) = decided
+            && (next == 0 || decision_seq.is_some_and(|q| q + 1 >= next))
         {
             done = true;
         }

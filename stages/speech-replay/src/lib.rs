@@ -215,16 +215,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             break;
         }
         let n = refs.len() as u64;
+        let next = cues.next_sequence();
         end.send_with(|e| {
             e.header.event_time_ns = (duration * 1e9) as u64;
             e.recording_id = recording_id;
             e.frame_count = n;
+            e.next_sequence = next;
         })?;
     }
     if sent_all {
+        let next = cues.next_sequence();
         end.send_with(|e| {
             e.recording_id = id_text(topics::END_OF_STREAM);
             e.frame_count = total as u64;
+            e.next_sequence = next;
         })?;
         tracing::info!(references = total, "every reference sent");
     }

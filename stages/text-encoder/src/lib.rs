@@ -120,11 +120,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Cues in arrival order; the end marks are applied once every cue before them is done.
     let mut waiting: VecDeque<Box<msg::ReferenceCue>> = VecDeque::new();
     let mut scored_in: std::collections::HashMap<String, u64> = Default::default();
-    // Cues received per recording, and the latest recording a cue came from: a recording's
-    // end mark is passed on once all its cues came (by count: the mark and the cues travel on
-    // different topics) or a later recording's cue did (this stage joined late).
-    let mut received: std::collections::HashMap<String, u64> = Default::default();
+    // The latest recording a cue came from and the latest cue's sequence: a recording's end
+    // mark is passed on once every cue before it came.
     let mut latest: Option<String> = None;
+    let mut cue_seq: Option<u64> = None;
     tracing::info!(configs = ?names, bundle = %manifest.bundle_id, "serving the text pathway");
     while !shutdown::requested() {
         let mut progressed = false;
@@ -134,8 +133,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         while waiting.len() < 64 {
             let Some(c) = cues_in.pop() else { break };
+            cue_seq = Some(c.header.sequence);
             let r = c.recording_id.as_str().to_string();
-            *received.entry(r.clone()).or_default() += 1;
             if latest.as_deref().is_none_or(|l| r.as_str() > l) {
                 latest = Some(r);
             }
@@ -210,25 +209,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         // A recording's end mark is passed on once none of its cues waits any more.
         while let Some(e) = cues_end_in.peek() {
-            let (r, sent) = (e.recording_id.as_str().to_string(), e.frame_count);
+            let (r, next) = (e.recording_id.as_str().to_string(), e.next_sequence);
             if waiting
                 .iter()
                 .any(|c| c.recording_id.as_str() == r || r == topics::END_OF_STREAM)
             {
                 break;
             }
-            let all_came = r == topics::END_OF_STREAM
-                || received.get(&r).copied().unwrap_or(0) >= sent
+            // Every cue before the mark has been taken (the mark can overtake them), or a
+            // later recording's cue has (this stage joined late).
+            let all_came = next == 0
+                || cue_seq.is_some_and(|q| q + 1 >= next)
                 || latest.as_deref().is_some_and(|l| l > r.as_str());
             if !all_came {
                 break;
             }
             cues_end_in.pop();
-            received.remove(&r);
             let n = scored_in.remove(&r).unwrap_or(0);
+            let next = scores.next_sequence();
             scores_end.send_with(|m| {
                 m.recording_id = id_text(&r);
                 m.frame_count = n;
+                m.next_sequence = next;
             })?;
             progressed = true;
         }

@@ -25,7 +25,11 @@ import torch
 import torch.nn as nn
 
 torch.manual_seed(0)
-torch.set_num_threads(2)
+# PyTorch's threads (default 2, the setting). Its two threads wait for each other at every
+# op, so when the other core is busy (another build, say) an epoch can take ten times as long:
+# compare on a quiet machine, or with BENCH_TORCH_THREADS=1, which such load does not distort.
+TORCH_THREADS = int(os.environ.get("BENCH_TORCH_THREADS", "2"))
+torch.set_num_threads(TORCH_THREADS)
 ROOMS = [47, 53, 42, 61, 50]
 N, H, E, D = 3000, 128, 16, 384
 
@@ -99,6 +103,6 @@ if __name__ == "__main__":
               f"ratio {pts[-1] / cds[-1]:.2f}x", flush=True)
     pt, cd = statistics.median(pts), statistics.median(cds)
     print(f"PyTorch plain loop, PT_minilm: {pt:.3f} s/epoch median, {min(pts):.3f} best "
-          f"(torch {torch.__version__}, 2 threads)")
+          f"(torch {torch.__version__}, {TORCH_THREADS} threads)")
     print(f"poserefer (candle), PT_minilm: {cd:.3f} s/epoch median, {min(cds):.3f} best (1 thread)")
     print(f"ratio torch / candle: {pt / cd:.2f}x of the medians, {min(pts) / min(cds):.2f}x of the best")

@@ -122,18 +122,21 @@ impl Epilogue {
         match (&self.mask, self.relu) {
             (Some(m), relu) => {
                 let words = &m.words[offset..offset + out.len()];
-                out.iter_mut().zip(words).for_each(|(o, &w)| {
-                    let v = if relu { o.max(0.0) } else { *o };
-                    *o = v * m.factor(w);
-                })
+                let (threshold, keep) = (m.threshold, m.keep);
+                if relu {
+                    for (o, &w) in out.iter_mut().zip(words) {
+                        let f = if u32::from(w) < threshold { 0.0 } else { keep };
+                        *o = o.max(0.0) * f;
+                    }
+                } else {
+                    for (o, &w) in out.iter_mut().zip(words) {
+                        *o *= if u32::from(w) < threshold { 0.0 } else { keep };
+                    }
+                }
             }
             (None, true) => out.iter_mut().for_each(|o| *o = o.max(0.0)),
             (None, false) => {}
         }
-    }
-
-    fn apply(&self, out: &mut [f32]) {
-        self.apply_at(out, 0);
     }
 
     /// The gradient before the epilogue, from the output and the gradient after it.
@@ -202,13 +205,24 @@ impl CustomOp3 for Linear {
         check_idx(&self.idx, rows, a_rows)?;
         self.epi.check(rows * n)?;
         let (x, w, a) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
-        let mut out = Vec::with_capacity(rows * n);
-        for r in 0..rows {
-            let ar = row_of(&self.idx, r);
-            out.extend_from_slice(&a[ar * n..(ar + 1) * n]);
-        }
+        let mut out = vec![0f32; rows * n];
         let wt = transpose(w, n, k);
-        gemm_epi(rows, n, k, x, k, 1, &wt, &mut out, Some(&self.epi));
+        let init = Init {
+            rows: a,
+            idx: self.idx.as_deref().map(Vec::as_slice),
+        };
+        gemm_epi(
+            rows,
+            n,
+            k,
+            x,
+            k,
+            1,
+            &wt,
+            &mut out,
+            Some(init),
+            Some(&self.epi),
+        );
         Ok((CpuStorage::F32(out), Shape::from((rows, n))))
     }
 
@@ -295,8 +309,8 @@ impl CustomOp2 for PairSum {
                 .zip(&u[ur * n..(ur + 1) * n])
                 .zip(&c[cr * n..(cr + 1) * n])
                 .for_each(|((o, &u), &c)| *o = u + c);
+            self.epi.apply_at(o, r * n);
         }
-        self.epi.apply(&mut out);
         Ok((CpuStorage::F32(out), Shape::from((rows, n))))
     }
 
@@ -363,10 +377,24 @@ pub(crate) fn gemm(
     b: &[f32],
     c: &mut [f32],
 ) {
-    gemm_epi(m, n, k, a, rs, cs, b, c, None);
+    gemm_epi(m, n, k, a, rs, cs, b, c, None, None);
 }
 
-/// [`gemm`], then the epilogue on each element of `c` (applied as the result is stored).
+/// Where a product's accumulators start: row `idx[i]` (or row 0) of `rows`, instead of `c`.
+#[derive(Clone, Copy)]
+struct Init<'a> {
+    rows: &'a [f32],
+    idx: Option<&'a [u32]>,
+}
+
+impl Init<'_> {
+    fn row(&self, i: usize) -> usize {
+        self.idx.map_or(0, |x| x[i] as usize)
+    }
+}
+
+/// [`gemm`] from `init` (when given; `c` is then only written), then the epilogue on each
+/// element of `c` (applied as the result is stored).
 #[allow(clippy::too_many_arguments)]
 fn gemm_epi(
     m: usize,
@@ -377,9 +405,14 @@ fn gemm_epi(
     cs: usize,
     b: &[f32],
     c: &mut [f32],
+    init: Option<Init<'_>>,
     epi: Option<&Epilogue>,
 ) {
     assert!(c.len() >= m * n && b.len() >= k * n);
+    if let Some(init) = init {
+        let rows = init.rows.len() / n.max(1);
+        assert!((0..m).all(|i| init.row(i) < rows));
+    }
     if let Some(Epilogue { mask: Some(mk), .. }) = epi {
         assert!(mk.len() >= m * n);
     }
@@ -393,10 +426,16 @@ fn gemm_epi(
     if avx512() && k > 0 {
         let full = n / NR * NR;
         // SAFETY: the CPU has AVX-512F (checked); the asserts above bound every access.
-        unsafe { avx512::gemm(m, n, k, a, rs, cs, b, c, full, epi) };
+        unsafe { avx512::gemm(m, n, k, a, rs, cs, b, c, full, init, epi) };
         col0 = full;
     }
     if col0 < n {
+        if let Some(init) = init {
+            for i in 0..m {
+                let r = init.row(i);
+                c[i * n + col0..(i + 1) * n].copy_from_slice(&init.rows[r * n + col0..(r + 1) * n]);
+            }
+        }
         if k > 0 {
             gemm_portable(m, n, k, a, rs, cs, b, c, col0);
         }
@@ -470,7 +509,7 @@ fn gemm_portable(
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::{Epilogue, NR};
+    use super::{Epilogue, Init, NR};
 
     /// Rows per micro-kernel: 6 x 4 accumulators, 4 loads of `b` and a broadcast of `a` fit
     /// the 32 registers.
@@ -489,9 +528,16 @@ mod avx512 {
         b: &[f32],
         c: &mut [f32],
         full: usize,
+        init: Option<Init<'_>>,
         epi: Option<&Epilogue>,
     ) {
         let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let (init_rows, init_idx) = match init {
+            Some(Init { rows, idx }) => {
+                (rows.as_ptr(), idx.map_or(std::ptr::null(), <[u32]>::as_ptr))
+            }
+            None => (std::ptr::null(), std::ptr::null()),
+        };
         // The epilogue as the kernel applies it: ReLU, and the mask's words beside `c`.
         let relu = epi.is_some_and(|e| e.relu);
         let mask = epi.and_then(|e| e.mask.as_deref());
@@ -504,40 +550,45 @@ mod avx512 {
             words: wp,
             threshold,
             keep,
+            init_rows,
+            init_idx,
         };
         let mut j = 0;
         while j < full {
             let mut i = 0;
             while i + MR <= m {
                 // SAFETY: rows i..i+MR and columns j..j+NR are inside a, b and c.
-                unsafe { block::<MR>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e) };
+                unsafe { block::<MR>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e) };
                 i += MR;
             }
             // SAFETY: as above, for the remaining rows.
             unsafe {
                 match m - i {
                     0 => {}
-                    1 => block::<1>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
-                    2 => block::<2>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
-                    3 => block::<3>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
-                    4 => block::<4>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
-                    _ => block::<5>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i * n + j, &e),
+                    1 => block::<1>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e),
+                    2 => block::<2>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e),
+                    3 => block::<3>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e),
+                    4 => block::<4>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e),
+                    _ => block::<5>(k, ap.add(i * rs), rs, cs, bp.add(j), n, cp, i, j, &e),
                 }
             }
             j += NR;
         }
     }
 
-    /// The epilogue in raw form; `words` is null without dropout.
+    /// The start and the epilogue in raw form: `init_rows` is null to start from `c`,
+    /// `init_idx` null for row 0; `words` is null without dropout.
     struct Epi {
         relu: bool,
         words: *const u16,
         threshold: u32,
         keep: f32,
+        init_rows: *const f32,
+        init_idx: *const u32,
     }
 
-    /// `R` rows by 64 columns from element `off` of `c`: `c += A b`, accumulating over `k` in
-    /// registers, then the epilogue as the block is stored.
+    /// `R` rows by 64 columns from row `i0`, column `j0` of `c`: `c = start + A b`,
+    /// accumulating over `k` in registers, then the epilogue as the block is stored.
     #[target_feature(enable = "avx512f")]
     #[inline]
     #[allow(clippy::too_many_arguments)]
@@ -549,18 +600,30 @@ mod avx512 {
         b: *const f32,
         ldb: usize,
         c0: *mut f32,
-        off: usize,
+        i0: usize,
+        j0: usize,
         e: &Epi,
     ) {
         // SAFETY: the caller guarantees R rows of a (stride rs, k entries at stride cs), k rows
         // of 64 floats of b at stride ldb, R rows of 64 floats of c at stride ldb from `off`,
         // and (when not null) mask words laid out as c.
         unsafe {
+            let off = i0 * ldb + j0;
             let c = c0.add(off);
             let mut acc = [[_mm512_setzero_ps(); 4]; R];
             for (r, row) in acc.iter_mut().enumerate() {
+                let src = if e.init_rows.is_null() {
+                    c.add(r * ldb)
+                } else {
+                    let a = if e.init_idx.is_null() {
+                        0
+                    } else {
+                        *e.init_idx.add(i0 + r) as usize
+                    };
+                    e.init_rows.add(a * ldb + j0)
+                };
                 for (v, x) in row.iter_mut().enumerate() {
-                    *x = _mm512_loadu_ps(c.add(r * ldb + v * 16));
+                    *x = _mm512_loadu_ps(src.add(v * 16));
                 }
             }
             for p in 0..k {

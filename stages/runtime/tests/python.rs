@@ -18,7 +18,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::{Reaped, eventually, free_port};
-use poserefer_runtime::messages::{DecodeError, MAGIC, example as ex, kind};
+use poserefer_runtime::messages::{DecodeError, MAGIC, SCHEMA_VERSION, example as ex, kind};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, topics};
 use serde_json::Value;
@@ -445,7 +445,7 @@ fn python_reads_and_publishes_frames_over_zenoh() {
                         assert_ne!(*m, MAGIC);
                     }
                     ("version", DecodeError::Version { got, want }) => {
-                        assert_eq!((*got, *want), (2, 1))
+                        assert_eq!((*got, *want), (SCHEMA_VERSION + 1, SCHEMA_VERSION))
                     }
                     ("kind", DecodeError::Kind { got, want, .. }) => {
                         assert_eq!((*got, *want), (kind::DECISION, kind::POSE_FRAME))

@@ -19,7 +19,10 @@ fn set_overrides_the_shipped_settings_and_prints_them() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let printed: toml::Table = toml::from_str(&String::from_utf8_lossy(&o.stdout)).unwrap();
     let want: toml::Table = toml::from_str("max_pending_cues=7").unwrap();
-    assert_eq!(printed["max_pending_cues"], want["max_pending_cues"], "{printed}");
+    assert_eq!(
+        printed["max_pending_cues"], want["max_pending_cues"],
+        "{printed}"
+    );
 }
 
 #[test]
@@ -27,5 +30,8 @@ fn an_unknown_setting_is_refused_with_its_name_and_the_stage() {
     let o = stage(&["--print-settings", "--set", "no_such_key=1"]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("no_such_key") && e.contains("affordance") && e.contains("max_pending_cues"), "{e}");
+    assert!(
+        e.contains("no_such_key") && e.contains("affordance") && e.contains("max_pending_cues"),
+        "{e}"
+    );
 }

@@ -19,7 +19,10 @@ fn set_overrides_the_shipped_settings_and_prints_them() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let printed: toml::Table = toml::from_str(&String::from_utf8_lossy(&o.stdout)).unwrap();
     let want: toml::Table = toml::from_str("report_period_s=0.5").unwrap();
-    assert_eq!(printed["report_period_s"], want["report_period_s"], "{printed}");
+    assert_eq!(
+        printed["report_period_s"], want["report_period_s"],
+        "{printed}"
+    );
 }
 
 #[test]
@@ -27,5 +30,8 @@ fn an_unknown_setting_is_refused_with_its_name_and_the_stage() {
     let o = stage(&["--print-settings", "--set", "no_such_key=1"]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("no_such_key") && e.contains("scorer") && e.contains("report_period_s"), "{e}");
+    assert!(
+        e.contains("no_such_key") && e.contains("scorer") && e.contains("report_period_s"),
+        "{e}"
+    );
 }

@@ -27,5 +27,8 @@ fn an_unknown_setting_is_refused_with_its_name_and_the_stage() {
     let o = stage(&["--print-settings", "--set", "no_such_key=1"]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("no_such_key") && e.contains("text-encoder") && e.contains("config"), "{e}");
+    assert!(
+        e.contains("no_such_key") && e.contains("text-encoder") && e.contains("config"),
+        "{e}"
+    );
 }

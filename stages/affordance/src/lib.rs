@@ -28,6 +28,7 @@ use poserefer_method::model::serve::{self, Part, Reference, ServedPart};
 use poserefer_method::skeleton::JointLayout;
 use poserefer_runtime::inbox::{Inbox, Queue};
 use poserefer_runtime::scenes::Scenes;
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
 };
@@ -64,19 +65,11 @@ pub struct Settings {
 
 impl Args {
     fn flags(&self) -> Vec<(String, toml::Value)> {
-        let mut v = Vec::new();
-        let mut put = |k: &str, x: Option<String>| {
-            if let Some(x) = x {
-                v.push((k.to_string(), toml::Value::String(x)));
-            }
-        };
-        put(
-            "bundle",
-            self.bundle.as_ref().map(|d| d.display().to_string()),
-        );
-        put("config", self.config.clone());
-        put("fold", self.fold.clone());
-        v
+        Flags::default()
+            .text("bundle", self.bundle.as_ref().map(|d| d.display()))
+            .text("config", self.config.as_ref())
+            .text("fold", self.fold.as_ref())
+            .into_vec()
     }
 }
 

@@ -21,6 +21,7 @@ use poserefer_method::model::eval::{confidence, ranking};
 use poserefer_method::model::serve::{self, Part, ServedPart};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::scenes::Scenes;
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
@@ -59,22 +60,12 @@ pub struct Settings {
 
 impl Args {
     fn flags(&self) -> Vec<(String, toml::Value)> {
-        let mut v = Vec::new();
-        let mut put = |k: &str, x: Option<String>| {
-            if let Some(x) = x {
-                v.push((k.to_string(), toml::Value::String(x)));
-            }
-        };
-        put(
-            "bundle",
-            self.bundle.as_ref().map(|d| d.display().to_string()),
-        );
-        put("config", self.config.clone());
-        put("fold", self.fold.clone());
-        if let Some(d) = self.deadline_s {
-            v.push(("deadline_s".into(), toml::Value::Float(d)));
-        }
-        v
+        Flags::default()
+            .text("bundle", self.bundle.as_ref().map(|d| d.display()))
+            .text("config", self.config.as_ref())
+            .text("fold", self.fold.as_ref())
+            .float("deadline_s", self.deadline_s)
+            .into_vec()
     }
 }
 

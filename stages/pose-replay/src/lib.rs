@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Recording};
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, id_text, name as stage, short, sleep_until,
 };
@@ -51,17 +52,11 @@ pub struct Settings {
 
 impl Args {
     fn flags(&self) -> Vec<(String, toml::Value)> {
-        let mut v = Vec::new();
-        if let Some(d) = &self.data {
-            v.push(("data".into(), toml::Value::String(d.display().to_string())));
-        }
-        if let Some(s) = self.speed {
-            v.push(("speed".into(), toml::Value::Float(s)));
-        }
-        if let Some(r) = &self.start_recording {
-            v.push(("start_recording".into(), toml::Value::String(r.clone())));
-        }
-        v
+        Flags::default()
+            .text("data", self.data.as_ref().map(|d| d.display()))
+            .float("speed", self.speed)
+            .text("start_recording", self.start_recording.as_ref())
+            .into_vec()
     }
 }
 

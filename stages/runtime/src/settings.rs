@@ -47,6 +47,41 @@ pub fn parse_set(stage: &str, kv: &str) -> Result<(String, toml::Value), Setting
     Ok((k.to_string(), value))
 }
 
+/// A stage's flags as setting overrides: each flag given becomes `key = value`.
+#[derive(Debug, Default)]
+pub struct Flags(Vec<(String, toml::Value)>);
+
+impl Flags {
+    /// A text or path flag.
+    pub fn text(mut self, key: &str, value: Option<impl std::fmt::Display>) -> Self {
+        if let Some(v) = value {
+            self.0
+                .push((key.into(), toml::Value::String(v.to_string())));
+        }
+        self
+    }
+
+    /// A number flag.
+    pub fn float(mut self, key: &str, value: Option<f64>) -> Self {
+        if let Some(v) = value {
+            self.0.push((key.into(), toml::Value::Float(v)));
+        }
+        self
+    }
+
+    /// A switch: set when given, the shipped value otherwise.
+    pub fn switch(mut self, key: &str, on: bool) -> Self {
+        if on {
+            self.0.push((key.into(), toml::Value::Boolean(true)));
+        }
+        self
+    }
+
+    pub fn into_vec(self) -> Vec<(String, toml::Value)> {
+        self.0
+    }
+}
+
 /// Resolves a stage's settings from its layers, lowest first.
 pub fn resolve<S: DeserializeOwned>(
     stage: &str,

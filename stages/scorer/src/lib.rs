@@ -16,6 +16,7 @@ use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::model::eval::confidence;
 use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, name as stage};
 use poserefer_runtime::{shutdown, topics};
 
@@ -92,16 +93,13 @@ struct Tally {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut flags = Vec::new();
-    if let Some(p) = &args.decisions_out {
-        flags.push((
-            "decisions_out".to_string(),
-            toml::Value::String(p.display().to_string()),
-        ));
-    }
-    if args.exit_when_done {
-        flags.push(("exit_when_done".to_string(), toml::Value::Boolean(true)));
-    }
+    let flags = Flags::default()
+        .text(
+            "decisions_out",
+            args.decisions_out.as_ref().map(|p| p.display()),
+        )
+        .switch("exit_when_done", args.exit_when_done)
+        .into_vec();
     let (s, table): (Settings, _) = args.common.resolve(stage::SCORER, SHIPPED, flags)?;
     if args.common.print_settings {
         print!("{}", toml::to_string(&table)?);

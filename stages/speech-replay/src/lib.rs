@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_method::dataset::{Dataset, HoldSource, Reference};
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, id_text, name as stage, sleep_until,
 };
@@ -54,19 +55,12 @@ pub struct Settings {
 
 impl Args {
     fn flags(&self) -> Vec<(String, toml::Value)> {
-        let mut v = Vec::new();
-        let mut put = |k: &str, x: Option<String>| {
-            if let Some(x) = x {
-                v.push((k.to_string(), toml::Value::String(x)));
-            }
-        };
-        put("data", self.data.as_ref().map(|d| d.display().to_string()));
-        put("start_recording", self.start_recording.clone());
-        put("start_reference", self.start_reference.clone());
-        if let Some(s) = self.speed {
-            v.push(("speed".into(), toml::Value::Float(s)));
-        }
-        v
+        Flags::default()
+            .text("data", self.data.as_ref().map(|d| d.display()))
+            .text("start_recording", self.start_recording.as_ref())
+            .text("start_reference", self.start_reference.as_ref())
+            .float("speed", self.speed)
+            .into_vec()
     }
 }
 

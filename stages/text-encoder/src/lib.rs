@@ -19,6 +19,7 @@ use poserefer_method::model::embed::MiniLmEmbedder;
 use poserefer_method::model::serve::{self, Part, Reference};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::scenes::Scenes;
+use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
@@ -54,23 +55,12 @@ pub struct Settings {
 
 impl Args {
     fn flags(&self) -> Vec<(String, toml::Value)> {
-        let mut v = Vec::new();
-        let mut put = |k: &str, x: Option<String>| {
-            if let Some(x) = x {
-                v.push((k.to_string(), toml::Value::String(x)));
-            }
-        };
-        put(
-            "bundle",
-            self.bundle.as_ref().map(|d| d.display().to_string()),
-        );
-        put("config", self.config.clone());
-        put("fold", self.fold.clone());
-        put(
-            "model_dir",
-            self.model_dir.as_ref().map(|d| d.display().to_string()),
-        );
-        v
+        Flags::default()
+            .text("bundle", self.bundle.as_ref().map(|d| d.display()))
+            .text("config", self.config.as_ref())
+            .text("fold", self.fold.as_ref())
+            .text("model_dir", self.model_dir.as_ref().map(|d| d.display()))
+            .into_vec()
     }
 }
 

@@ -300,13 +300,12 @@ impl Stage {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (s, table): (Settings, _) =
-        args.common
-            .resolve(stage::AFFORDANCE, SHIPPED, args.flags())?;
-    if args.common.print_settings {
-        print!("{}", toml::to_string(&table)?);
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::AFFORDANCE, SHIPPED, args.flags())?
+    else {
         return Ok(());
-    }
+    };
     let manifest = Manifest::read(&s.bundle)
         .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
     let names = serve::select_configs(&manifest, &s.config, Part::Pose)?;

@@ -122,11 +122,12 @@ impl Pathway {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (s, table): (Settings, _) = args.common.resolve(stage::FUSION, SHIPPED, args.flags())?;
-    if args.common.print_settings {
-        print!("{}", toml::to_string(&table)?);
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::FUSION, SHIPPED, args.flags())?
+    else {
         return Ok(());
-    }
+    };
     let manifest = Manifest::read(&s.bundle)
         .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
     let names = serve::select_configs(&manifest, &s.configs, Part::Gate)?;
@@ -158,7 +159,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bundle_id = manifest.bundle_id.clone();
     let mut pending: VecDeque<Pending> = VecDeque::new();
     let mut index_of: HashMap<String, u64> = HashMap::new();
-    let mut recording_of: HashMap<String, String> = HashMap::new();
     // The latest recording a cue came from: earlier recordings' cues no longer come.
     let mut latest: Option<String> = None;
     let mut next_index = 0u64;
@@ -198,7 +198,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             *seen.entry(rec).or_default() += 1;
             index_of.insert(rid.clone(), next_index);
-            recording_of.insert(rid.clone(), c.recording_id.as_str().to_string());
             if pose_scores.contains_key(&rid) {
                 pose.progress = pose.progress.max(Some(next_index));
             }
@@ -285,7 +284,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let ps = pose_scores.remove(&rid);
             let ts = text_scores.remove(&rid);
             index_of.remove(&rid);
-            recording_of.remove(&rid);
             progressed = true;
             let Some(cue) = p else { break };
             if ps.is_none() && ts.is_none() {

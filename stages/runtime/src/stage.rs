@@ -549,6 +549,30 @@ impl CommonArgs {
     }
 }
 
+impl CommonArgs {
+    /// The stage's resolved settings, or `None` after printing them for `--print-settings`
+    /// (the stage then exits without touching the bus).
+    pub fn settings<S: serde::de::DeserializeOwned>(
+        &self,
+        stage: &str,
+        shipped: &str,
+        flags: Vec<(String, toml::Value)>,
+    ) -> Result<Option<S>, crate::settings::SettingsError> {
+        let (s, table) = self.resolve(stage, shipped, flags)?;
+        if self.print_settings {
+            let text =
+                toml::to_string(&table).map_err(|e| crate::settings::SettingsError::Invalid {
+                    stage: stage.into(),
+                    what: "printing the settings".into(),
+                    message: e.to_string(),
+                })?;
+            print!("{text}");
+            return Ok(None);
+        }
+        Ok(Some(s))
+    }
+}
+
 /// Sleeps until `deadline` in short naps, returning early (false) when asked to stop.
 pub fn sleep_until(deadline: Instant) -> bool {
     loop {

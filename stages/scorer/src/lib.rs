@@ -100,11 +100,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .switch("exit_when_done", args.exit_when_done)
         .into_vec();
-    let (s, table): (Settings, _) = args.common.resolve(stage::SCORER, SHIPPED, flags)?;
-    if args.common.print_settings {
-        print!("{}", toml::to_string(&table)?);
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::SCORER, SHIPPED, flags)?
+    else {
         return Ok(());
-    }
+    };
     let ends = Endpoints::open(stage::SCORER, &args.common.bus)?;
     let mut inbox = Inbox::new();
     let mut truth_in = ends.subscribe(&mut inbox, topics::GROUND_TRUTH, 256)?;

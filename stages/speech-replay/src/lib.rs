@@ -121,13 +121,12 @@ pub fn schedule<'a>(
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (s, table): (Settings, _) =
-        args.common
-            .resolve(stage::SPEECH_REPLAY, SHIPPED, args.flags())?;
-    if args.common.print_settings {
-        print!("{}", toml::to_string(&table)?);
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::SPEECH_REPLAY, SHIPPED, args.flags())?
+    else {
         return Ok(());
-    }
+    };
     if !(s.speed >= 0.0 && s.speed.is_finite()) {
         anyhow::bail!(
             "speed {}: must be 0 (as fast as possible) or positive",

@@ -65,13 +65,12 @@ impl Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (s, table): (Settings, _) =
-        args.common
-            .resolve(stage::TEXT_ENCODER, SHIPPED, args.flags())?;
-    if args.common.print_settings {
-        print!("{}", toml::to_string(&table)?);
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::TEXT_ENCODER, SHIPPED, args.flags())?
+    else {
         return Ok(());
-    }
+    };
     let manifest = Manifest::read(&s.bundle)
         .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
     let names = serve::select_configs(&manifest, &s.config, Part::Text)?;

@@ -30,7 +30,7 @@ enum Command {
     /// Embed texts with the frozen all-MiniLM-L6-v2 sentence encoder.
     Embed(cmd::embed::Args),
     /// Benchmark the transports: ping-pong and streaming over iceoryx2, Zenoh and raw TCP.
-    Bench(cmd::bench::Args),
+    Bench(poserefer_bench::transport::Args),
     /// Make a lab's CA and mutual-TLS certificates for Zenoh between hosts.
     Certs(cmd::certs::Args),
     /// Train a model bundle (one seed; every configuration's fold models).
@@ -45,26 +45,40 @@ enum Command {
     Ctl(cmd::ctl::Args),
     /// Measure a running pipeline's decision latency after the last frame each one needs.
     Observe(cmd::observe::Args),
+    /// Run one stage of the pipeline as this process (what the launcher starts).
+    #[command(subcommand)]
+    Stage(cmd::stage::Stage),
+    /// One end of an edge for the benchmark and the cross-process tests (an echo).
+    #[command(hide = true)]
+    BusPeer {
+        /// `echo|ping --transport ...` (see `poserefer_bench::peer`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 fn main() -> std::process::ExitCode {
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        // candle's CPU backend splits even small elementwise ops over a spinning thread pool;
-        // at this model's sizes that costs more than it saves (a text-pathway epoch: 2.4 s with
-        // it, 0.65 s without), and training already runs one model per core.
-        // SAFETY: nothing else runs yet: no thread has been started that could read the
-        // environment concurrently.
-        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    let cli = Cli::parse();
+    // SAFETY: nothing else runs yet (parsing flags starts no thread), so writing the
+    // environment cannot race a reader. Stages and the bench's echo also get Zenoh's
+    // one-runtime layout; every command gets one candle thread unless CANDLE_NUM_THREADS says
+    // otherwise (see `stage::prepare_process`).
+    unsafe {
+        match cli.command {
+            Command::Stage(_) | Command::BusPeer { .. } => {
+                poserefer_runtime::stage::prepare_process()
+            }
+            _ => one_candle_thread(),
+        }
     }
     // Logs to stderr, quiet by default (RUST_LOG opens them up); iceoryx2's own to errors.
     poserefer_runtime::init_logging();
-    let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => cmd::run::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Data(args) => cmd::data::run(args),
         Command::Embed(args) => cmd::embed::run(args),
-        Command::Bench(args) => cmd::bench::run(args),
+        Command::Bench(args) => poserefer_bench::transport::run(args),
         Command::Certs(args) => cmd::certs::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
@@ -72,6 +86,8 @@ fn main() -> std::process::ExitCode {
         Command::Launch(args) => cmd::launch::run(args),
         Command::Ctl(args) => cmd::ctl::run(args),
         Command::Observe(args) => cmd::observe::run(args),
+        Command::Stage(stage) => return cmd::stage::run(stage),
+        Command::BusPeer { args } => return poserefer_bench::peer::main(args),
     };
     match result {
         Ok(code) => code,
@@ -79,5 +95,19 @@ fn main() -> std::process::ExitCode {
             eprintln!("error: {err:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// candle's CPU backend splits even small elementwise ops over a spinning thread pool; at this
+/// model's sizes that costs more than it saves (a text-pathway epoch: 2.4 s with it, 0.65 s
+/// without), and training already runs one model per core.
+///
+/// # Safety
+///
+/// It writes the environment: only while the process has one thread.
+unsafe fn one_candle_thread() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: the caller guarantees a single thread.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
 }

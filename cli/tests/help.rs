@@ -1,6 +1,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-//! Every subcommand answers `--help`. (This test also makes `cargo test` build the
-//! `poserefer` binary that the end-to-end tests in `tests/` run.)
+//! Every subcommand, and every stage, answers `--help`. (This crate's integration tests are
+//! also what makes `cargo test --workspace` build the `poserefer` binary that the end-to-end
+//! tests in `tests/` run.)
 
 use std::process::Command;
 
@@ -15,6 +16,19 @@ fn every_subcommand_has_help() {
         &["embed", "--help"],
         &["bench", "--help"],
         &["certs", "--help"],
+        &["train", "--help"],
+        &["eval", "--help"],
+        &["reproduce", "--help"],
+        &["launch", "--help"],
+        &["ctl", "--help"],
+        &["observe", "--help"],
+        &["stage", "--help"],
+        &["stage", "pose-replay", "--help"],
+        &["stage", "speech-replay", "--help"],
+        &["stage", "affordance", "--help"],
+        &["stage", "text-encoder", "--help"],
+        &["stage", "fusion", "--help"],
+        &["stage", "scorer", "--help"],
     ] {
         let out = Command::new(exe)
             .args(args)

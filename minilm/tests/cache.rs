@@ -138,7 +138,7 @@ fn a_model_sha_that_is_not_hex_is_refused() {
 }
 
 fn real_model() -> MiniLm {
-    let files = ModelFiles::provision(&ProvisionOptions::from_env()).unwrap();
+    let files = ModelFiles::provision(&test_options()).unwrap();
     MiniLm::load(&files).unwrap()
 }
 
@@ -169,5 +169,16 @@ fn get_or_compute_computes_stores_and_then_reads() {
     match cache.get_or_compute(&model, &["the lamp", "brand new", ""]) {
         Err(CacheError::Embed(poserefer_minilm::Error::EmptyText { index: 2 })) => {}
         other => panic!("{other:?}"),
+    }
+}
+
+/// The standard search, with the tests' own cache (`target/test-cache`) in place of the
+/// user's: the model is fetched there, never into `~/.cache/poserefer`.
+fn test_options() -> ProvisionOptions {
+    let [(_, cache), (_, hub)] = poserefer_test_support::paths::cache_env();
+    ProvisionOptions {
+        cache_root: Some(cache),
+        hf_hub: Some(hub),
+        ..ProvisionOptions::from_env()
     }
 }

@@ -37,7 +37,7 @@ fn fixture() -> Fixture {
 fn model() -> &'static MiniLm {
     static MODEL: OnceLock<MiniLm> = OnceLock::new();
     MODEL.get_or_init(|| {
-        let files = ModelFiles::provision(&ProvisionOptions::from_env())
+        let files = ModelFiles::provision(&test_options())
             .unwrap_or_else(|e| panic!("{e}: {:?}", std::error::Error::source(&e)));
         MiniLm::load(&files).unwrap()
     })
@@ -147,7 +147,7 @@ fn many_chunks_on_several_threads_match_sentence_transformers() {
         .iter()
         .map(|&i| f.cases[i % f.cases.len()].text.as_str())
         .collect();
-    let files = ModelFiles::provision(&ProvisionOptions::from_env()).unwrap();
+    let files = ModelFiles::provision(&test_options()).unwrap();
     let mut model = MiniLm::load(&files).unwrap();
     model.set_threads(2);
     let batch = model.embed_batch(&texts).unwrap();
@@ -162,11 +162,22 @@ fn many_chunks_on_several_threads_match_sentence_transformers() {
 #[test]
 fn parallel_single_matches_sentence_transformers() {
     let f = fixture();
-    let files = ModelFiles::provision(&ProvisionOptions::from_env()).unwrap();
+    let files = ModelFiles::provision(&test_options()).unwrap();
     let mut model = MiniLm::load(&files).unwrap();
     model.set_parallel_single(true);
     for case in &f.cases {
         let cos = model.embed(&case.text).unwrap().cosine(&case.embedding);
         assert!(cos >= MIN_COSINE, "cosine {cos} for {:?}", case.text);
+    }
+}
+
+/// The standard search, with the tests' own cache (`target/test-cache`) in place of the
+/// user's: the model is fetched there, never into `~/.cache/poserefer`.
+fn test_options() -> ProvisionOptions {
+    let [(_, cache), (_, hub)] = poserefer_test_support::paths::cache_env();
+    ProvisionOptions {
+        cache_root: Some(cache),
+        hf_hub: Some(hub),
+        ..ProvisionOptions::from_env()
     }
 }

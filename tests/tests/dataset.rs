@@ -5,17 +5,17 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use poserefer_tests::{bin, repo, run, tree_hash};
+use poserefer_test_support::{poserefer, repo, run, tree_hash};
 
 const TIMEOUT: Duration = Duration::from_secs(240);
 
 /// A small generator configuration: 5 recordings of 12 references.
 fn small_config(dir: &Path) -> PathBuf {
-    poserefer_tests::small_synth_config(dir, "synth-small", 60, false)
+    poserefer_test_support::small_synth_config(dir, "synth-small", 60, false)
 }
 
 fn synth(out: &Path, seed: u64, config: Option<&Path>, threads: &str) {
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["synth", "--out"])
         .arg(out)
         .args(["--seed", &seed.to_string()])
@@ -33,7 +33,7 @@ fn synth(out: &Path, seed: u64, config: Option<&Path>, threads: &str) {
 
 /// Runs `data check`; returns (success, stdout, stderr).
 fn check(dir: &Path) -> (bool, String, String) {
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["data", "check"]).arg(dir);
     let o = run(cmd, TIMEOUT);
     (
@@ -408,7 +408,7 @@ fn main_job_generates_checks_trains_and_runs_the_pipeline() {
     let data = tmp.path().join("standin");
     let bundle = tmp.path().join("bundle");
     let decisions = tmp.path().join("run/decisions.jsonl");
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["run", "--epochs", "1", "--data"])
         .arg(&data)
         .arg("--bundle")
@@ -416,7 +416,7 @@ fn main_job_generates_checks_trains_and_runs_the_pipeline() {
         .arg("--decisions-out")
         .arg(&decisions)
         .arg("--launch")
-        .arg(poserefer_tests::repo().join("launch/local.toml"));
+        .arg(poserefer_test_support::repo().join("launch/local.toml"));
     let o = run(cmd, Duration::from_secs(1800));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // stdout: the data check, then the scorer's results and each stage's figures.

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use poserefer_tests::{Reaped, bin, run};
+use poserefer_test_support::{Reaped, poserefer, run};
 
 fn lines(out: &[u8]) -> Vec<serde_json::Value> {
     String::from_utf8_lossy(out)
@@ -26,7 +26,7 @@ fn norm(v: &serde_json::Value) -> f64 {
 
 #[test]
 fn embeds_arguments_in_order() {
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["embed", "put the cup on that one", "that lamp"]);
     let o = run(cmd, Duration::from_secs(300));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -42,7 +42,7 @@ fn embeds_arguments_in_order() {
 
 /// Runs `poserefer embed` with `input` on stdin.
 fn embed_stdin(input: &str) -> std::process::Output {
-    let mut cmd: Command = bin("poserefer");
+    let mut cmd: Command = poserefer();
     cmd.arg("embed")
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())

@@ -5,15 +5,15 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use poserefer_tests::{bin, run};
+use poserefer_test_support::{poserefer, run};
 
 const TIMEOUT: Duration = Duration::from_secs(900);
 
 /// The shipped generator with 5 recordings of 24 references, optionally with renamed rooms.
 fn small_data(dir: &Path, name: &str, seed: u64, rename_rooms: bool) -> PathBuf {
-    let cfg = poserefer_tests::small_synth_config(dir, name, 120, rename_rooms);
+    let cfg = poserefer_test_support::small_synth_config(dir, name, 120, rename_rooms);
     let out = dir.join(name);
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["synth", "--out"])
         .arg(&out)
         .args(["--seed", &seed.to_string(), "--config"])
@@ -23,8 +23,8 @@ fn small_data(dir: &Path, name: &str, seed: u64, rename_rooms: bool) -> PathBuf 
     out
 }
 
-fn poserefer(args: &[&str]) -> (String, String) {
-    let mut cmd = bin("poserefer");
+fn poserefer_ok(args: &[&str]) -> (String, String) {
+    let mut cmd = poserefer();
     cmd.args(args);
     let o = run(cmd, TIMEOUT);
     let (out, err) = (
@@ -49,7 +49,7 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
     let d = data.to_str().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     for out in [&a, &b] {
-        poserefer(&[
+        poserefer_ok(&[
             "reproduce",
             "--data",
             d,
@@ -196,7 +196,7 @@ fn train_then_eval_writes_decisions_and_scores_unseen_rooms() {
         other.to_str().unwrap(),
         bundle.to_str().unwrap(),
     );
-    poserefer(&[
+    poserefer_ok(&[
         "train",
         "--config",
         "PT_minilm",
@@ -227,7 +227,7 @@ fn train_then_eval_writes_decisions_and_scores_unseen_rooms() {
     }
 
     let decisions = tmp.path().join("d.jsonl");
-    let (out, _) = poserefer(&[
+    let (out, _) = poserefer_ok(&[
         "eval",
         "--bundle",
         b,
@@ -276,7 +276,7 @@ fn train_then_eval_writes_decisions_and_scores_unseen_rooms() {
     }
     // --only pose: the pose pathway alone.
     let pose_out = tmp.path().join("p.jsonl");
-    poserefer(&[
+    poserefer_ok(&[
         "eval",
         "--bundle",
         b,
@@ -299,7 +299,7 @@ fn train_then_eval_writes_decisions_and_scores_unseen_rooms() {
     .unwrap();
     assert_eq!(first["mode"], "pose_only");
     // A dataset with rooms the bundle never saw: scored by the all-rooms model.
-    let (out, _) = poserefer(&["eval", "--bundle", b, "--data", o, "--config", "PT"]);
+    let (out, _) = poserefer_ok(&["eval", "--bundle", b, "--data", o, "--config", "PT"]);
     let s: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(s["results"][0]["n"].as_u64().unwrap() > 80);
 }
@@ -309,7 +309,7 @@ fn eval_with_an_unknown_configuration_is_a_clear_error() {
     let tmp = tempfile::tempdir().unwrap();
     let data = small_data(tmp.path(), "small", 4, false);
     let bundle = tmp.path().join("bundle");
-    poserefer(&[
+    poserefer_ok(&[
         "train",
         "--config",
         "P",
@@ -320,7 +320,7 @@ fn eval_with_an_unknown_configuration_is_a_clear_error() {
         "--epochs",
         "1",
     ]);
-    let mut cmd = bin("poserefer");
+    let mut cmd = poserefer();
     cmd.args(["eval", "--bundle"])
         .arg(&bundle)
         .arg("--data")
@@ -340,7 +340,7 @@ fn noise_sweep_reports_every_level() {
     let tmp = tempfile::tempdir().unwrap();
     let data = small_data(tmp.path(), "small", 5, false);
     let out = tmp.path().join("sweep");
-    poserefer(&[
+    poserefer_ok(&[
         "reproduce",
         "--data",
         data.to_str().unwrap(),

@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-//! The pipeline as real processes (`poserefer launch` and the six stage binaries on
-//! iceoryx2), against the offline evaluator:
+//! The pipeline as real processes (`poserefer launch` and the six stages, each its own
+//! `poserefer stage NAME` process, on iceoryx2), against the offline evaluator:
 //! - online equals offline on the whole stand-in at `--speed 0`, and in real time (`--speed
 //!   1`) on a short recording: the same references, the same full ranking, scores within
 //!   1e-5, mode `fused`;
@@ -8,7 +8,8 @@
 //!   equals `poserefer eval --config C [--only pose]` for its own configuration and mode;
 //! - `launch/two-hosts.toml` across two network namespaces joined by a veth pair (the text
 //!   pathway on the second "host", Zenoh with mutual TLS between the hosts' routers), again
-//!   equal to the offline decisions. Skips, saying so, where namespaces cannot be made.
+//!   equal to the offline decisions. It needs root and iproute2: it is marked ignored (so a
+//!   plain `cargo test` lists it with the reason) and fails, never skips, where it cannot set up.
 //!
 //! One dataset and one bundle (PT_minilm and PT, 1 epoch: the comparison does not need a good
 //! model) are made once for the file. Every process runs under a hard timeout and is reaped.
@@ -18,7 +19,11 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use poserefer_tests::{Stoppable, bin, run, small_synth_config, unique_pipeline};
+use poserefer_test_support::netns::HostPair;
+use poserefer_test_support::paths::cache_env;
+use poserefer_test_support::{
+    Stoppable, bin_dir, poserefer, require, run, small_synth_config, unique_pipeline,
+};
 use serde_json::Value;
 
 struct Fixture {
@@ -44,20 +49,20 @@ fn fixture() -> &'static Fixture {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
         let standin = root.join("standin");
-        let mut c = bin("poserefer");
+        let mut c = poserefer();
         c.args(["synth", "--out"]).arg(&standin);
         ok(&run(c, Duration::from_secs(300)), "synth (stand-in)");
         // A short dataset: one recording per room of five references (about 20 s each).
         let cfg = small_synth_config(&root, "short", 25, false);
         let short = root.join("short");
-        let mut c = bin("poserefer");
+        let mut c = poserefer();
         c.args(["synth", "--out"])
             .arg(&short)
             .arg("--config")
             .arg(&cfg);
         ok(&run(c, Duration::from_secs(300)), "synth (short)");
         let bundle = root.join("bundle");
-        let mut c = bin("poserefer");
+        let mut c = poserefer();
         c.args([
             "train",
             "--config",
@@ -100,7 +105,7 @@ fn eval_only(
     );
     let path = f.root.join(name);
     if !path.exists() {
-        let mut c = bin("poserefer");
+        let mut c = poserefer();
         c.args(["eval", "--bundle"])
             .arg(&f.bundle)
             .arg("--data")
@@ -163,9 +168,9 @@ fn launch(
     out: &Path,
     extra: &[&str],
 ) -> Stoppable {
-    let mut c = bin("poserefer");
+    let mut c = poserefer();
     c.arg("launch")
-        .arg(poserefer_tests::repo().join("launch/local.toml"))
+        .arg(poserefer_test_support::repo().join("launch/local.toml"))
         .args([
             "--pipeline",
             pipeline,
@@ -262,7 +267,7 @@ fn online_equals_offline_in_real_time_on_a_short_recording() {
 }
 
 fn ctl(pipeline: &str, args: &[&str]) -> String {
-    let mut c = bin("poserefer");
+    let mut c = poserefer();
     c.args(["ctl", "--pipeline", pipeline]).args(args);
     let out = run(c, Duration::from_secs(60));
     ok(&out, &format!("ctl {args:?}"));
@@ -383,51 +388,19 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
     }
 }
 
-/// Deletes network namespaces (and their veth pair) on drop.
-struct Netns(Vec<String>);
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        for n in &self.0 {
-            let _ = std::process::Command::new("ip")
-                .args(["netns", "del", n])
-                .status();
-        }
-    }
-}
-
-fn ip(args: &[&str]) -> bool {
-    std::process::Command::new("ip")
-        .args(args)
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
 #[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
 fn two_hosts_over_zenoh_with_tls_equal_offline() {
     let f = fixture();
-    let id = std::process::id() % 100_000;
-    let (a, b) = (format!("prla{id}"), format!("prlb{id}"));
-    let _guard = Netns(vec![a.clone(), b.clone()]);
-    if !ip(&["netns", "add", &a]) || !ip(&["netns", "add", &b]) {
-        eprintln!("SKIP: cannot create network namespaces here (needs root and iproute2)");
-        return;
-    }
-    let (o2, o3) = ((id / 64) % 256, (id % 64) * 4);
-    let (ip_a, ip_b) = (format!("10.{o2}.{o3}.1"), format!("10.{o2}.{o3}.2"));
-    let (va, vb) = (format!("pla{id}"), format!("plb{id}"));
-    let linked = ip(&[
-        "link", "add", &va, "netns", &a, "type", "veth", "peer", "name", &vb, "netns", &b,
-    ]) && ip(&["-n", &a, "addr", "add", &format!("{ip_a}/30"), "dev", &va])
-        && ip(&["-n", &b, "addr", "add", &format!("{ip_b}/30"), "dev", &vb])
-        && ip(&["-n", &a, "link", "set", &va, "up"])
-        && ip(&["-n", &b, "link", "set", &vb, "up"])
-        && ip(&["-n", &a, "link", "set", "lo", "up"])
-        && ip(&["-n", &b, "link", "set", "lo", "up"]);
-    assert!(linked, "could not set up the veth pair");
+    let hosts = require(
+        "root and iproute2 (network namespaces)",
+        HostPair::create("e2e"),
+    );
+    let (ip_a, ip_b) = (hosts.ip_a.clone(), hosts.ip_b.clone());
+    let id = std::process::id();
     // The lab's certificates, as the launch file's comment says to make them.
     let certs = f.root.join(format!("certs-{id}"));
-    let mut c = bin("poserefer");
+    let mut c = poserefer();
     c.args(["certs", "--out"]).arg(&certs);
     for n in [
         "robot",
@@ -445,7 +418,8 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     ok(&run(c, Duration::from_secs(60)), "certs");
     // The shipped two-host file with this test's addresses and certificates.
     let shipped =
-        std::fs::read_to_string(poserefer_tests::repo().join("launch/two-hosts.toml")).unwrap();
+        std::fs::read_to_string(poserefer_test_support::repo().join("launch/two-hosts.toml"))
+            .unwrap();
     let file = f.root.join(format!("two-hosts-{id}.toml"));
     std::fs::write(
         &file,
@@ -461,9 +435,8 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     let pipeline = unique_pipeline("e2e-2h");
     let out = f.root.join(format!("two-hosts-{id}.jsonl"));
     let launcher = |netns: &str, host: &str, extra: &[&str]| {
-        let mut c = std::process::Command::new("ip");
-        c.args(["netns", "exec", netns])
-            .arg(poserefer_tests::bin_dir().join("poserefer"))
+        let mut c = HostPair::exec(netns, &bin_dir().join("poserefer"));
+        c.envs(cache_env())
             .arg("launch")
             .arg(&file)
             .args([
@@ -485,9 +458,13 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
             .args(extra);
         Stoppable::spawn(c, &f.root, &format!("{pipeline}-{host}"))
     };
-    let mut ws = launcher(&b, "workstation", &[]);
+    let mut ws = launcher(&hosts.b, "workstation", &[]);
     let out_s = out.display().to_string();
-    let mut robot = launcher(&a, "robot", &["--until-done", "--decisions-out", &out_s]);
+    let mut robot = launcher(
+        &hosts.a,
+        "robot",
+        &["--until-done", "--decisions-out", &out_s],
+    );
     let status = robot.wait(Duration::from_secs(300));
     assert!(
         status.success(),
@@ -622,7 +599,7 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
     let f = fixture();
     let bad = f.root.join("bad-launch.toml");
     std::fs::write(&bad, "pipeline = \"x\"\n[[stages]]\nname = \"afordance\"\n").unwrap();
-    let mut c = bin("poserefer");
+    let mut c = poserefer();
     c.arg("launch").arg(&bad);
     let o = run(c, Duration::from_secs(60));
     assert!(!o.status.success());
@@ -631,9 +608,9 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
         e.contains("afordance") && e.contains("stages[0]") && e.contains("bad-launch.toml"),
         "{e}"
     );
-    let mut c = bin("poserefer");
+    let mut c = poserefer();
     c.arg("launch")
-        .arg(poserefer_tests::repo().join("launch/local.toml"))
+        .arg(poserefer_test_support::repo().join("launch/local.toml"))
         .args(["--set", "nosuchstage.x=1"]);
     let o = run(c, Duration::from_secs(60));
     assert!(!o.status.success());

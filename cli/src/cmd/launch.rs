@@ -188,25 +188,18 @@ struct Supervised {
     last_exit: Option<String>,
 }
 
-fn bin_dir() -> anyhow::Result<PathBuf> {
+/// The command that runs stage `name`: this program, `stage NAME` (one program holds every
+/// stage, so what `cargo run -p poserefer-cli` built is all the launcher needs).
+fn stage_command(name: &str) -> anyhow::Result<Command> {
     let exe = std::env::current_exe().context("finding the poserefer binary")?;
-    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_default())
-}
-
-fn stage_binary(name: &str) -> anyhow::Result<PathBuf> {
-    let p = bin_dir()?.join(format!("poserefer-{name}"));
-    if !p.exists() {
-        anyhow::bail!(
-            "{} not found: stage binaries are found beside the poserefer binary (build the workspace: cargo build --release --workspace --bins)",
-            p.display()
-        );
-    }
-    Ok(p)
+    let mut cmd = Command::new(exe);
+    cmd.arg("stage").arg(name);
+    Ok(cmd)
 }
 
 impl Supervised {
     fn spawn(&mut self, log_dir: Option<&Path>) -> anyhow::Result<()> {
-        let mut cmd = Command::new(stage_binary(&self.entry.name)?);
+        let mut cmd = stage_command(&self.entry.name)?;
         cmd.args(&self.args);
         for kv in &self.overrides {
             cmd.arg("--set").arg(kv);
@@ -641,10 +634,9 @@ fn control(c: &msg::Control, stages: &mut [Supervised], log_dir: Option<&Path>) 
 }
 
 /// The stage's resolved settings with its launch arguments (and `sets`), from the stage
-/// binary itself.
+/// itself (`poserefer stage NAME --print-settings`).
 fn print_settings(s: &Supervised, sets: &[String]) -> Result<String, String> {
-    let bin = stage_binary(&s.entry.name).map_err(|e| format!("{e:#}"))?;
-    let mut cmd = Command::new(bin);
+    let mut cmd = stage_command(&s.entry.name).map_err(|e| format!("{e:#}"))?;
     cmd.args(&s.args).arg("--print-settings");
     for kv in s.overrides.iter().chain(sets) {
         cmd.arg("--set").arg(kv);

@@ -1,6 +1,5 @@
 //! One module per subcommand.
 
-pub mod bench;
 pub mod certs;
 pub mod common;
 pub mod ctl;
@@ -12,5 +11,6 @@ pub mod observe;
 pub mod reproduce;
 pub mod router;
 pub mod run;
+pub mod stage;
 pub mod synth;
 pub mod train;

@@ -36,11 +36,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/affordance.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-affordance",
-    about = "Angular affordance and the pose pathway."
-)]
+/// The stage's flags (`poserefer stage affordance --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -27,11 +27,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/fusion.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-fusion",
-    about = "z-normalisation, the gate, and one Decision per reference."
-)]
+/// The stage's flags (`poserefer stage fusion --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

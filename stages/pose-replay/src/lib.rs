@@ -20,11 +20,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/pose-replay.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-pose-replay",
-    about = "Replays a dataset's motion as PoseFrames."
-)]
+/// The stage's flags (`poserefer stage pose-replay --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -14,7 +14,6 @@
 //! on iceoryx2 0.10, so the runtime puts a cross-host edge on Zenoh itself (the same bytes as
 //! iceoryx2 carries, so no translation is needed).
 
-pub mod bench;
 pub mod certs;
 mod error;
 pub mod inbox;

@@ -587,25 +587,34 @@ pub fn sleep_until(deadline: Instant) -> bool {
     }
 }
 
-/// A stage's `main`: logging, the stop flag on SIGINT/SIGTERM, flags, then `run`; an error
-/// is printed with its causes and the exit code is 1.
-pub fn main_of<A: clap::Parser>(
-    run: impl FnOnce(A) -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
-) -> std::process::ExitCode {
+/// Sets up a process that will run a stage (or another bus peer) before any thread starts:
+/// one candle thread, unless `CANDLE_NUM_THREADS` says otherwise (a stage shares two cores
+/// with five others, and runs the same arithmetic as the single-threaded evaluator), and
+/// Zenoh's one-runtime layout (docs/PERFORMANCE.md).
+///
+/// # Safety
+///
+/// It writes the environment: call it while the process has one thread only.
+pub unsafe fn prepare_process() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        // SAFETY: no other thread exists yet. A stage shares two cores with five others:
-        // one thread each, and the same arithmetic as the single-threaded evaluator.
+        // SAFETY: the caller guarantees that no other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
-    // SAFETY: as above, before any thread: Zenoh's one-runtime layout (docs/PERFORMANCE.md).
+    // SAFETY: as above.
     unsafe { crate::zen::use_single_runtime() };
-    crate::init_logging();
+}
+
+/// Runs a stage as this process (`poserefer stage NAME`): the stop flag on SIGINT/SIGTERM,
+/// then `run`; an error is printed with its causes and the exit code is 1. The caller has
+/// called [`prepare_process`] and set up logging.
+pub fn exit_code_of(
+    run: impl FnOnce() -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
+) -> std::process::ExitCode {
     if let Err(e) = crate::shutdown::install() {
         eprintln!("error: installing the signal handlers: {e}");
         return std::process::ExitCode::FAILURE;
     }
-    let args = A::parse();
-    match run(args) {
+    match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             let mut msg = format!("error: {e}");

@@ -4,23 +4,22 @@
 //! that this Rust process publishes, and publishes frames, malformed frames and decisions
 //! that this process receives through the runtime's Zenoh subscriber and the Rust decoder.
 //!
-//! The venv lives in `target/py-venv` (made on first use, reused afterwards). Where python3,
-//! venv or pip is not available, or PyPI cannot be reached, the test says so on stderr and
-//! returns; with `POSEREFER_REQUIRE_PYTHON=1` it fails instead. The Python process has a hard
-//! deadline of its own and is killed and reaped by this test on every path.
+//! The venv lives in `target/py-venv` (made on first use, reused afterwards). The test needs
+//! python3 with venv and pip, and PyPI: it is marked ignored (a plain `cargo test` lists it
+//! with that reason; the README's test command runs it) and fails, saying what is missing,
+//! where they are not there. The Python process has a hard deadline of its own and is killed
+//! and reaped by this test on every path.
 
-mod common;
-
-use std::io::{BufRead, BufReader, Read, Write};
-use std::path::{Path, PathBuf};
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::{Reaped, eventually, free_port};
 use poserefer_runtime::messages::{DecodeError, MAGIC, SCHEMA_VERSION, example as ex, kind};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, topics};
+use poserefer_test_support::{Reaped, eventually, free_port, repo, require, target_dir, try_run};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -30,60 +29,22 @@ const ZENOH_REQUIREMENT: &str = "eclipse-zenoh==1.10.*";
 const N: usize = 20;
 const T: Duration = Duration::from_secs(30);
 
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn target_dir() -> PathBuf {
-    std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join("target"))
-}
-
 /// Runs `cmd` to completion, killed after `timeout`. `Ok(stdout)` on success, `Err(text)`
 /// with its stderr otherwise (or why it could not run).
 fn run(cmd: &mut Command, timeout: Duration) -> Result<String, String> {
-    cmd.stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let child = cmd.spawn().map_err(|e| format!("{cmd:?}: {e}"))?;
-    let mut child = Reaped(child);
-    let mut out = child.0.stdout.take().unwrap();
-    let mut err = child.0.stderr.take().unwrap();
-    let t_out = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = out.read_to_string(&mut s);
-        s
-    });
-    let t_err = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = err.read_to_string(&mut s);
-        s
-    });
-    let start = Instant::now();
-    let status = loop {
-        match child.0.try_wait() {
-            Ok(Some(s)) => break s,
-            Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(50)),
-            Ok(None) => {
-                child.kill_and_reap();
-                return Err(format!("{cmd:?}: still running after {timeout:?}, killed"));
-            }
-            Err(e) => return Err(format!("{cmd:?}: {e}")),
-        }
-    };
-    let (o, e) = (
-        t_out.join().unwrap_or_default(),
-        t_err.join().unwrap_or_default(),
-    );
-    if status.success() {
-        Ok(o)
+    let cmd = std::mem::replace(cmd, Command::new("true"));
+    let out = try_run(cmd, timeout)?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     } else {
-        Err(format!("{cmd:?}: {status}\n{e}"))
+        Err(format!(
+            "exit {}: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
     }
 }
 
-/// The venv's python with `eclipse-zenoh` 1.10 installed, or why there is none.
 fn python_with_zenoh() -> Result<PathBuf, String> {
     let venv = target_dir().join("py-venv");
     let py = venv.join("bin/python");
@@ -116,19 +77,6 @@ fn python_with_zenoh() -> Result<PathBuf, String> {
     run(Command::new(&py).args(["-c", check]), T)
         .map_err(|e| format!("eclipse-zenoh 1.10 not importable after install: {e}"))?;
     Ok(py)
-}
-
-fn python_or_skip() -> Option<PathBuf> {
-    match python_with_zenoh() {
-        Ok(p) => Some(p),
-        Err(why) if std::env::var_os("POSEREFER_REQUIRE_PYTHON").is_some() => {
-            panic!("POSEREFER_REQUIRE_PYTHON is set and Python is not usable: {why}")
-        }
-        Err(why) => {
-            eprintln!("SKIPPED python interoperability test: {why}");
-            None
-        }
-    }
 }
 
 /// The name of a `DecodeError` variant, as the Python module names its errors.
@@ -250,10 +198,12 @@ fn strings(v: &Value) -> Vec<String> {
 }
 
 #[test]
+#[ignore = "needs python3 with venv and pip, and PyPI (eclipse-zenoh); the README's test command runs it"]
 fn python_reads_and_publishes_frames_over_zenoh() {
-    let Some(py) = python_or_skip() else {
-        return;
-    };
+    let py = require(
+        "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10)",
+        python_with_zenoh(),
+    );
     let ns = Namespace::unique("python");
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let opts = ZenohOptions {
@@ -265,7 +215,7 @@ fn python_reads_and_publishes_frames_over_zenoh() {
     let decisions_key = ns.zenoh_key(topics::DECISIONS.name());
 
     let mut cmd = Command::new(&py);
-    cmd.arg(workspace().join("messages/python/zenoh_interop.py"))
+    cmd.arg(repo().join("messages/python/zenoh_interop.py"))
         .args(["--connect", &ep])
         .args(["--frames-key", &frames_key])
         .args(["--decisions-key", &decisions_key])

@@ -22,11 +22,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/scorer.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-scorer",
-    about = "Scores decisions against the ground truth."
-)]
+/// The stage's flags (`poserefer stage scorer --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -22,11 +22,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/speech-replay.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-speech-replay",
-    about = "Replays a dataset's references as ReferenceCues."
-)]
+/// The stage's flags (`poserefer stage speech-replay --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

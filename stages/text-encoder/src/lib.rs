@@ -25,11 +25,8 @@ use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/text-encoder.toml");
 
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "poserefer-text-encoder",
-    about = "MiniLM and the text pathway."
-)]
+/// The stage's flags (`poserefer stage text-encoder --help`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,

@@ -15,8 +15,8 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::ZeroCopySend;
 use poserefer_messages::{DecodeError, Header, Wire};
 
-use crate::zen::ZenohBus;
-use crate::{Bus, BusError, Message, Publish, Subscribe, Topic};
+use poserefer_runtime::zen::{ZenohBus, ZenohCallbackSubscriber, ZenohPublisher};
+use poserefer_runtime::{Bus, BusError, Message, Publish, Subscribe, Topic};
 
 /// Header `source` of a ping (any value but the two stream markers; echoed back as is).
 pub const SRC_PING: u32 = 0;
@@ -81,10 +81,10 @@ pub const SIZES: [usize; 4] = [64, 1024, 4096, 65536];
 macro_rules! with_blob {
     ($size:expr, $f:ident) => {
         match $size {
-            64 => $f!($crate::bench::Blob<32>),
-            1024 => $f!($crate::bench::Blob<992>),
-            4096 => $f!($crate::bench::Blob<4064>),
-            65536 => $f!($crate::bench::Blob<65504>),
+            64 => $f!($crate::drivers::Blob<32>),
+            1024 => $f!($crate::drivers::Blob<992>),
+            4096 => $f!($crate::drivers::Blob<4064>),
+            65536 => $f!($crate::drivers::Blob<65504>),
             other => Err($crate::BusError::Config(format!(
                 "payload size {other}: one of 64, 1024, 4096, 65536"
             ))),
@@ -417,9 +417,9 @@ struct CbState<P> {
 /// peer's receive thread), as a blocking read does for raw TCP.
 pub struct ZenohCallbackDriver<M: Message> {
     transport: &'static str,
-    state: Arc<Mutex<CbState<crate::zen::ZenohPublisher<M>>>>,
+    state: Arc<Mutex<CbState<ZenohPublisher<M>>>>,
     events: mpsc::Receiver<CbEvent>,
-    _sub: crate::zen::ZenohCallbackSubscriber,
+    _sub: ZenohCallbackSubscriber,
 }
 
 impl<M: Message> std::fmt::Debug for ZenohCallbackDriver<M> {
@@ -503,9 +503,7 @@ impl<M: Message + Default> ZenohCallbackDriver<M> {
 }
 
 impl<M: Message> ZenohCallbackDriver<M> {
-    fn lock(
-        &self,
-    ) -> Result<std::sync::MutexGuard<'_, CbState<crate::zen::ZenohPublisher<M>>>, BusError> {
+    fn lock(&self) -> Result<std::sync::MutexGuard<'_, CbState<ZenohPublisher<M>>>, BusError> {
         self.state
             .lock()
             .map_err(|_| BusError::Config(format!("{}: driver state poisoned", self.transport)))

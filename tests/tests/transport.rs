@@ -1,17 +1,20 @@
 #![allow(clippy::unwrap_used)]
-//! Frames between real processes (the `poserefer-bus-peer` echo), on iceoryx2 and on Zenoh,
-//! and a killed peer noticed within a bounded time. Every child is reaped.
-
-mod common;
+//! Frames between real processes (the `poserefer bus-peer` echo), on iceoryx2 and on Zenoh,
+//! and a killed peer noticed within a bounded time; and across two network namespaces over
+//! Zenoh with mutual TLS. Every child is reaped.
 
 use std::time::Duration;
 
-use common::{Reaped, eventually, free_port, peer, spawn_ready};
-use poserefer_runtime::bench::{self, ping_topic, pong_topic};
+use poserefer_bench::drivers::{self as bench, ping_topic, pong_topic};
+use poserefer_runtime::certs::write_lab;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::{PoseFrame, example as ex};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, Namespace, Publish, Subscribe};
+use poserefer_test_support::netns::HostPair;
+use poserefer_test_support::{
+    Reaped, bin_dir, eventually, free_port, poserefer, require, run, spawn_ready,
+};
 
 const T: Duration = Duration::from_secs(10);
 
@@ -33,8 +36,9 @@ fn frames_round_trip<B: Bus>(bus: &B) {
 }
 
 fn echo(transport: &str, ns: &Namespace, extra: &[String]) -> Reaped {
-    let mut c = peer();
+    let mut c = poserefer();
     c.args([
+        "bus-peer",
         "echo",
         "--transport",
         transport,
@@ -95,4 +99,79 @@ fn zenoh_frames_cross_processes_and_a_killed_peer_is_noticed() {
     }
     assert!(gone, "no liveliness event for the killed echo");
     assert!(!bus.alive_stages().unwrap().contains(&"echo".to_owned()));
+}
+
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn frames_cross_network_namespaces_over_zenoh_tls() {
+    let hosts = require(
+        "root and iproute2 (network namespaces)",
+        HostPair::create("xp"),
+    );
+    let (ip_a, ip_b) = (hosts.ip_a.clone(), hosts.ip_b.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let names = vec!["host-a".to_string(), "host-b".to_string()];
+    let files = write_lab(dir.path(), &names, &[ip_a.clone(), ip_b.clone()]).unwrap();
+    let tls = |i: usize| {
+        let f = &files[i].1;
+        format!(
+            "{},{},{}",
+            f.ca.display(),
+            f.cert.display(),
+            f.key.display()
+        )
+    };
+    let ns = Namespace::unique("netns");
+    let ep = format!("tls/{ip_a}:7447");
+    let exe = bin_dir().join("poserefer");
+
+    let mut echo = HostPair::exec(&hosts.a, &exe);
+    echo.args([
+        "bus-peer",
+        "echo",
+        "--transport",
+        "zenoh",
+        "--size",
+        "frame",
+    ])
+    .args([
+        "--ns",
+        ns.as_str(),
+        "--stage",
+        "echo",
+        "--listen",
+        &ep,
+        "--tls",
+        &tls(0),
+    ])
+    .args(["--idle-secs", "30"]);
+    let _echo: Reaped = spawn_ready(echo, Duration::from_secs(20));
+
+    let mut driver = HostPair::exec(&hosts.b, &exe);
+    driver
+        .args([
+            "bus-peer",
+            "ping",
+            "--transport",
+            "zenoh",
+            "--size",
+            "frame",
+        ])
+        .args([
+            "--ns",
+            ns.as_str(),
+            "--stage",
+            "driver",
+            "--connect",
+            &ep,
+            "--tls",
+            &tls(1),
+        ]);
+    let out = run(driver, Duration::from_secs(60));
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("ok 20 frames"),
+        "driver failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -1,6 +1,6 @@
 //! `poserefer bench`: the transport benchmark (issue 5). For each transport (iceoryx2, Zenoh,
 //! raw TCP with TCP_NODELAY as the floor) and payload (64 B .. 64 KiB), a ping-pong between
-//! this process and a `poserefer-bus-peer` echo (p50/p99 one-way = round trip / 2), then a
+//! this process and a `poserefer bus-peer` echo (p50/p99 one-way = round trip / 2), then a
 //! streaming run (messages per second). This process runs on core 0 and the echo on core 1
 //! (`--same-core` puts both on core 0). Writes `bench.json`.
 //!
@@ -16,16 +16,17 @@
 //! the layout.
 
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::Duration;
 
-use anyhow::{Context, bail};
-use poserefer_runtime::bench::{
-    self, BusDriver, Driver, Figures, SIZES, TcpDriver, ZenohCallbackDriver, pong_topic,
+use crate::drivers::{
+    self as bench, BusDriver, Driver, Figures, SIZES, TcpDriver, ZenohCallbackDriver, pong_topic,
 };
+use crate::with_blob;
+use anyhow::Context;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::zen::{self, LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
-use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
+use poserefer_runtime::{Bus, BusError, Message, Namespace};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -104,27 +105,16 @@ impl Drop for Peer {
     }
 }
 
-fn peer_exe() -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the poserefer binary")?;
-    let p = exe.with_file_name("poserefer-bus-peer");
-    if !p.exists() {
-        bail!(
-            "{} not found: build it with `cargo build --release -p poserefer-runtime`",
-            p.display()
-        );
-    }
-    Ok(p)
-}
-
 fn spawn_peer(args: &[String]) -> anyhow::Result<Peer> {
     use std::io::BufRead;
-    let mut child = Command::new(peer_exe()?)
+    let exe = std::env::current_exe().context("locating the poserefer binary")?;
+    let mut child = crate::peer_command(&exe)
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
-        .context("starting poserefer-bus-peer")?;
+        .with_context(|| format!("starting {} bus-peer", exe.display()))?;
     let out = child.stdout.take().context("peer stdout")?;
     let peer = Peer(child);
     let (tx, rx) = std::sync::mpsc::channel();
@@ -136,7 +126,7 @@ fn spawn_peer(args: &[String]) -> anyhow::Result<Peer> {
         }
     });
     rx.recv_timeout(Duration::from_secs(20))
-        .context("poserefer-bus-peer did not get ready")?;
+        .context("the bus-peer echo did not get ready")?;
     Ok(peer)
 }
 

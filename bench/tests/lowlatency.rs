@@ -3,15 +3,13 @@
 //! carries every pipeline message (the conformance suite runs on it), it refuses a publisher
 //! of a type too large for it, and the default transport still carries 64 KiB.
 
-mod common;
-
 use std::time::Duration;
 
-use common::free_port;
-use poserefer_runtime::bench::Blob;
+use poserefer_bench::drivers::Blob;
 use poserefer_runtime::messages::example as ex;
 use poserefer_runtime::zen::{LOWLATENCY_MAX_MESSAGE, ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, Topic, topics};
+use poserefer_test_support::free_port;
 
 const T: Duration = Duration::from_secs(10);
 

@@ -1,17 +1,17 @@
-//! `poserefer-bus-peer`: one end of an edge in its own process, for the cross-process and
+//! `poserefer bus-peer`: one end of an edge in its own process, for the cross-process and
 //! cross-host tests and the benchmark. It echoes what arrives on the ping topic to the pong
 //! topic (see `poserefer_runtime::bench`), and exits after `--idle-secs` without traffic, so a
 //! forgotten peer never lingers.
 //!
 //! ```text
-//! poserefer-bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
+//! poserefer bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
 //!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
 //!     [--idle-secs N] [--lowlatency | --zenoh-default-transport] [--callback]
 //! ```
 //! Zenoh runs the shipped configuration (`ZenohOptions::default()`, the low-latency transport)
 //! unless `--zenoh-default-transport` asks for Zenoh's default transport (needed for 64 KiB).
-//! Its Zenoh sessions run on one runtime with one worker (`zen::use_single_runtime`) unless
-//! `ZENOH_RUNTIME` says otherwise. With `--callback` a Zenoh echo answers from inside a
+//! Its Zenoh sessions run on one runtime with one worker (`zen::use_single_runtime`, which
+//! `poserefer` calls before it starts any thread) unless `ZENOH_RUNTIME` says otherwise. With `--callback` a Zenoh echo answers from inside a
 //! callback subscription, on Zenoh's receive thread (`bench::zenoh_callback_echo`), instead
 //! of a thread of its own.
 //! It prints `ready` on stdout once its ports exist.
@@ -21,11 +21,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use poserefer_runtime::bench::{self, pong_topic};
+use crate::drivers::{self as bench, pong_topic};
+use crate::with_blob;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::PoseFrame;
 use poserefer_runtime::zen::{TlsFiles, ZenohBus, ZenohOptions};
-use poserefer_runtime::{Bus, BusError, Message, Namespace, with_blob};
+use poserefer_runtime::{Bus, BusError, Message, Namespace};
 
 #[derive(Debug, Default)]
 struct Args {
@@ -46,13 +47,13 @@ struct Args {
     callback: bool,
 }
 
-fn parse() -> Result<Args, String> {
+fn parse(args: Vec<String>) -> Result<Args, String> {
     let mut a = Args {
         stage: "echo".into(),
         idle: Duration::from_secs(30),
         ..Args::default()
     };
-    let mut it = std::env::args().skip(1);
+    let mut it = args.into_iter();
     match it.next().as_deref() {
         Some("echo") => {}
         Some("ping") => a.ping = true,
@@ -243,23 +244,20 @@ fn run(a: Args) -> Result<(), BusError> {
     }
 }
 
-fn main() -> ExitCode {
-    // SAFETY: the first thing in `main`: no other thread exists that could read the
-    // environment. An explicit ZENOH_RUNTIME (the benchmark's comparison of Zenoh's default
-    // layout) is kept.
-    unsafe { poserefer_runtime::zen::use_single_runtime() };
-    poserefer_runtime::init_logging();
-    let args = match parse() {
+/// The peer's entry point: `args` are what follows `bus-peer` on the command line. Exit code 2
+/// for bad flags, 1 for a failure, each with one line on stderr.
+pub fn main(args: Vec<String>) -> ExitCode {
+    let args = match parse(args) {
         Ok(a) => a,
         Err(e) => {
-            eprintln!("error: {e}");
+            eprintln!("error: bus-peer: {e}");
             return ExitCode::from(2);
         }
     };
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let mut msg = format!("error: {e}");
+            let mut msg = format!("error: bus-peer: {e}");
             let mut src = std::error::Error::source(&e);
             while let Some(s) = src {
                 msg.push_str(&format!(": {s}"));

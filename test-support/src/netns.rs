@@ -1,0 +1,107 @@
+//! Two "hosts" on one machine: network namespaces joined by a veth pair, with addresses in a
+//! /30 of the 10/8 private range that exists only inside them. Needs root and iproute2; the
+//! namespaces (and with them the veth pair) are removed on drop, also when a test fails.
+
+use std::process::Command;
+
+/// Two namespaces `a` and `b`, linked, each with loopback up.
+#[derive(Debug)]
+pub struct HostPair {
+    pub a: String,
+    pub b: String,
+    pub ip_a: String,
+    pub ip_b: String,
+    /// The veth ends, in `a` and in `b`.
+    pub link_a: String,
+    pub link_b: String,
+}
+
+/// Runs `ip ARGS`; its failure as text.
+pub fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run `ip` (iproute2): {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "`ip {}` failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+impl HostPair {
+    /// Makes the pair; names start with `tag` (a few letters) and carry this process's id, so
+    /// parallel tests and runs do not meet.
+    pub fn create(tag: &str) -> Result<Self, String> {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static NEXT: AtomicU32 = AtomicU32::new(0);
+        let id = (std::process::id() % 10_000) * 8 + NEXT.fetch_add(1, Ordering::Relaxed) % 8;
+        let (a, b) = (format!("{tag}a{id}"), format!("{tag}b{id}"));
+        // A /30 chosen per id, so parallel pairs differ.
+        let (o2, o3) = ((id / 64) % 256, (id % 64) * 4);
+        let pair = Self {
+            ip_a: format!("10.{o2}.{o3}.1"),
+            ip_b: format!("10.{o2}.{o3}.2"),
+            link_a: format!("{tag}va{id}"),
+            link_b: format!("{tag}vb{id}"),
+            a,
+            b,
+        };
+        // From here on, drop removes whatever was made.
+        ip(&["netns", "add", &pair.a])?;
+        ip(&["netns", "add", &pair.b])?;
+        let (a, b, va, vb) = (&pair.a, &pair.b, &pair.link_a, &pair.link_b);
+        ip(&[
+            "link", "add", va, "netns", a, "type", "veth", "peer", "name", vb, "netns", b,
+        ])?;
+        ip(&[
+            "-n",
+            a,
+            "addr",
+            "add",
+            &format!("{}/30", pair.ip_a),
+            "dev",
+            va,
+        ])?;
+        ip(&[
+            "-n",
+            b,
+            "addr",
+            "add",
+            &format!("{}/30", pair.ip_b),
+            "dev",
+            vb,
+        ])?;
+        for (ns, link) in [(a, va), (b, vb)] {
+            ip(&["-n", ns, "link", "set", link, "up"])?;
+            ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(pair)
+    }
+
+    /// `ip netns exec NS PROGRAM`: a command that runs `program` inside namespace `ns`.
+    pub fn exec(ns: &str, program: &std::path::Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns]).arg(program);
+        c
+    }
+
+    /// Takes the link down (both ends) or brings it up: a network partition and its end.
+    pub fn set_link(&self, up: bool) -> Result<(), String> {
+        let state = if up { "up" } else { "down" };
+        ip(&["-n", &self.a, "link", "set", &self.link_a, state])?;
+        ip(&["-n", &self.b, "link", "set", &self.link_b, state])
+    }
+}
+
+impl Drop for HostPair {
+    fn drop(&mut self) {
+        for n in [&self.a, &self.b] {
+            let _ = ip(&["netns", "del", n]);
+        }
+    }
+}

@@ -1,0 +1,190 @@
+//! Child processes with hard timeouts, always reaped (a killed child that is never reaped
+//! keeps its PID, and iceoryx2 then does not see its node as dead).
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use wait_timeout::ChildExt;
+
+pub use std::process::Output;
+
+/// A child that is killed and reaped when dropped, so a failing test leaves no process.
+#[derive(Debug)]
+pub struct Reaped(pub Child);
+
+impl Reaped {
+    pub fn kill_and_reap(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        self.kill_and_reap();
+    }
+}
+
+/// Drains a pipe on a thread, so a chatty child cannot block on a full pipe.
+fn drain(pipe: Option<impl Read + Send + 'static>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut v = Vec::new();
+        if let Some(mut p) = pipe {
+            let _ = p.read_to_end(&mut v);
+        }
+        v
+    })
+}
+
+/// Runs a command to completion with a hard timeout: its output, or why it could not start or
+/// did not finish (on timeout the child is killed and reaped, and the text holds its stderr).
+pub fn try_run(mut cmd: Command, timeout: Duration) -> Result<Output, String> {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let child = cmd
+        .spawn()
+        .map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
+    let mut child = Reaped(child);
+    let out = drain(child.0.stdout.take());
+    let err = drain(child.0.stderr.take());
+    let status = match child.0.wait_timeout(timeout) {
+        Ok(Some(s)) => s,
+        Ok(None) => {
+            child.kill_and_reap();
+            let stderr = err.join().unwrap_or_default();
+            return Err(format!(
+                "{cmd:?} timed out after {timeout:?}; stderr:\n{}",
+                String::from_utf8_lossy(&stderr)
+            ));
+        }
+        Err(e) => return Err(format!("waiting for {cmd:?}: {e}")),
+    };
+    Ok(Output {
+        status,
+        stdout: out.join().unwrap_or_default(),
+        stderr: err.join().unwrap_or_default(),
+    })
+}
+
+/// [`try_run`], failing the test if the command could not start or did not finish in time.
+pub fn run(cmd: Command, timeout: Duration) -> Output {
+    try_run(cmd, timeout).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Starts `cmd` and waits (at most `timeout`) for it to print `ready` on stdout; fails the test
+/// with its stderr otherwise.
+pub fn spawn_ready(mut cmd: Command, timeout: Duration) -> Reaped {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = Reaped(
+        cmd.spawn()
+            .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}")),
+    );
+    let out = child.0.stdout.take();
+    let err = drain(child.0.stderr.take());
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let Some(out) = out else { return };
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if line.trim() == "ready" {
+                let _ = tx.send(());
+            }
+        }
+    });
+    if rx.recv_timeout(timeout).is_err() {
+        child.kill_and_reap();
+        let e = err.join().unwrap_or_default();
+        panic!(
+            "{cmd:?} not ready after {timeout:?}; stderr:\n{}",
+            String::from_utf8_lossy(&e)
+        );
+    }
+    child
+}
+
+/// A long-running child (a launcher) whose output goes to files, stopped on drop with SIGTERM
+/// (so it stops its own children cleanly), then SIGKILL after a grace period; always reaped.
+#[derive(Debug)]
+pub struct Stoppable {
+    pub child: Child,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
+
+impl Stoppable {
+    pub fn spawn(mut cmd: Command, dir: &Path, name: &str) -> Self {
+        let stdout = dir.join(format!("{name}.out"));
+        let stderr = dir.join(format!("{name}.err"));
+        let file = |p: &PathBuf| {
+            std::fs::File::create(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        };
+        cmd.stdin(Stdio::null())
+            .stdout(file(&stdout))
+            .stderr(file(&stderr));
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {cmd:?}: {e}"));
+        Self {
+            child,
+            stdout,
+            stderr,
+        }
+    }
+
+    /// Waits up to `timeout` for the child to exit by itself; its status, or a failure with its
+    /// stderr.
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        match self.child.wait_timeout(timeout) {
+            Ok(Some(s)) => s,
+            Ok(None) => {
+                self.stop();
+                panic!(
+                    "timed out after {timeout:?}; stderr:\n{}",
+                    self.stderr_text()
+                );
+            }
+            Err(e) => panic!("waiting: {e}"),
+        }
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// SIGTERM, up to 20 s to exit, then SIGKILL; reaped.
+    pub fn stop(&mut self) {
+        if self.running() {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(self.child.id().to_string())
+                .status();
+            if let Ok(Some(_)) = self.child.wait_timeout(Duration::from_secs(20)) {
+                return;
+            }
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+
+    pub fn stdout_text(&self) -> String {
+        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+    }
+
+    pub fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+}
+
+impl Drop for Stoppable {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}

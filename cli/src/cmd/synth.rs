@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use poserefer_method::synth::{self, SynthConfig};
+use poserefer_standin::{self as synth, SynthConfig};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

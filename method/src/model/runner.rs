@@ -176,7 +176,7 @@ pub fn train_bundle(req: &TrainRequest<'_>) -> Result<Manifest, RunError> {
         training: tc.clone(),
         data: data.clone(),
         minilm_sha256: minilm_sha256.into(),
-        code_version: env!("CARGO_PKG_VERSION").into(),
+        code_version: crate::CODE_VERSION.into(),
         categories: prep.categories.clone(),
         configs: map,
     };

@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 /// The shipped generator configuration.
-pub const DEFAULT_SYNTH_TOML: &str = include_str!("../../../configs/synth.toml");
+pub const DEFAULT_SYNTH_TOML: &str = include_str!("../../configs/synth.toml");
 /// The shipped object catalogue.
-pub const DEFAULT_OBJECTS_TOML: &str = include_str!("../../../configs/objects.toml");
+pub const DEFAULT_OBJECTS_TOML: &str = include_str!("../../configs/objects.toml");
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -293,7 +293,7 @@ impl SynthConfig {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::vocab::Vocabulary;
+    use poserefer_method::vocab::Vocabulary;
 
     #[test]
     fn shipped_config_parses() {

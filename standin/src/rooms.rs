@@ -6,7 +6,7 @@ use rand::seq::IndexedRandom;
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{ObjectKind, Placement, RoomParams, SynthConfig};
-use crate::geometry::Vec3;
+use poserefer_method::geometry::Vec3;
 
 /// A generated object, in the project frame (x right, y up, z; the room spans
 /// `[0, width] x [0, depth]` on the floor).

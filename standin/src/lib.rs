@@ -23,20 +23,22 @@ use rayon::prelude::*;
 
 pub use config::SynthConfig;
 
-use crate::dataset::annotations::write_poserefer;
-use crate::dataset::samples::{SampleRow, write_sample_table};
-use crate::dataset::truth::{Arms, GestureKind, GestureTruth, PointStyle, write_truth};
-use crate::dataset::{
+use poserefer_method::dataset::annotations::write_poserefer;
+use poserefer_method::dataset::samples::{SampleRow, write_sample_table};
+use poserefer_method::dataset::truth::{Arms, GestureKind, GestureTruth, PointStyle, write_truth};
+use poserefer_method::dataset::{
     AnnotationFormat, AnnotationSource, Metadata, Record, RefType, RoomEntry, SceneFrame, Timing,
 };
-use crate::geometry::{Vec3, angle_between, project_to_unity};
-use crate::hold::hold_frame_rule;
-use crate::skeleton::{JointLayout, joint};
+use poserefer_method::geometry::{Vec3, angle_between, project_to_unity};
+use poserefer_method::hold::hold_frame_rule;
+use poserefer_method::skeleton::{JointLayout, joint};
 use rooms::GenRoom;
 use speaker::{ArmPlan, EventPlan, GazePlan, GesturePlan, PathPoint, RecordingPlan, Side};
 
-/// The generator's version, written into the metadata: bump it when output changes.
-pub const GENERATOR_VERSION: &str = "1";
+/// The generator's version, written into the metadata: a number to bump when the output's
+/// meaning changes, and the hash of the generator's sources (so any change of its code makes
+/// `poserefer run` regenerate a stand-in it made before, rather than reuse it).
+pub const GENERATOR_VERSION: &str = concat!("1+", env!("POSEREFER_STANDIN_SOURCE_HASH"));
 
 /// Errors of the generator.
 #[derive(Debug, thiserror::Error)]
@@ -189,7 +191,7 @@ pub fn generate(cfg: &SynthConfig, seed: u64, out: &Path) -> Result<SynthSummary
             "config": cfg,
         })),
     };
-    let meta_path = out.join(crate::dataset::METADATA_FILE);
+    let meta_path = out.join(poserefer_method::dataset::METADATA_FILE);
     let text = serde_json::to_string_pretty(&metadata).map_err(|e| SynthError::Io {
         path: meta_path.display().to_string(),
         source: e.into(),

@@ -7,7 +7,7 @@ use rand::seq::IndexedRandom;
 use rand_chacha::ChaCha8Rng;
 
 use super::config::{LanguageParams, ObjectKind};
-use crate::dataset::{RefType, Word};
+use poserefer_method::dataset::{RefType, Word};
 
 /// An utterance with its referring phrase.
 #[derive(Debug, Clone)]

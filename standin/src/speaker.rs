@@ -9,10 +9,10 @@
 use std::f32::consts::PI;
 
 use super::config::SynthConfig;
-use crate::dataset::Motion;
-use crate::dataset::truth::{GestureKind, PointStyle};
-use crate::geometry::Vec3;
-use crate::skeleton::joint;
+use poserefer_method::dataset::Motion;
+use poserefer_method::dataset::truth::{GestureKind, PointStyle};
+use poserefer_method::geometry::Vec3;
+use poserefer_method::skeleton::joint;
 
 /// Which arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -485,7 +485,7 @@ mod tests {
     fn yaw_pitch_rotation_is_exact_for_small_angles() {
         let d = Vec3::new(0.0, 0.0, 1.0);
         let r = rotate_yaw_pitch(&d, 0.1, 0.0);
-        let angle = crate::geometry::angle_between(&d, &r).unwrap_or(f32::NAN);
+        let angle = poserefer_method::geometry::angle_between(&d, &r).unwrap_or(f32::NAN);
         assert!((angle - 0.1).abs() < 1e-5, "{angle}");
     }
 
@@ -509,7 +509,7 @@ mod tests {
         let pose = aim(shoulder, target, &body, false, (0.0, 0.0), 0.0, Side::Right);
         let wrist = shoulder + pose.upper * body.upper_arm + pose.fore * body.forearm;
         let angle =
-            crate::geometry::angle_between(&pose.fore, &(target - wrist)).unwrap_or(f32::NAN);
+            poserefer_method::geometry::angle_between(&pose.fore, &(target - wrist)).unwrap_or(f32::NAN);
         assert!(angle.to_degrees() < 0.5, "{}", angle.to_degrees());
     }
 }

@@ -508,8 +508,8 @@ mod tests {
         let target = Vec3::new(1.0, 0.8, 3.0);
         let pose = aim(shoulder, target, &body, false, (0.0, 0.0), 0.0, Side::Right);
         let wrist = shoulder + pose.upper * body.upper_arm + pose.fore * body.forearm;
-        let angle =
-            poserefer_method::geometry::angle_between(&pose.fore, &(target - wrist)).unwrap_or(f32::NAN);
+        let angle = poserefer_method::geometry::angle_between(&pose.fore, &(target - wrist))
+            .unwrap_or(f32::NAN);
         assert!(angle.to_degrees() < 0.5, "{}", angle.to_degrees());
     }
 }

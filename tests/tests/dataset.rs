@@ -455,4 +455,50 @@ fn main_job_generates_checks_trains_and_runs_the_pipeline() {
     }
     let lines = std::fs::read_to_string(&decisions).unwrap();
     assert_eq!(lines.lines().count() as u64, refs);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("online results") && err.contains("top-1") && err.contains("pipeline done"),
+        "no table for a person: {err}"
+    );
+
+    // Again, with a launch file whose fusion cannot start: the data and the bundle are reused,
+    // and the job fails, says which step, and does not claim results.
+    let shipped = std::fs::read_to_string(repo().join("launch/local.toml")).unwrap();
+    let broken = shipped.replace(
+        "name = \"fusion\"",
+        "name = \"fusion\"\nrestart = \"never\"\nargs = [\"--set\", \"config=NoSuchConfig\"]",
+    );
+    assert_ne!(
+        broken, shipped,
+        "launch/local.toml has no fusion entry to break"
+    );
+    let bad = tmp.path().join("broken.toml");
+    std::fs::write(&bad, broken).unwrap();
+    let mut cmd = poserefer();
+    cmd.args(["run", "--epochs", "1", "--data"])
+        .arg(&data)
+        .arg("--bundle")
+        .arg(&bundle)
+        .arg("--decisions-out")
+        .arg(&decisions)
+        .arg("--launch")
+        .arg(&bad);
+    let o = run(cmd, Duration::from_secs(600));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a failed pipeline exited 0: {err}");
+    assert!(
+        err.contains("reusing the stand-in") && err.contains("reusing the bundle"),
+        "{err}"
+    );
+    assert!(
+        err.contains("fusion failed") && err.contains("the pipeline failed"),
+        "the failure is not named: {err}"
+    );
+    assert!(!err.contains("pipeline done"), "{err}");
+    let left = std::fs::read_to_string(&decisions).unwrap_or_default();
+    assert_eq!(
+        left.lines().count(),
+        0,
+        "the earlier run's decisions were left to look like this one's"
+    );
 }

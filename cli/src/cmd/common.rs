@@ -32,21 +32,27 @@ pub fn load(dir: &Path, model_dir: Option<std::path::PathBuf>) -> anyhow::Result
     let prep = Prepared::new(&data, &filtered, tiers.as_ref(), &embedder)
         .context("preparing model inputs")?;
     bar.finish_and_clear();
-    let mut files = vec![dir.join(poserefer_method::dataset::METADATA_FILE)];
-    files.extend(data.metadata.rooms.iter().map(|r| dir.join(&r.scene)));
-    files.extend(data.metadata.annotations.iter().map(|a| dir.join(&a.path)));
-    let info = DataInfo {
-        dataset: data.metadata.dataset.clone(),
-        root: dir.display().to_string(),
-        hash: data_hash(dir, &files)?,
-        rooms: data.rooms.iter().map(|r| r.room_id.clone()).collect(),
-    };
+    let info = data_info(dir, &data)?;
     Ok(Loaded {
         data,
         filtered,
         prep,
         info,
         minilm_sha256: embedder.model_sha256().to_string(),
+    })
+}
+
+/// What a bundle records of the dataset it was trained on: its name, directory, rooms and the
+/// hash of its metadata, scene and annotation files.
+pub fn data_info(dir: &Path, data: &Dataset) -> anyhow::Result<DataInfo> {
+    let mut files = vec![dir.join(poserefer_method::dataset::METADATA_FILE)];
+    files.extend(data.metadata.rooms.iter().map(|r| dir.join(&r.scene)));
+    files.extend(data.metadata.annotations.iter().map(|a| dir.join(&a.path)));
+    Ok(DataInfo {
+        dataset: data.metadata.dataset.clone(),
+        root: dir.display().to_string(),
+        hash: data_hash(dir, &files)?,
+        rooms: data.rooms.iter().map(|r| r.room_id.clone()).collect(),
     })
 }
 

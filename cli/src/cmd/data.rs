@@ -34,8 +34,13 @@ pub fn run(cmd: DataCommand) -> anyhow::Result<ExitCode> {
 pub fn check(dir: &Path) -> anyhow::Result<CheckReport> {
     let data =
         Dataset::load(dir).with_context(|| format!("reading the dataset at {}", dir.display()))?;
+    check_loaded(dir, &data)
+}
+
+/// [`check`] of a dataset already loaded from `dir`.
+pub fn check_loaded(dir: &Path, data: &Dataset) -> anyhow::Result<CheckReport> {
     let filtered = data.filter();
-    let tiers = gesture::tiers_cached(&data, &filtered, &gesture::TierConfig::shipped()?)
+    let tiers = gesture::tiers_cached(data, &filtered, &gesture::TierConfig::shipped()?)
         .with_context(|| format!("computing the gesture tiers of {}", dir.display()))?;
-    Ok(CheckReport::new(&data, &filtered, tiers.as_ref()))
+    Ok(CheckReport::new(data, &filtered, tiers.as_ref()))
 }

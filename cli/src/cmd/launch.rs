@@ -315,6 +315,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if mine.is_empty() {
         anyhow::bail!("the launch file puts no stage on host {host:?}");
     }
+    if a.until_done && !mine.iter().any(|s| s.name == stage::SCORER) {
+        anyhow::bail!(
+            "--until-done needs the scorer on this host (it says when every reference is \
+             decided), and the launch file puts it elsewhere or nowhere"
+        );
+    }
     let zenoh = file.hosts.get(&host).map(|h| h.zenoh.clone());
     let mut stages: Vec<Supervised> = mine
         .iter()
@@ -436,6 +442,15 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 s.next_start = Some(Instant::now() + Duration::from_secs_f64(backoff));
             } else {
                 s.held = true;
+                if !ok && a.until_done {
+                    // Nothing will decide what this stage was for: the run cannot complete.
+                    eprintln!(
+                        "launch: {name} failed and its restart policy ({policy:?}) does not \
+                         restart it; stopping the pipeline"
+                    );
+                    outcome = ExitCode::FAILURE;
+                    break 'run;
+                }
             }
         }
         // Metrics and control.

@@ -89,6 +89,25 @@ struct Tally {
     top5: u64,
 }
 
+/// Top-1 and top-5 counts per configuration and mode.
+#[derive(Debug, Default, Clone)]
+pub struct Tallies(BTreeMap<(String, String), Tally>);
+
+impl Tallies {
+    /// Counts one decision (`ranked`: object ids, best first) against its target.
+    pub fn add(&mut self, config: &str, mode: &str, ranked: &[String], target: &str) {
+        let t = self.0.entry((config.into(), mode.into())).or_default();
+        t.n += 1;
+        t.top1 += u64::from(ranked.first().is_some_and(|r| r == target));
+        t.top5 += u64::from(ranked.iter().take(5).any(|r| r == target));
+    }
+
+    /// The results for a person: one row per configuration and mode.
+    pub fn table(&self, complete: bool) -> String {
+        table(&self.0, complete)
+    }
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let flags = Flags::default()
         .text(
@@ -125,7 +144,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut truth: HashMap<String, String> = HashMap::new();
     let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
     let mut lines: Vec<Line> = Vec::new();
-    let mut tallies: BTreeMap<(String, String), Tally> = BTreeMap::new();
+    let mut tallies = Tallies::default();
     let mut last_report = Instant::now();
     let mut done = false;
     let mut decided: Option<u64> = None;
@@ -160,16 +179,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 continue;
             };
-            let t = tallies
-                .entry((line.config.clone(), line.mode.clone()))
-                .or_default();
-            t.n += 1;
-            if line.ranked.first() == Some(target) {
-                t.top1 += 1;
-            }
-            if line.ranked.iter().take(5).any(|x| x == target) {
-                t.top5 += 1;
-            }
+            tallies.add(&line.config, &line.mode, &line.ranked, target);
             if let Some(w) = &mut out {
                 serde_json::to_writer(&mut *w, &line)?;
                 w.write_all(b"\n")?;
@@ -192,7 +202,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         if last_report.elapsed() >= period {
             last_report = Instant::now();
-            eprintln!("scorer: {}", report(&tallies));
+            eprintln!("scorer: {}", report(&tallies.0));
             if let Some(w) = &mut out {
                 w.flush()?;
             }
@@ -238,7 +248,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "decisions": lines.len(),
             "complete": done,
             "without_ground_truth": unscored,
-            "rows": tallies.iter().map(|((c, m), t)| serde_json::json!({
+            "rows": tallies.0.iter().map(|((c, m), t)| serde_json::json!({
                 "config": c, "mode": m, "n": t.n,
                 "top1": 100.0 * t.top1 as f64 / t.n.max(1) as f64,
                 "top5": 100.0 * t.top5 as f64 / t.n.max(1) as f64,
@@ -246,9 +256,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     });
     println!("{summary}");
-    eprintln!("scorer: {}", report(&tallies));
+    eprint!("{}", tallies.table(done));
     metrics.finish();
     Ok(())
+}
+
+/// The results for a person: one row per configuration and mode.
+fn table(t: &BTreeMap<(String, String), Tally>, complete: bool) -> String {
+    let mut out = format!(
+        "online results ({}):\n  {:<16} {:<10} {:>7} {:>7} {:>7}\n",
+        if complete {
+            "every reference decided"
+        } else {
+            "incomplete: the stream did not end"
+        },
+        "configuration",
+        "mode",
+        "n",
+        "top-1",
+        "top-5"
+    );
+    for ((c, m), x) in t {
+        let pct = |k: u64| 100.0 * k as f64 / x.n.max(1) as f64;
+        out.push_str(&format!(
+            "  {c:<16} {m:<10} {:>7} {:>6.1}% {:>6.1}%\n",
+            x.n,
+            pct(x.top1),
+            pct(x.top5)
+        ));
+    }
+    if t.is_empty() {
+        out.push_str("  (no decisions)\n");
+    }
+    out
 }
 
 fn report(t: &BTreeMap<(String, String), Tally>) -> String {

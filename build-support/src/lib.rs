@@ -18,17 +18,31 @@ pub fn emit_source_hash(var: &str, dirs: &[&str]) {
         println!("cargo:rerun-if-changed={}", dir.display());
         walk(&dir, &mut files);
     }
+    let digest = hash_files(&root, files);
+    println!("cargo:rustc-env={var}={}", &digest[..16]);
+}
+
+/// The sha256 (hex) of `files`, each by its path relative to `root` and its content, in sorted
+/// order: the same tree gives the same hash wherever it lies. An unreadable file counts as
+/// empty.
+pub fn hash_files(root: &Path, mut files: Vec<PathBuf>) -> String {
     files.sort();
     let mut h = Sha256::new();
     for f in &files {
-        let rel = f.strip_prefix(&root).unwrap_or(f);
+        let rel = f.strip_prefix(root).unwrap_or(f);
         h.update(rel.to_string_lossy().as_bytes());
         h.update([0]);
         h.update(std::fs::read(f).unwrap_or_default());
         h.update([0]);
     }
-    let digest = hex::encode(h.finalize());
-    println!("cargo:rustc-env={var}={}", &digest[..16]);
+    hex::encode(h.finalize())
+}
+
+/// Every file below `dir` (none if it cannot be read).
+pub fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    walk(dir, &mut out);
+    out
 }
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) {

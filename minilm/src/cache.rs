@@ -91,19 +91,10 @@ impl EmbeddingCache {
     /// Stores `embedding` for `text` (temp file + atomic rename).
     pub fn put(&self, text: &str, embedding: &Embedding) -> Result<(), CacheError> {
         let path = self.path_for(text);
-        let parent = path.parent().unwrap_or(&self.dir);
-        let io_err = |source| CacheError::Io {
+        write_atomic(&path, &encode(text, embedding)).map_err(|source| CacheError::Io {
             path: path.clone(),
             source,
-        };
-        fs::create_dir_all(parent).map_err(io_err)?;
-        let mut tmp = tempfile::Builder::new()
-            .prefix(".tmp-")
-            .tempfile_in(parent)
-            .map_err(io_err)?;
-        tmp.write_all(&encode(text, embedding)).map_err(io_err)?;
-        tmp.persist(&path).map_err(|e| io_err(e.error))?;
-        Ok(())
+        })
     }
 
     /// Embeddings of `texts` in order: cached ones read, the others computed in one batch and
@@ -173,6 +164,21 @@ fn decode(bytes: &[u8], text: &str) -> Option<Embedding> {
         tokens: u32::from_le_bytes(*tokens) as usize,
         truncated: truncated == 1,
     })
+}
+
+/// Writes a file whole or not at all: a temporary file beside it, then a rename, so a reader
+/// or a killed writer never leaves half a file, and two writers of the same bytes both
+/// succeed. The project's one atomic write (the cache here, the gesture tiers, the scorer).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    fs::create_dir_all(dir)?;
+    let mut tmp = tempfile::Builder::new().prefix(".tmp-").tempfile_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -23,6 +23,6 @@ mod ops;
 pub mod provision;
 
 pub use bert::Config;
-pub use cache::{CacheError, EmbeddingCache};
+pub use cache::{CacheError, EmbeddingCache, write_atomic};
 pub use model::{EMBEDDING_DIM, Embedding, Error, MAX_TOKENS, MiniLm, cosine};
 pub use provision::{Fetch, MODEL_SHA256, ModelFiles, ProvisionError, ProvisionOptions, Source};

@@ -64,13 +64,17 @@ fn concurrent_threads_writing_the_same_keys_leave_a_consistent_cache() {
     assert_consistent(tmp.path());
 }
 
-/// Run only as a child of the next test (it is `#[ignore]`d otherwise).
+/// Writes every key ten times over. As a child of the next test, into the directory it names
+/// (with three others at once); on its own, into a directory of its own, checked after.
 #[test]
-#[ignore = "child process of concurrent_processes_..."]
 fn child_writer() {
     if let Some(dir) = std::env::var_os(CHILD_ENV) {
         write_all_keys(&EmbeddingCache::open(Path::new(&dir), SHA_A).unwrap(), 10);
+        return;
     }
+    let tmp = tempfile::tempdir().unwrap();
+    write_all_keys(&EmbeddingCache::open(tmp.path(), SHA_A).unwrap(), 10);
+    assert_consistent(tmp.path());
 }
 
 #[test]
@@ -80,7 +84,7 @@ fn concurrent_processes_writing_the_same_keys_leave_a_consistent_cache() {
     let children: Vec<_> = (0..3)
         .map(|_| {
             Command::new(&exe)
-                .args(["--exact", "child_writer", "--ignored", "--quiet"])
+                .args(["--exact", "child_writer", "--quiet"])
                 .env(CHILD_ENV, tmp.path())
                 // The child's own test summary would read as this run's.
                 .stdout(std::process::Stdio::null())

@@ -56,33 +56,9 @@ pub fn unique_pipeline(prefix: &str) -> String {
     format!("{prefix}-{}-{nanos:x}", std::process::id())
 }
 
-/// The sha256 of every file under `dir`, by relative path, in sorted order.
+/// The sha256 of every file under `dir`, by relative path and content, in sorted order.
 pub fn tree_hash(dir: &std::path::Path) -> String {
-    use sha2::{Digest, Sha256};
-    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, out);
-            } else {
-                out.push(p);
-            }
-        }
-    }
-    let mut files = Vec::new();
-    walk(dir, &mut files);
-    files.sort();
-    let mut h = Sha256::new();
-    for p in files {
-        let rel = p.strip_prefix(dir).unwrap_or(&p).to_string_lossy();
-        h.update(rel.as_bytes());
-        h.update([0]);
-        h.update(std::fs::read(&p).unwrap_or_default());
-    }
-    hex::encode(h.finalize())
+    poserefer_build_support::hash_files(dir, poserefer_build_support::files_under(dir))
 }
 
 /// Writes a small generator configuration into `dir`: the shipped one with one session and one

@@ -348,7 +348,7 @@ fn results_table(data: &Dataset, decisions: &Path) -> anyhow::Result<String> {
         .with_context(|| format!("reading {}", decisions.display()))?;
     let mut tallies = poserefer_scorer::Tallies::default();
     for (i, line) in text.lines().enumerate() {
-        let d: poserefer_scorer::Line = serde_json::from_str(line)
+        let d: poserefer_method::model::eval::Decision = serde_json::from_str(line)
             .with_context(|| format!("{}:{}: not a decision", decisions.display(), i + 1))?;
         let t = target.get(d.reference_id.as_str()).copied().unwrap_or("");
         tallies.add(&d.config, &d.mode, &d.ranked, t);

@@ -350,7 +350,33 @@ pub struct Filtered {
     pub dropped: BTreeMap<FilterReason, usize>,
 }
 
+/// A replay's recording that the dataset does not have (with motion).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("start_recording {0:?}: no such recording with motion")]
+pub struct NoSuchRecording(pub String);
+
 impl Dataset {
+    /// The recordings a replay sends, in its order, as indices into `recordings`: those with
+    /// motion, sorted by id, from `start` on (empty: from the first), at most `limit` (0: all).
+    /// Both replays, and whoever counts what they send, call this one function, so they agree.
+    pub fn replay_order(&self, start: &str, limit: usize) -> Result<Vec<usize>, NoSuchRecording> {
+        // `recordings` is sorted by id (see `load_with`).
+        let mut recs: Vec<usize> = (0..self.recordings.len())
+            .filter(|&i| self.recordings[i].motion.is_some())
+            .collect();
+        if !start.is_empty() {
+            let at = recs
+                .iter()
+                .position(|&i| self.recordings[i].recording_id == start)
+                .ok_or_else(|| NoSuchRecording(start.into()))?;
+            recs.drain(..at);
+        }
+        if limit > 0 {
+            recs.truncate(limit);
+        }
+        Ok(recs)
+    }
+
     /// The method's validity filter: keeps the references with a candidate target, text, and a
     /// phrase window inside a recording that has motion; counts the others by reason.
     pub fn filter(&self) -> Filtered {

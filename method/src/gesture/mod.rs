@@ -10,7 +10,6 @@
 pub mod features;
 
 use std::num::NonZeroUsize;
-use std::path::Path;
 
 use randomforest::criterion::Gini;
 use randomforest::table::TableBuilder;
@@ -371,15 +370,7 @@ pub fn tiers_cached(
     Ok(Some(tiers))
 }
 
-/// Writes a file whole or not at all.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
+pub use poserefer_minilm::write_atomic;
 
 #[cfg(test)]
 mod tests {

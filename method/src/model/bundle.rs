@@ -106,7 +106,23 @@ pub fn data_hash(root: &Path, files: &[PathBuf]) -> Result<String, BundleError> 
     Ok(hex::encode(h.finalize()))
 }
 
+/// A configuration the bundle does not have, with the ones it has.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the bundle has no configuration {name:?} (it has: {has})")]
+pub struct UnknownConfig {
+    pub name: String,
+    pub has: String,
+}
+
 impl Manifest {
+    /// The entry of configuration `name`, or which ones the bundle has.
+    pub fn config_entry(&self, name: &str) -> Result<&ConfigEntry, UnknownConfig> {
+        self.configs.get(name).ok_or_else(|| UnknownConfig {
+            name: name.into(),
+            has: self.configs.keys().cloned().collect::<Vec<_>>().join(", "),
+        })
+    }
+
     /// Sets the bundle id from the rest of the manifest.
     pub fn seal(&mut self) {
         self.bundle_id = String::new();

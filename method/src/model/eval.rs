@@ -18,6 +18,9 @@ pub struct Decision {
     pub scores: Vec<f32>,
     /// Softmax probability of the first.
     pub confidence: f64,
+    /// The bundle that decided (the pipeline's decisions carry it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bundle_id: Option<String>,
 }
 
 /// Candidate order by score, best first; ties keep the candidates' order.
@@ -48,6 +51,7 @@ pub fn decision(prep: &Prepared, s: &Scored, config: &str, mode: Mode) -> Decisi
         ranked: order.iter().map(|&i| ids[i].clone()).collect(),
         scores: order.iter().map(|&i| s.scores[i]).collect(),
         confidence: confidence(&s.scores),
+        bundle_id: None,
     }
 }
 

@@ -20,7 +20,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
 
-mod fused;
+pub mod fused;
 use fused::{Epilogue, Linear, PairSum};
 
 /// Affordance features per candidate.
@@ -446,6 +446,34 @@ pub fn znorm(s: &Tensor, mask: &Tensor, eps: f64) -> Result<Tensor> {
     centred.broadcast_div(&(var + eps)?.sqrt()?)
 }
 
+/// The fused score of a fused configuration, in one place for training, offline evaluation
+/// and the fusion stage (so online equals offline by construction): each pathway's raw scores
+/// `[B, n]` z-normalised over the real candidates (`mask`); with both pathways
+/// `a * z(pose) + (1 - a) * z(text)`, `a` (`[B, 1]`) from `gate`, which is called only then;
+/// with one, its z-scores alone. The logits (padding not masked), the gate if used, and the mode; `None`
+/// when neither pathway scored.
+pub fn fuse(
+    pose: Option<&Tensor>,
+    text: Option<&Tensor>,
+    mask: &Tensor,
+    gate: impl FnOnce() -> Result<Tensor>,
+    eps: f64,
+) -> Result<Option<(Tensor, Option<Tensor>, Mode)>> {
+    Ok(match (pose, text) {
+        (Some(p), Some(t)) => {
+            let (zp, zt) = (znorm(p, mask, eps)?, znorm(t, mask, eps)?);
+            let a = gate()?;
+            let logits = zp
+                .broadcast_mul(&a)?
+                .add(&zt.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
+            Some((logits, Some(a), Mode::Fused))
+        }
+        (Some(p), None) => Some((znorm(p, mask, eps)?, None, Mode::PoseOnly)),
+        (None, Some(t)) => Some((znorm(t, mask, eps)?, None, Mode::TextOnly)),
+        (None, None) => None,
+    })
+}
+
 /// Logits with padding pushed far below any real candidate, for softmax and ranking.
 pub fn masked(logits: &Tensor, mask: &Tensor) -> Result<Tensor> {
     logits.add(&((mask - 1.0)? * 1e4)?)
@@ -558,47 +586,24 @@ impl PoseRefer {
                 logits: t.forward(batch, &mut dropout)?,
                 alpha: None,
             }),
-            (ModelKind::Fused, Some(p), Some(t)) => match mode {
-                Mode::PoseOnly => Ok(Output {
-                    logits: znorm(
-                        &p.forward(batch, &mut dropout)?,
-                        &batch.mask,
-                        self.znorm_eps,
-                    )?,
-                    alpha: None,
-                }),
-                Mode::TextOnly => Ok(Output {
-                    logits: znorm(
-                        &t.forward(batch, &mut dropout)?,
-                        &batch.mask,
-                        self.znorm_eps,
-                    )?,
-                    alpha: None,
-                }),
-                Mode::Fused => {
-                    let zp = znorm(
-                        &p.forward(batch, &mut dropout)?,
-                        &batch.mask,
-                        self.znorm_eps,
-                    )?;
-                    let zt = znorm(
-                        &t.forward(batch, &mut dropout)?,
-                        &batch.mask,
-                        self.znorm_eps,
-                    )?;
-                    let a = match &self.gate {
-                        Some(g) => g.alpha(batch)?,
-                        None => Tensor::full(0.5f32, (batch.b, 1), &Device::Cpu)?,
-                    };
-                    let logits = zp
-                        .broadcast_mul(&a)?
-                        .add(&zt.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
-                    Ok(Output {
-                        logits,
-                        alpha: Some(a),
-                    })
+            (ModelKind::Fused, Some(p), Some(t)) => {
+                let zp = match mode {
+                    Mode::TextOnly => None,
+                    _ => Some(p.forward(batch, &mut dropout)?),
+                };
+                let zt = match mode {
+                    Mode::PoseOnly => None,
+                    _ => Some(t.forward(batch, &mut dropout)?),
+                };
+                let gate = || match &self.gate {
+                    Some(g) => g.alpha(batch),
+                    None => Tensor::full(0.5f32, (batch.b, 1), &Device::Cpu),
+                };
+                match fuse(zp.as_ref(), zt.as_ref(), &batch.mask, gate, self.znorm_eps)? {
+                    Some((logits, alpha, _)) => Ok(Output { logits, alpha }),
+                    None => candle_core::bail!("no pathway scored"),
                 }
-            },
+            }
             _ => candle_core::bail!(
                 "configuration {} has no pathway to score with",
                 self.config.name

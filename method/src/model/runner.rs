@@ -30,8 +30,8 @@ pub enum RunError {
         config: String,
         source: Box<candle_core::Error>,
     },
-    #[error("the bundle has no configuration {0:?} (it has: {1})")]
-    UnknownConfig(String, String),
+    #[error(transparent)]
+    UnknownConfig(#[from] super::bundle::UnknownConfig),
     #[error(
         "reference {reference}: the bundle has no model for room {room} and no model trained on every room (name a fold)"
     )]
@@ -218,17 +218,7 @@ pub fn evaluate(
     mode: Mode,
     fold: Option<&str>,
 ) -> Result<Vec<Scored>, RunError> {
-    let entry = manifest.configs.get(config).ok_or_else(|| {
-        RunError::UnknownConfig(
-            config.into(),
-            manifest
-                .configs
-                .keys()
-                .cloned()
-                .collect::<Vec<_>>()
-                .join(", "),
-        )
-    })?;
+    let entry = manifest.config_entry(config)?;
     if entry.config.kind == ModelKind::Random {
         // Chance has no model: every candidate scores the same.
         return Ok((0..prep.samples.len())

@@ -14,7 +14,7 @@ use candle_core::{DType, Device, Tensor};
 use super::bundle::{BundleError, Manifest, ModelEntry};
 use super::config::{CategoryEmbedding, ModelConfig, ModelKind};
 use super::net::{
-    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, masked, znorm,
+    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, fuse, masked,
 };
 
 /// A part of a model, in its own file.
@@ -40,8 +40,8 @@ impl Part {
 pub enum ServeError {
     #[error(transparent)]
     Bundle(#[from] BundleError),
-    #[error("configuration {0:?} is not in the bundle (it has: {1})")]
-    UnknownConfig(String, String),
+    #[error(transparent)]
+    UnknownConfig(#[from] super::bundle::UnknownConfig),
     #[error("configuration {config:?} has no {part} part")]
     NoPart { config: String, part: &'static str },
     #[error(
@@ -80,17 +80,7 @@ pub fn load_part(
     config: &str,
     part: Part,
 ) -> Result<ServedPart, ServeError> {
-    let entry = manifest.configs.get(config).ok_or_else(|| {
-        ServeError::UnknownConfig(
-            config.into(),
-            manifest
-                .configs
-                .keys()
-                .cloned()
-                .collect::<Vec<_>>()
-                .join(", "),
-        )
-    })?;
+    let entry = manifest.config_entry(config)?;
     let cfg = entry.config.clone();
     let has = match part {
         Part::Pose => cfg.uses_pose() && cfg.pose.is_some(),
@@ -261,43 +251,49 @@ impl ServedPart {
         pose: Option<&[f32]>,
         text: Option<&[f32]>,
     ) -> Result<Option<(Vec<f32>, Mode)>, ServeError> {
-        let z = |s: &[f32]| -> Result<Tensor, ServeError> {
-            let n = s.len();
-            let t = Tensor::from_slice(s, (1, n), &Device::Cpu)?;
-            let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
-            Ok(znorm(&t, &mask, self.znorm_eps)?)
-        };
-        let flat = |t: Tensor| -> Result<Vec<f32>, ServeError> {
-            let n = t.dim(1)?;
-            let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
-            Ok(masked(&t, &mask)?.flatten_all()?.to_vec1()?)
-        };
+        let row = |s: &[f32]| Tensor::from_slice(s, (1, s.len()), &Device::Cpu);
         Ok(match (self.config.kind, pose, text) {
             (ModelKind::Pose, Some(p), _) => Some((p.to_vec(), Mode::PoseOnly)),
             (ModelKind::Text, _, Some(t)) => Some((t.to_vec(), Mode::TextOnly)),
-            (ModelKind::Fused, Some(p), Some(t)) => {
-                if p.len() != t.len() {
-                    return Err(ServeError::Shape {
-                        what: "text scores",
-                        got: t.len(),
-                        want: p.len(),
-                    });
-                }
-                let model = self.model_for(room, fold)?;
-                let Some(gate) = &model.gate else {
-                    return Err(ServeError::NoPart {
-                        config: self.config.name.clone(),
-                        part: "gate",
-                    });
+            (ModelKind::Fused, p, t) => {
+                let n = match (p, t) {
+                    (Some(p), Some(t)) if p.len() != t.len() => {
+                        return Err(ServeError::Shape {
+                            what: "text scores",
+                            got: t.len(),
+                            want: p.len(),
+                        });
+                    }
+                    (Some(s), _) | (None, Some(s)) => s.len(),
+                    (None, None) => return Ok(None),
                 };
-                let a = candle_nn::ops::sigmoid(&gate.w.as_tensor().reshape((1, 1))?)?;
-                let logits = z(p)?
-                    .broadcast_mul(&a)?
-                    .add(&z(t)?.broadcast_mul(&a.affine(-1.0, 1.0)?)?)?;
-                Some((flat(logits)?, Mode::Fused))
+                let (p, t) = (p.map(row).transpose()?, t.map(row).transpose()?);
+                let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
+                // The gate is needed only when both pathways scored; its errors stay typed.
+                let w = match (&p, &t) {
+                    (Some(_), Some(_)) => {
+                        let model = self.model_for(room, fold)?;
+                        let Some(gate) = &model.gate else {
+                            return Err(ServeError::NoPart {
+                                config: self.config.name.clone(),
+                                part: "gate",
+                            });
+                        };
+                        Some(gate.w.as_tensor().reshape((1, 1))?)
+                    }
+                    _ => None,
+                };
+                let gate = || match &w {
+                    Some(w) => candle_nn::ops::sigmoid(w),
+                    None => candle_core::bail!("the gate of {} was not loaded", self.config.name),
+                };
+                match fuse(p.as_ref(), t.as_ref(), &mask, gate, self.znorm_eps)? {
+                    Some((logits, _, mode)) => {
+                        Some((masked(&logits, &mask)?.flatten_all()?.to_vec1()?, mode))
+                    }
+                    None => None,
+                }
             }
-            (ModelKind::Fused, Some(p), None) => Some((flat(z(p)?)?, Mode::PoseOnly)),
-            (ModelKind::Fused, None, Some(t)) => Some((flat(z(t)?)?, Mode::TextOnly)),
             _ => None,
         })
     }
@@ -390,17 +386,7 @@ pub fn select_configs(
     }
     let mut out = Vec::new();
     for name in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let e = manifest.configs.get(name).ok_or_else(|| {
-            ServeError::UnknownConfig(
-                name.into(),
-                manifest
-                    .configs
-                    .keys()
-                    .cloned()
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            )
-        })?;
+        let e = manifest.config_entry(name)?;
         if e.config.gate == super::config::GateKind::Gesture {
             return Err(ServeError::GestureGate(name.into()));
         }
@@ -424,17 +410,7 @@ pub fn load_fusion(
     manifest: &Manifest,
     config: &str,
 ) -> Result<ServedPart, ServeError> {
-    let entry = manifest.configs.get(config).ok_or_else(|| {
-        ServeError::UnknownConfig(
-            config.into(),
-            manifest
-                .configs
-                .keys()
-                .cloned()
-                .collect::<Vec<_>>()
-                .join(", "),
-        )
-    })?;
+    let entry = manifest.config_entry(config)?;
     if entry.config.kind == ModelKind::Fused {
         return load_part(bundle, manifest, config, Part::Gate);
     }

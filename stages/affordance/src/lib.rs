@@ -27,6 +27,7 @@ use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::serve::{self, Part, Reference, ServedPart};
 use poserefer_method::skeleton::JointLayout;
 use poserefer_runtime::inbox::{Inbox, Queue};
+use poserefer_runtime::marks::all_in;
 use poserefer_runtime::scenes::Scenes;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -172,12 +173,6 @@ impl Current {
         m.data.extend(f.joints[..joints].iter().flatten());
         m.frames += 1;
     }
-}
-
-/// Whether every item before `next` (a mark's `next_sequence`) has been taken, given the
-/// latest item's sequence.
-fn all_in(latest: Option<u64>, next: u64) -> bool {
-    next == 0 || latest.is_some_and(|s| s + 1 >= next)
 }
 
 /// The last frame a cue needs (hold known, or the hold rule's window otherwise).

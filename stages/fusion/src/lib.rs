@@ -20,6 +20,7 @@ use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::eval::{confidence, ranking};
 use poserefer_method::model::serve::{self, Part, ServedPart};
 use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::marks::all_in;
 use poserefer_runtime::scenes::Scenes;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
@@ -100,7 +101,7 @@ impl Pathway {
         let done: Vec<String> = self
             .marks
             .iter()
-            .filter(|(_, next)| seq + 1 >= **next)
+            .filter(|(_, next)| all_in(Some(seq), **next))
             .map(|(r, _)| r.clone())
             .collect();
         for r in done {
@@ -110,7 +111,7 @@ impl Pathway {
     }
 
     fn mark(&mut self, recording: &str, next: u64) {
-        if next == 0 || self.seq.is_some_and(|s| s + 1 >= next) {
+        if all_in(self.seq, next) {
             self.done.insert(recording.to_string());
         } else {
             self.marks.insert(recording.to_string(), next);
@@ -169,7 +170,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut stream_end: Option<(u64, u64)> = None;
     // The latest cue's header sequence: a cue mark is complete once the cues before it came.
     let mut cue_seq: Option<u64> = None;
-    let all_in = |seq: Option<u64>, next: u64| next == 0 || seq.is_some_and(|s| s + 1 >= next);
     let mut decided_total = 0u64;
     let mut refused = 0u64;
     let mut last_liveness = Instant::now() - Duration::from_secs(60);

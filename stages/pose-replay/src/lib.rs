@@ -57,31 +57,6 @@ impl Args {
     }
 }
 
-/// The recordings to replay, in order: sorted by id, from `start` on, at most `limit` (0: all).
-pub fn replay_order<'a>(
-    data: &'a Dataset,
-    start: &str,
-    limit: usize,
-) -> anyhow::Result<Vec<&'a Recording>> {
-    let mut recs: Vec<&Recording> = data
-        .recordings
-        .iter()
-        .filter(|r| r.motion.is_some())
-        .collect();
-    recs.sort_by(|a, b| a.recording_id.cmp(&b.recording_id));
-    if !start.is_empty() {
-        let at = recs
-            .iter()
-            .position(|r| r.recording_id == start)
-            .with_context(|| format!("start_recording {start:?}: no such recording with motion"))?;
-        recs.drain(..at);
-    }
-    if limit > 0 {
-        recs.truncate(limit);
-    }
-    Ok(recs)
-}
-
 /// The scene graph of a recording: the room's candidate objects, in the room's order.
 pub fn scene_graph(data: &Dataset, rec: &Recording) -> anyhow::Result<Box<msg::SceneGraph>> {
     let room = data
@@ -125,7 +100,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
-    let order = replay_order(&data, &s.start_recording, s.recordings)?;
+    let order: Vec<&Recording> = data
+        .replay_order(&s.start_recording, s.recordings)?
+        .into_iter()
+        .map(|i| &data.recordings[i])
+        .collect();
     let ends = Endpoints::open(stage::POSE_REPLAY, &args.common.bus)?;
     let mut scene = ends.publisher(topics::SCENE)?;
     let mut frames = ends.publisher(topics::POSE_FRAMES)?;

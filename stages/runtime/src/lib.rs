@@ -18,6 +18,7 @@ pub mod certs;
 mod error;
 pub mod inbox;
 pub mod iox;
+pub mod marks;
 pub mod names;
 pub mod placement;
 pub mod scenes;

@@ -14,8 +14,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::model::eval::confidence;
+use poserefer_method::model::eval::{Decision, confidence};
 use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::marks::all_in;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, name as stage};
 use poserefer_runtime::{shutdown, topics};
@@ -42,18 +43,6 @@ pub struct Settings {
     pub report_period_s: f64,
 }
 
-/// One decision as written (eval's form plus the bundle id).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Line {
-    pub reference_id: String,
-    pub config: String,
-    pub mode: String,
-    pub ranked: Vec<String>,
-    pub scores: Vec<f32>,
-    pub confidence: f64,
-    pub bundle_id: String,
-}
-
 pub fn mode_name(m: u32) -> &'static str {
     match m {
         msg::MODE_FUSED => "fused",
@@ -62,23 +51,23 @@ pub fn mode_name(m: u32) -> &'static str {
     }
 }
 
-impl Line {
-    pub fn of(d: &msg::Decision) -> Self {
-        let n = d.ranked_count as usize;
-        let scores = d.ranked_scores[..n].to_vec();
-        Self {
-            reference_id: d.reference_id.as_str().into(),
-            config: d.config.as_str().into(),
-            mode: mode_name(d.mode).into(),
-            ranked: d.ranked_ids[..n]
-                .iter()
-                .map(|t| t.as_str().to_string())
-                .collect(),
-            // The same softmax as the offline evaluator, of the same scores.
-            confidence: confidence(&scores),
-            scores,
-            bundle_id: d.bundle_id.as_str().into(),
-        }
+/// A decision off the bus in the form `poserefer eval --decisions-out` writes, with the
+/// bundle id.
+pub fn decision_of(d: &msg::Decision) -> Decision {
+    let n = d.ranked_count as usize;
+    let scores = d.ranked_scores[..n].to_vec();
+    Decision {
+        reference_id: d.reference_id.as_str().into(),
+        config: d.config.as_str().into(),
+        mode: mode_name(d.mode).into(),
+        ranked: d.ranked_ids[..n]
+            .iter()
+            .map(|t| t.as_str().to_string())
+            .collect(),
+        // The same softmax as the offline evaluator, of the same scores.
+        confidence: confidence(&scores),
+        scores,
+        bundle_id: Some(d.bundle_id.as_str().into()),
     }
 }
 
@@ -143,7 +132,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut truth: HashMap<String, String> = HashMap::new();
     let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
-    let mut lines: Vec<Line> = Vec::new();
+    let mut lines: Vec<Decision> = Vec::new();
     let mut tallies = Tallies::default();
     let mut last_report = Instant::now();
     let mut done = false;
@@ -168,7 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // A decision is scored once its ground truth is in (they come on different topics).
         let mut keep = Vec::new();
         for d in waiting.drain(..) {
-            let line = Line::of(&d);
+            let line = decision_of(&d);
             let Some(target) = truth.get(&line.reference_id) else {
                 if done {
                     unscored += 1;
@@ -196,7 +185,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         // The mark and the decisions travel on different topics: done once all it counts came.
         if let Some(next) = decided
-            && (next == 0 || decision_seq.is_some_and(|q| q + 1 >= next))
+            && all_in(decision_seq, next)
         {
             done = true;
         }
@@ -229,18 +218,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .cmp(&b.reference_id)
                     .then(a.config.cmp(&b.config))
             });
-            let tmp = p.with_extension("jsonl.tmp");
-            let mut f = std::io::BufWriter::new(
-                std::fs::File::create(&tmp)
-                    .with_context(|| format!("creating {}", tmp.display()))?,
-            );
+            let mut text = Vec::new();
             for l in &lines {
-                serde_json::to_writer(&mut f, l)?;
-                f.write_all(b"\n")?;
+                serde_json::to_writer(&mut text, l)?;
+                text.push(b'\n');
             }
-            f.flush()?;
-            std::fs::rename(&tmp, p)
-                .with_context(|| format!("renaming {} to {}", tmp.display(), p.display()))?;
+            poserefer_method::gesture::write_atomic(p, &text)
+                .with_context(|| format!("rewriting {}", p.display()))?;
         }
     }
     let summary = serde_json::json!({

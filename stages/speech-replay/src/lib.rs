@@ -67,29 +67,7 @@ pub fn schedule<'a>(
     refs: &'a [Reference],
     s: &Settings,
 ) -> anyhow::Result<Vec<(usize, Vec<&'a Reference>)>> {
-    let mut recs: Vec<usize> = (0..data.recordings.len())
-        .filter(|&i| data.recordings[i].motion.is_some())
-        .collect();
-    recs.sort_by(|&a, &b| {
-        data.recordings[a]
-            .recording_id
-            .cmp(&data.recordings[b].recording_id)
-    });
-    if !s.start_recording.is_empty() {
-        let at = recs
-            .iter()
-            .position(|&i| data.recordings[i].recording_id == s.start_recording)
-            .with_context(|| {
-                format!(
-                    "start_recording {:?}: no such recording with motion",
-                    s.start_recording
-                )
-            })?;
-        recs.drain(..at);
-    }
-    if s.recordings > 0 {
-        recs.truncate(s.recordings);
-    }
+    let recs = data.replay_order(&s.start_recording, s.recordings)?;
     let mut out = Vec::new();
     for (k, &rec) in recs.iter().enumerate() {
         let mut mine: Vec<&Reference> = refs.iter().filter(|r| r.recording == rec).collect();

@@ -18,6 +18,7 @@ use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::embed::MiniLmEmbedder;
 use poserefer_method::model::serve::{self, Part, Reference};
 use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::marks::all_in;
 use poserefer_runtime::scenes::Scenes;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
@@ -204,9 +205,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             // Every cue before the mark has been taken (the mark can overtake them), or a
             // later recording's cue has (this stage joined late).
-            let all_came = next == 0
-                || cue_seq.is_some_and(|q| q + 1 >= next)
-                || latest.as_deref().is_some_and(|l| l > r.as_str());
+            let all_came =
+                all_in(cue_seq, next) || latest.as_deref().is_some_and(|l| l > r.as_str());
             if !all_came {
                 break;
             }

@@ -662,6 +662,31 @@ mod avx512 {
     }
 }
 
+/// Times the product kernel on the training's shapes (`cargo run --release -p poserefer-method
+/// --example gemm_speed`): microseconds per call and GFLOP/s, forward and weight gradient.
+#[doc(hidden)]
+pub fn gemm_speed(reps: usize) -> Vec<(&'static str, f64, f64)> {
+    let (r, h) = (1600usize, 128usize);
+    let x = vec![0.5f32; r * h];
+    let w = vec![0.25f32; h * h];
+    let mut out = vec![0f32; r * h];
+    let mut dw = vec![0f32; h * h];
+    let mut rows = Vec::new();
+    for (name, f) in [("fwd  1600x128x128", 0), ("dW   128x128x1600", 1)] {
+        let t = std::time::Instant::now();
+        for _ in 0..reps.max(1) {
+            if f == 0 {
+                gemm(r, h, h, &x, h, 1, &w, &mut out);
+            } else {
+                gemm(h, h, r, &x, 1, h, &x, &mut dw);
+            }
+        }
+        let s = t.elapsed().as_secs_f64() / reps.max(1) as f64;
+        rows.push((name, s * 1e6, 2.0 * (r * h * h) as f64 / s / 1e9));
+    }
+    rows
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -917,40 +942,6 @@ mod tests {
                 &flat(gp.get(v.as_tensor()).unwrap()),
                 1e-5,
                 &format!("pair sum d{name}"),
-            );
-        }
-    }
-}
-
-#[cfg(test)]
-mod bench {
-    #![allow(clippy::unwrap_used)]
-    use super::*;
-
-    /// `cargo test --release -p poserefer-method gemm_speed -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn gemm_speed() {
-        let (r, h) = (1600usize, 128usize);
-        let x = vec![0.5f32; r * h];
-        let w = vec![0.25f32; h * h];
-        let mut out = vec![0f32; r * h];
-        let mut dw = vec![0f32; h * h];
-        let reps = 200;
-        for (name, f) in [("fwd  1600x128x128", 0), ("dW   128x128x1600", 1)] {
-            let t = std::time::Instant::now();
-            for _ in 0..reps {
-                if f == 0 {
-                    gemm(r, h, h, &x, h, 1, &w, &mut out);
-                } else {
-                    gemm(h, h, r, &x, 1, h, &x, &mut dw);
-                }
-            }
-            let s = t.elapsed().as_secs_f64() / reps as f64;
-            println!(
-                "{name}: {:.1} us, {:.1} GFLOP/s",
-                s * 1e6,
-                2.0 * (r * h * h) as f64 / s / 1e9
             );
         }
     }

@@ -6,9 +6,12 @@ declares a liveliness token, and then
 
 1. subscribes to the frames and decisions keys, decodes what a Rust process publishes and
    reports every message (and every rejected payload) as one JSON line on stdout;
-2. on the line `publish` on stdin, publishes `--count` PoseFrames it writes itself, then a
-   series of malformed frames (each also rejected by this module's own decoder), one more valid
-   frame, a Decision and a malformed Decision, and reports each as a JSON line;
+2. on the line `publish` on stdin, declares its publishers and waits until a subscriber
+   matches both (saying `waiting_for_subscribers` while none does; a put that no subscriber
+   matches is dropped, so this wait is what makes the first frame arrive), then publishes
+   `--count` PoseFrames it writes itself, a series of malformed frames (each also rejected by
+   this module's own decoder), one more valid frame, a Decision and a malformed Decision, and
+   reports each as a JSON line;
 3. exits on `bye` or end of stdin. `--deadline` seconds after starting it exits with status 3,
    whatever happens.
 
@@ -58,6 +61,13 @@ def config(connect: str, lowlatency: bool) -> zenoh.Config:
         c.insert_json5("transport/unicast/lowlatency", "true")
         c.insert_json5("transport/unicast/qos/enabled", "false")
     return c
+
+
+def matched(pub: zenoh.Publisher) -> bool:
+    """Whether some subscriber (of any session) matches `pub`'s key. `Publisher.matching_status`
+    is a `MatchingStatus` object, which is always truthy (eclipse-zenoh 1.10's stub types it
+    `bool`): the answer is its `.matching`."""
+    return pub.matching_status.matching
 
 
 def flat(joints) -> list:
@@ -223,8 +233,15 @@ def main() -> None:
     block = zenoh.CongestionControl.BLOCK
     pub_f = session.declare_publisher(a.frames_key, congestion_control=block)
     pub_d = session.declare_publisher(a.decisions_key, congestion_control=block)
+    # Wait until a subscriber matches both: a put that none matches is dropped by this session,
+    # and `publish` on stdin says nothing about the Zenoh link. The Rust test subscribes only
+    # after the line below, so a wait that does not hold fails it every time, not by chance.
     t0 = time.monotonic()
-    while not (pub_f.matching_status and pub_d.matching_status):
+    waiting = False
+    while not (matched(pub_f) and matched(pub_d)):
+        if not waiting:
+            say(event="waiting_for_subscribers")
+            waiting = True
         if time.monotonic() - t0 > 30:
             die("phase 2: no Rust subscriber matched within 30 s")
         time.sleep(0.02)

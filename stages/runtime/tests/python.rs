@@ -329,9 +329,15 @@ fn python_reads_and_publishes_frames_over_zenoh() {
     drop(pub_decisions);
 
     // --- Python -> Rust ------------------------------------------------------------------
+    // This side subscribes only once Python says that its publishers wait for a match. A put
+    // that no subscriber matches is dropped by Python's session, and our subscribers reach it
+    // over the Zenoh link while `publish` travels over stdin, in no order between the two:
+    // Python's wait for a match is the handshake, and subscribing after it has begun makes
+    // this fail every time that wait does not hold (it did not, and lost frames under load).
+    p.say("publish");
+    p.expect("waiting_for_subscribers");
     let mut sub_frames = bus.subscriber(topics::POSE_FRAMES).unwrap();
     let mut sub_decisions = bus.subscriber(topics::DECISIONS).unwrap();
-    p.say("publish");
     // What Python says it sent, in order, until `sent_all`.
     let mut sent_lines = Vec::new();
     loop {

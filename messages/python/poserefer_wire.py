@@ -40,6 +40,8 @@ MAX_OBJECTS = 64
 MODE_FUSED = 0
 MODE_POSE_ONLY = 1
 MODE_TEXT_ONLY = 2
+MODE_NONE = 3  # nothing could score it: no ranking, `reason` says why
+REASON_MAX = 3  # reasons: 1 no pathway scored it, 2 no scene graph, 3 not scored for the configuration
 
 POSE_FRAME_TYPE_NAME = "poserefer/PoseFrame/v1"
 DECISION_TYPE_NAME = "poserefer/Decision/v2"
@@ -62,7 +64,7 @@ assert POSE_FRAME.size == 776
 POSE_JOINTS_OFFSET = 112
 POSE_CONFIDENCE_OFFSET = 772
 
-# header | reference_id recording_id bundle_id config | mode ranked_count confidence reserved
+# header | reference_id recording_id bundle_id config | mode ranked_count confidence reason
 # | ranked_indices | ranked_ids | ranked_scores
 DECISION = struct.Struct(
     "<IHHQQII"
@@ -179,6 +181,7 @@ class Decision:
     bundle_id: str = ""
     config: str = ""
     mode: int = MODE_FUSED
+    reason: int = 0
     confidence: float = 0.0
     ranked_indices: List[int] = field(default_factory=list)
     ranked_ids: List[str] = field(default_factory=list)
@@ -337,7 +340,7 @@ def decode_decision(b: bytes) -> Decision:
     h = Header(*v[0:7])
     _check_header(h, KIND_DECISION, DECISION_TYPE_NAME)
     ref_len, ref_raw, rec_len, rec_raw, bun_len, bun_raw, cfg_len, cfg_raw = v[7:15]
-    mode, ranked_count, confidence, reserved = v[15:19]
+    mode, ranked_count, confidence, reason = v[15:19]
     indices = v[19 : 19 + MAX_OBJECTS]
     ids_flat = v[19 + MAX_OBJECTS : 19 + 3 * MAX_OBJECTS]
     scores = v[19 + 3 * MAX_OBJECTS : 19 + 4 * MAX_OBJECTS]
@@ -345,12 +348,15 @@ def decode_decision(b: bytes) -> Decision:
     rec = _text("recording_id", rec_len, rec_raw, ID_TEXT, nonempty=True)
     bundle = _text("bundle_id", bun_len, bun_raw, BUNDLE_TEXT, nonempty=False)
     config = _text("config", cfg_len, cfg_raw, SHORT_TEXT, nonempty=False)
-    if mode > MODE_TEXT_ONLY:
+    if mode > MODE_NONE:
         raise Range(f"mode: value {mode} is out of range", "mode")
     n = _count("ranked_count", ranked_count, MAX_OBJECTS)
     _in_range("confidence", confidence, 0.0, 1.0)
-    if reserved != 0:
-        raise Range(f"reserved: value {reserved} is out of range", "reserved")
+    unranked = mode == MODE_NONE
+    if reason > REASON_MAX or unranked != (reason != 0):
+        raise Range(f"reason: value {reason} is out of range", "reason")
+    if unranked and n != 0:
+        raise Range(f"ranked_count: value {n} is out of range", "ranked_count")
     seen = set()
     for i in indices[:n]:
         if i >= MAX_OBJECTS or i in seen:
@@ -373,6 +379,7 @@ def decode_decision(b: bytes) -> Decision:
         bundle_id=bundle,
         config=config,
         mode=mode,
+        reason=reason,
         confidence=confidence,
         ranked_indices=list(indices[:n]),
         ranked_ids=ids,
@@ -397,7 +404,7 @@ def encode_decision(d: Decision) -> bytes:
     b = DECISION.pack(
         MAGIC, SCHEMA_VERSION, KIND_DECISION, d.sequence, d.event_time_ns, d.source, 0,
         *[x for t in texts for x in t],
-        d.mode, n, d.confidence, 0,
+        d.mode, n, d.confidence, d.reason,
         *(list(d.ranked_indices) + [0] * (MAX_OBJECTS - n)),
         *[x for t in ids for x in t],
         *(list(d.ranked_scores) + [0.0] * (MAX_OBJECTS - n)),

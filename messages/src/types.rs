@@ -549,6 +549,38 @@ pub const MODE_FUSED: u32 = 0;
 pub const MODE_POSE_ONLY: u32 = 1;
 /// `Decision::mode`: the pose pathway was absent.
 pub const MODE_TEXT_ONLY: u32 = 2;
+/// `Decision::mode`: nothing could score the reference; no ranking, `reason` says why.
+pub const MODE_NONE: u32 = 3;
+
+/// `Decision::reason`: why a reference has no ranking (mode [`MODE_NONE`]).
+pub mod reason {
+    /// A ranked decision.
+    pub const NONE: u32 = 0;
+    /// Neither pathway scored it.
+    pub const NO_PATHWAY: u32 = 1;
+    /// Its recording's scene graph never came.
+    pub const NO_SCENE: u32 = 2;
+    /// The configuration's pathways did not score it.
+    pub const NOT_SCORED_FOR_CONFIG: u32 = 3;
+    /// The highest code.
+    pub const MAX: u32 = 3;
+
+    /// What a code says, in words.
+    pub fn text(code: u32) -> &'static str {
+        match code {
+            NONE => "",
+            NO_PATHWAY => "neither pathway scored it",
+            NO_SCENE => "its recording's scene graph never came",
+            NOT_SCORED_FOR_CONFIG => "the configuration's pathways did not score it",
+            _ => "unknown",
+        }
+    }
+
+    /// The code of a reason given in words (as [`text`] gives them); unknown words: 0.
+    pub fn code(words: &str) -> u32 {
+        (1..=MAX).find(|&c| text(c) == words).unwrap_or(NONE)
+    }
+}
 
 wire_struct! {
     /// Fusion's answer for one reference (4888 bytes): objects ranked best first.
@@ -559,14 +591,15 @@ wire_struct! {
         bundle_id: BundleText,
         /// The configuration that decided.
         config: ShortText,
-        /// [`MODE_FUSED`], [`MODE_POSE_ONLY`] or [`MODE_TEXT_ONLY`].
+        /// [`MODE_FUSED`], [`MODE_POSE_ONLY`], [`MODE_TEXT_ONLY`] or [`MODE_NONE`].
         mode: u32,
         /// Entries used in the ranked arrays, 0..=64.
         ranked_count: u32,
         /// Softmax probability of the top object, in [0, 1].
         confidence: f32,
-        /// Must be zero.
-        reserved: u32,
+        /// With [`MODE_NONE`], why ([`reason`]); 0 otherwise. (Was a reserved zero word: a
+        /// ranked decision's bytes are unchanged.)
+        reason: u32,
         /// Indices into the scene's objects, best first, unique.
         ranked_indices: [u32; MAX_OBJECTS],
         ranked_ids: [ObjectIdText; MAX_OBJECTS],
@@ -582,7 +615,7 @@ impl Decision {
         self.recording_id.validate_nonempty("recording_id")?;
         self.bundle_id.validate("bundle_id")?;
         self.config.validate("config")?;
-        if self.mode > MODE_TEXT_ONLY {
+        if self.mode > MODE_NONE {
             return Err(DecodeError::Range {
                 field: "mode",
                 value: i64::from(self.mode),
@@ -590,7 +623,20 @@ impl Decision {
         }
         let n = count("ranked_count", self.ranked_count, MAX_OBJECTS)?;
         in_range("confidence", self.confidence, 0.0, 1.0)?;
-        zero_u32("reserved", self.reserved)?;
+        // A ranked decision has no reason; an unranked one has one and ranks nothing.
+        let unranked = self.mode == MODE_NONE;
+        if self.reason > reason::MAX || unranked != (self.reason != reason::NONE) {
+            return Err(DecodeError::Range {
+                field: "reason",
+                value: i64::from(self.reason),
+            });
+        }
+        if unranked && n != 0 {
+            return Err(DecodeError::Range {
+                field: "ranked_count",
+                value: n as i64,
+            });
+        }
         let mut seen = [false; MAX_OBJECTS];
         for &i in &self.ranked_indices[..n] {
             let i = i as usize;

@@ -124,11 +124,33 @@ pub fn phrase_window(m: &Motion, phrase_start: f64, phrase_end: f64) -> std::ops
     clip(lo, hi, m.frames)
 }
 
-/// The last frame the features of a reference need (for online stages: the arm window needs
-/// frames up to hold + 10, head and body up to phrase end + 0.5 s).
-pub fn last_needed_frame(m_fps: f64, hold: usize, phrase_end: f64) -> usize {
-    let half = (ARM_HALF_WINDOW_FRAMES_AT_30 / 30.0 * m_fps).round() as usize;
-    (hold + half).max(((phrase_end + PHRASE_PAD_S) * m_fps).round().max(0.0) as usize)
+/// Every frame a reference's features read, first to last (for online stages, which score a
+/// reference once these frames have come, and only if none of them is missing): the arm
+/// window around the hold frame and the head and body window around the phrase. Without a
+/// hold frame, the hold-frame rule reads the phrase window widened by `hold::WINDOW_PAD_S`
+/// and may pick any frame of it, so the arm window around every one of them counts.
+pub fn needed_frames(
+    fps: f64,
+    hold: Option<usize>,
+    phrase_start: f64,
+    phrase_end: f64,
+) -> std::ops::RangeInclusive<usize> {
+    let half = (ARM_HALF_WINDOW_FRAMES_AT_30 / 30.0 * fps).round() as i64;
+    let frame = |s: f64| (s * fps).round() as i64;
+    let (hold_lo, hold_hi) = match hold {
+        Some(h) => (h as i64, h as i64),
+        None => (
+            frame(phrase_start - crate::hold::WINDOW_PAD_S),
+            frame(phrase_end + crate::hold::WINDOW_PAD_S),
+        ),
+    };
+    let lo = (hold_lo - half)
+        .min(frame(phrase_start - PHRASE_PAD_S))
+        .max(0);
+    let hi = (hold_hi + half)
+        .max(frame(phrase_end + PHRASE_PAD_S))
+        .max(0);
+    lo as usize..=hi.max(lo) as usize
 }
 
 /// The six features of every target, for one reference.
@@ -321,8 +343,46 @@ mod tests {
     }
 
     #[test]
-    fn last_needed_frame_covers_both_windows() {
-        assert_eq!(last_needed_frame(30.0, 100, 2.0), 110);
-        assert_eq!(last_needed_frame(30.0, 10, 5.0), 165);
+    fn needed_frames_cover_both_windows_and_the_hold_rule() {
+        // Hold 100 at 30 fps: arm 90..=110; phrase 2-3 s widened by 0.5 s: 45..=105.
+        assert_eq!(needed_frames(30.0, Some(100), 2.0, 3.0), 45..=110);
+        assert_eq!(*needed_frames(30.0, Some(10), 1.0, 5.0).end(), 165);
+        // No hold: the rule may pick any frame of 45..=105, so the arm window reaches 35..=115.
+        assert_eq!(needed_frames(30.0, None, 2.0, 3.0), 35..=115);
+        // Clipped at the recording's start.
+        assert_eq!(*needed_frames(30.0, Some(3), 0.1, 0.2).start(), 0);
+    }
+
+    /// What lets a stage that joins late, or saw a gap, score some references exactly: the
+    /// features (and the hold-frame rule) read no frame outside `needed_frames`.
+    #[test]
+    fn frames_outside_needed_frames_do_not_change_the_features() {
+        use crate::hold::hold_frame_rule;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for case in 0..40 {
+            let mut m = body(240, 55, Vec3::new(0.3, 0.1, 1.0));
+            for v in m.data.iter_mut() {
+                *v += rng.random_range(-0.05f32..0.05);
+            }
+            let ps = rng.random_range(0.5..5.0);
+            let pe = ps + rng.random_range(0.1..2.0);
+            let hold = (case % 2 == 0).then(|| rng.random_range(0..240usize));
+            let targets = [Vec3::new(1.0, 1.0, 2.0), Vec3::new(-1.0, 0.5, 3.0)];
+            let score = |m: &Motion| {
+                let h = hold.unwrap_or_else(|| hold_frame_rule(m, ps, pe));
+                (h, features(m, JointLayout::SmplX55, h, ps, pe, &targets))
+            };
+            let want = score(&m);
+            let needed = needed_frames(m.fps, hold, ps, pe);
+            let mut scrambled = m.clone();
+            for t in (0..m.frames).filter(|t| !needed.contains(t)) {
+                let row = t * m.joints * 3;
+                for v in &mut scrambled.data[row..row + m.joints * 3] {
+                    *v = rng.random_range(-3.0f32..3.0);
+                }
+            }
+            assert_eq!(score(&scrambled), want, "case {case}: {needed:?}");
+        }
     }
 }

@@ -1,19 +1,19 @@
 //! affordance: the pose pathway as a process.
 //!
 //! It joins two streams by event time: the frames of a recording (pose-replay) and the cues of
-//! the same recording (speech-replay). A cue is scored once the frames its windows need have
-//! arrived (the arm window up to hold + 10 frames, head and body up to phrase end + 0.5 s;
-//! without a hold frame, the hold-frame rule's window), or the recording has ended: so what it
-//! computes depends only on the data, never on the two replays' relative speed. Recordings are
-//! taken one at a time in the replays' order; the next one's frames wait in the transport
-//! (holding pose-replay back) until every cue of this one is scored, so memory is bounded by
-//! one recording's frames and `max_pending_cues` cues.
+//! the same recording (speech-replay). The join is [`join::Join`], a state machine with no
+//! bus: a cue is scored once every frame its features read has come, and only if none of them
+//! is missing, so what it computes is what the offline evaluator computes, whatever the two
+//! replays' relative speed. Recordings are taken one at a time in the replays' order; the
+//! next one's frames wait in the transport (holding pose-replay back) until every cue of this
+//! one is handled, so memory is bounded by one recording's frames and `max_pending_cues` cues.
 //!
-//! A stage that joins in the middle of a recording has missed frames; it skips that
-//! recording's cues (fusion then decides them from the text pathway) rather than score them
-//! differently from the offline evaluator.
+//! A stage that joins in the middle of a recording (respawned: the topics' history brings the
+//! recent frames and cues) scores every cue whose frames it has; fusion decides the others
+//! from the text pathway.
 
-use std::collections::VecDeque;
+pub mod join;
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -22,12 +22,11 @@ use poserefer_messages as msg;
 use poserefer_method::affordance;
 use poserefer_method::dataset::Motion;
 use poserefer_method::geometry::Vec3;
-use poserefer_method::hold::{WINDOW_PAD_S, hold_frame_rule};
+use poserefer_method::hold::hold_frame_rule;
 use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::serve::{self, Part, Reference, ServedPart};
 use poserefer_method::skeleton::JointLayout;
-use poserefer_runtime::inbox::{Inbox, Queue};
-use poserefer_runtime::marks::all_in;
+use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::scenes::Scenes;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -71,119 +70,6 @@ impl Args {
     }
 }
 
-/// The recording being joined.
-struct Current {
-    id: String,
-    motion: Option<Motion>,
-    layout: Option<JointLayout>,
-    /// The pose-end mark's `next_sequence` (once it arrived): every frame of the recording
-    /// has a smaller header sequence.
-    pose_mark: Option<u64>,
-    /// Every frame of the recording has been taken (by the mark, or a later one is next).
-    frames_all_in: bool,
-    /// The cues-end mark's `next_sequence`, once it arrived.
-    cue_mark: Option<u64>,
-    /// Every cue of the recording has been taken.
-    cues_all_in: bool,
-    cues: VecDeque<Box<msg::ReferenceCue>>,
-    /// Joined mid-recording (first frame not 0), or frames this stage cannot use.
-    unusable: Option<String>,
-    scored: u64,
-    fill_gaps: bool,
-}
-
-impl Current {
-    fn new(id: &str, fill_gaps: bool) -> Self {
-        Self {
-            id: id.to_string(),
-            motion: None,
-            layout: None,
-            pose_mark: None,
-            frames_all_in: false,
-            cue_mark: None,
-            cues_all_in: false,
-            cues: VecDeque::new(),
-            unusable: None,
-            scored: 0,
-            fill_gaps,
-        }
-    }
-
-    fn pose_done(&self) -> bool {
-        self.frames_all_in
-    }
-
-    fn cues_done(&self) -> bool {
-        self.cues_all_in
-    }
-
-    /// Adds a frame; frames must come in order from 0 (a gap repeats the last frame, with a
-    /// warning; a repeat is ignored).
-    fn push(&mut self, f: &msg::PoseFrame) {
-        if self.unusable.is_some() {
-            return;
-        }
-        let joints = f.joint_count as usize;
-        let m = match &mut self.motion {
-            Some(m) => m,
-            None => {
-                if f.frame_index != 0 {
-                    self.unusable = Some(format!(
-                        "joined at frame {} (frames before it were missed)",
-                        f.frame_index
-                    ));
-                    return;
-                }
-                let layout = match joints {
-                    55 => JointLayout::SmplX55,
-                    22 => JointLayout::Smpl22,
-                    n => {
-                        self.unusable = Some(format!("{n} joints per frame (55 or 22 are read)"));
-                        return;
-                    }
-                };
-                self.layout = Some(layout);
-                self.motion.insert(Motion {
-                    fps: f64::from(f.frame_rate_mhz) / 1000.0,
-                    joints,
-                    frames: 0,
-                    data: Vec::new(),
-                })
-            }
-        };
-        if joints != m.joints {
-            tracing::warn!(recording = %self.id, frame = f.frame_index, joints, "joint count changed: frame skipped");
-            return;
-        }
-        let at = f.frame_index as usize;
-        if at < m.frames {
-            tracing::warn!(recording = %self.id, frame = at, "repeated frame ignored");
-            return;
-        }
-        if at > m.frames && !self.fill_gaps {
-            self.unusable = Some(format!("frames {}..{} are missing", m.frames, at));
-            return;
-        }
-        while m.frames < at {
-            tracing::warn!(recording = %self.id, frame = m.frames, "missing frame: the previous one repeated");
-            let last = m.data[m.data.len() - joints * 3..].to_vec();
-            m.data.extend_from_slice(&last);
-            m.frames += 1;
-        }
-        m.data.extend(f.joints[..joints].iter().flatten());
-        m.frames += 1;
-    }
-}
-
-/// The last frame a cue needs (hold known, or the hold rule's window otherwise).
-fn last_needed(fps: f64, cue: &msg::ReferenceCue) -> usize {
-    let hold = match cue.hold() {
-        Some(h) => h as usize,
-        None => ((cue.phrase_end_s + WINDOW_PAD_S) * fps).round().max(0.0) as usize,
-    };
-    affordance::last_needed_frame(fps, hold, cue.phrase_end_s)
-}
-
 struct Stage {
     manifest: Manifest,
     served: Vec<ServedPart>,
@@ -192,25 +78,26 @@ struct Stage {
     scores_end: Out<msg::EndOfRecording>,
     metrics: Metrics,
     scenes: Scenes,
-    /// pose-replay's end-of-stream mark was seen.
-    pose_ended: bool,
-    /// Header sequences of the latest frame and cue taken.
-    frame_seq: Option<u64>,
-    cue_seq: Option<u64>,
-    fill_gaps: bool,
 }
 
 impl Stage {
-    /// Scores one cue and publishes its PoseScores (or says why it cannot); whether it did.
-    fn score(&mut self, cur: &Current, cue: &msg::ReferenceCue) -> anyhow::Result<bool> {
+    /// Scores one cue on the recording's frames and publishes its PoseScores (or says why it
+    /// cannot); whether it did.
+    fn score(
+        &mut self,
+        recording: &str,
+        motion: &Motion,
+        layout: JointLayout,
+        cue: &msg::ReferenceCue,
+    ) -> anyhow::Result<bool> {
         let started = Instant::now();
         let rid = cue.reference_id.as_str();
-        if let Some(why) = &cur.unusable {
-            tracing::warn!(reference = rid, recording = %cur.id, "not scored: {why}");
-            return Ok(false);
-        }
-        let Some(scene) = self.scenes.get(&cur.id) else {
-            tracing::warn!(reference = rid, recording = %cur.id, "not scored: the recording's scene graph never came");
+        let Some(scene) = self.scenes.get(recording) else {
+            tracing::warn!(
+                reference = rid,
+                recording,
+                "not scored: the recording's scene graph never came"
+            );
             return Ok(false);
         };
         let objects = scene.objects();
@@ -230,14 +117,6 @@ impl Stage {
             .iter()
             .map(|o| Vec3::new(o.centre[0], o.centre[1], o.centre[2]))
             .collect();
-        let empty = Motion {
-            fps: 30.0,
-            joints: 0,
-            frames: 0,
-            data: Vec::new(),
-        };
-        let motion = cur.motion.as_ref().unwrap_or(&empty);
-        let layout = cur.layout.unwrap_or(JointLayout::SmplX55);
         let hold = match cue.hold() {
             Some(h) => h as usize,
             None => hold_frame_rule(motion, cue.phrase_start_s, cue.phrase_end_s),
@@ -268,8 +147,14 @@ impl Stage {
             rows.push((part.config.name.clone(), s));
         }
         let n = objects.len();
-        let needed = last_needed(motion.fps, cue).min(motion.frames.saturating_sub(1));
-        let event_ns = (needed as f64 / motion.fps.max(1e-9) * 1e9) as u64;
+        let needed = affordance::needed_frames(
+            motion.fps,
+            cue.hold().map(|h| h as usize),
+            cue.phrase_start_s,
+            cue.phrase_end_s,
+        );
+        let last = (*needed.end()).min(motion.frames.saturating_sub(1));
+        let event_ns = (last as f64 / motion.fps.max(1e-9) * 1e9) as u64;
         let bundle = id_text(&self.manifest.bundle_id);
         self.scores.send_with(|p| {
             p.header.event_time_ns = event_ns;
@@ -288,6 +173,17 @@ impl Stage {
         self.metrics.messages_out += 1;
         self.metrics.record(started.elapsed());
         Ok(true)
+    }
+
+    /// A recording's (or the stream's) end mark: every score before it has been sent.
+    fn send_end(&mut self, recording: &str, count: u64) -> anyhow::Result<()> {
+        let next = self.scores.next_sequence();
+        self.scores_end.send_with(|e| {
+            e.recording_id = id_text(recording);
+            e.frame_count = count;
+            e.next_sequence = next;
+        })?;
+        Ok(())
     }
 }
 
@@ -327,226 +223,80 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         scores_end: ends.publisher(topics::POSE_SCORES_END)?,
         metrics: Metrics::new(stage::AFFORDANCE, &ends),
         scenes: Scenes::default(),
-        pose_ended: false,
-        frame_seq: None,
-        cue_seq: None,
-        fill_gaps: s.fill_gaps,
     };
+    let mut join = join::Join::new(s.fill_gaps, s.max_pending_cues);
     tracing::info!(configs = ?names, bundle = %st.manifest.bundle_id, "serving the pose pathway");
-    let mut cur: Option<Current> = None;
-    let mut stream_ended = false;
     while !shutdown::requested() {
         let mut progressed = false;
         while let Some(g) = scenes_in.pop() {
             st.scenes.insert(g);
             progressed = true;
         }
-        progressed |= step(
-            &mut st,
-            &mut cur,
-            &mut frames_in,
-            &mut pose_end_in,
-            &mut cues_in,
-            &mut cues_end_in,
-            s.max_pending_cues,
-        )?;
-        // Scenes that came during this pass are needed by the next one.
-        while let Some(g) = scenes_in.pop() {
-            st.scenes.insert(g);
+        // Offer what the queues hold; what belongs to a later recording stays there.
+        while let Some(f) = frames_in.peek() {
+            if join.offer_frame(f) == join::Offer::Later {
+                break;
+            }
+            frames_in.pop();
             progressed = true;
         }
-        if cur.is_none()
-            && !stream_ended
-            && let Some(e) = cues_end_in.peek()
-            && e.recording_id.as_str() == topics::END_OF_STREAM
-        {
-            {
-                cues_end_in.pop();
-                let (n, next) = (st.metrics.messages_out, st.scores.next_sequence());
-                st.scores_end.send_with(|m| {
-                    m.recording_id = id_text(topics::END_OF_STREAM);
-                    m.frame_count = n;
-                    m.next_sequence = next;
-                })?;
-                stream_ended = true;
-                tracing::info!("end of the stream: every cue handled");
-                progressed = true;
+        while let Some(e) = pose_end_in.peek() {
+            if join.offer_pose_end(e) == join::Offer::Later {
+                break;
+            }
+            pose_end_in.pop();
+            progressed = true;
+        }
+        while let Some(q) = cues_in.peek() {
+            if join.offer_cue(q) == join::Offer::Later {
+                break;
+            }
+            cues_in.pop();
+            progressed = true;
+        }
+        while let Some(e) = cues_end_in.peek() {
+            if join.offer_cue_end(e) == join::Offer::Later {
+                break;
+            }
+            cues_end_in.pop();
+            progressed = true;
+        }
+        loop {
+            let scenes = &st.scenes;
+            let Some(step) = join.next(|r| scenes.get(r).is_some() || scenes.passed(r)) else {
+                break;
+            };
+            progressed = true;
+            match step {
+                join::Step::Score(q) => {
+                    if let (Some(rec), Some((m, layout))) = (join.recording(), join.motion()) {
+                        st.score(rec, m, layout, &q)?;
+                    }
+                }
+                join::Step::Skip(q, why) => {
+                    tracing::warn!(reference = q.reference_id.as_str(), "not scored: {why}");
+                }
+                join::Step::RecordingDone { recording, scored } => {
+                    tracing::debug!(%recording, scored, "recording done");
+                    st.send_end(&recording, scored)?;
+                }
+                join::Step::StreamDone => {
+                    let n = st.metrics.messages_out;
+                    st.send_end(topics::END_OF_STREAM, n)?;
+                    tracing::info!("end of the stream: every cue handled");
+                }
             }
         }
         st.metrics.decode_errors =
             frames_in.decode_errors() + cues_in.decode_errors() + scenes_in.decode_errors();
         st.metrics.messages_in = frames_in.received() + cues_in.received();
+        st.metrics.repeated = join.counts.repeated;
+        st.metrics.dropped = join.counts.stale;
         st.metrics.tick();
         if !progressed {
-            inbox.wait(Duration::from_millis(200));
+            inbox.wait(Duration::from_millis(200).min(st.metrics.heartbeat_period()));
         }
     }
     st.metrics.finish();
     Ok(())
-}
-
-/// One pass over the inputs; whether anything moved.
-fn step(
-    st: &mut Stage,
-    cur: &mut Option<Current>,
-    frames_in: &mut Queue<msg::PoseFrame>,
-    pose_end_in: &mut Queue<msg::EndOfRecording>,
-    cues_in: &mut Queue<msg::ReferenceCue>,
-    cues_end_in: &mut Queue<msg::EndOfRecording>,
-    max_pending: usize,
-) -> anyhow::Result<bool> {
-    let mut progressed = false;
-    // Which recording: the one the pose stream is on.
-    if cur.is_none() {
-        let next = frames_in
-            .peek()
-            .map(|f| f.recording_id.as_str().to_string())
-            .or_else(|| {
-                pose_end_in
-                    .peek()
-                    .map(|e| e.recording_id.as_str().to_string())
-                    .filter(|r| r != topics::END_OF_STREAM)
-            });
-        match next {
-            Some(r) => *cur = Some(Current::new(&r, st.fill_gaps)),
-            None => {
-                if let Some(e) = pose_end_in.peek()
-                    && e.recording_id.as_str() == topics::END_OF_STREAM
-                {
-                    pose_end_in.pop();
-                    st.pose_ended = true;
-                }
-                // After the pose stream's end, cues of recordings whose frames never came.
-                let mut moved = false;
-                if st.pose_ended {
-                    while let Some(q) = cues_in.pop() {
-                        tracing::warn!(
-                            reference = q.reference_id.as_str(),
-                            "not scored: its recording's frames never came"
-                        );
-                        moved = true;
-                    }
-                    while cues_end_in
-                        .peek()
-                        .is_some_and(|e| e.recording_id.as_str() != topics::END_OF_STREAM)
-                    {
-                        cues_end_in.pop();
-                        moved = true;
-                    }
-                }
-                return Ok(moved);
-            }
-        }
-    }
-    let Some(c) = cur.as_mut() else {
-        return Ok(false);
-    };
-    // Frames of this recording (leftovers of an earlier one, after joining late, are dropped).
-    while let Some(f) = frames_in.peek() {
-        let r = f.recording_id.as_str();
-        if r > c.id.as_str() {
-            c.frames_all_in = c.pose_mark.is_some();
-            break;
-        }
-        let mine = r == c.id;
-        if let Some(f) = frames_in.pop() {
-            st.frame_seq = Some(f.header.sequence);
-            if mine {
-                c.push(&f);
-            }
-        }
-        progressed = true;
-    }
-    if c.pose_mark.is_none()
-        && let Some(e) = pose_end_in.peek()
-        && (e.recording_id.as_str() == c.id || e.recording_id.as_str() == topics::END_OF_STREAM)
-    {
-        c.pose_mark = Some(e.next_sequence);
-        if e.recording_id.as_str() == c.id {
-            pose_end_in.pop();
-        }
-        progressed = true;
-    }
-    if let Some(next) = c.pose_mark
-        && !c.frames_all_in
-        && all_in(st.frame_seq, next)
-    {
-        c.frames_all_in = true;
-        progressed = true;
-    }
-    // Cues of this recording (earlier recordings' cues are not scored: their frames passed).
-    while c.cues.len() < max_pending {
-        let Some(q) = cues_in.peek() else { break };
-        let r = q.recording_id.as_str().to_string();
-        if r.as_str() > c.id.as_str() {
-            // A cue of a later recording: every cue of this one has been taken (this stage
-            // may have joined after its mark).
-            if !c.cues_all_in {
-                c.cues_all_in = true;
-                progressed = true;
-            }
-            break;
-        }
-        if let Some(q) = cues_in.pop() {
-            st.cue_seq = Some(q.header.sequence);
-            if r == c.id {
-                c.cues.push_back(q);
-            } else {
-                tracing::warn!(reference = q.reference_id.as_str(), recording = %r, "not scored: its recording's frames were not seen");
-            }
-        }
-        progressed = true;
-    }
-    while c.cue_mark.is_none() {
-        let Some(e) = cues_end_in.peek() else { break };
-        let (r, next) = (e.recording_id.as_str().to_string(), e.next_sequence);
-        if r == c.id {
-            c.cue_mark = Some(next);
-        } else if r == topics::END_OF_STREAM || r.as_str() > c.id.as_str() {
-            // This stage joined after the recording's mark (or speech-replay has none):
-            // wait for what was sent before the later mark.
-            c.cue_mark = Some(next);
-            break;
-        }
-        cues_end_in.pop();
-        progressed = true;
-    }
-    if let Some(next) = c.cue_mark
-        && !c.cues_all_in
-        && all_in(st.cue_seq, next)
-    {
-        c.cues_all_in = true;
-        progressed = true;
-    }
-    // Score every cue whose frames are in.
-    while let Some(q) = c.cues.front() {
-        let ready = c.pose_done()
-            || c.unusable.is_some()
-            || c.motion
-                .as_ref()
-                .is_some_and(|m| m.frames > last_needed(m.fps, q));
-        // The scene comes on its own topic: wait for it, unless a later one has come.
-        let scene = st.scenes.get(&c.id).is_some() || st.scenes.passed(&c.id);
-        if !(ready && scene) {
-            break;
-        }
-        if let Some(q) = c.cues.pop_front()
-            && st.score(c, &q)?
-        {
-            c.scored += 1;
-        }
-        progressed = true;
-    }
-    if c.pose_done() && c.cues_done() && c.cues.is_empty() {
-        let (id, n, next) = (id_text(&c.id), c.scored, st.scores.next_sequence());
-        st.scores_end.send_with(|e| {
-            e.recording_id = id;
-            e.frame_count = n;
-            e.next_sequence = next;
-        })?;
-        tracing::debug!(recording = %c.id, scored = n, "recording done");
-        *cur = None;
-        progressed = true;
-    }
-    Ok(progressed)
 }

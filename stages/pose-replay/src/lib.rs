@@ -136,7 +136,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let t0 = Instant::now();
         for t in 0..m.frames {
             if s.speed > 0.0
-                && !sleep_until(t0 + Duration::from_secs_f64(t as f64 / m.fps / s.speed))
+                && !sleep_until(
+                    t0 + Duration::from_secs_f64(t as f64 / m.fps / s.speed),
+                    &mut metrics,
+                )
             {
                 break 'recordings;
             }
@@ -180,7 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!("every recording sent");
     }
     while s.linger && !shutdown::requested() {
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Metrics::HEARTBEAT);
         metrics.tick();
     }
     metrics.finish();

@@ -63,8 +63,9 @@ pub const GRAPH: &[(&str, &[&str], &[&str])] = {
         ("decisions", &[FUSION], &[SCORER]),
         ("decisions-end", &[FUSION], &[SCORER]),
         // Readiness: the replays wait for their readers' first "running" (sent once a stage
-        // has made its subscriptions, then every second), wherever those run.
-        ("health", &ALL, &[POSE_REPLAY, SPEECH_REPLAY]),
+        // has made its subscriptions), wherever those run; fusion hears the pathways'
+        // heartbeats (a hung pathway keeps its node but stops them).
+        ("health", &ALL, &[POSE_REPLAY, SPEECH_REPLAY, FUSION]),
     ]
 };
 
@@ -227,6 +228,7 @@ impl Endpoints {
             iox,
             zenoh,
             next: 0,
+            instance: instance_id(),
         })
     }
 
@@ -250,6 +252,21 @@ impl Endpoints {
             ))),
             _ => inbox.add(topic.name(), self.iox.subscriber(topic)?, capacity),
         }
+    }
+
+    /// Subscribes to `topic` on every transport this stage has (iceoryx2, and Zenoh when it
+    /// has a session): for topics whose writers may be anywhere, such as health.
+    pub fn subscribe_all<M: Message + Send + 'static>(
+        &self,
+        inbox: &mut Inbox,
+        topic: Topic<M>,
+        capacity: usize,
+    ) -> Result<Vec<Queue<M>>, BusError> {
+        let mut out = vec![inbox.add(topic.name(), self.iox.subscriber(topic)?, capacity)?];
+        if let Some(z) = &self.zenoh {
+            out.push(inbox.add(topic.name(), z.subscriber(topic)?, capacity)?);
+        }
+        Ok(out)
     }
 
     /// The stages that are alive: iceoryx2 nodes on this host, Zenoh liveliness elsewhere.
@@ -277,24 +294,13 @@ impl Endpoints {
         let mut missing: Vec<String> = want.iter().map(|s| s.to_string()).collect();
         // Readers on this host say so on iceoryx2, readers elsewhere on Zenoh.
         let mut inbox = Inbox::new();
-        let mut queues = Vec::new();
-        let local = self
-            .iox
-            .subscriber(crate::topics::HEALTH)
-            .and_then(|s| inbox.add("health", s, 256));
-        match local {
-            Ok(q) => queues.push(q),
-            Err(e) => tracing::warn!(%e, "cannot hear the local readers' health"),
-        }
-        if let Some(z) = &self.zenoh {
-            match z
-                .subscriber(crate::topics::HEALTH)
-                .and_then(|s| inbox.add("health", s, 256))
-            {
-                Ok(q) => queues.push(q),
-                Err(e) => tracing::warn!(%e, "cannot hear the remote readers' health"),
+        let mut queues = match self.subscribe_all(&mut inbox, crate::topics::HEALTH, 256) {
+            Ok(q) => q,
+            Err(e) => {
+                tracing::warn!(%e, "cannot hear the readers' health");
+                Vec::new()
             }
-        }
+        };
         let start = Instant::now();
         while !missing.is_empty() && start.elapsed() < timeout && !crate::shutdown::requested() {
             for q in &mut queues {
@@ -318,11 +324,33 @@ impl Endpoints {
     }
 }
 
+/// This process's instance id: a non-zero number drawn once per process, which every message
+/// a stage sends carries as its header's `source`. Sequences count per publisher from 0, and
+/// a respawned stage starts again at 0: readers match a writer's end marks with that writer's
+/// sequences by this id.
+pub fn instance_id() -> u32 {
+    static ID: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    *ID.get_or_init(|| {
+        use std::hash::{BuildHasher, Hasher};
+        // RandomState is seeded from the OS's randomness; mixing in the pid and the time keeps
+        // two processes started together apart even if it were not.
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u32(std::process::id());
+        h.write_u128(
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos()),
+        );
+        (h.finish() as u32).max(1)
+    })
+}
+
 /// A publisher on one or both transports.
 pub struct Out<M: Message> {
     iox: Option<IoxPublisher<M>>,
     zenoh: Option<ZenohPublisher<M>>,
     next: u64,
+    instance: u32,
 }
 
 impl<M: Message> std::fmt::Debug for Out<M> {
@@ -340,13 +368,19 @@ impl<M: Message> Out<M> {
         self.send_with(|slot| *slot = *m)
     }
 
-    /// Fills a message in place and publishes it.
+    /// Fills a message in place and publishes it, with this process's instance id as its
+    /// source.
     pub fn send_with(&mut self, fill: impl Fn(&mut M)) -> Result<(), BusError> {
+        let instance = self.instance;
+        let fill = |m: &mut M| {
+            fill(m);
+            m.header_mut().source = instance;
+        };
         if let Some(p) = &mut self.iox {
-            p.publish_with(&fill)?;
+            p.publish_with(fill)?;
         }
         if let Some(p) = &mut self.zenoh {
-            p.publish_with(&fill)?;
+            p.publish_with(fill)?;
         }
         self.next += 1;
         Ok(())
@@ -368,6 +402,9 @@ pub struct Metrics {
     pub messages_out: u64,
     pub decode_errors: u64,
     pub dropped: u64,
+    /// Input that came again (history after a restart, a resumed replay): counted, ignored.
+    pub repeated: u64,
+    last_heartbeat: Instant,
     latency_us: Histogram<u64>,
     busy: Duration,
     started: Instant,
@@ -393,6 +430,8 @@ impl Metrics {
             messages_out: 0,
             decode_errors: 0,
             dropped: 0,
+            repeated: 0,
+            last_heartbeat: now,
             latency_us: Histogram::new_with_bounds(1, 60_000_000, 3)
                 .unwrap_or_else(|_| Histogram::new(3).unwrap_or_else(|_| unreachable_hist())),
             busy: Duration::ZERO,
@@ -420,11 +459,29 @@ impl Metrics {
         self.latency_us.value_at_quantile(0.99) as f64
     }
 
-    /// Publishes the metrics if a second has passed since the last time.
+    /// How often a stage says it is alive (a health message): fusion counts a pathway not
+    /// heard from for `absent_after_ms` (250 ms) as absent in real time, so a hung process is
+    /// noticed though its node lives. A stage's loop waits at most this long between ticks.
+    pub const HEARTBEAT: Duration = Duration::from_millis(50);
+
+    pub fn heartbeat_period(&self) -> Duration {
+        Self::HEARTBEAT
+    }
+
+    /// Publishes the metrics if a second has passed since the last time, and a heartbeat every
+    /// [`Self::HEARTBEAT`]. Called from the stage's loop, so a hung loop stops the heartbeats.
     pub fn tick(&mut self) {
         if self.last_report.elapsed() >= Duration::from_secs(1) {
             self.publish();
+        } else if self.last_heartbeat.elapsed() >= Self::HEARTBEAT {
+            self.health_state(msg::health::RUNNING, "running");
         }
+    }
+
+    /// Says something that happened (a pathway came or went, a resume) on the health topic,
+    /// as the stage's status text, for observers such as `poserefer faults`.
+    pub fn event(&mut self, text: &str) {
+        self.health_state(msg::health::RUNNING, text);
     }
 
     fn publish(&mut self) {
@@ -458,6 +515,7 @@ impl Metrics {
     }
 
     fn health_state(&mut self, state: u32, status: &str) {
+        self.last_heartbeat = Instant::now();
         let (stage, up) = (self.stage, self.started.elapsed().as_nanos() as u64);
         if let Some(h) = &mut self.health {
             let _ = h.send_with(|m| {
@@ -479,6 +537,7 @@ impl Metrics {
             "messages_out": self.messages_out,
             "decode_errors": self.decode_errors,
             "dropped": self.dropped,
+            "repeated": self.repeated,
             "latency_p50_us": self.p50_us(),
             "latency_p99_us": self.p99_us(),
             "latency_max_us": self.latency_us.max(),
@@ -573,17 +632,19 @@ impl CommonArgs {
     }
 }
 
-/// Sleeps until `deadline` in short naps, returning early (false) when asked to stop.
-pub fn sleep_until(deadline: Instant) -> bool {
+/// Sleeps until `deadline` in short naps, ticking the stage's metrics (so its heartbeats go
+/// on while it waits), returning early (false) when asked to stop.
+pub fn sleep_until(deadline: Instant, metrics: &mut Metrics) -> bool {
     loop {
         if crate::shutdown::requested() {
             return false;
         }
+        metrics.tick();
         let now = Instant::now();
         if now >= deadline {
             return true;
         }
-        std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
+        std::thread::sleep((deadline - now).min(Metrics::HEARTBEAT));
     }
 }
 

@@ -206,7 +206,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             break;
         }
         if !progressed {
-            inbox.wait(Duration::from_millis(200));
+            inbox.wait(Metrics::HEARTBEAT);
         }
     }
     if let (Some(w), Some(p)) = (&mut out, &out_path) {

@@ -141,7 +141,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let at = |secs: f64| t0 + Duration::from_secs_f64(secs.max(0.0) / s.speed);
         for r in refs {
             let record = &data.records[r.record];
-            if s.speed > 0.0 && !sleep_until(at(record.timing.phrase_end)) {
+            if s.speed > 0.0 && !sleep_until(at(record.timing.phrase_end), &mut metrics) {
                 sent_all = false;
                 break 'recordings;
             }
@@ -178,7 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             metrics.tick();
         }
         let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
-        if s.speed > 0.0 && !sleep_until(at(duration)) {
+        if s.speed > 0.0 && !sleep_until(at(duration), &mut metrics) {
             sent_all = false;
             break;
         }
@@ -201,7 +201,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!(references = total, "every reference sent");
     }
     while s.linger && !shutdown::requested() {
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Metrics::HEARTBEAT);
         metrics.tick();
     }
     metrics.finish();

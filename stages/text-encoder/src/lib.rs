@@ -9,7 +9,7 @@
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use poserefer_messages as msg;
@@ -224,7 +224,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         metrics.decode_errors = cues_in.decode_errors() + scenes_in.decode_errors();
         metrics.tick();
         if !progressed {
-            inbox.wait(Duration::from_millis(200));
+            inbox.wait(Metrics::HEARTBEAT);
         }
     }
     metrics.finish();

@@ -1,0 +1,460 @@
+//! The affordance stage's join as a state machine: frames, cues, end marks and scenes go in;
+//! which cue to score now (with the motion to score it on), which cannot be scored, and which
+//! recording is done come out. No bus: the stage offers what it peeks at its queues, and a
+//! frame or cue of a later recording is left there (`Offer::Later`), which holds the replays
+//! back and bounds memory to one recording's frames plus `max_pending` cues.
+//!
+//! A cue is scored once every frame its features read has come ([`needed_frames`]: the arm
+//! window around the hold frame, the head and body window around the phrase, and without an
+//! annotated hold the whole window the hold-frame rule reads), and only if none of those
+//! frames is missing: what it computes is then exactly what the offline evaluator computes,
+//! whatever came before or was lost elsewhere. So a stage that joins in the middle of a
+//! recording (restarted, with the topics' recent history) scores every cue whose frames it
+//! has, and a gap in the frames costs only the cues whose windows it touches. Frames that
+//! never came are stored as zeros (never read, by the rule above).
+//!
+//! End marks carry the writer's own sequence numbers (`header.source` is the writer's
+//! instance id): a mark is complete once the message before its `next_sequence` has come from
+//! that writer, or once a later recording's data has.
+
+use std::collections::{HashMap, VecDeque};
+
+use poserefer_messages as msg;
+use poserefer_method::affordance::needed_frames;
+use poserefer_method::dataset::Motion;
+use poserefer_method::skeleton::JointLayout;
+use poserefer_runtime::marks::all_in;
+use poserefer_runtime::topics::END_OF_STREAM;
+
+/// What the join did with something offered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Offer {
+    Taken,
+    /// It belongs to a later recording (or there is no room yet): leave it where it is.
+    Later,
+    /// Taken and thrown away: it belongs to a recording that has passed, or came again.
+    Dropped,
+}
+
+/// What to do next.
+#[derive(Debug)]
+pub enum Step {
+    /// Score this cue on [`Join::motion`] (its frames are in).
+    Score(Box<msg::ReferenceCue>),
+    /// This cue cannot be scored exactly: why.
+    Skip(Box<msg::ReferenceCue>, String),
+    /// Every cue of the recording is handled; `scored` of them were scored.
+    RecordingDone { recording: String, scored: u64 },
+    /// The cue stream ended and nothing is left.
+    StreamDone,
+}
+
+/// What came and was not used.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Counts {
+    /// Frames or cues that came again (a resumed replay, history after a restart).
+    pub repeated: u64,
+    /// Frames or cues of recordings already passed.
+    pub stale: u64,
+    /// Frames the recording never delivered (gaps, a late start).
+    pub missing_frames: u64,
+}
+
+/// The recording being joined.
+struct Current {
+    id: String,
+    motion: Option<Motion>,
+    layout: Option<JointLayout>,
+    /// Which frames came (the others are zeros in `motion`).
+    present: Vec<bool>,
+    /// The pose mark: (writer, `next_sequence`, frame count).
+    pose_mark: Option<(u32, u64, u64)>,
+    frames_all_in: bool,
+    /// The cue mark: (writer, `next_sequence`).
+    cue_mark: Option<(u32, u64)>,
+    cues_all_in: bool,
+    cues: VecDeque<Box<msg::ReferenceCue>>,
+    /// Frames this stage cannot use at all (an unknown joint layout), and why.
+    unusable: Option<String>,
+    scored: u64,
+    /// A repeat was logged for this recording (one line per recording, not one per frame).
+    told_repeat: bool,
+}
+
+impl Current {
+    fn new(id: &str) -> Self {
+        Self {
+            id: id.to_string(),
+            motion: None,
+            layout: None,
+            present: Vec::new(),
+            pose_mark: None,
+            frames_all_in: false,
+            cue_mark: None,
+            cues_all_in: false,
+            cues: VecDeque::new(),
+            unusable: None,
+            scored: 0,
+            told_repeat: false,
+        }
+    }
+}
+
+/// The join.
+pub struct Join {
+    fill_gaps: bool,
+    max_pending: usize,
+    current: Option<Current>,
+    /// pose-replay's end-of-stream mark came.
+    pose_ended: bool,
+    /// The highest frame and cue sequence seen, per writer.
+    frame_seq: HashMap<u32, u64>,
+    cue_seq: HashMap<u32, u64>,
+    /// The cue stream's end mark came and was passed on.
+    stream_done: bool,
+    pub counts: Counts,
+}
+
+impl std::fmt::Debug for Join {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Join")
+            .field("recording", &self.current.as_ref().map(|c| &c.id))
+            .field("counts", &self.counts)
+            .finish()
+    }
+}
+
+fn seen(map: &mut HashMap<u32, u64>, h: &msg::Header) {
+    let s = map.entry(h.source).or_insert(h.sequence);
+    *s = (*s).max(h.sequence);
+}
+
+impl Join {
+    /// `fill_gaps`: repeat the previous frame over a gap instead of counting it missing (then
+    /// cues across the gap are scored, but not as the offline evaluator would).
+    pub fn new(fill_gaps: bool, max_pending: usize) -> Self {
+        Self {
+            fill_gaps,
+            max_pending: max_pending.max(1),
+            current: None,
+            pose_ended: false,
+            frame_seq: HashMap::new(),
+            cue_seq: HashMap::new(),
+            stream_done: false,
+            counts: Counts::default(),
+        }
+    }
+
+    /// The recording being joined.
+    pub fn recording(&self) -> Option<&str> {
+        self.current.as_ref().map(|c| c.id.as_str())
+    }
+
+    /// The frames of the recording so far, and their joint layout.
+    pub fn motion(&self) -> Option<(&Motion, JointLayout)> {
+        let c = self.current.as_ref()?;
+        Some((c.motion.as_ref()?, c.layout?))
+    }
+
+    fn current_for(&mut self, rec: &str) -> &mut Current {
+        self.current.get_or_insert_with(|| Current::new(rec))
+    }
+
+    pub fn offer_frame(&mut self, f: &msg::PoseFrame) -> Offer {
+        let rec = f.recording_id.as_str();
+        if let Some(c) = &mut self.current
+            && rec > c.id.as_str()
+        {
+            // The replay has moved on: this recording's frames are all sent.
+            c.frames_all_in = true;
+            return Offer::Later;
+        }
+        seen(&mut self.frame_seq, &f.header);
+        if self.current.as_ref().is_some_and(|c| rec < c.id.as_str()) {
+            self.counts.stale += 1;
+            return Offer::Dropped;
+        }
+        let fill_gaps = self.fill_gaps;
+        let counts = &mut self.counts;
+        let c = self.current.get_or_insert_with(|| Current::new(rec));
+        match push(c, f, fill_gaps) {
+            Pushed::Frame { missing } => {
+                counts.missing_frames += missing;
+                Offer::Taken
+            }
+            Pushed::Repeat => {
+                counts.repeated += 1;
+                if !c.told_repeat {
+                    c.told_repeat = true;
+                    tracing::warn!(recording = %c.id, frame = f.frame_index, "repeated frames ignored (once per recording; counted in `repeated`)");
+                }
+                Offer::Dropped
+            }
+            Pushed::Unusable => Offer::Dropped,
+        }
+    }
+
+    pub fn offer_pose_end(&mut self, e: &msg::EndOfRecording) -> Offer {
+        let rec = e.recording_id.as_str();
+        let mark = (e.header.source, e.next_sequence, e.frame_count);
+        match &mut self.current {
+            None if rec == END_OF_STREAM => {
+                self.pose_ended = true;
+                Offer::Taken
+            }
+            None => {
+                self.current_for(rec).pose_mark = Some(mark);
+                Offer::Taken
+            }
+            Some(c) if rec == c.id => {
+                c.pose_mark = Some(mark);
+                Offer::Taken
+            }
+            Some(c) if rec == END_OF_STREAM || rec > c.id.as_str() => {
+                // The current recording's own mark was missed (a late start): this one closes
+                // it too, once what it counts has come. Left for the next recording.
+                if c.pose_mark.is_none() {
+                    c.pose_mark = Some(mark);
+                }
+                Offer::Later
+            }
+            Some(_) => {
+                self.counts.stale += 1;
+                Offer::Dropped
+            }
+        }
+    }
+
+    /// A cue: kept (a copy) with the current recording, left in the queue (`Later`) when it
+    /// belongs to a later one or `max_pending` cues wait, or dropped when its recording has
+    /// passed or it came before.
+    pub fn offer_cue(&mut self, q: &msg::ReferenceCue) -> Offer {
+        let rec = q.recording_id.as_str();
+        let Some(c) = &mut self.current else {
+            if self.pose_ended {
+                seen(&mut self.cue_seq, &q.header);
+                tracing::warn!(
+                    reference = q.reference_id.as_str(),
+                    "not scored: its recording's frames never came"
+                );
+                self.counts.stale += 1;
+                return Offer::Dropped;
+            }
+            return Offer::Later;
+        };
+        if rec > c.id.as_str() {
+            // A later recording's cue: every cue of this one has been sent.
+            c.cues_all_in = true;
+            return Offer::Later;
+        }
+        if rec < c.id.as_str() {
+            seen(&mut self.cue_seq, &q.header);
+            self.counts.stale += 1;
+            tracing::debug!(
+                reference = q.reference_id.as_str(),
+                recording = rec,
+                "not scored: its recording's frames have passed"
+            );
+            return Offer::Dropped;
+        }
+        if c.cues.len() >= self.max_pending {
+            return Offer::Later;
+        }
+        seen(&mut self.cue_seq, &q.header);
+        if c.cues.iter().any(|x| x.reference_id == q.reference_id) {
+            self.counts.repeated += 1;
+            return Offer::Dropped;
+        }
+        c.cues.push_back(Box::new(*q));
+        Offer::Taken
+    }
+
+    pub fn offer_cue_end(&mut self, e: &msg::EndOfRecording) -> Offer {
+        let rec = e.recording_id.as_str();
+        let mark = (e.header.source, e.next_sequence);
+        let Some(c) = &mut self.current else {
+            if rec == END_OF_STREAM {
+                self.stream_done = true;
+                return Offer::Taken;
+            }
+            if self.pose_ended {
+                return Offer::Dropped;
+            }
+            // The cues of a recording whose frames have not started: wait for them.
+            return Offer::Later;
+        };
+        if rec == c.id {
+            c.cue_mark = Some(mark);
+            Offer::Taken
+        } else if rec == END_OF_STREAM || rec > c.id.as_str() {
+            if c.cue_mark.is_none() {
+                c.cue_mark = Some(mark);
+            }
+            Offer::Later
+        } else {
+            self.counts.stale += 1;
+            Offer::Dropped
+        }
+    }
+
+    /// The next thing to do, given whether the current recording's scene graph has come (or
+    /// will not come any more): `scene_ready(recording)`.
+    pub fn next(&mut self, scene_ready: impl Fn(&str) -> bool) -> Option<Step> {
+        if self.stream_done && self.current.is_none() {
+            self.stream_done = false;
+            return Some(Step::StreamDone);
+        }
+        let frame_seq = &self.frame_seq;
+        let cue_seq = &self.cue_seq;
+        let c = self.current.as_mut()?;
+        if let Some((w, next, count)) = c.pose_mark
+            && !c.frames_all_in
+            && (all_in(frame_seq.get(&w).copied(), next)
+                || c.motion
+                    .as_ref()
+                    .is_some_and(|m| count > 0 && m.frames as u64 >= count))
+        {
+            c.frames_all_in = true;
+        }
+        if let Some((w, next)) = c.cue_mark
+            && !c.cues_all_in
+            && all_in(cue_seq.get(&w).copied(), next)
+        {
+            c.cues_all_in = true;
+        }
+        if let Some(q) = c.cues.front() {
+            if let Some(why) = &c.unusable {
+                let why = why.clone();
+                return c.cues.pop_front().map(|q| Step::Skip(q, why));
+            }
+            if !scene_ready(&c.id) {
+                return None;
+            }
+            let Some(m) = c.motion.as_ref() else {
+                if c.frames_all_in {
+                    let q = c.cues.pop_front()?;
+                    return Some(Step::Skip(q, "no frame of its recording came".into()));
+                }
+                return None;
+            };
+            let hold = q.hold().map(|h| h as usize);
+            let needed = needed_frames(m.fps, hold, q.phrase_start_s, q.phrase_end_s);
+            let last = (*needed.end()).min(if c.frames_all_in {
+                m.frames.saturating_sub(1)
+            } else {
+                usize::MAX
+            });
+            if m.frames <= last && !c.frames_all_in {
+                return None;
+            }
+            let first = *needed.start();
+            let missing = (first..=last.min(m.frames.saturating_sub(1))).find(|&t| !c.present[t]);
+            let q = c.cues.pop_front()?;
+            return Some(match missing {
+                None => {
+                    c.scored += 1;
+                    Step::Score(q)
+                }
+                Some(t) => Step::Skip(
+                    q,
+                    format!("frame {t} of the frames it needs ({first}..={last}) never came"),
+                ),
+            });
+        }
+        if c.frames_all_in && c.cues_all_in {
+            let done = Step::RecordingDone {
+                recording: c.id.clone(),
+                scored: c.scored,
+            };
+            self.current = None;
+            return Some(done);
+        }
+        None
+    }
+}
+
+enum Pushed {
+    /// Stored, after `missing` frames that never came.
+    Frame {
+        missing: u64,
+    },
+    Repeat,
+    Unusable,
+}
+
+/// Adds a frame at its index: frames that never came before it are zeros (or, with
+/// `fill_gaps`, copies of the previous one), a frame that came before is a repeat.
+fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
+    if c.unusable.is_some() {
+        return Pushed::Unusable;
+    }
+    let joints = f.joint_count as usize;
+    let m = match &mut c.motion {
+        Some(m) => m,
+        None => {
+            let layout = match joints {
+                55 => JointLayout::SmplX55,
+                22 => JointLayout::Smpl22,
+                n => {
+                    c.unusable = Some(format!("{n} joints per frame (55 or 22 are read)"));
+                    tracing::warn!(recording = %c.id, "not scoring it: {n} joints per frame");
+                    return Pushed::Unusable;
+                }
+            };
+            c.layout = Some(layout);
+            c.motion.insert(Motion {
+                fps: f64::from(f.frame_rate_mhz) / 1000.0,
+                joints,
+                frames: 0,
+                data: Vec::new(),
+            })
+        }
+    };
+    if joints != m.joints {
+        tracing::warn!(recording = %c.id, frame = f.frame_index, joints, "joint count changed: frame skipped");
+        return Pushed::Unusable;
+    }
+    let Ok(at) = usize::try_from(f.frame_index) else {
+        return Pushed::Unusable;
+    };
+    if at < m.frames {
+        if c.present[at] {
+            return Pushed::Repeat;
+        }
+        // A frame that was missing comes late (history after a gap): fill it in.
+        let row = at * joints * 3;
+        for (d, s) in m.data[row..row + joints * 3]
+            .iter_mut()
+            .zip(f.joints[..joints].iter().flatten())
+        {
+            *d = *s;
+        }
+        c.present[at] = true;
+        return Pushed::Frame { missing: 0 };
+    }
+    // Bounded: a frame index far ahead of the recording (a foreign writer's) is not a reason
+    // to allocate without limit.
+    const MAX_GAP: usize = 1 << 20;
+    if at - m.frames > MAX_GAP {
+        tracing::warn!(recording = %c.id, frame = at, "frame index too far ahead: skipped");
+        return Pushed::Unusable;
+    }
+    let missing = (at - m.frames) as u64;
+    while m.frames < at {
+        let filler = if fill_gaps && m.frames > 0 {
+            m.data[m.data.len() - joints * 3..].to_vec()
+        } else {
+            vec![0.0; joints * 3]
+        };
+        m.data.extend_from_slice(&filler);
+        c.present.push(fill_gaps && m.frames > 0);
+        m.frames += 1;
+    }
+    m.data.extend(f.joints[..joints].iter().flatten());
+    c.present.push(true);
+    m.frames += 1;
+    Pushed::Frame { missing }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,431 @@
+#![allow(clippy::unwrap_used)]
+//! The decision rule's cases, including those the end-to-end tests reach only by luck.
+
+use super::*;
+use poserefer_runtime::stage::{id_text, short};
+
+const BUNDLE: &str = "b1";
+const REC: &str = "hsi_1_0101_209_001";
+const REC2: &str = "hsi_1_0101_209_002";
+
+/// Adds the two rows elementwise when both came; passes one through otherwise.
+struct SumGate;
+
+impl Gate for SumGate {
+    fn serves(&self, config: &str) -> bool {
+        config == "A" || config == "B"
+    }
+    fn fuse(
+        &self,
+        _config: &str,
+        _room: &str,
+        pose: Option<&[f32]>,
+        text: Option<&[f32]>,
+    ) -> anyhow::Result<Option<(Vec<f32>, Mode)>> {
+        Ok(match (pose, text) {
+            (Some(p), Some(t)) => {
+                Some((p.iter().zip(t).map(|(a, b)| a + b).collect(), Mode::Fused))
+            }
+            (Some(p), None) => Some((p.to_vec(), Mode::PoseOnly)),
+            (None, Some(t)) => Some((t.to_vec(), Mode::TextOnly)),
+            (None, None) => None,
+        })
+    }
+}
+
+fn rules(realtime: bool) -> Rules {
+    Rules {
+        realtime,
+        absent_after: Duration::from_millis(250),
+        deadline: None,
+        config: "A".into(),
+        bundle_id: BUNDLE.into(),
+    }
+}
+
+fn both_alive(d: &mut Decider) {
+    d.set_alive(Which::Pose, true);
+    d.set_alive(Which::Text, true);
+}
+
+fn scene(rec: &str, n: usize) -> Box<msg::SceneGraph> {
+    let mut g = msg::zeroed_box::<msg::SceneGraph>();
+    g.scene_id = id_text("FloorPlan209");
+    g.recording_id = id_text(rec);
+    g.object_count = n as u32;
+    for (i, o) in g.objects[..n].iter_mut().enumerate() {
+        o.id = id_text(&format!("Obj_{i}"));
+        o.category = short("vase");
+    }
+    g
+}
+
+fn cue(rec: &str, rid: &str, writer: u32, seq: u64) -> Box<msg::ReferenceCue> {
+    let mut c = msg::zeroed_box::<msg::ReferenceCue>();
+    c.header.source = writer;
+    c.header.sequence = seq;
+    c.reference_id = id_text(rid);
+    c.recording_id = id_text(rec);
+    c
+}
+
+fn pose(rid: &str, scores: &[f32], writer: u32, seq: u64) -> Box<msg::PoseScores> {
+    let mut p = msg::zeroed_box::<msg::PoseScores>();
+    p.header.source = writer;
+    p.header.sequence = seq;
+    p.reference_id = id_text(rid);
+    p.bundle_id.set_truncated(BUNDLE);
+    p.object_count = scores.len() as u32;
+    p.config_count = 2;
+    p.configs[0] = short("A");
+    p.configs[1] = short("B");
+    p.scores[0][..scores.len()].copy_from_slice(scores);
+    p.scores[1][..scores.len()].copy_from_slice(scores);
+    p
+}
+
+fn text(rid: &str, scores: &[f32], config: &str, writer: u32, seq: u64) -> Box<msg::TextScores> {
+    let mut t = msg::zeroed_box::<msg::TextScores>();
+    t.header.source = writer;
+    t.header.sequence = seq;
+    t.reference_id = id_text(rid);
+    t.bundle_id.set_truncated(BUNDLE);
+    t.object_count = scores.len() as u32;
+    t.config_count = 1;
+    t.configs[0] = short(config);
+    t.scores[0][..scores.len()].copy_from_slice(scores);
+    t
+}
+
+fn mark(rec: &str, writer: u32, next: u64) -> msg::EndOfRecording {
+    let mut e = msg::zeroed::<msg::EndOfRecording>();
+    e.header.source = writer;
+    e.recording_id = id_text(rec);
+    e.next_sequence = next;
+    e
+}
+
+fn decisions(out: &[Output]) -> Vec<&Decided> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Decision(d) => Some(d),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn both_scores_give_a_fused_decision_ranked_best_first() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 3));
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    assert!(
+        d.decide(now, &SumGate).unwrap().is_empty(),
+        "waits for both"
+    );
+    d.on_pose_scores(pose("r1", &[0.1, 0.5, 0.2], 1, 0));
+    assert!(
+        d.decide(now, &SumGate).unwrap().is_empty(),
+        "waits for text"
+    );
+    d.on_text_scores(text("r1", &[0.0, 0.0, 0.9], "A", 2, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    let ds = decisions(&out);
+    assert_eq!(ds.len(), 1);
+    assert_eq!(ds[0].mode, Some(Mode::Fused));
+    assert_eq!(ds[0].ranked, vec![2, 1, 0]);
+    assert_eq!(ds[0].config, "A");
+}
+
+#[test]
+fn a_pathway_that_is_absent_then_returns() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    // The affordance is gone: the text pathway decides alone, at once.
+    d.set_alive(Which::Pose, false);
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    d.on_text_scores(text("r1", &[0.3, 0.1], "A", 2, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::TextOnly));
+    // It is back: the next reference waits for it and is fused.
+    d.set_alive(Which::Pose, true);
+    d.on_cue(cue(REC, "r2", 7, 1), now);
+    d.on_text_scores(text("r2", &[0.3, 0.1], "A", 2, 1));
+    assert!(
+        d.decide(now, &SumGate).unwrap().is_empty(),
+        "waits for the pose pathway"
+    );
+    d.on_pose_scores(pose("r2", &[0.0, 1.0], 3, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::Fused));
+}
+
+#[test]
+fn nothing_to_score_with_still_gives_one_decision_with_the_reason() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    d.on_scene(scene(REC, 2));
+    // Neither pathway ever announced itself.
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    let out = d.decide(now, &SumGate).unwrap();
+    let ds = decisions(&out);
+    assert_eq!(ds.len(), 1);
+    assert_eq!(ds[0].mode, None);
+    assert_eq!(ds[0].reason, Some(reason::NO_PATHWAY));
+    assert!(ds[0].ranked.is_empty());
+    assert_eq!(d.counts.undecidable, 1);
+    // A scene that will not come (a later recording's did): decided, with that reason.
+    both_alive(&mut d);
+    d.on_cue(cue(REC2, "r2", 7, 1), now);
+    d.on_scene(scene("hsi_1_0101_209_003", 2));
+    d.on_pose_scores(pose("r2", &[0.0, 1.0], 3, 0));
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].reason, Some(reason::NO_SCENE));
+    // The configuration's pathways did not score it: a text-only configuration with only pose.
+    struct TextOnlyGate;
+    impl Gate for TextOnlyGate {
+        fn serves(&self, c: &str) -> bool {
+            c == "A"
+        }
+        fn fuse(
+            &self,
+            _: &str,
+            _: &str,
+            _: Option<&[f32]>,
+            t: Option<&[f32]>,
+        ) -> anyhow::Result<Option<(Vec<f32>, Mode)>> {
+            Ok(t.map(|t| (t.to_vec(), Mode::TextOnly)))
+        }
+    }
+    d.on_scene(scene(REC, 2));
+    d.set_alive(Which::Text, false);
+    d.on_cue(cue(REC, "r3", 7, 2), now);
+    d.on_pose_scores(pose("r3", &[0.0, 1.0], 3, 1));
+    let out = d.decide(now, &TextOnlyGate).unwrap();
+    assert_eq!(
+        decisions(&out)[0].reason,
+        Some(reason::NOT_SCORED_FOR_CONFIG)
+    );
+}
+
+#[test]
+fn scores_from_another_bundle_are_refused_and_the_pathway_counts_as_absent_at_its_mark() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    let mut foreign = pose("r1", &[1.0, 0.0], 1, 0);
+    foreign.bundle_id.set_truncated("another");
+    d.on_pose_scores(foreign);
+    assert_eq!(d.counts.refused, 1);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    assert!(d.decide(now, &SumGate).unwrap().is_empty());
+    // The affordance marks the recording done after that (refused) score: fusion stops waiting.
+    d.on_scores_end(Which::Pose, &mark(REC, 1, 1));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::TextOnly));
+}
+
+#[test]
+fn an_end_mark_that_overtakes_its_scores_waits_for_them() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    // The pose pathway's mark says it sent 1 score (next 1) and came before that score.
+    d.on_scores_end(Which::Pose, &mark(REC, 1, 1));
+    assert!(
+        d.decide(now, &SumGate).unwrap().is_empty(),
+        "the mark counts a score that has not come: not done yet"
+    );
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 1, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::Fused));
+}
+
+#[test]
+fn a_restarted_pathway_counts_from_zero_and_its_marks_are_its_own() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    // The first affordance (writer 1) scored 5 references of another recording.
+    for i in 0..5 {
+        d.on_pose_scores(pose(&format!("old{i}"), &[0.0, 1.0], 1, i));
+    }
+    // Its successor (writer 9) starts again at 0; its mark next 1 must wait for its score 0,
+    // not be taken as complete because writer 1 reached sequence 4.
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    d.on_scores_end(Which::Pose, &mark(REC, 9, 1));
+    assert!(d.decide(now, &SumGate).unwrap().is_empty());
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 9, 0));
+    assert_eq!(
+        decisions(&d.decide(now, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+}
+
+#[test]
+fn a_late_joiner_decides_only_what_its_predecessor_did_not() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.restore(["r1".to_string(), "r2".to_string()]);
+    d.on_scene(scene(REC, 2));
+    // History: the scores and cues of r1..r3, scores before their cues.
+    for (i, r) in ["r1", "r2", "r3"].iter().enumerate() {
+        d.on_pose_scores(pose(r, &[1.0, 0.0], 1, i as u64));
+        d.on_text_scores(text(r, &[1.0, 0.0], "A", 2, i as u64));
+    }
+    for (i, r) in ["r1", "r2", "r3"].iter().enumerate() {
+        d.on_cue(cue(REC, r, 7, i as u64), now);
+    }
+    let out = d.decide(now, &SumGate).unwrap();
+    let ds = decisions(&out);
+    assert_eq!(ds.len(), 1, "r1 and r2 were decided by its predecessor");
+    assert_eq!(ds[0].reference_id, "r3");
+    assert_eq!(ds[0].mode, Some(Mode::Fused));
+    assert_eq!(
+        d.counts.repeated,
+        2 * 2 + 2,
+        "their scores and cues counted as repeats"
+    );
+    // A cue that comes again is not decided twice.
+    d.on_cue(cue(REC, "r3", 7, 2), now);
+    assert!(decisions(&d.decide(now, &SumGate).unwrap()).is_empty());
+}
+
+#[test]
+fn in_real_time_a_silent_pathway_is_absent_and_heard_again_it_is_back() {
+    let t0 = Instant::now();
+    let mut d = Decider::new(rules(true));
+    both_alive(&mut d);
+    d.heard(Which::Pose, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    let t1 = t0 + Duration::from_millis(200);
+    d.heard(Which::Text, t1);
+    assert!(
+        d.decide(t1, &SumGate).unwrap().is_empty(),
+        "not silent for long enough"
+    );
+    assert!(d.present(Which::Pose, t1));
+    let t2 = t0 + Duration::from_millis(300);
+    d.heard(Which::Text, t2);
+    assert!(!d.present(Which::Pose, t2), "hung: alive but silent");
+    let out = d.decide(t2, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::TextOnly));
+    // It speaks again (SIGCONT): fused from the next reference on.
+    d.heard(Which::Pose, t2);
+    d.on_cue(cue(REC, "r2", 7, 1), t2);
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    assert!(d.decide(t2, &SumGate).unwrap().is_empty());
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 1, 0));
+    assert_eq!(
+        decisions(&d.decide(t2, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+}
+
+#[test]
+fn heartbeats_do_not_count_at_full_speed() {
+    let t0 = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    // Never heard from, a minute later: at --speed 0 only liveness and event time count.
+    let later = t0 + Duration::from_secs(60);
+    assert!(d.decide(later, &SumGate).unwrap().is_empty());
+}
+
+#[test]
+fn the_deadline_decides_in_real_time_only() {
+    let t0 = Instant::now();
+    let mut r = rules(true);
+    r.deadline = Some(Duration::from_secs(1));
+    r.absent_after = Duration::from_secs(3600);
+    let mut d = Decider::new(r);
+    both_alive(&mut d);
+    d.heard(Which::Pose, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    assert!(d.decide(t0, &SumGate).unwrap().is_empty());
+    let out = d
+        .decide(t0 + Duration::from_millis(1500), &SumGate)
+        .unwrap();
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::TextOnly));
+}
+
+#[test]
+fn the_configuration_follows_the_text_encoder() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 1, 0));
+    d.on_text_scores(text("r1", &[0.0, 1.0], "B", 2, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].config, "B");
+    // Without text, the last one stays.
+    d.set_alive(Which::Text, false);
+    d.on_cue(cue(REC, "r2", 7, 1), now);
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 1, 1));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(decisions(&out)[0].config, "B");
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::PoseOnly));
+}
+
+#[test]
+fn recording_and_stream_marks_follow_the_decisions() {
+    let now = Instant::now();
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), now);
+    // The cue mark (next 2) overtakes the second cue.
+    d.on_cues_end(&mark(REC, 7, 2));
+    let mut eos = mark(END_OF_STREAM, 7, 3);
+    eos.frame_count = 2;
+    d.on_cues_end(&eos);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 1, 0));
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(out.len(), 1, "r1 only: the recording is not done: {out:?}");
+    d.on_cue(cue(REC, "r2", 7, 1), now);
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 1, 1));
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    let out = d.decide(now, &SumGate).unwrap();
+    assert!(
+        matches!(&out[1], Output::RecordingDone { recording, decided: 2 } if recording == REC),
+        "{out:?}"
+    );
+    assert!(
+        !out.iter().any(|o| matches!(o, Output::StreamDone { .. })),
+        "the stream mark (next 3) counts one more message"
+    );
+    let mut last = msg::zeroed_box::<msg::ReferenceCue>();
+    last.header.source = 7;
+    last.header.sequence = 2;
+    // A repeat of r2 under sequence 2 (a resumed replay's first message): counted, not decided.
+    last.reference_id = id_text("r2");
+    last.recording_id = id_text(REC);
+    d.on_cue(last, now);
+    let out = d.decide(now, &SumGate).unwrap();
+    assert_eq!(out, vec![Output::StreamDone { decided: 2 }]);
+}

@@ -267,7 +267,7 @@ def main() -> None:
     say(event="sent_decision", reference_id=d.reference_id, mode=d.mode,
         confidence=d.confidence, ranked_indices=d.ranked_indices, ranked_ids=d.ranked_ids,
         score_bits=f32_bits(d.ranked_scores))
-    bad_mode = patched(w.encode_decision(d), 264, "<I", 3)
+    bad_mode = patched(w.encode_decision(d), 264, "<I", 4)
     pub_d.put(bad_mode)
     say(event="sent_bad", case="decision_mode", error="Range", bytes=len(bad_mode))
     say(event="sent_all")

@@ -398,7 +398,9 @@ impl ReferenceCue {
             });
         }
         zero_u32("reserved", self.reserved)?;
-        self.utterance.validate("utterance")?;
+        // A reference without words is not one the text pathway can take (the method's
+        // filter drops them offline): refused here, so no stage meets one.
+        self.utterance.validate_nonempty("utterance")?;
         let n = count("word_count", self.word_count, MAX_WORDS)?;
         let text = self.utterance.as_str();
         for (i, w) in self.words[..n].iter().enumerate() {

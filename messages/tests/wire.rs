@@ -278,7 +278,7 @@ fn bad_bodies_are_rejected() {
     g.validate().unwrap();
 
     let mut d = ex::decision(1);
-    d.mode = 3;
+    d.mode = 4;
     assert!(matches!(
         d.validate(),
         Err(DecodeError::Range { field: "mode", .. })

@@ -50,8 +50,16 @@ pub struct Args {
     #[arg(long, default_value_t = 2.0)]
     pub status_period: f64,
     /// A stage's setting, `STAGE.KEY=VALUE` (e.g. `pose-replay.recordings=1`), repeatable.
+    /// speech-replay's `recordings`, `start_recording` and `start_reference` go to the
+    /// scorer too: it decides what "every reference" means by what speech-replay sends.
     #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
     pub set: Vec<String>,
+    /// Where the stages keep what a respawned one resumes from (the replays' positions,
+    /// fusion's decided references). Default: a new directory under the system's temporary
+    /// directory, removed when the launch ends; a named one is kept, and a later launch on it
+    /// resumes where this one stopped.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -173,6 +181,44 @@ impl LaunchFile {
     }
 }
 
+/// The run's state directory: by default a fresh one per launch (a respawned stage reads what
+/// its predecessor left there; a new launch starts clean), removed at the end. A named one
+/// (`--state-dir`) is the user's: never cleared or removed, so a launch on it resumes what
+/// the last one left.
+struct StateDir {
+    path: PathBuf,
+    remove: bool,
+}
+
+impl StateDir {
+    fn new(named: Option<PathBuf>, pipeline: &str) -> anyhow::Result<Self> {
+        let (path, remove) = match named {
+            Some(p) => (p, false),
+            None => (
+                std::env::temp_dir()
+                    .join(format!("poserefer-state-{pipeline}-{}", std::process::id())),
+                true,
+            ),
+        };
+        if remove && path.exists() {
+            // Ours by its name: left by a killed launcher with the same pid.
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("clearing the state directory {}", path.display()))?;
+        }
+        std::fs::create_dir_all(&path)
+            .with_context(|| format!("creating the state directory {}", path.display()))?;
+        Ok(Self { path, remove })
+    }
+}
+
+impl Drop for StateDir {
+    fn drop(&mut self) {
+        if self.remove {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+    }
+}
+
 /// One stage under the launcher.
 struct Supervised {
     entry: StageEntry,
@@ -186,6 +232,10 @@ struct Supervised {
     next_start: Option<Instant>,
     starts: u32,
     last_exit: Option<String>,
+    /// Its last heartbeat (from its current process).
+    heard: Option<Instant>,
+    /// Said to be unresponsive (no heartbeat for [`UNRESPONSIVE_AFTER`]).
+    unresponsive: bool,
 }
 
 /// The command that runs stage `name`: this program, `stage NAME` (one program holds every
@@ -292,20 +342,81 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     let pipeline = a.pipeline.clone().unwrap_or_else(|| file.pipeline.clone());
     let ns = Namespace::new(&pipeline).with_context(|| format!("pipeline {pipeline:?}"))?;
+    let state = StateDir::new(a.state_dir.clone(), &pipeline)?;
     if let Some(dir) = &a.log_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    let stages = supervised(&file, &a, &host, &pipeline, &state.path)?;
+    let zenoh = file.hosts.get(&host).map(|h| h.zenoh.clone());
+    let router = match (&zenoh, file.hosts.len() > 1) {
+        (Some(listen), true) => Some(super::router::open(&ns, &host, listen, &file)?),
+        _ => None,
+    };
+    let bus = IoxBus::new(&ns, "launcher", IoxOptions::default())?;
+    let mut inbox = Inbox::new();
+    let mut l = Launcher {
+        metrics_in: inbox.add("metrics", bus.subscriber(topics::METRICS)?, 256)?,
+        health_in: inbox.add("health", bus.subscriber(topics::HEALTH)?, 256)?,
+        control_in: inbox.add("control", bus.subscriber(topics::CONTROL)?, 16)?,
+        replies: bus.publisher(topics::CONTROL_REPLY)?,
+        events: bus.publisher(topics::HEALTH)?,
+        seen: BTreeMap::new(),
+        defaults: file.defaults.clone(),
+        realtime: a.speed.is_some_and(|s| s > 0.0),
+        stages,
+        a: &a,
+    };
+    eprintln!(
+        "launch: pipeline {pipeline} on host {host}: {}",
+        l.stages
+            .iter()
+            .map(|s| s.entry.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let period = Duration::from_secs_f64(a.status_period.max(0.2));
+    let mut last_status = Instant::now();
+    let outcome = loop {
+        if shutdown::requested() {
+            break ExitCode::SUCCESS;
+        }
+        if let Err(e) = l.start_due() {
+            eprintln!("launch: {e:#}");
+            break ExitCode::FAILURE;
+        }
+        if let Some(end) = l.reap() {
+            break end;
+        }
+        l.take_metrics();
+        l.watch();
+        l.answer_control();
+        if last_status.elapsed() >= period {
+            last_status = Instant::now();
+            eprintln!("launch: {}", status_line(&l.stages, &l.seen));
+        }
+        inbox.wait(Duration::from_millis(50));
+    };
+    for s in l.stages.iter_mut().rev() {
+        s.stop(Duration::from_secs(5));
+    }
+    drop(router);
+    eprintln!("launch: {}", status_line(&l.stages, &l.seen));
+    Ok(outcome)
+}
+
+/// The stages the launch file puts on this host, each with its arguments.
+fn supervised(
+    file: &LaunchFile,
+    a: &Args,
+    host: &str,
+    pipeline: &str,
+    state_dir: &Path,
+) -> anyhow::Result<Vec<Supervised>> {
     // Where every stage runs, for the stages' transport choices.
     let place: Vec<String> = file
         .stages
         .iter()
-        .map(|s| {
-            format!(
-                "{}={}",
-                s.name,
-                s.host.clone().unwrap_or_else(|| host.clone())
-            )
-        })
+        .map(|s| format!("{}={}", s.name, s.host.as_deref().unwrap_or(host)))
         .collect();
     let mine: Vec<&StageEntry> = file
         .stages
@@ -321,15 +432,15 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
              decided), and the launch file puts it elsewhere or nowhere"
         );
     }
-    let zenoh = file.hosts.get(&host).map(|h| h.zenoh.clone());
-    let mut stages: Vec<Supervised> = mine
+    let zenoh = file.hosts.get(host).map(|h| h.zenoh.clone());
+    Ok(mine
         .iter()
         .map(|e| {
             let mut args = vec![
                 "--pipeline".to_string(),
-                pipeline.clone(),
+                pipeline.to_string(),
                 "--host".into(),
-                host.clone(),
+                host.to_string(),
             ];
             for p in &place {
                 args.push("--place".into());
@@ -343,7 +454,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 args.push("--tls-dir".into());
                 args.push(t.display().to_string());
             }
-            args.extend(stage_flags(&e.name, &a));
+            args.extend(stage_flags(&e.name, a, state_dir));
             args.extend(e.args.iter().cloned());
             for kv in &a.set {
                 if let Some(rest) = kv.strip_prefix(&format!("{}.", e.name)) {
@@ -361,46 +472,71 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 next_start: Some(Instant::now()),
                 starts: 0,
                 last_exit: None,
+                heard: None,
+                unresponsive: false,
             }
         })
-        .collect();
-    let router = match (&zenoh, file.hosts.len() > 1) {
-        (Some(listen), true) => Some(super::router::open(&ns, &host, listen, &file)?),
-        _ => None,
-    };
-    let bus = IoxBus::new(&ns, "launcher", IoxOptions::default())?;
-    let mut inbox = Inbox::new();
-    let mut metrics_in = inbox.add("metrics", bus.subscriber(topics::METRICS)?, 256)?;
-    let mut control_in = inbox.add("control", bus.subscriber(topics::CONTROL)?, 16)?;
-    let mut replies = bus.publisher(topics::CONTROL_REPLY)?;
-    let mut seen: BTreeMap<String, Seen> = BTreeMap::new();
-    let period = Duration::from_secs_f64(a.status_period.max(0.2));
-    let mut last_status = Instant::now();
-    let defaults = file.defaults.clone();
-    let mut outcome = ExitCode::SUCCESS;
-    eprintln!(
-        "launch: pipeline {pipeline} on host {host}: {}",
-        stages
-            .iter()
-            .map(|s| s.entry.name.as_str())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    'run: while !shutdown::requested() {
-        // Start what is due.
-        for s in stages.iter_mut() {
-            if s.child.is_none()
-                && !s.held
-                && s.next_start.is_some_and(|t| Instant::now() >= t)
-                && let Err(e) = s.spawn(a.log_dir.as_deref())
-            {
-                eprintln!("launch: {e:#}");
-                outcome = ExitCode::FAILURE;
-                break 'run;
+        .collect())
+}
+
+/// How long a running stage may go without a heartbeat before the launcher says it is
+/// unresponsive (in real time only; a stage held back at full speed is not hung). The same
+/// as fusion's `absent_after_ms`.
+const UNRESPONSIVE_AFTER: Duration = Duration::from_millis(250);
+
+/// The launcher's loop state: its stages and what it hears on the bus.
+struct Launcher<'a> {
+    stages: Vec<Supervised>,
+    a: &'a Args,
+    defaults: Defaults,
+    realtime: bool,
+    metrics_in: poserefer_runtime::inbox::Queue<msg::StageMetrics>,
+    health_in: poserefer_runtime::inbox::Queue<msg::StageHealth>,
+    control_in: poserefer_runtime::inbox::Queue<msg::Control>,
+    replies: poserefer_runtime::iox::IoxPublisher<msg::ControlReply>,
+    /// What the launcher does and notices (a stage started, exited, unresponsive), as health
+    /// messages of the stage `launcher`: `poserefer faults` times recovery by them.
+    events: poserefer_runtime::iox::IoxPublisher<msg::StageHealth>,
+    seen: BTreeMap<String, Seen>,
+}
+
+impl Launcher<'_> {
+    fn say(&mut self, text: &str) {
+        let _ = self.events.publish_with(|h| {
+            h.stage = poserefer_runtime::stage::short("launcher");
+            h.state = msg::health::RUNNING;
+            h.pid = std::process::id();
+            h.status.set_truncated(text);
+        });
+    }
+
+    /// Starts what is due.
+    fn start_due(&mut self) -> anyhow::Result<()> {
+        let log_dir = self.a.log_dir.clone();
+        let mut started = Vec::new();
+        for s in self.stages.iter_mut() {
+            if s.child.is_none() && !s.held && s.next_start.is_some_and(|t| Instant::now() >= t) {
+                s.spawn(log_dir.as_deref())?;
+                started.push(format!(
+                    "started {} pid {}",
+                    s.entry.name,
+                    s.child.as_ref().map_or(0, Child::id)
+                ));
             }
         }
-        // Reap and apply the restart policy.
-        for s in stages.iter_mut() {
+        for t in started {
+            self.say(&t);
+        }
+        Ok(())
+    }
+
+    /// Reaps what exited and applies the restart policy; the launch's end, if it ends.
+    fn reap(&mut self) -> Option<ExitCode> {
+        let until_done = self.a.until_done;
+        let defaults = self.defaults.clone();
+        let mut said = Vec::new();
+        let mut end = None;
+        for s in self.stages.iter_mut() {
             let Some(child) = s.child.as_mut() else {
                 continue;
             };
@@ -408,12 +544,16 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 continue;
             };
             s.child = None;
+            s.heard = None;
+            s.unresponsive = false;
             s.last_exit = Some(status.to_string());
             let ok = status.success();
             let name = s.entry.name.clone();
-            if ok && a.until_done && name == stage::SCORER {
+            said.push(format!("{name} exited ({status})"));
+            if ok && until_done && name == stage::SCORER {
                 eprintln!("launch: every reference has its decision; stopping");
-                break 'run;
+                end = Some(ExitCode::SUCCESS);
+                break;
             }
             let policy = s.entry.restart.unwrap_or(defaults.restart);
             let again = match policy {
@@ -421,11 +561,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 Restart::OnFailure => !ok,
                 Restart::Always => true,
             };
-            if !ok {
-                s.failures += 1;
-            } else {
-                s.failures = 0;
-            }
+            s.failures = if ok { 0 } else { s.failures + 1 };
             eprintln!("launch: {name} exited ({status})");
             if again {
                 if s.failures > defaults.max_restarts {
@@ -433,8 +569,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                         "launch: {name} failed {} times in a row; stopping the pipeline",
                         s.failures
                     );
-                    outcome = ExitCode::FAILURE;
-                    break 'run;
+                    end = Some(ExitCode::FAILURE);
+                    break;
                 }
                 let backoff = (defaults.backoff_s * 2f64.powi(s.failures.saturating_sub(1) as i32))
                     .min(defaults.backoff_max_s);
@@ -442,20 +578,26 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 s.next_start = Some(Instant::now() + Duration::from_secs_f64(backoff));
             } else {
                 s.held = true;
-                if !ok && a.until_done {
+                if !ok && until_done {
                     // Nothing will decide what this stage was for: the run cannot complete.
                     eprintln!(
                         "launch: {name} failed and its restart policy ({policy:?}) does not \
                          restart it; stopping the pipeline"
                     );
-                    outcome = ExitCode::FAILURE;
-                    break 'run;
+                    end = Some(ExitCode::FAILURE);
+                    break;
                 }
             }
         }
-        // Metrics and control.
-        while let Some(m) = metrics_in.pop() {
-            let e = seen.entry(m.stage.as_str().to_string()).or_default();
+        for t in said {
+            self.say(&t);
+        }
+        end
+    }
+
+    fn take_metrics(&mut self) {
+        while let Some(m) = self.metrics_in.pop() {
+            let e = self.seen.entry(m.stage.as_str().to_string()).or_default();
             let now = Instant::now();
             if let Some(t) = e.at {
                 let dt = now.duration_since(t).as_secs_f64();
@@ -466,10 +608,48 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             e.out = m.messages_out;
             e.at = Some(now);
         }
-        while let Some(c) = control_in.pop() {
-            let (status, text) = control(&c, &mut stages, a.log_dir.as_deref());
+    }
+
+    /// Heartbeats: in real time, says when a running stage stops sending them (hung:
+    /// SIGSTOP, a deadlock) and when it starts again. It does not kill it.
+    fn watch(&mut self) {
+        let now = Instant::now();
+        while let Some(h) = self.health_in.pop() {
+            let pid = h.pid;
+            if let Some(s) = self.stages.iter_mut().find(|s| {
+                s.entry.name == h.stage.as_str() && s.child.as_ref().map(Child::id) == Some(pid)
+            }) {
+                s.heard = Some(now);
+            }
+        }
+        if !self.realtime {
+            return;
+        }
+        let mut said = Vec::new();
+        for s in self.stages.iter_mut().filter(|s| s.child.is_some()) {
+            let Some(t) = s.heard else { continue };
+            let silent = now.duration_since(t) > UNRESPONSIVE_AFTER;
+            if silent != s.unresponsive {
+                s.unresponsive = silent;
+                let what = if silent {
+                    "unresponsive"
+                } else {
+                    "responsive again"
+                };
+                eprintln!("launch: {} {what}", s.entry.name);
+                said.push(format!("{} {what}", s.entry.name));
+            }
+        }
+        for t in said {
+            self.say(&t);
+        }
+    }
+
+    fn answer_control(&mut self) {
+        while let Some(c) = self.control_in.pop() {
+            let (status, text) = control(&c, &mut self.stages, self.a.log_dir.as_deref());
             let id = c.request_id;
-            if let Err(e) = replies.publish_with(|r| {
+            if let Err(e) = self.replies.publish_with(|r| {
                 r.request_id = id;
                 r.status = status;
                 r.text.set_truncated(&text);
@@ -477,22 +657,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 eprintln!("launch: replying to ctl: {e}");
             }
         }
-        if last_status.elapsed() >= period {
-            last_status = Instant::now();
-            eprintln!("launch: {}", status_line(&stages, &seen));
-        }
-        inbox.wait(Duration::from_millis(100));
     }
-    for s in stages.iter_mut().rev() {
-        s.stop(Duration::from_secs(5));
-    }
-    drop(router);
-    eprintln!("launch: {}", status_line(&stages, &seen));
-    Ok(outcome)
 }
 
+/// speech-replay's settings that say which references it sends: the scorer takes them too.
+const SELECTION_KEYS: [&str; 3] = ["recordings", "start_recording", "start_reference"];
+
 /// The launch's own flags, as each stage's flags.
-fn stage_flags(name: &str, a: &Args) -> Vec<String> {
+fn stage_flags(name: &str, a: &Args, state_dir: &Path) -> Vec<String> {
     let mut v = Vec::new();
     let mut put = |flag: &str, val: String| {
         v.push(flag.to_string());
@@ -506,6 +678,7 @@ fn stage_flags(name: &str, a: &Args) -> Vec<String> {
             if let Some(s) = a.speed {
                 put("--speed", s.to_string());
             }
+            put("--state-dir", state_dir.display().to_string());
         }
         stage::AFFORDANCE | stage::TEXT_ENCODER | stage::FUSION => {
             if let Some(b) = &a.bundle {
@@ -516,10 +689,29 @@ fn stage_flags(name: &str, a: &Args) -> Vec<String> {
             {
                 put("--config", c.clone());
             }
+            if name == stage::FUSION {
+                put("--state-dir", state_dir.display().to_string());
+                if a.speed.is_some_and(|s| s > 0.0) {
+                    v.push("--realtime".into());
+                }
+            }
         }
         stage::SCORER => {
             if let Some(p) = &a.decisions_out {
                 put("--decisions-out", p.display().to_string());
+            }
+            if let Some(d) = &a.data {
+                put("--data", d.display().to_string());
+            }
+            for kv in &a.set {
+                if let Some(rest) = kv.strip_prefix("speech-replay.")
+                    && SELECTION_KEYS
+                        .iter()
+                        .any(|k| rest.starts_with(&format!("{k}=")))
+                {
+                    v.push("--set".into());
+                    v.push(rest.to_string());
+                }
             }
             if a.until_done {
                 v.push("--exit-when-done".into());

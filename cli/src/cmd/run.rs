@@ -189,6 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         log_dir: Some(log_dir.clone()),
         status_period: 2.0,
         set: Vec::new(),
+        state_dir: None,
     })
     .context("launching the pipeline")?;
     if code != ExitCode::SUCCESS {

@@ -355,6 +355,29 @@ pub struct Filtered {
 #[error("start_recording {0:?}: no such recording with motion")]
 pub struct NoSuchRecording(pub String);
 
+/// Where a replay starts and how much it sends.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Selection {
+    /// The first recording (empty: the first of all).
+    pub start_recording: String,
+    /// The first reference of the first recording (empty: its first).
+    pub start_reference: String,
+    /// At most this many recordings (0: all).
+    pub recordings: usize,
+}
+
+/// Why a replay selection does not fit the dataset.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SelectionError {
+    #[error(transparent)]
+    Recording(#[from] NoSuchRecording),
+    #[error("start_reference {reference:?}: not a replayed reference of recording {recording}")]
+    Reference {
+        reference: String,
+        recording: String,
+    },
+}
+
 impl Dataset {
     /// The recordings a replay sends, in its order, as indices into `recordings`: those with
     /// motion, sorted by id, from `start` on (empty: from the first), at most `limit` (0: all).
@@ -375,6 +398,40 @@ impl Dataset {
             recs.truncate(limit);
         }
         Ok(recs)
+    }
+
+    /// What speech-replay sends, in its order: each selected recording (an index into
+    /// `recordings`) with its references that pass the filter (`refs`), by phrase end. The
+    /// scorer calls it too, to know which references are to be decided.
+    pub fn replay_plan<'a>(
+        &'a self,
+        refs: &'a [Reference],
+        sel: &Selection,
+    ) -> Result<Vec<(usize, Vec<&'a Reference>)>, SelectionError> {
+        let recs = self.replay_order(&sel.start_recording, sel.recordings)?;
+        let mut out = Vec::new();
+        for (k, &rec) in recs.iter().enumerate() {
+            let mut mine: Vec<&Reference> = refs.iter().filter(|r| r.recording == rec).collect();
+            mine.sort_by(|a, b| {
+                let (ra, rb) = (&self.records[a.record], &self.records[b.record]);
+                ra.timing
+                    .phrase_end
+                    .total_cmp(&rb.timing.phrase_end)
+                    .then(ra.reference_id.cmp(&rb.reference_id))
+            });
+            if k == 0 && !sel.start_reference.is_empty() {
+                let at = mine
+                    .iter()
+                    .position(|r| self.records[r.record].reference_id == sel.start_reference)
+                    .ok_or_else(|| SelectionError::Reference {
+                        reference: sel.start_reference.clone(),
+                        recording: self.recordings[rec].recording_id.clone(),
+                    })?;
+                mine.drain(..at);
+            }
+            out.push((rec, mine));
+        }
+        Ok(out)
     }
 
     /// The method's validity filter: keeps the references with a candidate target, text, and a

@@ -21,6 +21,9 @@ pub struct Decision {
     /// The bundle that decided (the pipeline's decisions carry it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bundle_id: Option<String>,
+    /// Why there is no ranking (mode `none`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
 }
 
 /// Candidate order by score, best first; ties keep the candidates' order.
@@ -52,6 +55,7 @@ pub fn decision(prep: &Prepared, s: &Scored, config: &str, mode: Mode) -> Decisi
         scores: order.iter().map(|&i| s.scores[i]).collect(),
         confidence: confidence(&s.scores),
         bundle_id: None,
+        reason: None,
     }
 }
 

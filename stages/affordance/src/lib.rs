@@ -274,7 +274,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     }
                 }
                 join::Step::Skip(q, why) => {
-                    tracing::warn!(reference = q.reference_id.as_str(), "not scored: {why}");
+                    // Expected after a restart (cues of the history older than its frames):
+                    // fusion decides them without this pathway.
+                    tracing::info!(reference = q.reference_id.as_str(), "not scored: {why}");
                 }
                 join::Step::RecordingDone { recording, scored } => {
                     tracing::debug!(%recording, scored, "recording done");

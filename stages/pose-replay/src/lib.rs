@@ -5,16 +5,22 @@
 //! end-of-recording mark with the frame count. After the last recording, a mark with the
 //! recording id `*`. At `speed` 1 frames leave at the recording's own rate; at 0 as fast as the
 //! readers take them (the topic is reliable: a full reader queue holds this stage back).
+//!
+//! With a state directory (the launcher gives one per run) it saves its position after every
+//! frame, and a respawned pose-replay resumes there: its readers get nothing twice (but for
+//! the one frame a kill can catch between its send and its save, which they count as a
+//! repeat), and in real time the rest of the recording keeps its pace from that frame.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Recording};
+use poserefer_runtime::resume::{Checkpoint, Position};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, id_text, name as stage, short, sleep_until,
+    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short, sleep_until,
 };
 use poserefer_runtime::{shutdown, topics};
 
@@ -34,6 +40,9 @@ pub struct Args {
     /// Start at this recording.
     #[arg(long)]
     pub start_recording: Option<String>,
+    /// Keep the replay's position here, and resume from it when started again.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, serde::Deserialize)]
@@ -45,6 +54,7 @@ pub struct Settings {
     pub recordings: usize,
     pub linger: bool,
     pub wait_for_readers_s: f64,
+    pub state_dir: String,
 }
 
 impl Args {
@@ -53,6 +63,7 @@ impl Args {
             .text("data", self.data.as_ref().map(|d| d.display()))
             .float("speed", self.speed)
             .text("start_recording", self.start_recording.as_ref())
+            .text("state_dir", self.state_dir.as_ref().map(|d| d.display()))
             .into_vec()
     }
 }
@@ -85,6 +96,91 @@ pub fn scene_graph(data: &Dataset, rec: &Recording) -> anyhow::Result<Box<msg::S
     Ok(g)
 }
 
+/// The replay as it runs: its topics, its position file, its figures.
+struct Replay<'a> {
+    data: &'a Dataset,
+    /// 0: as fast as the readers take the frames.
+    speed: f64,
+    scene: Out<msg::SceneGraph>,
+    frames: Out<msg::PoseFrame>,
+    end: Out<msg::EndOfRecording>,
+    checkpoint: Checkpoint,
+    metrics: Metrics,
+}
+
+impl Replay<'_> {
+    /// Sends recording `rec` (the `k`-th of the replay order) from frame `first` on: its
+    /// scene graph, its frames, its end mark, saving the position after each. Whether it got
+    /// to the end (false: asked to stop).
+    fn recording(&mut self, k: usize, rec: &Recording, first: usize) -> anyhow::Result<bool> {
+        let Some(m) = rec.motion.as_ref() else {
+            return Ok(true);
+        };
+        let speed = self.speed;
+        let joints = m.joints.min(msg::MAX_JOINTS);
+        let g = scene_graph(self.data, rec)?;
+        self.scene.send(&g)?;
+        let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
+        let recording_id = id_text(&rec.recording_id);
+        // Paced as if frame `first` were due now (a resumed replay keeps the recording's rate).
+        let now = Instant::now();
+        let t0 = if speed > 0.0 {
+            now.checked_sub(Duration::from_secs_f64(first as f64 / m.fps / speed))
+                .unwrap_or(now)
+        } else {
+            now
+        };
+        for t in first..m.frames {
+            if speed > 0.0
+                && !sleep_until(
+                    t0 + Duration::from_secs_f64(t as f64 / m.fps / speed),
+                    &mut self.metrics,
+                )
+            {
+                return Ok(false);
+            }
+            if shutdown::requested() {
+                return Ok(false);
+            }
+            let started = Instant::now();
+            let event_ns = (t as f64 / m.fps * 1e9) as u64;
+            let row = &m.data[t * m.joints * 3..(t + 1) * m.joints * 3];
+            self.frames.send_with(|f| {
+                f.header.event_time_ns = event_ns;
+                f.frame_index = t as u64;
+                f.joint_count = joints as u32;
+                f.frame_rate_mhz = rate_mhz;
+                f.recording_id = recording_id;
+                for (j, p) in f.joints[..joints].iter_mut().enumerate() {
+                    *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
+                }
+                f.confidence = 1.0;
+            })?;
+            self.checkpoint.save(Position {
+                recording: k as u64,
+                item: t as u64 + 1,
+            })?;
+            self.metrics.messages_out += 1;
+            self.metrics.record(started.elapsed());
+            self.metrics.tick();
+        }
+        let frames_sent = m.frames as u64;
+        let end_ns = (m.frames as f64 / m.fps * 1e9) as u64;
+        let next = self.frames.next_sequence();
+        self.end.send_with(|e| {
+            e.header.event_time_ns = end_ns;
+            e.recording_id = recording_id;
+            e.frame_count = frames_sent;
+            e.next_sequence = next;
+        })?;
+        self.checkpoint.save(Position {
+            recording: k as u64 + 1,
+            item: 0,
+        })?;
+        Ok(true)
+    }
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let Some(s) = args
         .common
@@ -106,9 +202,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|i| &data.recordings[i])
         .collect();
     let ends = Endpoints::open(stage::POSE_REPLAY, &args.common.bus)?;
-    let mut scene = ends.publisher(topics::SCENE)?;
-    let mut frames = ends.publisher(topics::POSE_FRAMES)?;
-    let mut end = ends.publisher(topics::POSE_END)?;
+    let scene = ends.publisher(topics::SCENE)?;
+    let frames = ends.publisher(topics::POSE_FRAMES)?;
+    let end = ends.publisher(topics::POSE_END)?;
     if s.wait_for_readers_s > 0.0 {
         let missing = ends.wait_for_readers(
             &["pose-frames", "pose-end", "scene"],
@@ -119,69 +215,62 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let mut metrics = Metrics::new(stage::POSE_REPLAY, &ends);
+    let (checkpoint, from) = if s.state_dir.is_empty() {
+        (Checkpoint::none(), None)
+    } else {
+        Checkpoint::open(Path::new(&s.state_dir), stage::POSE_REPLAY)?
+    };
+    let from = from.unwrap_or(Position::START);
+    if from != Position::START {
+        tracing::info!(
+            recording = from.recording,
+            frame = from.item,
+            "resuming where the previous pose-replay stopped"
+        );
+        metrics.event(&format!(
+            "resumed at recording {} frame {}",
+            from.recording, from.item
+        ));
+    }
     tracing::info!(
         recordings = order.len(),
         speed = s.speed,
         "replaying motion"
     );
-    'recordings: for rec in &order {
-        let Some(m) = rec.motion.as_ref() else {
-            continue;
+    let mut r = Replay {
+        data: &data,
+        speed: s.speed,
+        scene,
+        frames,
+        end,
+        checkpoint,
+        metrics,
+    };
+    let mut finished = true;
+    for (k, rec) in order.iter().enumerate().skip(from.recording as usize) {
+        let first = if k as u64 == from.recording {
+            from.item as usize
+        } else {
+            0
         };
-        let joints = m.joints.min(msg::MAX_JOINTS);
-        let g = scene_graph(&data, rec)?;
-        scene.send(&g)?;
-        let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
-        let recording_id = id_text(&rec.recording_id);
-        let t0 = Instant::now();
-        for t in 0..m.frames {
-            if s.speed > 0.0
-                && !sleep_until(
-                    t0 + Duration::from_secs_f64(t as f64 / m.fps / s.speed),
-                    &mut metrics,
-                )
-            {
-                break 'recordings;
-            }
-            if shutdown::requested() {
-                break 'recordings;
-            }
-            let started = Instant::now();
-            let event_ns = (t as f64 / m.fps * 1e9) as u64;
-            let row = &m.data[t * m.joints * 3..(t + 1) * m.joints * 3];
-            frames.send_with(|f| {
-                f.header.event_time_ns = event_ns;
-                f.frame_index = t as u64;
-                f.joint_count = joints as u32;
-                f.frame_rate_mhz = rate_mhz;
-                f.recording_id = recording_id;
-                for (j, p) in f.joints[..joints].iter_mut().enumerate() {
-                    *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
-                }
-                f.confidence = 1.0;
-            })?;
-            metrics.messages_out += 1;
-            metrics.record(started.elapsed());
-            metrics.tick();
+        if !r.recording(k, rec, first)? {
+            finished = false;
+            break;
         }
-        let frames_sent = m.frames as u64;
-        let end_ns = (m.frames as f64 / m.fps * 1e9) as u64;
-        let next = frames.next_sequence();
-        end.send_with(|e| {
-            e.header.event_time_ns = end_ns;
-            e.recording_id = recording_id;
-            e.frame_count = frames_sent;
-            e.next_sequence = next;
-        })?;
     }
-    if !shutdown::requested() {
-        let next = frames.next_sequence();
-        end.send_with(|e| {
+    if finished && !shutdown::requested() {
+        let next = r.frames.next_sequence();
+        r.end.send_with(|e| {
             e.recording_id = id_text(topics::END_OF_STREAM);
             e.next_sequence = next;
         })?;
+        r.checkpoint.save(Position {
+            recording: order.len() as u64,
+            item: 0,
+        })?;
         tracing::info!("every recording sent");
     }
+    let mut metrics = r.metrics;
     while s.linger && !shutdown::requested() {
         std::thread::sleep(Metrics::HEARTBEAT);
         metrics.tick();

@@ -84,6 +84,32 @@ pub struct Inbox {
     threads: Vec<JoinHandle<()>>,
 }
 
+/// At most one log line per [`LogLimit::PERIOD`]; counts what it held back.
+#[derive(Debug, Default)]
+pub struct LogLimit {
+    last: Option<std::time::Instant>,
+    held: u64,
+}
+
+impl LogLimit {
+    pub const PERIOD: Duration = Duration::from_secs(5);
+
+    /// Whether to log now; if so, how many were held back since the last line (this one
+    /// included).
+    pub fn allow(&mut self) -> Option<u64> {
+        self.held += 1;
+        let now = std::time::Instant::now();
+        if self
+            .last
+            .is_some_and(|t| now.duration_since(t) < Self::PERIOD)
+        {
+            return None;
+        }
+        self.last = Some(now);
+        Some(std::mem::take(&mut self.held))
+    }
+}
+
 impl Inbox {
     pub fn new() -> Self {
         Self::default()
@@ -106,6 +132,7 @@ impl Inbox {
         let thread = std::thread::Builder::new()
             .name(format!("rx-{topic}"))
             .spawn(move || {
+                let mut limit = LogLimit::default();
                 while !stop.load(Ordering::Relaxed) {
                     match sub.recv(READER_TICK) {
                         Ok(None) => {}
@@ -127,8 +154,12 @@ impl Inbox {
                             bell.ring();
                         }
                         Err(BusError::Decode(e)) => {
-                            errors.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(topic, error = %e, "skipped an invalid message");
+                            let total = errors.fetch_add(1, Ordering::Relaxed) + 1;
+                            // A foreign writer can send junk as fast as it likes: at most one
+                            // line per topic every few seconds, with the count.
+                            if let Some(since) = limit.allow() {
+                                tracing::warn!(topic, error = %e, skipped_since_last_line = since, total, "skipped an invalid message");
+                            }
                         }
                         Err(e) => {
                             tracing::error!(topic, error = %e, "receiving failed; retrying");

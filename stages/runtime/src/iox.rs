@@ -111,8 +111,8 @@ impl IoxBus {
             .publish_subscribe::<M>()
             .max_publishers(self.opts.max_publishers)
             .max_subscribers(self.opts.max_subscribers)
-            .subscriber_max_buffer_size(self.opts.buffer)
-            .history_size(usize::from(topic.is_latched()))
+            .subscriber_max_buffer_size(self.opts.buffer.max(topic.history()))
+            .history_size(topic.history())
             .enable_safe_overflow(topic.is_lossy());
         b.open_or_create()
             .map_err(|e| BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e))
@@ -215,7 +215,10 @@ impl Bus for IoxBus {
                 .create()
                 .map_err(|e| BusError::iox("create notifier", e))?,
         );
-        let latch = if topic.is_latched() {
+        // A topic with history hands it to a subscriber that comes later when the publisher
+        // updates its connections: on the subscriber's request (the latch thread), not only
+        // at the next send, which may never come (the end of a stream).
+        let latch = if topic.history() > 0 {
             Some(Latch::start(
                 self.event(&self.ns.iox_latch(topic.name()))?,
                 publisher.clone(),
@@ -241,9 +244,11 @@ impl Bus for IoxBus {
 
     fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<IoxSubscriber<M>, BusError> {
         let service = self.pubsub(topic)?;
-        let mut b = service.subscriber_builder().buffer_size(self.opts.buffer);
-        if topic.is_latched() {
-            b = b.history_request(1);
+        let mut b = service
+            .subscriber_builder()
+            .buffer_size(self.opts.buffer.max(topic.history()));
+        if topic.history() > 0 {
+            b = b.history_request(topic.history());
         }
         let subscriber = b
             .create()
@@ -253,8 +258,8 @@ impl Bus for IoxBus {
             .listener_builder()
             .create()
             .map_err(|e| BusError::iox("create listener", e))?;
-        if topic.is_latched() {
-            // Ring the latch: a running latched publisher hands over its last sample.
+        if topic.history() > 0 {
+            // Ring the latch: a running publisher hands over its history.
             let n = self
                 .event(&self.ns.iox_latch(topic.name()))?
                 .notifier_builder()

@@ -142,6 +142,7 @@ pub struct Topic<M> {
     name: &'static str,
     latched: bool,
     lossy: bool,
+    history: usize,
     _m: PhantomData<fn() -> M>,
 }
 
@@ -161,8 +162,17 @@ impl<M> Topic<M> {
             name,
             latched: false,
             lossy: false,
+            history: 0,
             _m: PhantomData,
         }
+    }
+
+    /// The same topic, with its publishers keeping their last `n` messages for subscribers
+    /// that come later: a respawned stage gets the recent past of its inputs (iceoryx2's
+    /// publish-subscribe history on a host, Zenoh's advanced publisher cache between hosts).
+    pub const fn with_history(mut self, n: usize) -> Self {
+        self.history = n;
+        self
     }
 
     /// A latched topic (the scene graph): a late joiner gets the last message.
@@ -171,6 +181,7 @@ impl<M> Topic<M> {
             name,
             latched: true,
             lossy: true,
+            history: 1,
             _m: PhantomData,
         }
     }
@@ -182,6 +193,7 @@ impl<M> Topic<M> {
             name,
             latched: false,
             lossy: true,
+            history: 0,
             _m: PhantomData,
         }
     }
@@ -192,6 +204,12 @@ impl<M> Topic<M> {
 
     pub fn is_latched(&self) -> bool {
         self.latched
+    }
+
+    /// How many of its last messages a publisher keeps for subscribers that come later (a
+    /// latched topic: 1).
+    pub fn history(&self) -> usize {
+        self.history
     }
 
     /// Whether a full queue drops the oldest message (latched and lossy topics).
@@ -207,25 +225,34 @@ impl<M> Topic<M> {
 /// The pipeline's topics.
 pub mod topics {
     use super::*;
-    pub const POSE_FRAMES: Topic<msg::PoseFrame> = Topic::new("pose-frames");
-    pub const SCENE: Topic<msg::SceneGraph> = Topic::latched("scene");
-    pub const CUES: Topic<msg::ReferenceCue> = Topic::new("cues");
-    pub const GROUND_TRUTH: Topic<msg::GroundTruth> = Topic::new("ground-truth");
-    pub const POSE_SCORES: Topic<msg::PoseScores> = Topic::new("pose-scores");
-    pub const TEXT_SCORES: Topic<msg::TextScores> = Topic::new("text-scores");
-    pub const DECISIONS: Topic<msg::Decision> = Topic::new("decisions");
+    // Histories: what a respawned stage needs of its inputs' recent past. Frames: 512 (17 s
+    // at 30 fps, 1.7 s of wall time at speed 10), more than a restart takes plus the 1-3 s
+    // a reference's windows reach back. Cues, scores, truth and decisions: 256 (minutes of
+    // references at any real-time speed; at full speed a restart may outlast them). Marks: 64.
+    pub const POSE_FRAMES: Topic<msg::PoseFrame> = Topic::new("pose-frames").with_history(512);
+    /// Latched, with the last 8 recordings' scenes: a respawned stage may still have cues of a
+    /// recording before the one pose-replay is on (the replays do not keep step).
+    pub const SCENE: Topic<msg::SceneGraph> = Topic::latched("scene").with_history(8);
+    pub const CUES: Topic<msg::ReferenceCue> = Topic::new("cues").with_history(256);
+    pub const GROUND_TRUTH: Topic<msg::GroundTruth> = Topic::new("ground-truth").with_history(256);
+    pub const POSE_SCORES: Topic<msg::PoseScores> = Topic::new("pose-scores").with_history(256);
+    pub const TEXT_SCORES: Topic<msg::TextScores> = Topic::new("text-scores").with_history(256);
+    pub const DECISIONS: Topic<msg::Decision> = Topic::new("decisions").with_history(256);
     pub const END_OF_RECORDING: Topic<msg::EndOfRecording> = Topic::new("end-of-recording");
     /// pose-replay: no frame of the recording follows (`frame_count` frames were sent).
-    pub const POSE_END: Topic<msg::EndOfRecording> = Topic::new("pose-end");
+    pub const POSE_END: Topic<msg::EndOfRecording> = Topic::new("pose-end").with_history(64);
     /// speech-replay: no cue of the recording follows (`frame_count` counts the cues sent);
     /// the recording id [`END_OF_STREAM`] ends the replay.
-    pub const CUES_END: Topic<msg::EndOfRecording> = Topic::new("cues-end");
+    pub const CUES_END: Topic<msg::EndOfRecording> = Topic::new("cues-end").with_history(64);
     /// affordance: every cue of the recording that it saw has its pose scores.
-    pub const POSE_SCORES_END: Topic<msg::EndOfRecording> = Topic::new("pose-scores-end");
+    pub const POSE_SCORES_END: Topic<msg::EndOfRecording> =
+        Topic::new("pose-scores-end").with_history(64);
     /// text-encoder: every cue of the recording that it saw has its text scores.
-    pub const TEXT_SCORES_END: Topic<msg::EndOfRecording> = Topic::new("text-scores-end");
+    pub const TEXT_SCORES_END: Topic<msg::EndOfRecording> =
+        Topic::new("text-scores-end").with_history(64);
     /// fusion: every cue of the recording has its decision.
-    pub const DECISIONS_END: Topic<msg::EndOfRecording> = Topic::new("decisions-end");
+    pub const DECISIONS_END: Topic<msg::EndOfRecording> =
+        Topic::new("decisions-end").with_history(64);
     pub const HEALTH: Topic<msg::StageHealth> = Topic::lossy("health");
     pub const METRICS: Topic<msg::StageMetrics> = Topic::lossy("metrics");
     /// `poserefer ctl` to the launcher, and its answers.

@@ -109,16 +109,77 @@ pub fn resolve<S: DeserializeOwned>(
         }
         table.insert(k.clone(), v.clone());
     }
+    check_numbers(stage, &table)?;
     let s = toml::Value::Table(table.clone())
         .try_into()
         .map_err(|e: toml::de::Error| invalid(stage, "settings", e))?;
     Ok((s, table))
 }
 
+/// Every number of a stage's settings is finite, and the durations (`*_s`, `*_ms`) and the
+/// speed are not negative: a stage turns them into `Duration`s and sleeps, where `inf` or
+/// `-1` would panic or never wake.
+fn check_numbers(stage: &str, table: &toml::Table) -> Result<(), SettingsError> {
+    for (k, v) in table {
+        let x = match v {
+            toml::Value::Float(x) => *x,
+            toml::Value::Integer(i) => *i as f64,
+            _ => continue,
+        };
+        if !x.is_finite() {
+            return Err(invalid(
+                stage,
+                format!("setting {k:?}"),
+                format!("{x} is not a finite number"),
+            ));
+        }
+        let duration = k.ends_with("_s") || k.ends_with("_ms") || k == "speed";
+        if duration && x < 0.0 {
+            return Err(invalid(
+                stage,
+                format!("setting {k:?}"),
+                format!("{x} is negative (a duration or a speed is 0 or more)"),
+            ));
+        }
+        // Beyond a day a wait is a mistake, and `Duration::from_secs_f64` panics past u64.
+        if duration && k != "speed" && x > 86_400.0 * if k.ends_with("_ms") { 1000.0 } else { 1.0 }
+        {
+            return Err(invalid(
+                stage,
+                format!("setting {k:?}"),
+                format!("{x} is more than a day"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn non_finite_and_negative_durations_are_refused_with_their_key() {
+        #[derive(Debug, serde::Deserialize)]
+        struct P {
+            #[allow(dead_code)]
+            report_period_s: f64,
+        }
+        let shipped = "report_period_s = 2.0";
+        for bad in ["inf", "nan", "-1.0", "1e12"] {
+            let set = parse_set("scorer", &format!("report_period_s={bad}")).unwrap();
+            let e = resolve::<P>("scorer", shipped, None, &[set])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("report_period_s") && e.contains("scorer"),
+                "{bad}: {e}"
+            );
+        }
+        let ok = parse_set("scorer", "report_period_s=0.5").unwrap();
+        assert!(resolve::<P>("scorer", shipped, None, &[ok]).is_ok());
+    }
 
     #[derive(Debug, serde::Deserialize)]
     #[serde(deny_unknown_fields)]

@@ -1,19 +1,27 @@
 //! scorer: the pipeline's results, online.
 //!
-//! Each Decision is matched with its reference's ground truth (speech-replay's own topic,
-//! never seen by the pathways) and counted per configuration and mode; a line of the running
-//! table goes to stderr every `report_period_s`. Every decision is appended to
-//! `decisions_out` as it comes (nothing is lost if the stage is killed), and the file is
-//! rewritten sorted by reference id when the stream ends, in the form of `poserefer eval
-//! --decisions-out` plus `bundle_id`.
+//! Each Decision is matched with its reference's target (from the dataset when the scorer is
+//! given it, else speech-replay's own ground-truth topic, never seen by the pathways) and
+//! counted per configuration and mode (`none` included); a line of the running table goes to
+//! stderr every `report_period_s`.
+//!
+//! Every decision is appended to `decisions_out` as it comes, one whole line per write, and
+//! each reference's decision is written exactly once: a respawned scorer reads the file
+//! first, appends to it (never truncates), and takes the decisions it missed from the topic's
+//! history. With the dataset, "done" means every reference the replays send (the same
+//! selection: `recordings`, `start_recording`, `start_reference`) has its line, whatever
+//! restarted in between; without it, fusion's end-of-stream mark. When done, the file is
+//! rewritten sorted by reference id, in the form of `poserefer eval --decisions-out` plus
+//! `bundle_id`.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
+use poserefer_method::dataset::{Dataset, Selection};
 use poserefer_method::model::eval::{Decision, confidence};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::marks::all_in;
@@ -33,6 +41,9 @@ pub struct Args {
     /// Exit once every reference is decided.
     #[arg(long)]
     pub exit_when_done: bool,
+    /// The dataset the replays read: its targets, and which references are to be decided.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, serde::Deserialize)]
@@ -41,13 +52,18 @@ pub struct Settings {
     pub decisions_out: String,
     pub exit_when_done: bool,
     pub report_period_s: f64,
+    pub data: String,
+    pub start_recording: String,
+    pub start_reference: String,
+    pub recordings: usize,
 }
 
 pub fn mode_name(m: u32) -> &'static str {
     match m {
         msg::MODE_FUSED => "fused",
         msg::MODE_POSE_ONLY => "pose_only",
-        _ => "text_only",
+        msg::MODE_TEXT_ONLY => "text_only",
+        _ => "none",
     }
 }
 
@@ -65,9 +81,10 @@ pub fn decision_of(d: &msg::Decision) -> Decision {
             .map(|t| t.as_str().to_string())
             .collect(),
         // The same softmax as the offline evaluator, of the same scores.
-        confidence: confidence(&scores),
+        confidence: if n == 0 { 0.0 } else { confidence(&scores) },
         scores,
         bundle_id: Some(d.bundle_id.as_str().into()),
+        reason: (d.reason != msg::reason::NONE).then(|| msg::reason::text(d.reason).into()),
     }
 }
 
@@ -97,6 +114,132 @@ impl Tallies {
     }
 }
 
+/// The decisions file: one line per reference, written once. A respawned scorer reads what
+/// its predecessor wrote and appends; a line a kill cut short is dropped (its decision comes
+/// again from the topic's history).
+struct Ledger {
+    path: Option<PathBuf>,
+    file: Option<std::fs::File>,
+    lines: Vec<Decision>,
+    ids: HashSet<String>,
+}
+
+impl Ledger {
+    fn open(path: Option<PathBuf>) -> anyhow::Result<Self> {
+        let mut me = Self {
+            path: path.clone(),
+            file: None,
+            lines: Vec::new(),
+            ids: HashSet::new(),
+        };
+        let Some(p) = path else {
+            return Ok(me);
+        };
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let text = match std::fs::read_to_string(&p) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(e).with_context(|| format!("reading {}", p.display())),
+        };
+        // Whole lines only: a line cut short by a kill is not a decision.
+        let whole = text.rfind('\n').map_or(0, |i| i + 1);
+        for (i, line) in text[..whole].lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let d: Decision = serde_json::from_str(line).with_context(|| {
+                format!(
+                    "{}:{}: not a decision line (a file of another program?)",
+                    p.display(),
+                    i + 1
+                )
+            })?;
+            if me.ids.insert(d.reference_id.clone()) {
+                me.lines.push(d);
+            }
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&p)
+            .with_context(|| format!("opening {}", p.display()))?;
+        if whole < text.len() {
+            file.set_len(whole as u64)
+                .with_context(|| format!("cutting the partial last line of {}", p.display()))?;
+        }
+        if !me.lines.is_empty() {
+            tracing::info!(
+                decisions = me.lines.len(),
+                "resuming: decisions already in the file are not written again"
+            );
+        }
+        me.file = Some(file);
+        Ok(me)
+    }
+
+    /// Writes `d` unless its reference has a line; whether it did.
+    fn add(&mut self, d: Decision) -> anyhow::Result<bool> {
+        if !self.ids.insert(d.reference_id.clone()) {
+            return Ok(false);
+        }
+        if let Some(f) = &mut self.file {
+            let mut line = serde_json::to_vec(&d)?;
+            line.push(b'\n');
+            // One write per line: a kill leaves whole lines or none of this one.
+            f.write_all(&line).context("appending a decision")?;
+        }
+        self.lines.push(d);
+        Ok(true)
+    }
+
+    /// Rewrites the file sorted by reference id (the form of `poserefer eval`).
+    fn rewrite_sorted(&mut self) -> anyhow::Result<()> {
+        let Some(p) = &self.path else {
+            return Ok(());
+        };
+        self.lines.sort_by(|a, b| {
+            a.reference_id
+                .cmp(&b.reference_id)
+                .then(a.config.cmp(&b.config))
+        });
+        let mut text = Vec::new();
+        for l in &self.lines {
+            serde_json::to_writer(&mut text, l)?;
+            text.push(b'\n');
+        }
+        poserefer_method::gesture::write_atomic(p, &text)
+            .with_context(|| format!("rewriting {}", p.display()))
+    }
+}
+
+/// The references to be decided and their targets, from the dataset, with the replays'
+/// selection.
+fn expected(s: &Settings) -> anyhow::Result<Option<HashMap<String, String>>> {
+    if s.data.is_empty() {
+        return Ok(None);
+    }
+    let data = Dataset::load(Path::new(&s.data))
+        .with_context(|| format!("reading the dataset at {}", s.data))?;
+    let filtered = data.filter();
+    let sel = Selection {
+        start_recording: s.start_recording.clone(),
+        start_reference: s.start_reference.clone(),
+        recordings: s.recordings,
+    };
+    let plan = data.replay_plan(&filtered.references, &sel)?;
+    let mut out = HashMap::new();
+    for (_, refs) in plan {
+        for r in refs {
+            let record = &data.records[r.record];
+            let target = data.rooms[r.room].objects[r.target].id.clone();
+            out.insert(record.reference_id.clone(), target);
+        }
+    }
+    Ok(Some(out))
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let flags = Flags::default()
         .text(
@@ -104,6 +247,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.decisions_out.as_ref().map(|p| p.display()),
         )
         .switch("exit_when_done", args.exit_when_done)
+        .text("data", args.data.as_ref().map(|p| p.display()))
         .into_vec();
     let Some(s) = args
         .common
@@ -111,6 +255,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     else {
         return Ok(());
     };
+    let expected = expected(&s)?;
     let ends = Endpoints::open(stage::SCORER, &args.common.bus)?;
     let mut inbox = Inbox::new();
     let mut truth_in = ends.subscribe(&mut inbox, topics::GROUND_TRUTH, 256)?;
@@ -118,118 +263,93 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut end_in = ends.subscribe(&mut inbox, topics::DECISIONS_END, 64)?;
     let mut metrics = Metrics::new(stage::SCORER, &ends);
     let out_path = (!s.decisions_out.is_empty()).then(|| PathBuf::from(&s.decisions_out));
-    let mut out = match &out_path {
-        Some(p) => {
-            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-            }
-            Some(std::io::BufWriter::new(
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
-            ))
-        }
-        None => None,
-    };
-    let mut truth: HashMap<String, String> = HashMap::new();
-    let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
-    let mut lines: Vec<Decision> = Vec::new();
+    let mut ledger = Ledger::open(out_path)?;
+    let mut truth: HashMap<String, String> = expected.clone().unwrap_or_default();
     let mut tallies = Tallies::default();
+    for d in &ledger.lines {
+        let t = truth.get(&d.reference_id).map_or("", String::as_str);
+        tallies.add(&d.config, &d.mode, &d.ranked, t);
+    }
+    let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
     let mut last_report = Instant::now();
     let mut done = false;
-    let mut decided: Option<u64> = None;
-    let mut decision_seq: Option<u64> = None;
+    let mut stream_mark: Option<(u32, u64)> = None;
+    let mut decision_seq: HashMap<u32, u64> = HashMap::new();
     let mut unscored = 0u64;
-    let period = Duration::from_secs_f64(s.report_period_s.max(0.1));
+    let period = Duration::from_secs_f64(s.report_period_s);
     while !shutdown::requested() {
         let mut progressed = false;
         while let Some(t) = truth_in.pop() {
-            truth.insert(
-                t.reference_id.as_str().into(),
-                t.target_object_id.as_str().into(),
-            );
+            truth
+                .entry(t.reference_id.as_str().into())
+                .or_insert_with(|| t.target_object_id.as_str().into());
             progressed = true;
         }
         while let Some(d) = decisions_in.pop() {
-            decision_seq = Some(d.header.sequence);
+            let q = decision_seq.entry(d.header.source).or_insert(0);
+            *q = (*q).max(d.header.sequence);
             waiting.push(d);
             progressed = true;
         }
-        // A decision is scored once its ground truth is in (they come on different topics).
+        // A decision is scored once its target is known (topic or data).
         let mut keep = Vec::new();
         for d in waiting.drain(..) {
             let line = decision_of(&d);
-            let Some(target) = truth.get(&line.reference_id) else {
-                if done {
+            let target = match truth.get(&line.reference_id) {
+                Some(t) => t.clone(),
+                None if done => {
                     unscored += 1;
                     tracing::warn!(reference = %line.reference_id, "no ground truth for this decision");
-                } else {
+                    String::new()
+                }
+                None => {
                     keep.push(d);
                     continue;
                 }
-                continue;
             };
-            tallies.add(&line.config, &line.mode, &line.ranked, target);
-            if let Some(w) = &mut out {
-                serde_json::to_writer(&mut *w, &line)?;
-                w.write_all(b"\n")?;
+            let (config, mode, ranked) =
+                (line.config.clone(), line.mode.clone(), line.ranked.clone());
+            if ledger.add(line)? {
+                tallies.add(&config, &mode, &ranked, &target);
+                metrics.messages_in += 1;
+            } else {
+                metrics.repeated += 1;
             }
-            metrics.messages_in += 1;
-            lines.push(line);
         }
         waiting = keep;
         while let Some(e) = end_in.pop() {
             if e.recording_id.as_str() == topics::END_OF_STREAM {
-                decided = Some(e.next_sequence);
+                stream_mark = Some((e.header.source, e.next_sequence));
             }
             progressed = true;
         }
-        // The mark and the decisions travel on different topics: done once all it counts came.
-        if let Some(next) = decided
-            && all_in(decision_seq, next)
-        {
-            done = true;
-        }
+        done = match &expected {
+            // Every reference the replays send has its line.
+            Some(want) => want.keys().all(|r| ledger.ids.contains(r)),
+            // Fusion says so, and what its mark counts has come.
+            None => {
+                stream_mark.is_some_and(|(w, next)| all_in(decision_seq.get(&w).copied(), next))
+            }
+        };
         if last_report.elapsed() >= period {
             last_report = Instant::now();
             eprintln!("scorer: {}", report(&tallies.0));
-            if let Some(w) = &mut out {
-                w.flush()?;
-            }
         }
         metrics.tick();
-        if s.exit_when_done
-            && done
-            && waiting.is_empty()
-            && truth_in.peek().is_none()
-            && decisions_in.peek().is_none()
-        {
+        if s.exit_when_done && done && waiting.is_empty() && decisions_in.peek().is_none() {
             break;
         }
         if !progressed {
             inbox.wait(Metrics::HEARTBEAT);
         }
     }
-    if let (Some(w), Some(p)) = (&mut out, &out_path) {
-        w.flush()?;
-        if done {
-            // The whole stream: rewrite sorted, as `poserefer eval --decisions-out`.
-            lines.sort_by(|a, b| {
-                a.reference_id
-                    .cmp(&b.reference_id)
-                    .then(a.config.cmp(&b.config))
-            });
-            let mut text = Vec::new();
-            for l in &lines {
-                serde_json::to_writer(&mut text, l)?;
-                text.push(b'\n');
-            }
-            poserefer_method::gesture::write_atomic(p, &text)
-                .with_context(|| format!("rewriting {}", p.display()))?;
-        }
+    if done {
+        ledger.rewrite_sorted()?;
     }
     let summary = serde_json::json!({
         "scorer": {
-            "decisions": lines.len(),
+            "decisions": ledger.lines.len(),
+            "expected": expected.as_ref().map(HashMap::len),
             "complete": done,
             "without_ground_truth": unscored,
             "rows": tallies.0.iter().map(|((c, m), t)| serde_json::json!({

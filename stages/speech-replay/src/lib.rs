@@ -8,15 +8,20 @@
 //!
 //! A cue carries the hold frame where the data gives one (annotation or sample table); else
 //! -1, and the affordance stage applies the documented hold-frame rule, as offline.
+//!
+//! With a state directory it saves its position after every reference, and a respawned
+//! speech-replay resumes there (see pose-replay).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use poserefer_method::dataset::{Dataset, HoldSource, Reference};
+use poserefer_messages as msg;
+use poserefer_method::dataset::{Dataset, HoldSource, Reference, Selection};
+use poserefer_runtime::resume::{Checkpoint, Position};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, id_text, name as stage, sleep_until,
+    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, sleep_until,
 };
 use poserefer_runtime::{shutdown, topics};
 
@@ -36,6 +41,9 @@ pub struct Args {
     pub start_recording: Option<String>,
     #[arg(long)]
     pub start_reference: Option<String>,
+    /// Keep the replay's position here, and resume from it when started again.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, serde::Deserialize)]
@@ -48,6 +56,7 @@ pub struct Settings {
     pub recordings: usize,
     pub linger: bool,
     pub wait_for_readers_s: f64,
+    pub state_dir: String,
 }
 
 impl Args {
@@ -57,42 +66,117 @@ impl Args {
             .text("start_recording", self.start_recording.as_ref())
             .text("start_reference", self.start_reference.as_ref())
             .float("speed", self.speed)
+            .text("state_dir", self.state_dir.as_ref().map(|d| d.display()))
             .into_vec()
     }
 }
 
-/// Each replayed recording with its references in sending order.
-pub fn schedule<'a>(
-    data: &'a Dataset,
-    refs: &'a [Reference],
-    s: &Settings,
-) -> anyhow::Result<Vec<(usize, Vec<&'a Reference>)>> {
-    let recs = data.replay_order(&s.start_recording, s.recordings)?;
-    let mut out = Vec::new();
-    for (k, &rec) in recs.iter().enumerate() {
-        let mut mine: Vec<&Reference> = refs.iter().filter(|r| r.recording == rec).collect();
-        mine.sort_by(|a, b| {
-            let (ra, rb) = (&data.records[a.record], &data.records[b.record]);
-            ra.timing
-                .phrase_end
-                .total_cmp(&rb.timing.phrase_end)
-                .then(ra.reference_id.cmp(&rb.reference_id))
-        });
-        if k == 0 && !s.start_reference.is_empty() {
-            let at = mine
-                .iter()
-                .position(|r| data.records[r.record].reference_id == s.start_reference)
-                .with_context(|| {
-                    format!(
-                        "start_reference {:?}: not a replayed reference of recording {}",
-                        s.start_reference, data.recordings[rec].recording_id
-                    )
-                })?;
-            mine.drain(..at);
+impl Settings {
+    /// What it replays.
+    pub fn selection(&self) -> Selection {
+        Selection {
+            start_recording: self.start_recording.clone(),
+            start_reference: self.start_reference.clone(),
+            recordings: self.recordings,
         }
-        out.push((rec, mine));
     }
-    Ok(out)
+}
+
+/// The replay as it runs: its topics, its position file, its figures.
+struct Replay<'a> {
+    data: &'a Dataset,
+    /// 0: as fast as the readers take the cues.
+    speed: f64,
+    truth: Out<msg::GroundTruth>,
+    cues: Out<msg::ReferenceCue>,
+    end: Out<msg::EndOfRecording>,
+    checkpoint: Checkpoint,
+    metrics: Metrics,
+}
+
+impl Replay<'_> {
+    /// Sends the references `refs` of recording `rec` (the `k`-th of the replay) from the
+    /// `first` on, each at its phrase's end (paced by `speed`), then the recording's end mark
+    /// at its end, saving the position after each. Whether it got to the end (false: asked to
+    /// stop).
+    fn recording(
+        &mut self,
+        k: usize,
+        rec: usize,
+        refs: &[&Reference],
+        first: usize,
+    ) -> anyhow::Result<bool> {
+        let data = self.data;
+        let recording = &data.recordings[rec];
+        let recording_id = id_text(&recording.recording_id);
+        let speed = self.speed;
+        // Paced from the recording's start; a resumed replay paces the rest from the last
+        // reference its predecessor sent, as if that one had just gone.
+        let t0 = Instant::now();
+        let offset = first
+            .checked_sub(1)
+            .and_then(|i| refs.get(i))
+            .map_or(0.0, |r| data.records[r.record].timing.phrase_end.max(0.0));
+        let at =
+            |secs: f64| t0 + Duration::from_secs_f64((secs.max(0.0) - offset).max(0.0) / speed);
+        for (i, r) in refs.iter().enumerate().skip(first) {
+            let record = &data.records[r.record];
+            if speed > 0.0 && !sleep_until(at(record.timing.phrase_end), &mut self.metrics) {
+                return Ok(false);
+            }
+            if shutdown::requested() {
+                return Ok(false);
+            }
+            let started = Instant::now();
+            let event_ns = (record.timing.phrase_end.max(0.0) * 1e9) as u64;
+            let room = &data.rooms[r.room];
+            let target = &room.objects[r.target].id;
+            self.truth.send_with(|g| {
+                g.header.event_time_ns = event_ns;
+                g.reference_id = id_text(&record.reference_id);
+                g.recording_id = recording_id;
+                g.target_object_id = id_text(target);
+            })?;
+            let hold = match r.hold_source {
+                HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
+                HoldSource::Rule => -1,
+            };
+            self.cues.send_with(|c| {
+                c.header.event_time_ns = event_ns;
+                c.reference_id = id_text(&record.reference_id);
+                c.recording_id = recording_id;
+                c.hold_frame = hold;
+                c.phrase_start_s = record.timing.phrase_start;
+                c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
+                c.utterance.set_truncated(&record.utterance);
+                fill_words(c, &record.words);
+            })?;
+            self.checkpoint.save(Position {
+                recording: k as u64,
+                item: i as u64 + 1,
+            })?;
+            self.metrics.messages_out += 1;
+            self.metrics.record(started.elapsed());
+            self.metrics.tick();
+        }
+        let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
+        if speed > 0.0 && !sleep_until(at(duration), &mut self.metrics) {
+            return Ok(false);
+        }
+        let n = refs.len() as u64;
+        let next = self.cues.next_sequence();
+        self.end.send_with(|e| {
+            e.header.event_time_ns = (duration * 1e9) as u64;
+            e.recording_id = recording_id;
+            e.frame_count = n;
+            e.next_sequence = next;
+        })?;
+        self.checkpoint.save(Position {
+            recording: k as u64 + 1,
+            item: 0,
+        })?;
+        Ok(true)
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -111,11 +195,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
     let filtered = data.filter();
-    let plan = schedule(&data, &filtered.references, &s)?;
+    let plan = data.replay_plan(&filtered.references, &s.selection())?;
     let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.common.bus)?;
-    let mut truth = ends.publisher(topics::GROUND_TRUTH)?;
-    let mut cues = ends.publisher(topics::CUES)?;
-    let mut end = ends.publisher(topics::CUES_END)?;
+    let truth = ends.publisher(topics::GROUND_TRUTH)?;
+    let cues = ends.publisher(topics::CUES)?;
+    let end = ends.publisher(topics::CUES_END)?;
     if s.wait_for_readers_s > 0.0 {
         let missing = ends.wait_for_readers(
             &["cues", "cues-end", "ground-truth"],
@@ -126,6 +210,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let mut metrics = Metrics::new(stage::SPEECH_REPLAY, &ends);
+    let (checkpoint, from) = if s.state_dir.is_empty() {
+        (Checkpoint::none(), None)
+    } else {
+        Checkpoint::open(Path::new(&s.state_dir), stage::SPEECH_REPLAY)?
+    };
+    let from = from.unwrap_or(Position::START);
+    if from != Position::START {
+        tracing::info!(
+            recording = from.recording,
+            reference = from.item,
+            "resuming where the previous speech-replay stopped"
+        );
+        metrics.event(&format!(
+            "resumed at recording {} reference {}",
+            from.recording, from.item
+        ));
+    }
     let total: usize = plan.iter().map(|(_, r)| r.len()).sum();
     tracing::info!(
         recordings = plan.len(),
@@ -133,73 +234,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         speed = s.speed,
         "replaying references"
     );
-    let mut sent_all = true;
-    'recordings: for (rec, refs) in &plan {
-        let recording = &data.recordings[*rec];
-        let recording_id = id_text(&recording.recording_id);
-        let t0 = Instant::now();
-        let at = |secs: f64| t0 + Duration::from_secs_f64(secs.max(0.0) / s.speed);
-        for r in refs {
-            let record = &data.records[r.record];
-            if s.speed > 0.0 && !sleep_until(at(record.timing.phrase_end), &mut metrics) {
-                sent_all = false;
-                break 'recordings;
-            }
-            if shutdown::requested() {
-                sent_all = false;
-                break 'recordings;
-            }
-            let started = Instant::now();
-            let event_ns = (record.timing.phrase_end.max(0.0) * 1e9) as u64;
-            let room = &data.rooms[r.room];
-            let target = &room.objects[r.target].id;
-            truth.send_with(|g| {
-                g.header.event_time_ns = event_ns;
-                g.reference_id = id_text(&record.reference_id);
-                g.recording_id = recording_id;
-                g.target_object_id = id_text(target);
-            })?;
-            let hold = match r.hold_source {
-                HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
-                HoldSource::Rule => -1,
-            };
-            cues.send_with(|c| {
-                c.header.event_time_ns = event_ns;
-                c.reference_id = id_text(&record.reference_id);
-                c.recording_id = recording_id;
-                c.hold_frame = hold;
-                c.phrase_start_s = record.timing.phrase_start;
-                c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
-                c.utterance.set_truncated(&record.utterance);
-                fill_words(c, &record.words);
-            })?;
-            metrics.messages_out += 1;
-            metrics.record(started.elapsed());
-            metrics.tick();
-        }
-        let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
-        if s.speed > 0.0 && !sleep_until(at(duration), &mut metrics) {
-            sent_all = false;
+    let mut r = Replay {
+        data: &data,
+        speed: s.speed,
+        truth,
+        cues,
+        end,
+        checkpoint,
+        metrics,
+    };
+    let mut finished = true;
+    for (k, (rec, refs)) in plan.iter().enumerate().skip(from.recording as usize) {
+        let first = if k as u64 == from.recording {
+            from.item as usize
+        } else {
+            0
+        };
+        if !r.recording(k, *rec, refs, first)? {
+            finished = false;
             break;
         }
-        let n = refs.len() as u64;
-        let next = cues.next_sequence();
-        end.send_with(|e| {
-            e.header.event_time_ns = (duration * 1e9) as u64;
-            e.recording_id = recording_id;
-            e.frame_count = n;
-            e.next_sequence = next;
-        })?;
     }
-    if sent_all {
-        let next = cues.next_sequence();
-        end.send_with(|e| {
+    if finished && !shutdown::requested() {
+        let next = r.cues.next_sequence();
+        r.end.send_with(|e| {
             e.recording_id = id_text(topics::END_OF_STREAM);
             e.frame_count = total as u64;
             e.next_sequence = next;
         })?;
+        r.checkpoint.save(Position {
+            recording: plan.len() as u64,
+            item: 0,
+        })?;
         tracing::info!(references = total, "every reference sent");
     }
+    let mut metrics = r.metrics;
     while s.linger && !shutdown::requested() {
         std::thread::sleep(Metrics::HEARTBEAT);
         metrics.tick();

@@ -12,8 +12,6 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::ZeroCopySend;
-use poserefer_messages::{DecodeError, Header, Wire};
 
 use poserefer_runtime::zen::{ZenohBus, ZenohCallbackSubscriber, ZenohPublisher};
 use poserefer_runtime::{Bus, BusError, Message, Publish, Subscribe, Topic};
@@ -26,52 +24,82 @@ pub const SRC_STREAM: u32 = 0xB000_0001;
 /// the pong's `event_time_ns`.
 pub const SRC_STREAM_END: u32 = 0xB000_0002;
 
-/// A benchmark payload: a header and `D` bytes.
-#[derive(Clone, Copy, Debug)]
-#[repr(C)]
-pub struct Blob<const D: usize> {
-    pub header: Header,
-    pub data: [u8; D],
+/// A benchmark payload of `D` data bytes after the header: `Blob<992>` is [`Blob1K`].
+///
+/// Each size is a struct of its own, made by `blobs!`: zerocopy checks a generic struct for
+/// padding only when all its fields are `Unaligned` (a `Header` is not), and iceoryx2's
+/// `#[type_name]` takes a literal, so one struct per size gets both derives and no `unsafe`.
+pub type Blob<const D: usize> = <BlobOf<D> as BlobSize>::Blob;
+
+/// `D` data bytes, to name a payload by its size (see [`Blob`]).
+#[derive(Debug)]
+pub struct BlobOf<const D: usize>;
+
+/// The payload struct for a size.
+pub trait BlobSize {
+    type Blob: Message + Default;
 }
 
-impl<const D: usize> Default for Blob<D> {
-    fn default() -> Self {
-        poserefer_messages::zeroed()
-    }
+macro_rules! blobs {
+    ($( $name:ident, $d:literal, $tn:literal; )*) => {
+        $(
+            #[doc = concat!("A payload: the header and ", stringify!($d), " bytes (`", $tn, "`).")]
+            #[derive(Clone, Copy, Debug, ZeroCopySend)]
+            #[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
+            #[zerocopy(crate = "poserefer_messages::zerocopy")]
+            #[type_name($tn)]
+            #[repr(C)]
+            pub struct $name {
+                pub header: Header,
+                pub data: [u8; $d],
+            }
+
+            impl Default for $name {
+                fn default() -> Self {
+                    poserefer_messages::zeroed()
+                }
+            }
+
+            impl Wire for $name {
+                const KIND: u16 = 0x7f00;
+                const TYPE_NAME: &'static str = $tn;
+                fn header(&self) -> &Header {
+                    &self.header
+                }
+                fn header_mut(&mut self) -> &mut Header {
+                    &mut self.header
+                }
+                fn validate_body(&self) -> Result<(), DecodeError> {
+                    Ok(())
+                }
+            }
+
+            impl BlobSize for BlobOf<$d> {
+                type Blob = $name;
+            }
+        )*
+    };
 }
 
-const fn blob_name(d: usize) -> &'static str {
-    match d {
-        32 => "poserefer/Blob64/v1",
-        992 => "poserefer/Blob1K/v1",
-        4064 => "poserefer/Blob4K/v1",
-        65504 => "poserefer/Blob64K/v1",
-        _ => "poserefer/Blob/v1",
-    }
-}
+mod blob_types {
+    // zerocopy's derives emit an empty marker enum per field without `Debug`; inside a local
+    // `macro_rules!` the lint counts them as this crate's items. The payloads derive `Debug`.
+    #![allow(missing_debug_implementations)]
 
-// SAFETY: repr(C), a header of integers and a byte array whose length is a multiple of 8
-// (checked in `payload_sizes_are_exact`), so no padding and no invalid bit patterns.
-unsafe impl<const D: usize> Wire for Blob<D> {
-    const KIND: u16 = 0x7f00;
-    const TYPE_NAME: &'static str = blob_name(D);
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
-    fn validate_body(&self) -> Result<(), DecodeError> {
-        Ok(())
-    }
-}
+    use iceoryx2::prelude::ZeroCopySend;
+    use poserefer_messages::zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
+    use poserefer_messages::{DecodeError, Header, Wire};
 
-// SAFETY: plain data as above; the type name carries the size and version.
-unsafe impl<const D: usize> ZeroCopySend for Blob<D> {
-    unsafe fn type_name() -> &'static str {
-        blob_name(D)
+    use super::{BlobOf, BlobSize};
+
+    blobs! {
+        Blob64, 32, "poserefer/Blob64/v1";
+        Blob1K, 992, "poserefer/Blob1K/v1";
+        Blob4K, 4064, "poserefer/Blob4K/v1";
+        Blob64K, 65504, "poserefer/Blob64K/v1";
     }
 }
+pub use blob_types::{Blob1K, Blob4K, Blob64, Blob64K};
 
 /// The payload sizes of the benchmark (bytes on the wire).
 pub const SIZES: [usize; 4] = [64, 1024, 4096, 65536];

@@ -10,7 +10,11 @@
 //!
 //! Reading is [`decode`] (copy into an aligned value) or [`view`] (borrow an aligned buffer in
 //! place, as iceoryx2 hands it over); both check the size (so trailing bytes are rejected), the
-//! header and every length, float and text through [`Wire::validate`], and never panic.
+//! header and every length, float and text through [`Wire::validate`], and never panic. The
+//! casts are zerocopy's, whose derives check layout and padding at compile time: this crate
+//! has no `unsafe` code (`#![forbid(unsafe_code)]`).
+
+#![forbid(unsafe_code)]
 
 #[cfg(target_endian = "big")]
 compile_error!(
@@ -23,6 +27,11 @@ mod types;
 
 pub use text::{Text, TextTooLong};
 pub use types::*;
+/// zerocopy, for wire types defined outside this crate (the benchmark's payloads): derive with
+/// `#[zerocopy(crate = "poserefer_messages::zerocopy")]`.
+pub use zerocopy;
+
+use zerocopy::{FromBytes, FromZeros, Immutable, IntoBytes, KnownLayout};
 
 /// First four bytes of every message: `"PREF"` read as a little-endian `u32`.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"PREF");
@@ -81,13 +90,13 @@ pub enum DecodeError {
 
 /// A wire type: `#[repr(C)]` plain data that may be read from and written to raw bytes.
 ///
-/// # Safety
-///
-/// An implementor is `#[repr(C)]`, has no implicit padding (every byte belongs to a field, so
-/// its bytes are always initialised), holds only integers, floats and arrays or structs of them
-/// (so every bit pattern is a valid value), and contains no pointer. The tests of this crate
-/// check the padding of every type here.
-pub unsafe trait Wire: Copy + Send + Sync + core::fmt::Debug + 'static {
+/// The byte casts are zerocopy's: its derives check at compile time that a type has no padding
+/// (`IntoBytes`, so every byte is initialised), that every bit pattern is a valid value
+/// (`FromBytes`, so no `bool`, enum, `char` or pointer) and that it has no interior mutability
+/// (`Immutable`). This trait adds the message's identity and its semantic checks.
+pub trait Wire:
+    FromBytes + IntoBytes + KnownLayout + Immutable + Copy + Send + Sync + core::fmt::Debug + 'static
+{
     /// The message kind in the header.
     const KIND: u16;
     /// The versioned type name, also given to iceoryx2 (which compares name, size and
@@ -111,36 +120,43 @@ pub unsafe trait Wire: Copy + Send + Sync + core::fmt::Debug + 'static {
 /// A value of `M` with every byte zero: the starting point for writing one (every text empty,
 /// every count zero), with the header stamped with magic, version and kind.
 pub fn zeroed<M: Wire>() -> M {
-    // SAFETY: `Wire` guarantees every bit pattern, so all zeros, is a valid `M`.
-    let mut m: M = unsafe { core::mem::zeroed() };
+    let mut m = M::new_zeroed();
     *m.header_mut() = Header::new::<M>(0, 0, 0);
     m
 }
 
-/// Writes the all-zero value of `M` with a stamped header into uninitialised memory (an iceoryx2
-/// loan) and returns it initialised, without a `size_of::<M>()` stack temporary.
-pub fn init_in_place<M: Wire>(slot: &mut core::mem::MaybeUninit<M>) -> &mut M {
-    // SAFETY: zero bytes are a valid `M` (see `Wire`), so after the write the slot is initialised.
-    let m = unsafe {
-        core::ptr::write_bytes(slot.as_mut_ptr(), 0, 1);
-        slot.assume_init_mut()
-    };
+/// Zeroes `m` in place and stamps its header, as [`zeroed`] but without a temporary: for a
+/// buffer that is reused from one message to the next.
+pub fn reset<M: Wire>(m: &mut M) {
+    m.zero();
     *m.header_mut() = Header::new::<M>(0, 0, 0);
-    m
 }
 
-/// A boxed all-zero `M` (the large types are several KiB; this keeps them off the stack).
+/// Writes zeros over every byte of uninitialised memory (an iceoryx2 loan) in place, without a
+/// `size_of::<M>()` stack temporary. All zeros is a valid `M` (`FromZeros`), but the slot's
+/// type still says `MaybeUninit`: its owner marks it initialised (iceoryx2's
+/// `SampleMutUninit::assume_init`), and then [`Header::new`] stamps the header.
+pub fn zero_in_place<M: Wire>(slot: &mut core::mem::MaybeUninit<M>) {
+    slot.zero();
+}
+
+/// A boxed all-zero `M` with a stamped header (the large types are several KiB; this keeps
+/// them off the stack).
 pub fn zeroed_box<M: Wire>() -> Box<M> {
-    let mut b = Box::<M>::new_uninit();
-    init_in_place(&mut b);
-    // SAFETY: `init_in_place` initialised it.
-    unsafe { b.assume_init() }
+    let mut b = new_box::<M>();
+    *b.header_mut() = Header::new::<M>(0, 0, 0);
+    b
+}
+
+/// A boxed all-zero `M`, allocated zeroed (no stack temporary).
+fn new_box<M: Wire>() -> Box<M> {
+    M::new_box_zeroed()
+        .unwrap_or_else(|_| std::alloc::handle_alloc_error(std::alloc::Layout::new::<M>()))
 }
 
 /// The bytes of a message, as they go on the wire.
 pub fn encode<M: Wire>(m: &M) -> &[u8] {
-    // SAFETY: `Wire` types have no padding, so all `size_of::<M>()` bytes are initialised.
-    unsafe { core::slice::from_raw_parts((m as *const M).cast::<u8>(), core::mem::size_of::<M>()) }
+    m.as_bytes()
 }
 
 fn check_size<M: Wire>(bytes: &[u8]) -> Result<(), DecodeError> {
@@ -163,25 +179,17 @@ fn check_size<M: Wire>(bytes: &[u8]) -> Result<(), DecodeError> {
 /// Decodes and validates a message from bytes of any alignment (copying them).
 pub fn decode<M: Wire>(bytes: &[u8]) -> Result<M, DecodeError> {
     check_size::<M>(bytes)?;
-    let mut m = core::mem::MaybeUninit::<M>::uninit();
-    // SAFETY: sizes are equal (checked) and every bit pattern is a valid `M` (`Wire`).
-    let m = unsafe {
-        core::ptr::copy_nonoverlapping(bytes.as_ptr(), m.as_mut_ptr().cast::<u8>(), bytes.len());
-        m.assume_init()
-    };
+    let m = M::read_from_bytes(bytes).map_err(|_| size_error::<M>(bytes))?;
     m.validate()?;
     Ok(m)
 }
 
-/// Like [`decode`], into a box (for the types of several KiB).
+/// Like [`decode`], into a box (for the types of several KiB): the bytes are copied straight
+/// into the heap.
 pub fn decode_box<M: Wire>(bytes: &[u8]) -> Result<Box<M>, DecodeError> {
     check_size::<M>(bytes)?;
-    let mut b = Box::<M>::new_uninit();
-    // SAFETY: as in `decode`.
-    let b = unsafe {
-        core::ptr::copy_nonoverlapping(bytes.as_ptr(), b.as_mut_ptr().cast::<u8>(), bytes.len());
-        b.assume_init()
-    };
+    let mut b = new_box::<M>();
+    b.as_mut_bytes().copy_from_slice(bytes);
     b.validate()?;
     Ok(b)
 }
@@ -190,15 +198,27 @@ pub fn decode_box<M: Wire>(bytes: &[u8]) -> Result<Box<M>, DecodeError> {
 /// to `align_of::<M>()` (iceoryx2 samples are).
 pub fn view<M: Wire>(bytes: &[u8]) -> Result<&M, DecodeError> {
     check_size::<M>(bytes)?;
-    let addr = bytes.as_ptr() as usize;
-    let align = core::mem::align_of::<M>();
-    if !addr.is_multiple_of(align) {
-        return Err(DecodeError::Misaligned { addr, align });
-    }
-    // SAFETY: size and alignment checked; every bit pattern is a valid `M` (`Wire`).
-    let m = unsafe { &*bytes.as_ptr().cast::<M>() };
+    let m = M::ref_from_bytes(bytes).map_err(|e| match e {
+        zerocopy::ConvertError::Alignment(_) => DecodeError::Misaligned {
+            addr: bytes.as_ptr() as usize,
+            align: core::mem::align_of::<M>(),
+        },
+        zerocopy::ConvertError::Size(_) => size_error::<M>(bytes),
+    })?;
     m.validate()?;
     Ok(m)
+}
+
+/// The error for bytes of the wrong size (which [`check_size`] has already ruled out, so this
+/// only keeps the decoders free of a panic path).
+fn size_error<M: Wire>(bytes: &[u8]) -> DecodeError {
+    check_size::<M>(bytes)
+        .err()
+        .unwrap_or(DecodeError::Truncated {
+            type_name: M::TYPE_NAME,
+            got: bytes.len(),
+            want: core::mem::size_of::<M>(),
+        })
 }
 
 /// The kind and type name of the message in `bytes`, read from the header alone, to dispatch
@@ -209,22 +229,12 @@ pub fn peek_kind(bytes: &[u8]) -> Result<u16, DecodeError> {
 }
 
 fn decode_header(bytes: &[u8]) -> Result<Header, DecodeError> {
-    if bytes.len() < core::mem::size_of::<Header>() {
+    let Ok((h, _)) = Header::read_from_prefix(bytes) else {
         return Err(DecodeError::Truncated {
             type_name: "poserefer/Header/v1",
             got: bytes.len(),
             want: core::mem::size_of::<Header>(),
         });
-    }
-    let mut h = core::mem::MaybeUninit::<Header>::uninit();
-    // SAFETY: enough bytes (checked); `Header` is plain integers.
-    let h = unsafe {
-        core::ptr::copy_nonoverlapping(
-            bytes.as_ptr(),
-            h.as_mut_ptr().cast::<u8>(),
-            core::mem::size_of::<Header>(),
-        );
-        h.assume_init()
     };
     if h.magic != MAGIC {
         return Err(DecodeError::Magic(h.magic));
@@ -236,4 +246,48 @@ fn decode_header(bytes: &[u8]) -> Result<Header, DecodeError> {
         });
     }
     Ok(h)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn zeroed_values_are_all_zero_but_the_stamped_header() {
+        let want = zeroed::<SceneGraph>();
+        assert_eq!(want.header, Header::new::<SceneGraph>(0, 0, 0));
+        assert!(encode(&want)[size_of::<Header>()..].iter().all(|&b| b == 0));
+        assert_eq!(encode(&*zeroed_box::<SceneGraph>()), encode(&want));
+        let mut m = example::scene_graph(3, 64);
+        reset(&mut m);
+        assert_eq!(encode(&m), encode(&want));
+    }
+
+    #[test]
+    fn errors_name_what_is_wrong() {
+        assert_eq!(
+            peek_kind(&[0; 31]),
+            Err(DecodeError::Truncated {
+                type_name: "poserefer/Header/v1",
+                got: 31,
+                want: 32
+            })
+        );
+        let m = example::end_of_recording(1);
+        let mut buf = [0u64; 16];
+        let bytes = buf.as_mut_bytes();
+        bytes[1..113].copy_from_slice(encode(&m));
+        let addr = bytes[1..].as_ptr() as usize;
+        assert_eq!(
+            view::<EndOfRecording>(&bytes[1..113]),
+            Err(DecodeError::Misaligned { addr, align: 8 })
+        );
+        // The size is checked before the alignment.
+        assert!(matches!(
+            view::<EndOfRecording>(&bytes[1..112]),
+            Err(DecodeError::Truncated { got: 111, .. })
+        ));
+        assert_eq!(*decode_box::<EndOfRecording>(&bytes[1..113]).unwrap(), m);
+    }
 }

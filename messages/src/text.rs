@@ -3,16 +3,22 @@
 
 #[cfg(feature = "iceoryx2")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout, Unaligned};
 
 use crate::DecodeError;
 
-/// Up to `N` bytes of UTF-8 (`N` a multiple of 4, so the struct has no padding).
-#[derive(Clone, Copy, PartialEq, Eq)]
+/// Up to `N` bytes of UTF-8.
+///
+/// Both fields are byte arrays (the length is a little-endian `u32` on the wire): zerocopy
+/// derives `IntoBytes` for a generic struct only when every field is `Unaligned`, so `Text`
+/// has alignment 1. The structs that hold it are checked for padding by their own derives,
+/// which is where `N` must keep the next field aligned (every capacity here is a multiple of 4).
+#[derive(Clone, Copy, PartialEq, Eq, FromBytes, IntoBytes, KnownLayout, Immutable, Unaligned)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Text<const N: usize> {
-    /// Bytes used, at most `N`.
-    pub len: u32,
+    /// Bytes used, at most `N`, as a little-endian `u32` (see [`Text::raw_len`]).
+    pub len: [u8; 4],
     /// The UTF-8 bytes, then zeros.
     pub bytes: [u8; N],
 }
@@ -26,17 +32,20 @@ pub struct TextTooLong {
 }
 
 impl<const N: usize> Text<N> {
-    const NO_PADDING: () = assert!(N.is_multiple_of(4), "Text capacity must be a multiple of 4");
     /// The capacity in bytes.
     pub const CAPACITY: usize = N;
 
     /// Empty text.
     pub const fn empty() -> Self {
-        let () = Self::NO_PADDING;
         Self {
-            len: 0,
+            len: [0; 4],
             bytes: [0; N],
         }
+    }
+
+    /// The length field as written, which may exceed `N` in bytes that failed validation.
+    pub const fn raw_len(&self) -> u32 {
+        u32::from_le_bytes(self.len)
     }
 
     /// Text holding `s`, or an error when it does not fit.
@@ -58,7 +67,7 @@ impl<const N: usize> Text<N> {
         self.bytes[..b.len()].copy_from_slice(b);
         self.bytes[b.len()..].fill(0);
         // Fits: b.len() <= N, and capacities are far below u32::MAX.
-        self.len = b.len() as u32;
+        self.len = (b.len() as u32).to_le_bytes();
         Ok(())
     }
 
@@ -76,7 +85,7 @@ impl<const N: usize> Text<N> {
 
     /// The text. On a value that failed validation this is the valid UTF-8 prefix.
     pub fn as_str(&self) -> &str {
-        let n = (self.len as usize).min(N);
+        let n = self.len();
         match core::str::from_utf8(&self.bytes[..n]) {
             Ok(s) => s,
             Err(e) => core::str::from_utf8(&self.bytes[..e.valid_up_to()]).unwrap_or(""),
@@ -85,21 +94,21 @@ impl<const N: usize> Text<N> {
 
     /// Bytes in use.
     pub fn len(&self) -> usize {
-        (self.len as usize).min(N)
+        (self.raw_len() as usize).min(N)
     }
 
     /// Whether the text is empty.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.raw_len() == 0
     }
 
     /// Length within capacity, UTF-8, zeros past the length.
     pub fn validate(&self, field: &'static str) -> Result<(), DecodeError> {
-        let n = self.len as usize;
+        let n = self.raw_len() as usize;
         if n > N {
             return Err(DecodeError::Length {
                 field,
-                len: u64::from(self.len),
+                len: u64::from(self.raw_len()),
                 cap: N as u64,
             });
         }
@@ -114,7 +123,7 @@ impl<const N: usize> Text<N> {
     /// Like [`Text::validate`], and not empty.
     pub fn validate_nonempty(&self, field: &'static str) -> Result<(), DecodeError> {
         self.validate(field)?;
-        if self.len == 0 {
+        if self.raw_len() == 0 {
             return Err(DecodeError::Empty { field });
         }
         Ok(())

@@ -1,7 +1,14 @@
 //! The message types. Sizes and offsets are pinned by the tests and written out in `LAYOUT.md`.
 
+// zerocopy's derives emit an empty marker enum per field without `Debug`; when the struct comes
+// from a local `macro_rules!` (`wire_struct!`) the lint sees them as this crate's own items.
+// Every real type here derives `Debug`.
+#![allow(missing_debug_implementations)]
+
 #[cfg(feature = "iceoryx2")]
 use iceoryx2::prelude::ZeroCopySend;
+
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::{DecodeError, MAGIC, SCHEMA_VERSION, Text, Wire};
 
@@ -46,7 +53,10 @@ macro_rules! wire_struct {
         }
     ) => {
         $(#[doc = $doc])*
-        #[derive(Clone, Copy, Debug, PartialEq)]
+        ///
+        /// Wire data: `IntoBytes` rejects any padding at compile time, `FromBytes` any field
+        /// with invalid bit patterns.
+        #[derive(Clone, Copy, Debug, PartialEq, FromBytes, IntoBytes, KnownLayout, Immutable)]
         #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
         $( #[cfg_attr(feature = "iceoryx2", type_name($tn))] )?
         #[repr(C)]
@@ -70,9 +80,7 @@ macro_rules! wire_struct {
 
 macro_rules! wire_impl {
     ($name:ident, $kind:expr, $tn:literal) => {
-        // SAFETY: repr(C), only integers, floats and arrays/structs of them; the layout tests
-        // check that fields are contiguous and fill the size (no padding).
-        unsafe impl Wire for $name {
+        impl Wire for $name {
             const KIND: u16 = $kind;
             const TYPE_NAME: &'static str = $tn;
             fn header(&self) -> &Header {
@@ -217,7 +225,7 @@ fn zero_u32(field: &'static str, x: u32) -> Result<(), DecodeError> {
 fn empty_texts<const N: usize>(field: &'static str, ts: &[Text<N>]) -> Result<(), DecodeError> {
     if ts
         .iter()
-        .any(|t| t.len != 0 || t.bytes.iter().any(|&b| b != 0))
+        .any(|t| t.len != [0; 4] || t.bytes.iter().any(|&b| b != 0))
     {
         return Err(DecodeError::NonZeroPadding { field });
     }

@@ -188,9 +188,8 @@ fn sizes_are_exact() {
 #[test]
 fn view_refuses_misaligned_buffers() {
     let m = ex::end_of_recording(1);
-    let mut buf = vec![0u64; 16];
-    let bytes: &mut [u8] =
-        unsafe { core::slice::from_raw_parts_mut(buf.as_mut_ptr().cast::<u8>(), 128) };
+    let mut buf = [0u64; 16];
+    let bytes: &mut [u8] = zerocopy::IntoBytes::as_mut_bytes(&mut buf);
     bytes[1..113].copy_from_slice(encode(&m));
     assert!(matches!(
         view::<EndOfRecording>(&bytes[1..113]),

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use poserefer_messages::init_in_place;
+use poserefer_messages::zero_in_place;
 
 use crate::names::{Namespace, check_stage};
 use crate::placement::Transport;
@@ -366,14 +366,20 @@ impl<M: Message> Publish<M> for IoxPublisher<M> {
             .publisher
             .loan_uninit()
             .map_err(|e| BusError::iox("loan sample", e))?;
-        let m = init_in_place(sample.payload_mut());
+        // Zeros straight into the shared memory. (`loan()` and `write_payload` would move a
+        // whole `M`, several KiB, in from the stack.)
+        zero_in_place(sample.payload_mut());
+        // SAFETY: every byte of the payload was just written (zeros), and all zeros is a valid
+        // `M` (`M: FromZeros`). iceoryx2 offers no safe way to mark a loan initialised in place:
+        // its safe `write_payload` takes the value by move.
+        let mut sample = unsafe { sample.assume_init() };
+        let m = sample.payload_mut();
+        *m.header_mut() = poserefer_messages::Header::new::<M>(0, 0, 0);
         fill(m);
         let h = m.header_mut();
         let (t, src) = (h.event_time_ns, h.source);
         *h = poserefer_messages::Header::new::<M>(self.sequence, t, src);
         self.sequence += 1;
-        // SAFETY: `init_in_place` initialised the payload.
-        let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| BusError::iox("send", e))?;
         self.notifier
             .notify()

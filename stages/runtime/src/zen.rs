@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use poserefer_messages::{DecodeError, decode_box, encode, view, zeroed_box};
+use poserefer_messages::{DecodeError, decode_box, encode, reset, view, zeroed_box};
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
@@ -546,9 +546,8 @@ impl<M: Message> std::fmt::Debug for ZenohPublisher<M> {
 
 impl<M: Message> Publish<M> for ZenohPublisher<M> {
     fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
-        // Reuse one buffer: zero it, let the caller fill it, stamp the header.
-        // SAFETY: every bit pattern (so all zeros) is a valid `M` (`Wire`).
-        unsafe { core::ptr::write_bytes(&mut *self.buf as *mut M, 0, 1) };
+        // Reuse one buffer: zero it (header stamped), let the caller fill it, stamp the header.
+        reset(&mut *self.buf);
         fill(&mut self.buf);
         let h = self.buf.header_mut();
         let (t, src) = (h.event_time_ns, h.source);

@@ -1,8 +1,11 @@
 //! The category vocabulary: raw AI2-THOR labels and messy object ids to normalised categories.
 //!
 //! The rules are the paper's: lowercase, split compound labels, strip colour, material and size
-//! modifiers (`RedVase` -> `vase`, `CoffeeTable` -> `coffee table`). The word lists live in
-//! `configs/vocabulary.toml`; [`Vocabulary::default`] is that file, compiled in.
+//! modifiers (`RedVase` -> `vase`, `CoffeeTable` -> `coffee table`). Before them, what makes an
+//! id an instance rather than a type is dropped (`_<hex>`, `_<n>`, ` (n)`, a count glued to a
+//! word); after them, whole labels map onto one category (aliases, and plurals that name one
+//! object). The word lists live in `configs/vocabulary.toml`; [`Vocabulary::default`] is that
+//! file, compiled in.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -12,16 +15,22 @@ use serde::Deserialize;
 pub const DEFAULT_VOCABULARY_TOML: &str = include_str!("../../configs/vocabulary.toml");
 
 #[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct VocabularyFile {
     colours: Vec<String>,
     materials: Vec<String>,
     sizes: Vec<String>,
     #[serde(default)]
+    assets: Vec<String>,
+    #[serde(default)]
     aliases: BTreeMap<String, String>,
+    #[serde(default)]
+    plurals: BTreeMap<String, String>,
     structure: StructureSection,
 }
 
 #[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct StructureSection {
     categories: Vec<String>,
 }
@@ -54,11 +63,13 @@ impl Vocabulary {
         let mut modifiers = lower(file.colours);
         modifiers.extend(lower(file.materials));
         modifiers.extend(lower(file.sizes));
+        modifiers.extend(lower(file.assets));
         Ok(Self {
             modifiers,
             aliases: file
                 .aliases
                 .into_iter()
+                .chain(file.plurals)
                 .map(|(k, v)| (k.to_lowercase(), v.to_lowercase()))
                 .collect(),
             structure: lower(file.structure.categories),
@@ -66,18 +77,22 @@ impl Vocabulary {
     }
 
     /// The normalised category of a raw label (`"RedVase"`) or object id
-    /// (`"Painting_0f25d3f4_2"`, `"TropicalPlantLarge (2)"`).
+    /// (`"Painting_0f25d3f4_2"`, `"TropicalPlantLarge (2)"`, `"Floor_Lamp_9"`).
     pub fn normalize(&self, raw: &str) -> String {
         let base = strip_instance_suffix(raw);
-        let words = split_words(base);
+        let words = split_words(&base);
         let kept: Vec<&str> = words
             .iter()
             .map(String::as_str)
             .filter(|w| !self.modifiers.contains(*w))
             .collect();
         let joined = if kept.is_empty() {
-            // A label made only of modifiers keeps its last word rather than becoming empty.
-            words.last().cloned().unwrap_or_default()
+            // A label made only of modifiers keeps its last word rather than becoming empty;
+            // one with no word at all (`"_1"`, `"42"`) keeps its text, lowercased.
+            words
+                .last()
+                .cloned()
+                .unwrap_or_else(|| raw.trim().to_lowercase())
         } else {
             kept.join(" ")
         };
@@ -90,9 +105,11 @@ impl Vocabulary {
     }
 }
 
-/// Drops what makes an id unique rather than typed: `_<hex>` and `_<n>` parts after the first
-/// `_`, and a trailing ` (n)` copy marker.
-fn strip_instance_suffix(raw: &str) -> &str {
+/// Drops what makes an id unique rather than typed: a trailing ` (n)` copy marker, and every
+/// `_` part after the first that is a count (`_2`, `_204`) or a hash (`_75348c2c`). The other
+/// parts are words of a multi-word name and are kept, joined by spaces (`Teddy_Bear_1` ->
+/// `Teddy Bear`). Counts glued to a word are left to [`split_words`].
+fn strip_instance_suffix(raw: &str) -> String {
     let mut s = raw.trim();
     if let Some(open) = s.rfind(" (") {
         let tail = &s[open + 2..];
@@ -100,20 +117,38 @@ fn strip_instance_suffix(raw: &str) -> &str {
             s = s[..open].trim_end();
         }
     }
-    match s.split_once('_') {
-        Some((head, _)) if !head.is_empty() => head,
-        _ => s,
-    }
+    let mut parts = s.split('_').filter(|p| !p.is_empty());
+    let Some(first) = parts.next() else {
+        return s.to_string();
+    };
+    std::iter::once(first)
+        .chain(parts.filter(|p| !is_instance_part(p)))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
-/// Splits a compound label into lowercase words at case changes, digits, spaces, `-` and `_`.
-/// An acronym stays one word (`TVStand` -> `tv`, `stand`).
+/// A count (`204`) or a hash (`0f25d3f4`: lowercase hex, 6 or more with a digit, or 8 of them;
+/// a capitalised or short word such as `Bed` is never taken for one).
+fn is_instance_part(part: &str) -> bool {
+    let digits = part.chars().filter(char::is_ascii_digit).count();
+    if digits == part.len() {
+        return true;
+    }
+    let hex = part
+        .chars()
+        .all(|c| c.is_ascii_digit() || ('a'..='f').contains(&c));
+    hex && ((part.len() >= 6 && digits > 0) || part.len() == 8)
+}
+
+/// Splits a compound label into lowercase words at case changes, spaces, `-` and `_`. Digits
+/// are counts, not words: they split and are dropped (`HousePlant1Large` -> `house`, `plant`,
+/// `large`). An acronym stays one word (`TVStand` -> `tv`, `stand`).
 fn split_words(label: &str) -> Vec<String> {
     let chars: Vec<char> = label.chars().collect();
     let mut words = Vec::new();
     let mut current = String::new();
     for (i, &c) in chars.iter().enumerate() {
-        if !c.is_alphanumeric() {
+        if !c.is_alphabetic() {
             if !current.is_empty() {
                 words.push(std::mem::take(&mut current));
             }
@@ -124,7 +159,7 @@ fn split_words(label: &str) -> Vec<String> {
             let next_lower = chars.get(i + 1).is_some_and(|n| n.is_lowercase());
             // A word starts at lower->Upper (`coffeeTable`), or at the last capital of an
             // acronym followed by lowercase (`TVStand`: the `S`).
-            if prev.is_lowercase() || prev.is_ascii_digit() || (prev.is_uppercase() && next_lower) {
+            if prev.is_lowercase() || (prev.is_uppercase() && next_lower) {
                 words.push(std::mem::take(&mut current));
             }
         }
@@ -207,6 +242,64 @@ mod tests {
     #[test]
     fn copy_marker_needs_digits() {
         assert_eq!(norm("Lamp (old)"), "lamp old");
+    }
+
+    /// The published ids of issue 13: each with the category it must normalise to.
+    const REAL_IDS: [(&str, &str); 10] = [
+        ("Floor_Lamp_9", "floor lamp"),
+        ("Tennis_Racquet_4", "tennis racquet"),
+        ("Teddy_Bear_1", "teddy bear"),
+        ("Dog_Statue_1", "dog statue"),
+        ("Hand_Statue_2", "hand statue"),
+        ("Painting1", "painting"),
+        ("Window2_debaf983", "window"),
+        ("HousePlant1Large", "house plant"),
+        ("garbageCan1", "garbage can"),
+        ("Windows", "window"),
+    ];
+
+    #[test]
+    fn every_real_id_of_the_issue_normalises_to_its_category() {
+        let v = Vocabulary::default();
+        for (id, want) in REAL_IDS {
+            let got = v.normalize(id);
+            assert_eq!(got, want, "{id}");
+            assert!(!v.is_structure(&got), "{id} -> {got} taken for structure");
+        }
+    }
+
+    #[test]
+    fn other_ids_of_the_published_rooms() {
+        assert_eq!(norm("CeilingLights"), "ceiling light");
+        assert_eq!(norm("ArmChairMesh"), "armchair");
+        assert_eq!(norm("WallPainting3"), "painting");
+        assert_eq!(norm("Fertility_Statue_Shards_1"), "fertility statue");
+        assert_eq!(norm("HousePlant_8110ba59"), "house plant");
+        assert_eq!(norm("Desk_204_1"), "desk");
+        assert_eq!(norm("Window_debaf983_2"), "window");
+        let v = Vocabulary::default();
+        assert!(v.is_structure(&v.normalize("room")));
+    }
+
+    #[test]
+    fn plurals_that_are_names_stay() {
+        assert_eq!(norm("Curtains"), "curtains");
+        assert_eq!(norm("Drawers"), "drawers");
+    }
+
+    #[test]
+    fn words_that_look_like_hex_are_not_hashes() {
+        assert_eq!(norm("Sofa_Bed"), "sofa bed");
+        assert_eq!(norm("Box_face"), "box face");
+        assert_eq!(norm("Lamp_beaded"), "lamp beaded");
+        assert_eq!(norm("Lamp_deadbeef"), "lamp", "8 hex digits are a hash");
+    }
+
+    #[test]
+    fn an_id_without_words_keeps_its_text() {
+        assert_eq!(norm("42"), "42");
+        assert_eq!(norm("_1"), "_1");
+        assert_eq!(norm(""), "");
     }
 
     #[test]

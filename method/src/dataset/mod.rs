@@ -326,6 +326,23 @@ pub enum HoldSource {
     Annotation,
     SampleTable,
     Rule,
+    /// No motion and no hold frame in the data: none (the reference's `hold_frame` is 0 and
+    /// means nothing; only a configuration without a pose pathway scores it).
+    None,
+}
+
+/// Whether what scores the references needs motion: the validity filter and the replays
+/// take it, so that a configuration without a pose pathway (T, T_minilm, or a fused one scored
+/// by its text pathway alone) can score data that has no motion files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionNeed {
+    /// A reference needs its recording's motion (the pose pathway, the gesture tiers).
+    #[default]
+    Required,
+    /// A reference without motion passes, checked for its target, text and phrase window
+    /// alone; one with motion is checked as under `Required`.
+    Optional,
 }
 
 /// A reference that passed the filter, with everything resolved to indices.
@@ -360,9 +377,20 @@ impl Dataset {
     /// motion, sorted by id, from `start` on (empty: from the first), at most `limit` (0: all).
     /// Both replays, and whoever counts what they send, call this one function, so they agree.
     pub fn replay_order(&self, start: &str, limit: usize) -> Result<Vec<usize>, NoSuchRecording> {
+        self.replay_order_with(start, limit, MotionNeed::Required)
+    }
+
+    /// [`Dataset::replay_order`], with `MotionNeed::Optional` also the recordings without
+    /// motion (a text-only pipeline replays their references).
+    pub fn replay_order_with(
+        &self,
+        start: &str,
+        limit: usize,
+        motion: MotionNeed,
+    ) -> Result<Vec<usize>, NoSuchRecording> {
         // `recordings` is sorted by id (see `load_with`).
         let mut recs: Vec<usize> = (0..self.recordings.len())
-            .filter(|&i| self.recordings[i].motion.is_some())
+            .filter(|&i| motion == MotionNeed::Optional || self.recordings[i].motion.is_some())
             .collect();
         if !start.is_empty() {
             let at = recs
@@ -380,6 +408,13 @@ impl Dataset {
     /// The method's validity filter: keeps the references with a candidate target, text, and a
     /// phrase window inside a recording that has motion; counts the others by reason.
     pub fn filter(&self) -> Filtered {
+        self.filter_for(MotionNeed::Required)
+    }
+
+    /// The validity filter for what scores the references: with `MotionNeed::Optional` a
+    /// reference whose recording has no motion is kept if its target and text are valid and
+    /// its phrase window is well-formed (it cannot be checked against a recording's length).
+    pub fn filter_for(&self, motion: MotionNeed) -> Filtered {
         let mut out = Filtered::default();
         let room_pos: HashMap<&str, usize> = self
             .rooms
@@ -388,7 +423,7 @@ impl Dataset {
             .map(|(i, r)| (r.room_id.as_str(), i))
             .collect();
         for (ri, rec) in self.records.iter().enumerate() {
-            match self.check(ri, rec, &room_pos) {
+            match self.check(ri, rec, &room_pos, motion) {
                 Ok(r) => out.references.push(r),
                 Err(reason) => *out.dropped.entry(reason).or_default() += 1,
             }
@@ -401,6 +436,7 @@ impl Dataset {
         ri: usize,
         rec: &Record,
         room_pos: &HashMap<&str, usize>,
+        need: MotionNeed,
     ) -> Result<Reference, FilterReason> {
         let rec_index = self
             .recordings
@@ -420,11 +456,33 @@ impl Dataset {
         if rec.utterance.trim().is_empty() || rec.phrase.trim().is_empty() {
             return Err(FilterReason::NoText);
         }
-        let motion = recording.motion.as_ref().ok_or(FilterReason::NoMotion)?;
         let Timing {
             phrase_start,
             phrase_end,
         } = rec.timing;
+        let Some(motion) = recording.motion.as_ref() else {
+            if need == MotionNeed::Required {
+                return Err(FilterReason::NoMotion);
+            }
+            // Without motion only the window's form can be checked (`!(a <= b)` also
+            // catches NaN).
+            if !(0.0 <= phrase_start && phrase_start <= phrase_end) {
+                return Err(FilterReason::WindowOutsideRecording);
+            }
+            let (hold_frame, hold_source) = match (rec.hold_frame, self.sample_for(rec)) {
+                (Some(h), _) => (h, HoldSource::Annotation),
+                (None, Some(s)) => (s.global_peak_frame(), HoldSource::SampleTable),
+                (None, None) => (0, HoldSource::None),
+            };
+            return Ok(Reference {
+                record: ri,
+                room: room_index,
+                recording: rec_index,
+                target,
+                hold_frame: usize::try_from(hold_frame).unwrap_or(usize::MAX),
+                hold_source,
+            });
+        };
         if phrase_start < 0.0 || phrase_end < phrase_start || phrase_end > motion.duration() {
             return Err(FilterReason::WindowOutsideRecording);
         }
@@ -463,5 +521,107 @@ impl Dataset {
                 && t >= rec.timing.phrase_start - 1.0
                 && t <= rec.timing.phrase_end + 1.0
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// A room with a sofa and a wall; two recordings, only the first with motion (10 s); in
+    /// each, one reference to the sofa and one to the wall.
+    fn dataset(dir: &Path) -> Dataset {
+        std::fs::create_dir_all(dir.join("motion")).unwrap();
+        std::fs::write(
+            dir.join("scene.json"),
+            r#"{"Sofa_1": {"bbox_center": [1, 0.5, 2], "bbox_size": [2, 1, 1], "volume_total": 2, "category": "Sofa"},
+                "Wall": {"bbox_center": [0, 1.5, 0], "bbox_size": [8, 3, 0.1], "volume_total": 2.4, "category": "Wall"}}"#,
+        )
+        .unwrap();
+        let mut lines = String::new();
+        for (i, (rec, obj, start)) in [
+            ("hsi_1_0101_209_001", "Sofa_1", 2.0),
+            ("hsi_1_0101_209_001", "Wall", 3.0),
+            ("hsi_1_0101_209_002", "Sofa_1", 20.0),
+            ("hsi_1_0101_209_002", "Wall", 4.0),
+            ("hsi_1_0101_209_002", "Sofa_1", -1.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            lines.push_str(&format!(
+                r#"{{"reference_id": "r{i}", "recording_id": "{rec}", "ref_type": "exact", "phrase": "the sofa", "utterance": "look at the sofa", "object_id": "{obj}", "timing": {{"phrase_start": {start}, "phrase_end": {}}}}}"#,
+                start + 0.5
+            ));
+            lines.push('\n');
+        }
+        std::fs::write(dir.join("refs.jsonl"), lines).unwrap();
+        Motion {
+            fps: 30.0,
+            joints: 55,
+            frames: 300,
+            data: vec![0.0; 300 * 55 * 3],
+        }
+        .write_npy(&dir.join("motion/hsi_1_0101_209_001.npy"))
+        .unwrap();
+        std::fs::write(
+            dir.join(METADATA_FILE),
+            r#"{"dataset": "t", "fps": 30, "joint_layout": "smplx55",
+                "rooms": [{"room_id": "FloorPlan209", "scene": "scene.json"}],
+                "annotations": [{"format": "poserefer", "path": "refs.jsonl"}]}"#,
+        )
+        .unwrap();
+        Dataset::load(dir).unwrap()
+    }
+
+    fn ids(data: &Dataset, f: &Filtered) -> Vec<String> {
+        f.references
+            .iter()
+            .map(|r| data.records[r.record].reference_id.clone())
+            .collect()
+    }
+
+    #[test]
+    fn without_motion_a_text_only_filter_keeps_what_has_a_target_text_and_a_window() {
+        let tmp = tempfile::tempdir().unwrap();
+        let data = dataset(tmp.path());
+        let full = data.filter();
+        assert_eq!(ids(&data, &full), ["r0"]);
+        assert_eq!(full.dropped.get(&FilterReason::NoMotion), Some(&2));
+        assert_eq!(full.dropped.get(&FilterReason::NoValidTarget), Some(&2));
+
+        let text = data.filter_for(MotionNeed::Optional);
+        // r2's window is past the end of r0's recording, but its own has no motion to end it.
+        assert_eq!(ids(&data, &text), ["r0", "r2"]);
+        assert_eq!(text.dropped.get(&FilterReason::NoMotion), None);
+        assert_eq!(
+            text.dropped.get(&FilterReason::WindowOutsideRecording),
+            Some(&1),
+            "a negative phrase start is still refused"
+        );
+        let r2 = &text.references[1];
+        assert_eq!(r2.hold_source, HoldSource::None);
+        assert_eq!(
+            text.references[0], full.references[0],
+            "a reference with motion is checked as before"
+        );
+    }
+
+    #[test]
+    fn replays_take_recordings_without_motion_only_when_asked() {
+        let tmp = tempfile::tempdir().unwrap();
+        let data = dataset(tmp.path());
+        assert_eq!(data.replay_order("", 0).unwrap(), [0]);
+        assert_eq!(
+            data.replay_order_with("", 0, MotionNeed::Optional).unwrap(),
+            [0, 1]
+        );
+        assert_eq!(
+            data.replay_order_with("hsi_1_0101_209_002", 0, MotionNeed::Optional)
+                .unwrap(),
+            [1]
+        );
+        assert!(data.replay_order("hsi_1_0101_209_002", 0).is_err());
     }
 }

@@ -8,12 +8,17 @@
 //!
 //! A cue carries the hold frame where the data gives one (annotation or sample table); else
 //! -1, and the affordance stage applies the documented hold-frame rule, as offline.
+//!
+//! `motion = "optional"` is for a pipeline that scores text alone (no pose pathway): the
+//! recordings without motion are replayed too, with the references the text-only validity
+//! filter keeps (`Dataset::filter_for`), as `poserefer eval` scores a configuration without a
+//! pose pathway. The default, `"required"`, replays what pose-replay replays.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use poserefer_method::dataset::{Dataset, HoldSource, Reference};
+use poserefer_method::dataset::{Dataset, HoldSource, MotionNeed, Reference};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, id_text, name as stage, sleep_until,
@@ -46,6 +51,8 @@ pub struct Settings {
     pub start_recording: String,
     pub start_reference: String,
     pub recordings: usize,
+    /// Whether a recording needs motion to be replayed (`required`, `optional`).
+    pub motion: MotionNeed,
     pub linger: bool,
     pub wait_for_readers_s: f64,
 }
@@ -67,7 +74,7 @@ pub fn schedule<'a>(
     refs: &'a [Reference],
     s: &Settings,
 ) -> anyhow::Result<Vec<(usize, Vec<&'a Reference>)>> {
-    let recs = data.replay_order(&s.start_recording, s.recordings)?;
+    let recs = data.replay_order_with(&s.start_recording, s.recordings, s.motion)?;
     let mut out = Vec::new();
     for (k, &rec) in recs.iter().enumerate() {
         let mut mine: Vec<&Reference> = refs.iter().filter(|r| r.recording == rec).collect();
@@ -110,7 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
-    let filtered = data.filter();
+    let filtered = data.filter_for(s.motion);
     let plan = schedule(&data, &filtered.references, &s)?;
     let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.common.bus)?;
     let mut truth = ends.publisher(topics::GROUND_TRUTH)?;
@@ -161,7 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             })?;
             let hold = match r.hold_source {
                 HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
-                HoldSource::Rule => -1,
+                HoldSource::Rule | HoldSource::None => -1,
             };
             cues.send_with(|c| {
                 c.header.event_time_ns = event_ns;
@@ -177,7 +184,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             metrics.record(started.elapsed());
             metrics.tick();
         }
-        let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
+        // Without motion, the recording is known to last until its last phrase.
+        let duration = recording.motion.as_ref().map_or_else(
+            || {
+                refs.iter()
+                    .map(|r| data.records[r.record].timing.phrase_end)
+                    .fold(0.0, f64::max)
+            },
+            |m| m.duration(),
+        );
         if s.speed > 0.0 && !sleep_until(at(duration)) {
             sent_all = false;
             break;
@@ -235,4 +250,119 @@ fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_metho
         from = b;
     }
     c.word_count = n as u32;
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use poserefer_method::dataset::{
+        Metadata, Motion, Record, Recording, RefType, Room, SceneFrame, SceneObject, Timing,
+    };
+    use poserefer_method::skeleton::JointLayout;
+
+    /// One room, two recordings (only the first has motion), a reference to the sofa in each.
+    fn dataset() -> Dataset {
+        let record = |id: &str, rec: &str| Record {
+            reference_id: id.into(),
+            recording_id: rec.into(),
+            segment_id: String::new(),
+            plurality: "single".into(),
+            ref_type: RefType::Exact,
+            phrase: "the sofa".into(),
+            utterance: "look at the sofa".into(),
+            object_id: Some("Sofa_1".into()),
+            topic: String::new(),
+            timing: Timing {
+                phrase_start: 1.0,
+                phrase_end: 1.5,
+            },
+            hold_frame: None,
+            words: Vec::new(),
+        };
+        Dataset {
+            root: PathBuf::from("."),
+            metadata: Metadata {
+                dataset: "t".into(),
+                description: String::new(),
+                fps: 30.0,
+                joint_layout: JointLayout::SmplX55,
+                scene_frame: SceneFrame::Project,
+                rooms: Vec::new(),
+                motion_dir: "motion".into(),
+                recording_rooms: Default::default(),
+                annotations: Vec::new(),
+                sample_table: None,
+                gesture_truth: None,
+                generator: None,
+            },
+            rooms: vec![Room {
+                room_id: "FloorPlan209".into(),
+                objects: vec![SceneObject {
+                    id: "Sofa_1".into(),
+                    raw_category: "Sofa".into(),
+                    category: "sofa".into(),
+                    center: [1.0, 0.5, 2.0],
+                    size: [2.0, 1.0, 1.0],
+                    volume: 2.0,
+                    is_candidate: true,
+                }],
+            }],
+            recordings: vec![
+                Recording {
+                    recording_id: "hsi_1_0101_209_001".into(),
+                    room_id: "FloorPlan209".into(),
+                    motion: Some(Motion {
+                        fps: 30.0,
+                        joints: 55,
+                        frames: 90,
+                        data: vec![0.0; 90 * 55 * 3],
+                    }),
+                },
+                Recording {
+                    recording_id: "hsi_1_0101_209_002".into(),
+                    room_id: "FloorPlan209".into(),
+                    motion: None,
+                },
+            ],
+            records: vec![
+                record("r0", "hsi_1_0101_209_001"),
+                record("r1", "hsi_1_0101_209_002"),
+            ],
+            samples: Vec::new(),
+            truth: Default::default(),
+        }
+    }
+
+    fn settings(motion: MotionNeed) -> Settings {
+        toml::from_str::<Settings>(SHIPPED)
+            .map(|s| Settings { motion, ..s })
+            .unwrap()
+    }
+
+    fn replayed(data: &Dataset, motion: MotionNeed) -> Vec<String> {
+        let filtered = data.filter_for(motion);
+        schedule(data, &filtered.references, &settings(motion))
+            .unwrap()
+            .iter()
+            .flat_map(|(_, refs)| {
+                refs.iter()
+                    .map(|r| data.records[r.record].reference_id.clone())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_shipped_setting_replays_only_recordings_with_motion() {
+        assert_eq!(
+            toml::from_str::<Settings>(SHIPPED).unwrap().motion,
+            MotionNeed::Required
+        );
+        assert_eq!(replayed(&dataset(), MotionNeed::Required), ["r0"]);
+    }
+
+    #[test]
+    fn motion_optional_replays_the_references_of_recordings_without_motion() {
+        assert_eq!(replayed(&dataset(), MotionNeed::Optional), ["r0", "r1"]);
+    }
 }

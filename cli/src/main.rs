@@ -29,6 +29,8 @@ enum Command {
     Data(cmd::data::DataCommand),
     /// Embed texts with the frozen all-MiniLM-L6-v2 sentence encoder.
     Embed(cmd::embed::Args),
+    /// Normalise object ids or labels to categories, as datasets are read (JSON lines).
+    Vocab(cmd::vocab::Args),
     /// Benchmark the transports: ping-pong and streaming over iceoryx2, Zenoh and raw TCP.
     Bench(poserefer_bench::transport::Args),
     /// Make a lab's CA and mutual-TLS certificates for Zenoh between hosts.
@@ -78,6 +80,7 @@ fn main() -> std::process::ExitCode {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Data(args) => cmd::data::run(args),
         Command::Embed(args) => cmd::embed::run(args),
+        Command::Vocab(args) => cmd::vocab::run(args),
         Command::Bench(args) => poserefer_bench::transport::run(args),
         Command::Certs(args) => cmd::certs::run(args),
         Command::Train(args) => cmd::train::run(args),

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use poserefer_method::dataset::Dataset;
+use poserefer_method::dataset::{Dataset, MotionNeed};
 use poserefer_method::gesture::{self, TierConfig};
 use poserefer_method::model::Prepared;
 use poserefer_method::model::bundle::{DataInfo, data_hash};
@@ -18,15 +18,36 @@ pub struct Loaded {
     pub prep: Prepared,
     pub info: DataInfo,
     pub minilm_sha256: String,
+    /// The MiniLM behind its cache (eval embeds the names of categories a bundle never saw).
+    pub embedder: MiniLmEmbedder,
 }
 
 /// Loads and validates a dataset, its gesture tiers (cached) and its MiniLM embeddings (cached).
 pub fn load(dir: &Path, model_dir: Option<std::path::PathBuf>) -> anyhow::Result<Loaded> {
+    load_with(dir, model_dir, MotionNeed::Required)
+}
+
+/// [`load`], with the validity filter for what will score: `MotionNeed::Optional` keeps the
+/// references without motion (for configurations without a pose pathway). The gesture tiers
+/// need motion: they are left out when a kept reference has none.
+pub fn load_with(
+    dir: &Path,
+    model_dir: Option<std::path::PathBuf>,
+    motion: MotionNeed,
+) -> anyhow::Result<Loaded> {
     let data =
         Dataset::load(dir).with_context(|| format!("reading the dataset at {}", dir.display()))?;
-    let filtered = data.filter();
-    let tiers = gesture::tiers_cached(&data, &filtered, &TierConfig::shipped()?)
-        .with_context(|| format!("computing the gesture tiers of {}", dir.display()))?;
+    let filtered = data.filter_for(motion);
+    let all_have_motion = filtered
+        .references
+        .iter()
+        .all(|r| data.recordings[r.recording].motion.is_some());
+    let tiers = if all_have_motion {
+        gesture::tiers_cached(&data, &filtered, &TierConfig::shipped()?)
+            .with_context(|| format!("computing the gesture tiers of {}", dir.display()))?
+    } else {
+        None
+    };
     let embedder = MiniLmEmbedder::provision(model_dir).context("provisioning all-MiniLM-L6-v2")?;
     let bar = spinner("embedding utterances and categories (cached after the first time)");
     let prep = Prepared::new(&data, &filtered, tiers.as_ref(), &embedder)
@@ -39,6 +60,7 @@ pub fn load(dir: &Path, model_dir: Option<std::path::PathBuf>) -> anyhow::Result
         prep,
         info,
         minilm_sha256: embedder.model_sha256().to_string(),
+        embedder,
     })
 }
 

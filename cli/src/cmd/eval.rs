@@ -1,19 +1,47 @@
 //! `poserefer eval`: evaluate a bundle on a dataset (its own, or one it was not trained on).
+//!
+//! Which model scores each configuration is chosen (`--model`) or defaulted from the data (its
+//! hash against the bundle's), and said on stderr and in the summary. Categories the bundle
+//! never saw are scored where the configuration can: a frozen MiniLM table takes the vector of
+//! the name; a learned table only with `--unseen-fallback`, and the output says so. Data without
+//! motion is scored by configurations without a pose pathway.
 
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use poserefer_method::model::bundle::Manifest;
-use poserefer_method::model::eval::{decision, hit, random_hit};
-use poserefer_method::model::runner::{align_categories, evaluate};
+use poserefer_method::dataset::{FilterReason, MotionNeed};
+use poserefer_method::model::bundle::{Manifest, ModelChoice};
+use poserefer_method::model::eval::{Decision, decision, hit, random_hit};
+use poserefer_method::model::runner::{
+    RunError, Scoring, align_categories, evaluate_with, fallback_pathways, needs_motion,
+};
 use poserefer_method::model::{Mode, ModelKind};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Only {
     Pose,
     Text,
+}
+
+/// How a learned category table scores a category the bundle never saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum UnseenFallback {
+    /// The mean of the table's trained rows (the average learned category).
+    Mean,
+}
+
+/// What the summary and stderr say of the fallback.
+const FALLBACK_RULE: &str = "the mean of the learned table's rows";
+
+/// A decision line, marked when a category of its room was scored by the fallback.
+#[derive(Debug, serde::Serialize)]
+struct Line {
+    #[serde(flatten)]
+    decision: Decision,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unseen_fallback: Option<&'static str>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -28,10 +56,16 @@ pub struct Args {
     /// Score one pathway of a fused configuration alone.
     #[arg(long, value_enum)]
     pub only: Option<Only>,
-    /// For rooms the bundle has no fold for: use the fold that held out this room (else the
-    /// all-rooms model).
-    #[arg(long)]
-    pub fold: Option<String>,
+    /// Which model scores: `loro` (each reference by the fold that held its room out), `all`
+    /// (the model trained on every room), `fold:ROOM` (the fold that held ROOM out). Default:
+    /// `loro` on the bundle's own training set (same dataset hash), else `all`.
+    #[arg(long, value_name = "all|loro|fold:ROOM")]
+    pub model: Option<ModelChoice>,
+    /// Score categories the bundle never saw with a learned table too (configurations whose
+    /// scoring pathways have frozen MiniLM tables take any category without it); the results
+    /// and decisions so scored are marked.
+    #[arg(long, value_enum)]
+    pub unseen_fallback: Option<UnseenFallback>,
     /// Write every decision as JSON lines, sorted by reference id.
     #[arg(long)]
     pub decisions_out: Option<PathBuf>,
@@ -39,40 +73,102 @@ pub struct Args {
     pub model_dir: Option<PathBuf>,
 }
 
+/// The mode a configuration is scored in.
+fn mode_of(name: &str, kind: ModelKind, only: Option<Only>) -> anyhow::Result<Mode> {
+    Ok(match (only, kind) {
+        (Some(Only::Pose), ModelKind::Fused) => Mode::PoseOnly,
+        (Some(Only::Text), ModelKind::Fused) => Mode::TextOnly,
+        (Some(_), _) => anyhow::bail!("--only needs a fused configuration; {name} is not one"),
+        (None, ModelKind::Pose) => Mode::PoseOnly,
+        (None, ModelKind::Text) => Mode::TextOnly,
+        _ => Mode::Fused,
+    })
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let manifest = Manifest::read(&args.bundle)?;
-    let mut loaded = super::common::load(&args.data, args.model_dir.clone())?;
-    align_categories(&mut loaded.prep, &manifest.categories)?;
-    let prep = &loaded.prep;
-    let configs: Vec<String> = match &args.config {
+    let names: Vec<String> = match &args.config {
         Some(c) => vec![c.clone()],
         None => manifest.configs.keys().cloned().collect(),
     };
+    let mut configs = Vec::new();
+    for name in &names {
+        let entry = manifest.config_entry(name)?;
+        let mode = mode_of(name, entry.config.kind, args.only)?;
+        configs.push((name.clone(), entry.config.clone(), mode));
+    }
+    // References without motion are scored when no configuration here needs the pose pathway.
+    let motion = if configs.iter().any(|(_, c, m)| needs_motion(c, *m)) {
+        MotionNeed::Required
+    } else {
+        MotionNeed::Optional
+    };
+    let mut loaded = super::common::load_with(&args.data, args.model_dir.clone(), motion)?;
+    if let Some(&n) = loaded.filtered.dropped.get(&FilterReason::NoMotion) {
+        let users: Vec<&str> = configs
+            .iter()
+            .filter(|(_, c, m)| needs_motion(c, *m))
+            .map(|(n, _, _)| n.as_str())
+            .collect();
+        eprintln!(
+            "{n} references have no motion and are not scored: {} use the pose pathway (a configuration without one, or --only text, scores them)",
+            users.join(", ")
+        );
+    }
+    let unseen = align_categories(&mut loaded.prep, &manifest.categories, &loaded.embedder)
+        .context("aligning the dataset's categories to the bundle's")?;
+    if !unseen.is_empty() {
+        if !manifest.minilm_sha256.is_empty() && manifest.minilm_sha256 != loaded.minilm_sha256 {
+            anyhow::bail!(
+                "the dataset has categories the bundle never saw, and the MiniLM here ({}) is not the one the bundle was trained with ({}): their vectors would not match the bundle's",
+                loaded.minilm_sha256,
+                manifest.minilm_sha256
+            );
+        }
+        eprintln!(
+            "the dataset has {} categories the bundle never saw: {}; frozen MiniLM tables take the vectors of their names",
+            unseen.len(),
+            unseen
+                .iter()
+                .map(|c| format!("{c:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let prep = &loaded.prep;
+    let bundle_rows = manifest.categories.len() as u32;
     let mut decisions = Vec::new();
     let mut summary = Vec::new();
-    for name in &configs {
-        let kind = manifest.configs.get(name).map(|c| c.config.kind);
-        let mode = match (args.only, kind) {
-            (Some(Only::Pose), Some(ModelKind::Fused)) => Mode::PoseOnly,
-            (Some(Only::Text), Some(ModelKind::Fused)) => Mode::TextOnly,
-            (Some(_), Some(_)) => {
-                anyhow::bail!("--only needs a fused configuration; {name} is not one")
-            }
-            (None, Some(ModelKind::Pose)) => Mode::PoseOnly,
-            (None, Some(ModelKind::Text)) => Mode::TextOnly,
-            _ => Mode::Fused,
+    for (name, config, mode) in &configs {
+        let (choice, why) = match &args.model {
+            Some(c) => (c.clone(), format!("chosen with --model {c}")),
+            None => manifest.default_model(name, &loaded.info.hash)?,
         };
-        let scored = evaluate(
-            &args.bundle,
-            &manifest,
-            prep,
-            name,
-            mode,
-            args.fold.as_deref(),
-        )
-        .with_context(|| format!("evaluating {name}"))?;
+        let fallback = fallback_pathways(config, *mode, &unseen);
+        let scoring = Scoring {
+            model: choice.clone(),
+            unseen_fallback: args.unseen_fallback.is_some(),
+        };
+        let scored = match evaluate_with(&args.bundle, &manifest, prep, name, *mode, &scoring) {
+            Err(e @ RunError::UnseenCategories { .. }) => anyhow::bail!(
+                "{e}; configurations whose text-side category is frozen MiniLM (T_minilm, PT_minilm --only text) take any category, or pass --unseen-fallback mean to score them with {FALLBACK_RULE}"
+            ),
+            other => other.with_context(|| format!("evaluating {name}"))?,
+        };
+        let model_name = match &choice {
+            ModelChoice::Loro => "the fold that never saw each reference's room".to_string(),
+            ModelChoice::All => "the model trained on every room".to_string(),
+            ModelChoice::Fold(r) => format!("the fold that held out {r}"),
+        };
+        eprintln!("{name}: scored by {model_name}: {why}");
+        if !fallback.is_empty() {
+            eprintln!(
+                "{name}: categories the bundle never saw scored in its {} pathway by {FALLBACK_RULE} (--unseen-fallback mean); marked in the results",
+                fallback.join(" and ")
+            );
+        }
         let n = scored.len().max(1) as f64;
-        let (top1, top5) = if kind == Some(ModelKind::Random) {
+        let (top1, top5) = if config.kind == ModelKind::Random {
             let t1: f64 = scored.iter().map(|s| random_hit(s.scores.len(), 1)).sum();
             let t5: f64 = scored.iter().map(|s| random_hit(s.scores.len(), 5)).sum();
             (t1 / n, t5 / n)
@@ -86,17 +182,42 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             };
             (t(1), t(5))
         };
-        summary.push(serde_json::json!({"config": name, "mode": mode.name(), "n": scored.len(), "top1": 100.0 * top1, "top5": 100.0 * top5}));
-        if kind != Some(ModelKind::Random) {
-            decisions.extend(scored.iter().map(|s| decision(prep, s, name, mode)));
+        let mut result = serde_json::json!({
+            "config": name,
+            "mode": mode.name(),
+            "n": scored.len(),
+            "top1": 100.0 * top1,
+            "top5": 100.0 * top5,
+            "model": choice.to_string(),
+            "model_reason": why,
+        });
+        if !fallback.is_empty() {
+            result["unseen_fallback"] = serde_json::json!({
+                "rule": FALLBACK_RULE,
+                "pathways": fallback,
+                "categories": unseen,
+            });
+        }
+        summary.push(result);
+        if config.kind != ModelKind::Random {
+            for s in &scored {
+                let room = &prep.rooms[prep.samples[s.sample].room];
+                let marked = !fallback.is_empty()
+                    && room.candidate_categories.iter().any(|&c| c >= bundle_rows);
+                decisions.push(Line {
+                    decision: decision(prep, s, name, *mode),
+                    unseen_fallback: marked.then_some("mean"),
+                });
+            }
         }
     }
     println!(
         "{}",
-        serde_json::json!({"bundle_id": manifest.bundle_id, "results": summary})
+        serde_json::json!({"bundle_id": manifest.bundle_id, "unseen_categories": unseen, "results": summary})
     );
     if let Some(path) = &args.decisions_out {
         decisions.sort_by(|a, b| {
+            let (a, b) = (&a.decision, &b.decision);
             a.reference_id
                 .cmp(&b.reference_id)
                 .then(a.config.cmp(&b.config))

@@ -14,3 +14,4 @@ pub mod run;
 pub mod stage;
 pub mod synth;
 pub mod train;
+pub mod vocab;

@@ -114,6 +114,58 @@ pub struct UnknownConfig {
     pub has: String,
 }
 
+/// Which model of a configuration scores the references (`poserefer eval --model`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelChoice {
+    /// Each reference by the fold model that held its room out (leave-one-room-out).
+    Loro,
+    /// Every reference by the model trained on every room (`train --folds all`).
+    All,
+    /// Every reference by the fold model that held out this room.
+    Fold(String),
+}
+
+impl std::fmt::Display for ModelChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ModelChoice::Loro => f.write_str("loro"),
+            ModelChoice::All => f.write_str("all"),
+            ModelChoice::Fold(r) => write!(f, "fold:{r}"),
+        }
+    }
+}
+
+/// A `--model` value that is none of `all`, `loro`, `fold:ROOM`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("model {0:?}: expected all, loro or fold:ROOM")]
+pub struct BadModelChoice(pub String);
+
+impl std::str::FromStr for ModelChoice {
+    type Err = BadModelChoice;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim() {
+            "all" => Ok(ModelChoice::All),
+            "loro" => Ok(ModelChoice::Loro),
+            other => match other.strip_prefix("fold:").map(str::trim) {
+                Some(room) if !room.is_empty() => Ok(ModelChoice::Fold(room.into())),
+                _ => Err(BadModelChoice(s.into())),
+            },
+        }
+    }
+}
+
+/// No model is known to fit the data unless the user names one.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{config}: the data is not the bundle's training set (dataset hash {data}, the bundle's {bundle}) and the bundle has no model trained on every room (train with --folds all), so a fold named like a room of the data may have been trained on that room's references: name the model (--model loro or --model fold:ROOM)"
+)]
+pub struct NoDefaultModel {
+    pub config: String,
+    pub data: String,
+    pub bundle: String,
+}
+
 impl Manifest {
     /// The entry of configuration `name`, or which ones the bundle has.
     pub fn config_entry(&self, name: &str) -> Result<&ConfigEntry, UnknownConfig> {
@@ -150,6 +202,62 @@ impl Manifest {
         let path = bundle.join(MANIFEST);
         let text = serde_json::to_string_pretty(self).unwrap_or_default();
         std::fs::write(&path, text + "\n").map_err(io(&path))
+    }
+
+    /// The model `choice` scores a reference of `room` with, if the bundle has it.
+    pub fn model_by<'a>(
+        &'a self,
+        config: &str,
+        room: &str,
+        choice: &ModelChoice,
+    ) -> Option<&'a ModelEntry> {
+        let c = self.configs.get(config)?;
+        let held_out = match choice {
+            ModelChoice::Loro => Some(room),
+            ModelChoice::All => None,
+            ModelChoice::Fold(r) => Some(r.as_str()),
+        };
+        c.models.iter().find(|m| m.held_out.as_deref() == held_out)
+    }
+
+    /// Which model scores `config` on data whose hash is `data_hash`, and why: on the bundle's
+    /// own training set (same hash) each reference by the fold that never saw its room; on any
+    /// other data the model trained on every room. Without one, other data has no default: a
+    /// fold named after a room of the data may have seen references of a room of that name.
+    pub fn default_model(
+        &self,
+        config: &str,
+        data_hash: &str,
+    ) -> Result<(ModelChoice, String), NoDefaultModel> {
+        let short = |h: &str| h.chars().take(16).collect::<String>();
+        if data_hash == self.data.hash {
+            return Ok((
+                ModelChoice::Loro,
+                format!(
+                    "the data is the bundle's own training set (same dataset hash {}): each reference by the fold that never saw its room",
+                    short(data_hash)
+                ),
+            ));
+        }
+        let has_all = self
+            .configs
+            .get(config)
+            .is_some_and(|c| c.models.iter().any(|m| m.held_out.is_none()));
+        if has_all {
+            return Ok((
+                ModelChoice::All,
+                format!(
+                    "the data is not the bundle's training set (dataset hash {}, the bundle's {}): the model trained on every room",
+                    short(data_hash),
+                    short(&self.data.hash)
+                ),
+            ));
+        }
+        Err(NoDefaultModel {
+            config: config.into(),
+            data: short(data_hash),
+            bundle: short(&self.data.hash),
+        })
     }
 
     /// The model to score a reference of `room` with: the fold that held that room out, else
@@ -323,6 +431,75 @@ mod tests {
         let e = load_model(dir.path(), &m, &cfg, &entry).unwrap_err();
         assert!(
             e.to_string().contains("pose.safetensors") && e.to_string().contains("missing"),
+            "{e}"
+        );
+    }
+
+    fn entry(held_out: Option<&str>) -> ModelEntry {
+        ModelEntry {
+            held_out: held_out.map(str::to_string),
+            dir: held_out.map_or("T/all".into(), |r| format!("T/fold-{r}")),
+            parts: vec!["text".into()],
+        }
+    }
+
+    fn with_models(held_out: &[Option<&str>]) -> Manifest {
+        let mut m = manifest(1);
+        m.data.hash = "aaaa".into();
+        m.configs.insert(
+            "T".into(),
+            ConfigEntry {
+                config: ModelConfig::shipped("T_minilm").unwrap().unwrap(),
+                models: held_out.iter().map(|h| entry(*h)).collect(),
+            },
+        );
+        m
+    }
+
+    #[test]
+    fn model_choices_parse_and_print() {
+        for text in ["all", "loro", "fold:FloorPlan209"] {
+            let c: ModelChoice = text.parse().unwrap();
+            assert_eq!(c.to_string(), text);
+        }
+        assert_eq!(
+            "fold:FloorPlan210".parse::<ModelChoice>().unwrap(),
+            ModelChoice::Fold("FloorPlan210".into())
+        );
+        for bad in ["", "fold:", "folds", "ALL"] {
+            let e = bad.parse::<ModelChoice>().unwrap_err();
+            assert!(e.to_string().contains("all, loro or fold:ROOM"), "{e}");
+        }
+    }
+
+    #[test]
+    fn each_choice_picks_its_model() {
+        let m = with_models(&[Some("A"), Some("B"), None]);
+        let pick = |room: &str, c: &ModelChoice| m.model_by("T", room, c).map(|e| e.dir.clone());
+        assert_eq!(pick("A", &ModelChoice::Loro).as_deref(), Some("T/fold-A"));
+        assert_eq!(pick("C", &ModelChoice::Loro), None, "no fold for C");
+        assert_eq!(pick("A", &ModelChoice::All).as_deref(), Some("T/all"));
+        let b = ModelChoice::Fold("B".into());
+        assert_eq!(pick("A", &b).as_deref(), Some("T/fold-B"));
+        assert_eq!(pick("A", &ModelChoice::Fold("Z".into())), None);
+        assert_eq!(m.model_by("Nope", "A", &ModelChoice::All), None);
+    }
+
+    #[test]
+    fn the_default_is_loro_on_the_training_set_and_all_rooms_elsewhere() {
+        let m = with_models(&[Some("A"), None]);
+        let (c, why) = m.default_model("T", "aaaa").unwrap();
+        assert_eq!(c, ModelChoice::Loro);
+        assert!(why.contains("own training set"), "{why}");
+        let (c, why) = m.default_model("T", "bbbb").unwrap();
+        assert_eq!(c, ModelChoice::All);
+        assert!(why.contains("not the bundle's training set"), "{why}");
+        // Without an all-rooms model, other data has no default.
+        let folds_only = with_models(&[Some("A")]);
+        assert!(folds_only.default_model("T", "aaaa").is_ok());
+        let e = folds_only.default_model("T", "bbbb").unwrap_err();
+        assert!(
+            e.to_string().contains("--folds all") && e.to_string().contains("--model"),
             "{e}"
         );
     }

@@ -167,6 +167,37 @@ impl Categories {
         })
     }
 
+    /// Appends rows for categories the pathway was not trained with (`vectors`: their frozen
+    /// MiniLM vectors, `[k, 384]`). A frozen table takes those vectors, exactly what it would
+    /// hold had the categories been in the training data. A learned table has nothing to go
+    /// on: it takes the mean of its trained rows, the stated fallback that evaluation uses only
+    /// when asked (`runner::Scoring::unseen_fallback`).
+    pub fn extend(&mut self, vectors: &Tensor) -> Result<()> {
+        let k = vectors.dim(0)?;
+        if k == 0 {
+            return Ok(());
+        }
+        match self {
+            Categories::None => {}
+            Categories::Frozen(t) => *t = Tensor::cat(&[&*t, vectors], 0)?,
+            Categories::Learned(v) => {
+                let table = v.as_tensor();
+                let mean = table.mean_keepdim(0)?.repeat((k, 1))?;
+                *v = Var::from_tensor(&Tensor::cat(&[table, &mean], 0)?)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The kind of table, as configured.
+    pub fn kind(&self) -> Option<CategoryEmbedding> {
+        match self {
+            Categories::None => None,
+            Categories::Learned(_) => Some(CategoryEmbedding::Learned16),
+            Categories::Frozen(_) => Some(CategoryEmbedding::Minilm),
+        }
+    }
+
     fn table(&self) -> Option<Tensor> {
         match self {
             Categories::None => None,
@@ -611,6 +642,18 @@ impl PoseRefer {
         }
     }
 
+    /// Appends rows for categories the model was not trained with to each pathway's table
+    /// (see [`Categories::extend`]): `vectors` are their frozen MiniLM vectors, `[k, 384]`.
+    pub fn extend_categories(&mut self, vectors: &Tensor) -> Result<()> {
+        if let Some(p) = self.pose.as_mut() {
+            p.categories.extend(vectors)?;
+        }
+        if let Some(t) = self.text.as_mut() {
+            t.categories.extend(vectors)?;
+        }
+        Ok(())
+    }
+
     /// Every learned parameter, named.
     pub fn vars(&self) -> Vec<(String, Var)> {
         let mut out = Vec::new();
@@ -663,6 +706,27 @@ impl PoseRefer {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn unseen_categories_extend_frozen_tables_with_their_vectors_and_learned_ones_with_the_mean() {
+        let rows = |c: &Categories| -> Vec<Vec<f32>> { c.table().unwrap().to_vec2().unwrap() };
+        let new = Tensor::new(&[[7f32, 8.0], [9.0, 10.0]], &Device::Cpu).unwrap();
+        let mut frozen = Categories::Frozen(Tensor::new(&[[1f32, 2.0]], &Device::Cpu).unwrap());
+        frozen.extend(&new).unwrap();
+        assert_eq!(rows(&frozen), [[1.0, 2.0], [7.0, 8.0], [9.0, 10.0]]);
+        let mut learned = Categories::Learned(
+            Var::from_tensor(&Tensor::new(&[[1f32, 2.0], [3.0, 6.0]], &Device::Cpu).unwrap())
+                .unwrap(),
+        );
+        learned.extend(&new).unwrap();
+        assert_eq!(
+            rows(&learned),
+            [[1.0, 2.0], [3.0, 6.0], [2.0, 4.0], [2.0, 4.0]]
+        );
+        let mut none = Categories::None;
+        none.extend(&new).unwrap();
+        assert!(none.table().is_none());
+    }
 
     #[test]
     fn znorm_of_constant_scores_is_zero_not_nan() {

@@ -36,6 +36,9 @@ pub struct Sample {
     pub tier: Option<Tier>,
     /// The gesture classifier's out-of-fold pointing score (0 where there is none).
     pub gesture_score: f32,
+    /// Whether its recording has motion. Without, `features` are zeros and only a
+    /// configuration without a pose pathway may score it (the text-only validity filter).
+    pub has_motion: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -58,8 +61,6 @@ pub trait TextEmbedder {
 pub enum PrepareError {
     #[error("embedding texts: {0}")]
     Embedding(String),
-    #[error("reference {0}: its recording has no motion")]
-    NoMotion(String),
 }
 
 impl Prepared {
@@ -109,31 +110,32 @@ impl Prepared {
             .map(|(i, (r, utterance))| {
                 let rec = &data.records[r.record];
                 let room = &data.rooms[r.room];
-                let motion = data.recordings[r.recording]
-                    .motion
-                    .as_ref()
-                    .ok_or_else(|| PrepareError::NoMotion(rec.reference_id.clone()))?;
+                let motion = data.recordings[r.recording].motion.as_ref();
                 let centres: Vec<Vec3> = room
                     .candidates()
                     .map(|o| Vec3::new(o.center[0] as f32, o.center[1] as f32, o.center[2] as f32))
                     .collect();
-                let feats = affordance::features(
-                    motion,
-                    data.metadata.joint_layout,
-                    r.hold_frame,
-                    rec.timing.phrase_start,
-                    rec.timing.phrase_end,
-                    &centres,
-                );
+                let features = match motion {
+                    Some(m) => affordance::features(
+                        m,
+                        data.metadata.joint_layout,
+                        r.hold_frame,
+                        rec.timing.phrase_start,
+                        rec.timing.phrase_end,
+                        &centres,
+                    )
+                    .concat(),
+                    None => vec![0.0; centres.len() * affordance::FEATURES],
+                };
                 let target_id = &room.objects[r.target].id;
                 let target = room
                     .candidates()
                     .position(|o| &o.id == target_id)
                     .unwrap_or(0);
-                Ok(Sample {
+                Sample {
                     reference_id: rec.reference_id.clone(),
                     room: r.room,
-                    features: feats.concat(),
+                    features,
                     utterance,
                     target,
                     ref_type: rec.ref_type,
@@ -141,9 +143,10 @@ impl Prepared {
                     gesture_score: tiers
                         .and_then(|t| t.scores.get(i))
                         .map_or(0.0, |s| *s as f32),
-                })
+                    has_motion: motion.is_some(),
+                }
             })
-            .collect::<Result<Vec<_>, PrepareError>>()?;
+            .collect();
         Ok(Self {
             categories,
             category_vectors,

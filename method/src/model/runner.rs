@@ -8,10 +8,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 
-use super::bundle::{self, BundleError, ConfigEntry, DataInfo, Manifest, ModelEntry};
-use super::config::{ModelConfig, ModelKind, TrainingConfig};
-use super::net::Mode;
-use super::prepare::Prepared;
+use super::bundle::{self, BundleError, ConfigEntry, DataInfo, Manifest, ModelChoice, ModelEntry};
+use super::config::{CategoryEmbedding, ModelConfig, ModelKind, TrainingConfig};
+use super::net::{Mode, TEXT_DIM};
+use super::prepare::{Prepared, TextEmbedder};
 use super::train::{self, Scored};
 
 /// Errors of training and evaluation runs.
@@ -36,8 +36,39 @@ pub enum RunError {
         "reference {reference}: the bundle has no model for room {room} and no model trained on every room (name a fold)"
     )]
     NoModel { reference: String, room: String },
-    #[error("category {0:?} of the dataset is not in the bundle's vocabulary")]
-    UnknownCategory(String),
+    #[error("{config}: the bundle has no {what} (it has: {has})")]
+    NoChosenModel {
+        config: String,
+        what: String,
+        has: String,
+    },
+    #[error(
+        "{config}: its {pathway} pathway's learned category table has no row for {n} categor{plural} of the dataset: {list}",
+        n = categories.len(),
+        plural = if categories.len() == 1 { "y" } else { "ies" },
+        list = quoted(categories)
+    )]
+    UnseenCategories {
+        config: String,
+        pathway: &'static str,
+        categories: Vec<String>,
+    },
+    #[error(
+        "{config} scores with its pose pathway, which needs motion, and {n} of the references have none"
+    )]
+    NoMotion { config: String, n: usize },
+    #[error("the categories of the data are not aligned to the bundle's (align_categories first)")]
+    NotAligned,
+    #[error("embedding category names: {0}")]
+    Embedding(String),
+}
+
+fn quoted(names: &[String]) -> String {
+    names
+        .iter()
+        .map(|c| format!("{c:?}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 impl From<BundleError> for RunError {
@@ -191,25 +222,161 @@ fn train_indices(prep: &Prepared, held_out: Option<usize>) -> Vec<usize> {
         .collect()
 }
 
-/// Rewrites a prepared dataset's category indices onto a bundle's vocabulary.
-pub fn align_categories(prep: &mut Prepared, categories: &[String]) -> Result<(), RunError> {
+/// Rewrites a prepared dataset's category indices onto a bundle's vocabulary, followed by the
+/// dataset's categories the bundle never saw (sorted), which it returns. `categories` and
+/// `category_vectors` become that list and the MiniLM vectors of its names, from `embedder`
+/// (the on-disk cache: a name is embedded on first sight, as the stand-in's were).
+pub fn align_categories(
+    prep: &mut Prepared,
+    categories: &[String],
+    embedder: &dyn TextEmbedder,
+) -> Result<Vec<String>, RunError> {
     let old = prep.categories.clone();
+    let unseen: Vec<String> = old
+        .iter()
+        .filter(|c| !categories.contains(c))
+        .cloned()
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let aligned: Vec<String> = categories.iter().chain(&unseen).cloned().collect();
     for room in &mut prep.rooms {
         for c in &mut room.candidate_categories {
             let name = &old[*c as usize];
-            *c = categories
-                .iter()
-                .position(|x| x == name)
-                .ok_or_else(|| RunError::UnknownCategory(name.clone()))? as u32;
+            // Every name of `old` is in `aligned` by construction.
+            *c = aligned.iter().position(|x| x == name).unwrap_or(0) as u32;
         }
     }
-    prep.categories = categories.to_vec();
-    Ok(())
+    let names: Vec<&str> = aligned.iter().map(String::as_str).collect();
+    prep.category_vectors = embedder
+        .embed(&names)
+        .map_err(RunError::Embedding)?
+        .concat();
+    prep.categories = aligned;
+    Ok(unseen)
 }
 
-/// A bundle's scores for every sample of a prepared dataset (aligned to the bundle's
-/// vocabulary): each reference scored by the fold model that never saw its room, else the
-/// fold named, else the all-rooms model.
+/// How [`evaluate_with`] scores a configuration.
+#[derive(Debug, Clone)]
+pub struct Scoring {
+    /// Which model scores the references.
+    pub model: ModelChoice,
+    /// Score categories the bundle never saw with a learned table's fallback (the mean of its
+    /// rows); without, a pathway with a learned table refuses them.
+    pub unseen_fallback: bool,
+}
+
+/// The pathways that score under `mode`, with their kind of category table.
+fn scoring_pathways(config: &ModelConfig, mode: Mode) -> Vec<(&'static str, CategoryEmbedding)> {
+    let pose = config.uses_pose() && mode != Mode::TextOnly;
+    let text = config.uses_text() && mode != Mode::PoseOnly;
+    let mut out = Vec::new();
+    if let (true, Some(p)) = (pose, config.pose) {
+        out.push(("pose", p.category));
+    }
+    if let (true, Some(t)) = (text, config.text) {
+        out.push(("text", t.category));
+    }
+    out
+}
+
+/// Whether `config` scored under `mode` uses the pose pathway (and so needs motion).
+pub fn needs_motion(config: &ModelConfig, mode: Mode) -> bool {
+    scoring_pathways(config, mode)
+        .iter()
+        .any(|(p, _)| *p == "pose")
+}
+
+/// The pathways of `config` under `mode` that score categories the bundle never saw with the
+/// learned-table fallback (empty when there are none, or the pathways' tables are frozen).
+pub fn fallback_pathways(config: &ModelConfig, mode: Mode, unseen: &[String]) -> Vec<&'static str> {
+    if unseen.is_empty() {
+        return Vec::new();
+    }
+    scoring_pathways(config, mode)
+        .into_iter()
+        .filter(|(_, c)| *c == CategoryEmbedding::Learned16)
+        .map(|(p, _)| p)
+        .collect()
+}
+
+/// A bundle's scores for every sample of a prepared dataset aligned by [`align_categories`],
+/// each by the model `scoring.model` names. Categories the bundle never saw get rows in each
+/// model's tables: the MiniLM vectors of their names in a frozen table; in a learned table the
+/// fallback, which a scoring pathway uses only with `scoring.unseen_fallback` (else the
+/// configuration is refused, with every missing category).
+pub fn evaluate_with(
+    bundle_dir: &Path,
+    manifest: &Manifest,
+    prep: &Prepared,
+    config: &str,
+    mode: Mode,
+    scoring: &Scoring,
+) -> Result<Vec<Scored>, RunError> {
+    let entry = manifest.config_entry(config)?;
+    let n = manifest.categories.len();
+    if prep.categories.get(..n) != Some(manifest.categories.as_slice())
+        || prep.category_vectors.len() != prep.categories.len() * TEXT_DIM
+    {
+        return Err(RunError::NotAligned);
+    }
+    let unseen = &prep.categories[n..];
+    if let Some(pathway) = fallback_pathways(&entry.config, mode, unseen).first()
+        && !scoring.unseen_fallback
+    {
+        return Err(RunError::UnseenCategories {
+            config: config.into(),
+            pathway,
+            categories: unseen.to_vec(),
+        });
+    }
+    if needs_motion(&entry.config, mode) {
+        let without = prep.samples.iter().filter(|s| !s.has_motion).count();
+        if without > 0 {
+            return Err(RunError::NoMotion {
+                config: config.into(),
+                n: without,
+            });
+        }
+    }
+    let extra = candle_core::Tensor::from_slice(
+        &prep.category_vectors[n * TEXT_DIM..],
+        (unseen.len(), TEXT_DIM),
+        &candle_core::Device::Cpu,
+    )
+    .map_err(|source| RunError::Score {
+        config: config.into(),
+        source: Box::new(source),
+    })?;
+    let has = || {
+        entry
+            .models
+            .iter()
+            .map(|m| m.held_out.as_deref().unwrap_or("all"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let pick = |room: &str| -> Result<&ModelEntry, RunError> {
+        manifest
+            .model_by(config, room, &scoring.model)
+            .ok_or_else(|| RunError::NoChosenModel {
+                config: config.into(),
+                what: match &scoring.model {
+                    ModelChoice::Loro => format!("fold that held out room {room}"),
+                    ModelChoice::All => {
+                        "model trained on every room (train with --folds all)".into()
+                    }
+                    ModelChoice::Fold(r) => format!("fold that held out room {r}"),
+                },
+                has: format!("models held out: {}", has()),
+            })
+    };
+    score_by(bundle_dir, manifest, prep, config, mode, pick, Some(&extra))
+}
+
+/// A bundle's scores for every sample of a prepared dataset whose categories are the bundle's:
+/// each reference scored by the fold model that never saw its room, else the fold named, else
+/// the all-rooms model (the stages' rule). `poserefer eval` uses [`evaluate_with`].
 pub fn evaluate(
     bundle_dir: &Path,
     manifest: &Manifest,
@@ -217,6 +384,28 @@ pub fn evaluate(
     config: &str,
     mode: Mode,
     fold: Option<&str>,
+) -> Result<Vec<Scored>, RunError> {
+    let pick = |room: &str| -> Result<&ModelEntry, RunError> {
+        manifest
+            .model_for(config, room, fold)
+            .ok_or_else(|| RunError::NoModel {
+                reference: String::new(),
+                room: room.into(),
+            })
+    };
+    score_by(bundle_dir, manifest, prep, config, mode, pick, None)
+}
+
+/// Scores every sample with the model `pick` gives for its room; `extra`: rows to append to
+/// each model's category tables (categories the bundle never saw).
+fn score_by<'m>(
+    bundle_dir: &Path,
+    manifest: &'m Manifest,
+    prep: &Prepared,
+    config: &str,
+    mode: Mode,
+    pick: impl Fn(&str) -> Result<&'m ModelEntry, RunError>,
+    extra: Option<&candle_core::Tensor>,
 ) -> Result<Vec<Scored>, RunError> {
     let entry = manifest.config_entry(config)?;
     if entry.config.kind == ModelKind::Random {
@@ -232,28 +421,33 @@ pub fn evaluate(
     let mut by_model: BTreeMap<String, (ModelEntry, Vec<usize>)> = BTreeMap::new();
     for (i, s) in prep.samples.iter().enumerate() {
         let room = &prep.rooms[s.room].room_id;
-        let m = manifest
-            .model_for(config, room, fold)
-            .ok_or_else(|| RunError::NoModel {
+        let m = pick(room).map_err(|e| match e {
+            RunError::NoModel { room, .. } => RunError::NoModel {
                 reference: s.reference_id.clone(),
-                room: room.clone(),
-            })?;
+                room,
+            },
+            e => e,
+        })?;
         by_model
             .entry(m.dir.clone())
             .or_insert_with(|| (m.clone(), Vec::new()))
             .1
             .push(i);
     }
+    let score_err = |source| RunError::Score {
+        config: config.into(),
+        source: Box::new(source),
+    };
     let mut out = Vec::with_capacity(prep.samples.len());
     for (_, (m, idx)) in by_model {
-        let model = bundle::load_model(bundle_dir, manifest, &entry.config, &m)?;
+        let mut model = bundle::load_model(bundle_dir, manifest, &entry.config, &m)?;
+        if let Some(extra) = extra {
+            model.extend_categories(extra).map_err(score_err)?;
+        }
         out.extend(
             // One reference per forward pass, as the stages score: the same arithmetic gives
             // the same bits, so online and offline rankings agree even between tied candidates.
-            train::score(&model, prep, &idx, mode, 1).map_err(|source| RunError::Score {
-                config: config.into(),
-                source: Box::new(source),
-            })?,
+            train::score(&model, prep, &idx, mode, 1).map_err(score_err)?,
         );
     }
     out.sort_by_key(|s| s.sample);

@@ -328,6 +328,7 @@ mod tests {
                 ref_type: RefType::Exact,
                 tier: None,
                 gesture_score: 0.5,
+                has_motion: true,
             });
         }
         Prepared {

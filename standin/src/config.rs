@@ -139,6 +139,8 @@ pub enum Placement {
     Surface,
     Seat,
     Tv,
+    /// Hung from the ceiling (a light fixture).
+    Ceiling,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -303,7 +305,7 @@ mod tests {
     }
 
     #[test]
-    fn catalogue_normalises_to_fifty_categories() {
+    fn catalogue_normalises_to_sixty_seven_categories() {
         let cfg = SynthConfig::shipped().unwrap();
         let vocab = Vocabulary::default();
         let mut cats = std::collections::BTreeSet::new();
@@ -319,7 +321,29 @@ mod tests {
             assert!(!vocab.is_structure(&first));
             cats.insert(first);
         }
-        assert_eq!(cats.len(), 50, "{cats:?}");
+        // The 50 of the iTHOR living rooms and the 17 of the real rooms that those lack.
+        assert_eq!(cats.len(), 67, "{cats:?}");
+        for real in [
+            "blanket",
+            "bookcase",
+            "ceiling light",
+            "chandelier",
+            "desktop computer",
+            "door",
+            "drawers",
+            "fireplace",
+            "kettle",
+            "lamp",
+            "teddy bear",
+            "tennis racquet",
+            "wall cabinet",
+            "dog statue",
+            "hand statue",
+            "fertility statue",
+            "gold statue",
+        ] {
+            assert!(cats.contains(real), "{real} is not in the catalogue");
+        }
     }
 
     #[test]

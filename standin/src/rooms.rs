@@ -90,9 +90,11 @@ fn choose_kinds(
             add(k, &mut counts, &mut chosen);
         }
     }
+    // Fixtures hung from the ceiling count with the wall's: neither stands on the floor nor on
+    // a surface.
     let share = |p: Placement| match p {
         Placement::Floor | Placement::Centre => 0,
-        Placement::Wall => 1,
+        Placement::Wall | Placement::Ceiling => 1,
         _ => 2,
     };
     let targets = [
@@ -178,6 +180,12 @@ pub fn generate_room(cfg: &SynthConfig, room_index: usize, rng: &mut ChaCha8Rng)
             Placement::Surface | Placement::Seat | Placement::Tv => {
                 place_on_surface(&surfaces, kind.place, size, rng)
             }
+            Placement::Ceiling => Some(place_on_ceiling(
+                &room,
+                size,
+                cfg.room.wall_height_m as f32,
+                rng,
+            )),
         };
         let Some((center, footprint_size)) = placed else {
             continue;
@@ -383,6 +391,8 @@ fn place_on_wall(
         "LightSwitch" => 1.2,
         "Curtains" => 1.25,
         "Window" => 1.45,
+        // A door stands on the floor.
+        "Door" => size.y / 2.0,
         _ => rng.random_range(1.1..1.8f32),
     }
     .min(wall_height - size.y / 2.0);
@@ -407,6 +417,27 @@ fn place_on_wall(
         ),
     };
     (c, s)
+}
+
+/// A fixture under the ceiling, anywhere at least 0.8 m from the walls (its top at the
+/// ceiling).
+fn place_on_ceiling(
+    room: &GenRoom,
+    size: Vec3,
+    wall_height: f32,
+    rng: &mut ChaCha8Rng,
+) -> (Vec3, Vec3) {
+    let inside = |extent: f32, rng: &mut ChaCha8Rng| {
+        let margin = 0.8f32.min(extent / 2.0);
+        if margin < extent - margin {
+            rng.random_range(margin..extent - margin)
+        } else {
+            extent / 2.0
+        }
+    };
+    let x = inside(room.width, rng);
+    let z = inside(room.depth, rng);
+    (Vec3::new(x, wall_height - size.y / 2.0, z), size)
 }
 
 fn place_on_surface(

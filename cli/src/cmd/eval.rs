@@ -97,24 +97,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let mode = mode_of(name, entry.config.kind, args.only)?;
         configs.push((name.clone(), entry.config.clone(), mode));
     }
-    // References without motion are scored when no configuration here needs the pose pathway.
-    let motion = if configs.iter().any(|(_, c, m)| needs_motion(c, *m)) {
+    // References without motion are kept unless every configuration here needs the pose
+    // pathway; those that do score only the references with motion.
+    let motion = if configs.iter().all(|(_, c, m)| needs_motion(c, *m)) {
         MotionNeed::Required
     } else {
         MotionNeed::Optional
     };
     let mut loaded = super::common::load_with(&args.data, args.model_dir.clone(), motion)?;
-    if let Some(&n) = loaded.filtered.dropped.get(&FilterReason::NoMotion) {
-        let users: Vec<&str> = configs
-            .iter()
-            .filter(|(_, c, m)| needs_motion(c, *m))
-            .map(|(n, _, _)| n.as_str())
-            .collect();
-        eprintln!(
-            "{n} references have no motion and are not scored: {} use the pose pathway (a configuration without one, or --only text, scores them)",
-            users.join(", ")
-        );
-    }
+    let without_motion = match loaded.filtered.dropped.get(&FilterReason::NoMotion) {
+        Some(&n) => n,
+        None => loaded.prep.samples.iter().filter(|s| !s.has_motion).count(),
+    };
     let unseen = align_categories(&mut loaded.prep, &manifest.categories, &loaded.embedder)
         .context("aligning the dataset's categories to the bundle's")?;
     if !unseen.is_empty() {
@@ -140,11 +134,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut decisions = Vec::new();
     let mut summary = Vec::new();
     for (name, config, mode) in &configs {
+        let random = config.kind == ModelKind::Random;
         let (choice, why) = match &args.model {
+            // Chance has no model to choose.
+            _ if random => (ModelChoice::All, "chance has no model".to_string()),
             Some(c) => (c.clone(), format!("chosen with --model {c}")),
             None => manifest.default_model(name, &loaded.info.hash)?,
         };
-        let fallback = fallback_pathways(config, *mode, &unseen);
+        // The pathways that score unseen categories by the fallback (only when asked: else
+        // evaluation refuses them).
+        let fallback = match args.unseen_fallback {
+            Some(UnseenFallback::Mean) => fallback_pathways(config, *mode, &unseen),
+            None => Vec::new(),
+        };
         let scoring = Scoring {
             model: choice.clone(),
             unseen_fallback: args.unseen_fallback.is_some(),
@@ -160,7 +162,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             ModelChoice::All => "the model trained on every room".to_string(),
             ModelChoice::Fold(r) => format!("the fold that held out {r}"),
         };
-        eprintln!("{name}: scored by {model_name}: {why}");
+        if random {
+            eprintln!("{name}: computed, not scored: {why}");
+        } else {
+            eprintln!("{name}: scored by {model_name} (--model {choice}): {why}");
+        }
+        if without_motion > 0 && needs_motion(config, *mode) {
+            eprintln!(
+                "{name}: {without_motion} references have no motion and are not scored: its pose pathway needs motion (a configuration without one, or --only text, scores them)"
+            );
+        }
         if !fallback.is_empty() {
             eprintln!(
                 "{name}: categories the bundle never saw scored in its {} pathway by {FALLBACK_RULE} (--unseen-fallback mean); marked in the results",
@@ -182,13 +193,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             };
             (t(1), t(5))
         };
+        // No reference scored: no accuracy (null), rather than a 0% that looks measured.
+        let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);
         let mut result = serde_json::json!({
             "config": name,
             "mode": mode.name(),
             "n": scored.len(),
-            "top1": 100.0 * top1,
-            "top5": 100.0 * top5,
-            "model": choice.to_string(),
+            "top1": percent(top1),
+            "top5": percent(top5),
+            "model": if random { "none".to_string() } else { choice.to_string() },
             "model_reason": why,
         });
         if !fallback.is_empty() {

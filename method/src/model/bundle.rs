@@ -234,7 +234,7 @@ impl Manifest {
             return Ok((
                 ModelChoice::Loro,
                 format!(
-                    "the data is the bundle's own training set (same dataset hash {}): each reference by the fold that never saw its room",
+                    "the data is the bundle's own training set (same dataset hash {})",
                     short(data_hash)
                 ),
             ));
@@ -247,7 +247,7 @@ impl Manifest {
             return Ok((
                 ModelChoice::All,
                 format!(
-                    "the data is not the bundle's training set (dataset hash {}, the bundle's {}): the model trained on every room",
+                    "the data is not the bundle's training set (dataset hash {}, the bundle's {})",
                     short(data_hash),
                     short(&self.data.hash)
                 ),

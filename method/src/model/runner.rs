@@ -53,10 +53,6 @@ pub enum RunError {
         pathway: &'static str,
         categories: Vec<String>,
     },
-    #[error(
-        "{config} scores with its pose pathway, which needs motion, and {n} of the references have none"
-    )]
-    NoMotion { config: String, n: usize },
     #[error("the categories of the data are not aligned to the bundle's (align_categories first)")]
     NotAligned,
     #[error("embedding category names: {0}")]
@@ -300,11 +296,13 @@ pub fn fallback_pathways(config: &ModelConfig, mode: Mode, unseen: &[String]) ->
         .collect()
 }
 
-/// A bundle's scores for every sample of a prepared dataset aligned by [`align_categories`],
-/// each by the model `scoring.model` names. Categories the bundle never saw get rows in each
+/// A bundle's scores for the samples of a prepared dataset aligned by [`align_categories`],
+/// each by the model `scoring.model` names: every sample, except that a configuration scoring
+/// with its pose pathway scores only those with motion (the others are what the full validity
+/// filter drops as `no_motion`). Categories the bundle never saw get rows in each
 /// model's tables: the MiniLM vectors of their names in a frozen table; in a learned table the
 /// fallback, which a scoring pathway uses only with `scoring.unseen_fallback` (else the
-/// configuration is refused, with every missing category).
+/// configuration is refused, with every missing category of the scored references' rooms).
 pub fn evaluate_with(
     bundle_dir: &Path,
     manifest: &Manifest,
@@ -321,23 +319,27 @@ pub fn evaluate_with(
         return Err(RunError::NotAligned);
     }
     let unseen = &prep.categories[n..];
+    // The pose pathway scores only the references with motion.
+    let needs = needs_motion(&entry.config, mode);
+    let indices: Vec<usize> = (0..prep.samples.len())
+        .filter(|&i| !needs || prep.samples[i].has_motion)
+        .collect();
+    // The unseen categories a scored reference's room holds (the others need no row).
+    let met: std::collections::BTreeSet<usize> = indices
+        .iter()
+        .flat_map(|&i| prep.rooms[prep.samples[i].room].candidate_categories.iter())
+        .map(|&c| c as usize)
+        .filter(|&c| c >= n)
+        .collect();
     if let Some(pathway) = fallback_pathways(&entry.config, mode, unseen).first()
         && !scoring.unseen_fallback
+        && !met.is_empty()
     {
         return Err(RunError::UnseenCategories {
             config: config.into(),
             pathway,
-            categories: unseen.to_vec(),
+            categories: met.iter().map(|&c| prep.categories[c].clone()).collect(),
         });
-    }
-    if needs_motion(&entry.config, mode) {
-        let without = prep.samples.iter().filter(|s| !s.has_motion).count();
-        if without > 0 {
-            return Err(RunError::NoMotion {
-                config: config.into(),
-                n: without,
-            });
-        }
     }
     let extra = candle_core::Tensor::from_slice(
         &prep.category_vectors[n * TEXT_DIM..],
@@ -371,7 +373,16 @@ pub fn evaluate_with(
                 has: format!("models held out: {}", has()),
             })
     };
-    score_by(bundle_dir, manifest, prep, config, mode, pick, Some(&extra))
+    score_by(
+        bundle_dir,
+        manifest,
+        prep,
+        &indices,
+        config,
+        mode,
+        pick,
+        Some(&extra),
+    )
 }
 
 /// A bundle's scores for every sample of a prepared dataset whose categories are the bundle's:
@@ -393,15 +404,18 @@ pub fn evaluate(
                 room: room.into(),
             })
     };
-    score_by(bundle_dir, manifest, prep, config, mode, pick, None)
+    let all: Vec<usize> = (0..prep.samples.len()).collect();
+    score_by(bundle_dir, manifest, prep, &all, config, mode, pick, None)
 }
 
-/// Scores every sample with the model `pick` gives for its room; `extra`: rows to append to
-/// each model's category tables (categories the bundle never saw).
+/// Scores the samples `indices` with the model `pick` gives for each one's room; `extra`: rows
+/// to append to each model's category tables (categories the bundle never saw).
+#[allow(clippy::too_many_arguments)]
 fn score_by<'m>(
     bundle_dir: &Path,
     manifest: &'m Manifest,
     prep: &Prepared,
+    indices: &[usize],
     config: &str,
     mode: Mode,
     pick: impl Fn(&str) -> Result<&'m ModelEntry, RunError>,
@@ -410,8 +424,9 @@ fn score_by<'m>(
     let entry = manifest.config_entry(config)?;
     if entry.config.kind == ModelKind::Random {
         // Chance has no model: every candidate scores the same.
-        return Ok((0..prep.samples.len())
-            .map(|i| Scored {
+        return Ok(indices
+            .iter()
+            .map(|&i| Scored {
                 sample: i,
                 scores: vec![0.0; prep.candidates(&prep.samples[i])],
                 alpha: None,
@@ -419,7 +434,8 @@ fn score_by<'m>(
             .collect());
     }
     let mut by_model: BTreeMap<String, (ModelEntry, Vec<usize>)> = BTreeMap::new();
-    for (i, s) in prep.samples.iter().enumerate() {
+    for &i in indices {
+        let s = &prep.samples[i];
         let room = &prep.rooms[s.room].room_id;
         let m = pick(room).map_err(|e| match e {
             RunError::NoModel { room, .. } => RunError::NoModel {
@@ -438,7 +454,7 @@ fn score_by<'m>(
         config: config.into(),
         source: Box::new(source),
     };
-    let mut out = Vec::with_capacity(prep.samples.len());
+    let mut out = Vec::with_capacity(indices.len());
     for (_, (m, idx)) in by_model {
         let mut model = bundle::load_model(bundle_dir, manifest, &entry.config, &m)?;
         if let Some(extra) = extra {

@@ -469,3 +469,78 @@ fn score_by<'m>(
     out.sort_by_key(|s| s.sample);
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::model::prepare::PreparedRoom;
+
+    /// Embeds a name as 384 copies of its length, and counts what it embedded.
+    struct Lengths(std::cell::RefCell<Vec<String>>);
+
+    impl TextEmbedder for Lengths {
+        fn embed(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, String> {
+            self.0
+                .borrow_mut()
+                .extend(texts.iter().map(|t| t.to_string()));
+            Ok(texts
+                .iter()
+                .map(|t| vec![t.len() as f32; TEXT_DIM])
+                .collect())
+        }
+    }
+
+    #[test]
+    fn alignment_puts_the_bundles_categories_first_then_the_unseen_with_their_vectors() {
+        let mut prep = Prepared {
+            categories: vec!["fireplace".into(), "sofa".into(), "teddy bear".into()],
+            category_vectors: vec![0.0; 3 * TEXT_DIM],
+            rooms: vec![PreparedRoom {
+                room_id: "R".into(),
+                candidate_ids: vec!["a".into(), "b".into(), "c".into()],
+                candidate_categories: vec![2, 1, 0],
+            }],
+            samples: Vec::new(),
+        };
+        let bundle = vec!["chair".to_string(), "sofa".to_string()];
+        let embedder = Lengths(Default::default());
+        let unseen = align_categories(&mut prep, &bundle, &embedder).unwrap();
+        assert_eq!(unseen, ["fireplace", "teddy bear"]);
+        assert_eq!(
+            prep.categories,
+            ["chair", "sofa", "fireplace", "teddy bear"]
+        );
+        // teddy bear, sofa, fireplace
+        assert_eq!(prep.rooms[0].candidate_categories, [3, 1, 2]);
+        let row = |i: usize| prep.category_vectors[i * TEXT_DIM];
+        assert_eq!((row(0), row(2), row(3)), (5.0, 9.0, 10.0));
+        assert_eq!(
+            embedder.0.borrow().len(),
+            4,
+            "every name through the embedder"
+        );
+    }
+
+    #[test]
+    fn which_pathways_need_motion_and_a_fallback() {
+        let cfg = |n: &str| ModelConfig::shipped(n).unwrap().unwrap();
+        assert!(!needs_motion(&cfg("T_minilm"), Mode::TextOnly));
+        assert!(needs_motion(&cfg("PT_minilm"), Mode::Fused));
+        assert!(!needs_motion(&cfg("PT_minilm"), Mode::TextOnly));
+        assert!(!needs_motion(&cfg("Random"), Mode::Fused));
+        let unseen = vec!["fireplace".to_string()];
+        assert!(fallback_pathways(&cfg("T_minilm"), Mode::TextOnly, &unseen).is_empty());
+        assert!(fallback_pathways(&cfg("PT_minilm_both"), Mode::Fused, &unseen).is_empty());
+        assert_eq!(
+            fallback_pathways(&cfg("PT_minilm"), Mode::Fused, &unseen),
+            ["pose"]
+        );
+        assert!(fallback_pathways(&cfg("PT_minilm"), Mode::TextOnly, &unseen).is_empty());
+        assert_eq!(
+            fallback_pathways(&cfg("PT"), Mode::Fused, &unseen),
+            ["pose", "text"]
+        );
+        assert!(fallback_pathways(&cfg("PT"), Mode::Fused, &[]).is_empty());
+    }
+}

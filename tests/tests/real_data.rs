@@ -580,22 +580,22 @@ fn model_chooses_which_model_scores_and_the_default_follows_the_data() {
     assert!(!o.ok);
     assert!(o.stderr.contains("all, loro or fold:ROOM"), "{}", o.stderr);
 
-    // Other data and no all-rooms model: no silent fold named like the room; --model decides.
-    let o = poserefer_run(
-        &[
-            "eval",
-            "--bundle",
-            s(&f.folds_only),
-            "--data",
-            s(&f.real),
-            "--config",
-            "T_minilm",
-        ],
-        None,
-    );
-    assert!(!o.ok, "a fold-only bundle scored other data by default");
+    // Other data and no all-rooms model: the folds named after the rooms, said loudly.
+    let o = ok(&[
+        "eval",
+        "--bundle",
+        s(&f.folds_only),
+        "--data",
+        s(&f.real),
+        "--config",
+        "T_minilm",
+    ]);
+    let v: Value = serde_json::from_str(o.stdout.trim()).unwrap();
+    assert_eq!(v["results"][0]["model"], "loro");
     assert!(
-        o.stderr.contains("not the bundle's training set") && o.stderr.contains("--folds all"),
+        o.stderr.contains("no model trained on every room")
+            && o.stderr.contains("--folds all")
+            && o.stderr.contains("another room"),
         "{}",
         o.stderr
     );

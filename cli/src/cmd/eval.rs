@@ -139,7 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             // Chance has no model to choose.
             _ if random => (ModelChoice::All, "chance has no model".to_string()),
             Some(c) => (c.clone(), format!("chosen with --model {c}")),
-            None => manifest.default_model(name, &loaded.info.hash)?,
+            None => manifest.default_model(name, &loaded.info.hash),
         };
         // The pathways that score unseen categories by the fallback (only when asked: else
         // evaluation refuses them).

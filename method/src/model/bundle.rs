@@ -155,17 +155,6 @@ impl std::str::FromStr for ModelChoice {
     }
 }
 
-/// No model is known to fit the data unless the user names one.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "{config}: the data is not the bundle's training set (dataset hash {data}, the bundle's {bundle}) and the bundle has no model trained on every room (train with --folds all), so a fold named like a room of the data may have been trained on that room's references: name the model (--model loro or --model fold:ROOM)"
-)]
-pub struct NoDefaultModel {
-    pub config: String,
-    pub data: String,
-    pub bundle: String,
-}
-
 impl Manifest {
     /// The entry of configuration `name`, or which ones the bundle has.
     pub fn config_entry(&self, name: &str) -> Result<&ConfigEntry, UnknownConfig> {
@@ -222,42 +211,37 @@ impl Manifest {
 
     /// Which model scores `config` on data whose hash is `data_hash`, and why: on the bundle's
     /// own training set (same hash) each reference by the fold that never saw its room; on any
-    /// other data the model trained on every room. Without one, other data has no default: a
-    /// fold named after a room of the data may have seen references of a room of that name.
-    pub fn default_model(
-        &self,
-        config: &str,
-        data_hash: &str,
-    ) -> Result<(ModelChoice, String), NoDefaultModel> {
+    /// other data the model trained on every room. A bundle without one falls back to the
+    /// folds named after the data's rooms, and the reason says what that means.
+    pub fn default_model(&self, config: &str, data_hash: &str) -> (ModelChoice, String) {
         let short = |h: &str| h.chars().take(16).collect::<String>();
         if data_hash == self.data.hash {
-            return Ok((
+            return (
                 ModelChoice::Loro,
                 format!(
                     "the data is the bundle's own training set (same dataset hash {})",
                     short(data_hash)
                 ),
-            ));
+            );
         }
+        let other = format!(
+            "the data is not the bundle's training set (dataset hash {}, the bundle's {})",
+            short(data_hash),
+            short(&self.data.hash)
+        );
         let has_all = self
             .configs
             .get(config)
             .is_some_and(|c| c.models.iter().any(|m| m.held_out.is_none()));
         if has_all {
-            return Ok((
-                ModelChoice::All,
-                format!(
-                    "the data is not the bundle's training set (dataset hash {}, the bundle's {})",
-                    short(data_hash),
-                    short(&self.data.hash)
-                ),
-            ));
+            return (ModelChoice::All, other);
         }
-        Err(NoDefaultModel {
-            config: config.into(),
-            data: short(data_hash),
-            bundle: short(&self.data.hash),
-        })
+        (
+            ModelChoice::Loro,
+            format!(
+                "{other} and the bundle has no model trained on every room (train with --folds all): each reference by the fold named after its room, which never saw it only if the data's rooms are the training set's (a room named alike in other data is another room; --model chooses)"
+            ),
+        )
     }
 
     /// The model to score a reference of `room` with: the fold that held that room out, else
@@ -488,19 +472,22 @@ mod tests {
     #[test]
     fn the_default_is_loro_on_the_training_set_and_all_rooms_elsewhere() {
         let m = with_models(&[Some("A"), None]);
-        let (c, why) = m.default_model("T", "aaaa").unwrap();
+        let (c, why) = m.default_model("T", "aaaa");
         assert_eq!(c, ModelChoice::Loro);
         assert!(why.contains("own training set"), "{why}");
-        let (c, why) = m.default_model("T", "bbbb").unwrap();
+        let (c, why) = m.default_model("T", "bbbb");
         assert_eq!(c, ModelChoice::All);
         assert!(why.contains("not the bundle's training set"), "{why}");
-        // Without an all-rooms model, other data has no default.
+        // Without an all-rooms model, other data falls back to the folds, and says so.
         let folds_only = with_models(&[Some("A")]);
-        assert!(folds_only.default_model("T", "aaaa").is_ok());
-        let e = folds_only.default_model("T", "bbbb").unwrap_err();
+        assert_eq!(folds_only.default_model("T", "aaaa").0, ModelChoice::Loro);
+        let (c, why) = folds_only.default_model("T", "bbbb");
+        assert_eq!(c, ModelChoice::Loro);
         assert!(
-            e.to_string().contains("--folds all") && e.to_string().contains("--model"),
-            "{e}"
+            why.contains("no model trained on every room")
+                && why.contains("--folds all")
+                && why.contains("--model"),
+            "{why}"
         );
     }
 

@@ -50,8 +50,8 @@ pub struct Args {
     #[arg(long, default_value_t = 2.0)]
     pub status_period: f64,
     /// A stage's setting, `STAGE.KEY=VALUE` (e.g. `pose-replay.recordings=1`), repeatable.
-    /// speech-replay's `recordings`, `start_recording` and `start_reference` go to the
-    /// scorer too: it decides what "every reference" means by what speech-replay sends.
+    /// speech-replay's `recordings`, `start_recording`, `start_reference` and `motion` go to
+    /// the scorer too: it decides what "every reference" means by what speech-replay sends.
     #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
     pub set: Vec<String>,
     /// Where the stages keep what a respawned one resumes from (the replays' positions,
@@ -661,7 +661,7 @@ impl Launcher<'_> {
 }
 
 /// speech-replay's settings that say which references it sends: the scorer takes them too.
-const SELECTION_KEYS: [&str; 3] = ["recordings", "start_recording", "start_reference"];
+const SELECTION_KEYS: [&str; 4] = ["recordings", "start_recording", "start_reference", "motion"];
 
 /// The launch's own flags, as each stage's flags.
 fn stage_flags(name: &str, a: &Args, state_dir: &Path) -> Vec<String> {

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, Selection};
+use poserefer_method::dataset::{Dataset, MotionNeed, Selection};
 use poserefer_method::model::eval::{Decision, confidence};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::marks::all_in;
@@ -56,6 +56,7 @@ pub struct Settings {
     pub start_recording: String,
     pub start_reference: String,
     pub recordings: usize,
+    pub motion: MotionNeed,
 }
 
 pub fn mode_name(m: u32) -> &'static str {
@@ -222,11 +223,12 @@ fn expected(s: &Settings) -> anyhow::Result<Option<HashMap<String, String>>> {
     }
     let data = Dataset::load(Path::new(&s.data))
         .with_context(|| format!("reading the dataset at {}", s.data))?;
-    let filtered = data.filter();
+    let filtered = data.filter_for(s.motion);
     let sel = Selection {
         start_recording: s.start_recording.clone(),
         start_reference: s.start_reference.clone(),
         recordings: s.recordings,
+        motion: s.motion,
     };
     let plan = data.replay_plan(&filtered.references, &sel)?;
     let mut out = HashMap::new();

@@ -11,13 +11,18 @@
 //!
 //! With a state directory it saves its position after every reference, and a respawned
 //! speech-replay resumes there (see pose-replay).
+//!
+//! `motion = "optional"` is for a pipeline that scores text alone (no pose pathway): the
+//! recordings without motion are replayed too, with the references the text-only validity
+//! filter keeps (`Dataset::filter_for`), as `poserefer eval` scores a configuration without a
+//! pose pathway. The default, `"required"`, replays what pose-replay replays.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, HoldSource, Reference, Selection};
+use poserefer_method::dataset::{Dataset, HoldSource, MotionNeed, Reference, Selection};
 use poserefer_runtime::resume::{Checkpoint, Position};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -54,6 +59,8 @@ pub struct Settings {
     pub start_recording: String,
     pub start_reference: String,
     pub recordings: usize,
+    /// Whether a recording needs motion to be replayed (`required`, `optional`).
+    pub motion: MotionNeed,
     pub linger: bool,
     pub wait_for_readers_s: f64,
     pub state_dir: String,
@@ -78,6 +85,7 @@ impl Settings {
             start_recording: self.start_recording.clone(),
             start_reference: self.start_reference.clone(),
             recordings: self.recordings,
+            motion: self.motion,
         }
     }
 }
@@ -139,7 +147,7 @@ impl Replay<'_> {
             })?;
             let hold = match r.hold_source {
                 HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
-                HoldSource::Rule => -1,
+                HoldSource::Rule | HoldSource::None => -1,
             };
             self.cues.send_with(|c| {
                 c.header.event_time_ns = event_ns;
@@ -159,7 +167,15 @@ impl Replay<'_> {
             self.metrics.record(started.elapsed());
             self.metrics.tick();
         }
-        let duration = recording.motion.as_ref().map_or(0.0, |m| m.duration());
+        // Without motion, the recording is known to last until its last phrase.
+        let duration = recording.motion.as_ref().map_or_else(
+            || {
+                refs.iter()
+                    .map(|r| data.records[r.record].timing.phrase_end)
+                    .fold(0.0, f64::max)
+            },
+            |m| m.duration(),
+        );
         if speed > 0.0 && !sleep_until(at(duration), &mut self.metrics) {
             return Ok(false);
         }
@@ -194,7 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
-    let filtered = data.filter();
+    let filtered = data.filter_for(s.motion);
     let plan = data.replay_plan(&filtered.references, &s.selection())?;
     let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.common.bus)?;
     let truth = ends.publisher(topics::GROUND_TRUTH)?;
@@ -304,4 +320,119 @@ fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_metho
         from = b;
     }
     c.word_count = n as u32;
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use poserefer_method::dataset::{
+        Metadata, Motion, Record, Recording, RefType, Room, SceneFrame, SceneObject, Timing,
+    };
+    use poserefer_method::skeleton::JointLayout;
+
+    /// One room, two recordings (only the first has motion), a reference to the sofa in each.
+    fn dataset() -> Dataset {
+        let record = |id: &str, rec: &str| Record {
+            reference_id: id.into(),
+            recording_id: rec.into(),
+            segment_id: String::new(),
+            plurality: "single".into(),
+            ref_type: RefType::Exact,
+            phrase: "the sofa".into(),
+            utterance: "look at the sofa".into(),
+            object_id: Some("Sofa_1".into()),
+            topic: String::new(),
+            timing: Timing {
+                phrase_start: 1.0,
+                phrase_end: 1.5,
+            },
+            hold_frame: None,
+            words: Vec::new(),
+        };
+        Dataset {
+            root: PathBuf::from("."),
+            metadata: Metadata {
+                dataset: "t".into(),
+                description: String::new(),
+                fps: 30.0,
+                joint_layout: JointLayout::SmplX55,
+                scene_frame: SceneFrame::Project,
+                rooms: Vec::new(),
+                motion_dir: "motion".into(),
+                recording_rooms: Default::default(),
+                annotations: Vec::new(),
+                sample_table: None,
+                gesture_truth: None,
+                generator: None,
+            },
+            rooms: vec![Room {
+                room_id: "FloorPlan209".into(),
+                objects: vec![SceneObject {
+                    id: "Sofa_1".into(),
+                    raw_category: "Sofa".into(),
+                    category: "sofa".into(),
+                    center: [1.0, 0.5, 2.0],
+                    size: [2.0, 1.0, 1.0],
+                    volume: 2.0,
+                    is_candidate: true,
+                }],
+            }],
+            recordings: vec![
+                Recording {
+                    recording_id: "hsi_1_0101_209_001".into(),
+                    room_id: "FloorPlan209".into(),
+                    motion: Some(Motion {
+                        fps: 30.0,
+                        joints: 55,
+                        frames: 90,
+                        data: vec![0.0; 90 * 55 * 3],
+                    }),
+                },
+                Recording {
+                    recording_id: "hsi_1_0101_209_002".into(),
+                    room_id: "FloorPlan209".into(),
+                    motion: None,
+                },
+            ],
+            records: vec![
+                record("r0", "hsi_1_0101_209_001"),
+                record("r1", "hsi_1_0101_209_002"),
+            ],
+            samples: Vec::new(),
+            truth: Default::default(),
+        }
+    }
+
+    fn settings(motion: MotionNeed) -> Settings {
+        toml::from_str::<Settings>(SHIPPED)
+            .map(|s| Settings { motion, ..s })
+            .unwrap()
+    }
+
+    fn replayed(data: &Dataset, motion: MotionNeed) -> Vec<String> {
+        let filtered = data.filter_for(motion);
+        data.replay_plan(&filtered.references, &settings(motion).selection())
+            .unwrap()
+            .iter()
+            .flat_map(|(_, refs)| {
+                refs.iter()
+                    .map(|r| data.records[r.record].reference_id.clone())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_shipped_setting_replays_only_recordings_with_motion() {
+        assert_eq!(
+            toml::from_str::<Settings>(SHIPPED).unwrap().motion,
+            MotionNeed::Required
+        );
+        assert_eq!(replayed(&dataset(), MotionNeed::Required), ["r0"]);
+    }
+
+    #[test]
+    fn motion_optional_replays_the_references_of_recordings_without_motion() {
+        assert_eq!(replayed(&dataset(), MotionNeed::Optional), ["r0", "r1"]);
+    }
 }

@@ -47,6 +47,9 @@ enum Command {
     Ctl(cmd::ctl::Args),
     /// Measure a running pipeline's decision latency after the last frame each one needs.
     Observe(cmd::observe::Args),
+    /// Kill and hang every stage of a local pipeline; report what was lost and how fast it
+    /// recovered.
+    Faults(cmd::faults::Args),
     /// Run one stage of the pipeline as this process (what the launcher starts).
     #[command(subcommand)]
     Stage(cmd::stage::Stage),
@@ -89,6 +92,7 @@ fn main() -> std::process::ExitCode {
         Command::Launch(args) => cmd::launch::run(args),
         Command::Ctl(args) => cmd::ctl::run(args),
         Command::Observe(args) => cmd::observe::run(args),
+        Command::Faults(args) => cmd::faults::run(args),
         Command::Stage(stage) => return cmd::stage::run(stage),
         Command::BusPeer { args } => return poserefer_bench::peer::main(args),
     };

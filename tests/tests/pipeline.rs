@@ -120,16 +120,26 @@ fn eval_only(
     lines(&path)
 }
 
+/// The decision lines of a file, by reference id; fails on a reference with two lines (the
+/// lines are counted as a multiset first, so a duplicate cannot hide in the map).
 fn lines(path: &Path) -> BTreeMap<String, Value> {
-    std::fs::read_to_string(path)
+    let all: Vec<Value> = std::fs::read_to_string(path)
         .unwrap_or_default()
         .lines()
         .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}"));
-            (v["reference_id"].as_str().unwrap().to_string(), v)
-        })
-        .collect()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect();
+    let mut by_id: BTreeMap<String, Value> = BTreeMap::new();
+    for v in all {
+        let id = v["reference_id"].as_str().unwrap().to_string();
+        if let Some(first) = by_id.insert(id.clone(), v.clone()) {
+            panic!(
+                "{}: two decision lines for {id}:\n{first}\n{v}",
+                path.display()
+            );
+        }
+    }
+    by_id
 }
 
 /// One online decision equals the offline one: same ranking, scores and confidence within
@@ -388,83 +398,106 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
     }
 }
 
-#[test]
-#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
-fn two_hosts_over_zenoh_with_tls_equal_offline() {
-    let f = fixture();
-    let hosts = require(
-        "root and iproute2 (network namespaces)",
-        HostPair::create("e2e"),
-    );
-    let (ip_a, ip_b) = (hosts.ip_a.clone(), hosts.ip_b.clone());
-    let id = std::process::id();
-    // The lab's certificates, as the launch file's comment says to make them.
-    let certs = f.root.join(format!("certs-{id}"));
-    let mut c = poserefer();
-    c.args(["certs", "--out"]).arg(&certs);
-    for n in [
-        "robot",
-        "workstation",
-        "pose-replay",
-        "speech-replay",
-        "affordance",
-        "text-encoder",
-        "fusion",
-        "scorer",
-    ] {
-        c.args(["--name", n]);
+/// Two "hosts" (network namespaces) running `launch/two-hosts.toml` with this test's
+/// addresses and a fresh lab CA: the robot (everything but the text-encoder) and the
+/// workstation (the text-encoder), on Zenoh with mutual TLS between them.
+struct TwoHosts {
+    hosts: HostPair,
+    file: PathBuf,
+    pipeline: String,
+    id: String,
+}
+
+impl TwoHosts {
+    fn new(f: &Fixture, tag: &str) -> Self {
+        let hosts = require(
+            "root and iproute2 (network namespaces)",
+            HostPair::create(tag),
+        );
+        let (ip_a, ip_b) = (hosts.ip_a.clone(), hosts.ip_b.clone());
+        let id = format!("{tag}-{}", std::process::id());
+        // The lab's certificates, as the launch file's comment says to make them.
+        let certs = f.root.join(format!("certs-{id}"));
+        let mut c = poserefer();
+        c.args(["certs", "--out"]).arg(&certs);
+        for n in [
+            "robot",
+            "workstation",
+            "pose-replay",
+            "speech-replay",
+            "affordance",
+            "text-encoder",
+            "fusion",
+            "scorer",
+        ] {
+            c.args(["--name", n]);
+        }
+        c.args(["--san", &ip_a, "--san", &ip_b]);
+        ok(&run(c, Duration::from_secs(60)), "certs");
+        let shipped =
+            std::fs::read_to_string(poserefer_test_support::repo().join("launch/two-hosts.toml"))
+                .unwrap();
+        let file = f.root.join(format!("two-hosts-{id}.toml"));
+        std::fs::write(
+            &file,
+            shipped
+                .replace("192.168.1.10", &ip_a)
+                .replace("192.168.1.20", &ip_b)
+                .replace(
+                    "tls_dir = \"certs/lab\"",
+                    &format!("tls_dir = {:?}", certs.display().to_string()),
+                ),
+        )
+        .unwrap();
+        Self {
+            hosts,
+            file,
+            pipeline: unique_pipeline("e2e-2h"),
+            id,
+        }
     }
-    c.args(["--san", &ip_a, "--san", &ip_b]);
-    ok(&run(c, Duration::from_secs(60)), "certs");
-    // The shipped two-host file with this test's addresses and certificates.
-    let shipped =
-        std::fs::read_to_string(poserefer_test_support::repo().join("launch/two-hosts.toml"))
-            .unwrap();
-    let file = f.root.join(format!("two-hosts-{id}.toml"));
-    std::fs::write(
-        &file,
-        shipped
-            .replace("192.168.1.10", &ip_a)
-            .replace("192.168.1.20", &ip_b)
-            .replace(
-                "tls_dir = \"certs/lab\"",
-                &format!("tls_dir = {:?}", certs.display().to_string()),
-            ),
-    )
-    .unwrap();
-    let pipeline = unique_pipeline("e2e-2h");
-    let out = f.root.join(format!("two-hosts-{id}.jsonl"));
-    let launcher = |netns: &str, host: &str, extra: &[&str]| {
+
+    /// `poserefer launch` of one host, inside its namespace.
+    fn launch(&self, f: &Fixture, robot: bool, data: &Path, speed: &str, extra: &[&str]) -> Stoppable {
+        let (netns, host) = if robot {
+            (&self.hosts.a, "robot")
+        } else {
+            (&self.hosts.b, "workstation")
+        };
         let mut c = HostPair::exec(netns, &bin_dir().join("poserefer"));
         c.envs(cache_env())
             .arg("launch")
-            .arg(&file)
+            .arg(&self.file)
             .args([
                 "--host",
                 host,
                 "--pipeline",
-                &pipeline,
+                &self.pipeline,
                 "--speed",
-                "0",
+                speed,
                 "--config",
                 "PT_minilm",
             ])
             .arg("--data")
-            .arg(&f.short)
+            .arg(data)
             .arg("--bundle")
             .arg(&f.bundle)
             .arg("--log-dir")
-            .arg(f.root.join(format!("two-hosts-{id}-{host}.logs")))
+            .arg(f.root.join(format!("two-hosts-{}-{host}.logs", self.id)))
             .args(extra);
-        Stoppable::spawn(c, &f.root, &format!("{pipeline}-{host}"))
-    };
-    let mut ws = launcher(&hosts.b, "workstation", &[]);
+        Stoppable::spawn(c, &f.root, &format!("{}-{host}", self.pipeline))
+    }
+}
+
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn two_hosts_over_zenoh_with_tls_equal_offline() {
+    let f = fixture();
+    let two = TwoHosts::new(f, "e2e");
+    let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
+    let mut ws = two.launch(f, false, &f.short, "0", &[]);
     let out_s = out.display().to_string();
-    let mut robot = launcher(
-        &hosts.a,
-        "robot",
-        &["--until-done", "--decisions-out", &out_s],
-    );
+    let mut robot = two.launch(f, true, &f.short, "0", &["--until-done", "--decisions-out", &out_s]);
     let status = robot.wait(Duration::from_secs(300));
     assert!(
         status.success(),
@@ -486,6 +519,111 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
         );
         same(d, &offline[id]);
     }
+}
+
+/// The link between the hosts goes down for 5 s in the middle of a real-time replay, then up:
+/// while it is down the decisions are made without the text pathway on the other host, after
+/// it they are fused again, and nothing is lost or decided twice.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
+    use poserefer_runtime::Bus;
+    let f = fixture();
+    let two = TwoHosts::new(f, "cut");
+    let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
+    // The decisions as they come, timed by this process (iceoryx2: the shared memory of
+    // the robot's host is this machine's).
+    let ns = poserefer_runtime::Namespace::new(&two.pipeline).unwrap();
+    let bus = poserefer_runtime::iox::IoxBus::new(
+        &ns,
+        "observer",
+        poserefer_runtime::iox::IoxOptions::default(),
+    )
+    .unwrap();
+    let mut inbox = poserefer_runtime::inbox::Inbox::new();
+    let mut decisions = inbox
+        .add(
+            "decisions",
+            bus.subscriber(poserefer_runtime::topics::DECISIONS).unwrap(),
+            4096,
+        )
+        .unwrap();
+    let mut ws = two.launch(f, false, &f.standin, "20", &[]);
+    let out_s = out.display().to_string();
+    let mut robot = two.launch(
+        f,
+        true,
+        &f.standin,
+        "20",
+        &[
+            "--until-done",
+            "--decisions-out",
+            &out_s,
+            "--set",
+            "pose-replay.recordings=1",
+            "--set",
+            "speech-replay.recordings=1",
+        ],
+    );
+    let mut seen: Vec<(Instant, u32)> = Vec::new();
+    let start = Instant::now();
+    let (mut cut, mut healed) = (None, None);
+    while robot.running() && start.elapsed() < Duration::from_secs(300) {
+        while let Some(d) = decisions.pop() {
+            seen.push((Instant::now(), d.mode));
+        }
+        let fused_so_far = seen.iter().filter(|(_, m)| *m == 0).count();
+        if cut.is_none() && fused_so_far >= 3 {
+            two.hosts.set_link(false).unwrap();
+            cut = Some(Instant::now());
+        }
+        if let Some(c) = cut
+            && healed.is_none()
+            && c.elapsed() >= Duration::from_secs(5)
+        {
+            two.hosts.set_link(true).unwrap();
+            healed = Some(Instant::now());
+        }
+        inbox.wait(Duration::from_millis(20));
+    }
+    let status = robot.wait(Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "robot's launch failed:\n{}\nworkstation:\n{}",
+        robot.stderr_text(),
+        ws.stderr_text()
+    );
+    ws.stop();
+    let (cut, healed) = (cut.expect("never cut"), healed.expect("never healed"));
+    let during: Vec<u32> = seen
+        .iter()
+        .filter(|(t, _)| *t > cut + Duration::from_millis(500) && *t < healed)
+        .map(|(_, m)| *m)
+        .collect();
+    let after: Vec<u32> = seen
+        .iter()
+        .filter(|(t, _)| *t > healed + Duration::from_secs(3))
+        .map(|(_, m)| *m)
+        .collect();
+    assert!(
+        during.iter().any(|&m| m != 0),
+        "no degraded decision while the link was down: {during:?}"
+    );
+    assert!(
+        !after.is_empty() && after.iter().all(|&m| m == 0),
+        "not fused again after the link came back: {after:?}"
+    );
+    // Nothing lost, nothing twice: every reference of the recording has one line.
+    let online = lines(&out);
+    let all = eval(f, &f.standin, "PT_minilm", false);
+    let want = first_recordings(&all, 1);
+    assert_eq!(online.keys().cloned().collect::<Vec<_>>(), want);
+    for (id, d) in &online {
+        if d["mode"] == "fused" {
+            same(d, &all[id]);
+        }
+    }
+}
 }
 
 /// The references of the first `n` recordings (in id order) of a dataset's offline decisions.
@@ -615,4 +753,55 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
     let o = run(c, Duration::from_secs(60));
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nosuchstage"));
+}
+
+/// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
+/// processes): nothing lost, nothing twice, no fused decision that differs from the offline
+/// evaluator's, and every fault noticed and recovered from. (The time targets are measured by
+/// the benchmark, `poserefer faults --trials 3`, not asserted here.)
+#[test]
+fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
+    let f = fixture();
+    let out = f.root.join("faults");
+    let mut c = poserefer();
+    c.args(["faults", "--trials", "1", "--seed", "7", "--json", "--speed", "20"])
+        .arg("--data")
+        .arg(&f.standin)
+        .arg("--bundle")
+        .arg(&f.bundle)
+        .arg("--launch")
+        .arg(poserefer_test_support::repo().join("launch/local.toml"))
+        .arg("--out")
+        .arg(&out);
+    let o = run(c, Duration::from_secs(1200));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let report: Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("{e}: {stdout}\n{}", String::from_utf8_lossy(&o.stderr)));
+    for st in [
+        "pose-replay",
+        "speech-replay",
+        "affordance",
+        "text-encoder",
+        "fusion",
+        "scorer",
+    ] {
+        let r = &report["stages"][st];
+        assert_eq!(r["trials"], 1, "{st}: {r}");
+        for k in ["decisions_lost", "decisions_duplicated", "decisions_differing"] {
+            assert_eq!(r[k], 0, "{st}: {k}: {r}");
+        }
+        let faults = r["faults"].as_array().unwrap();
+        assert_eq!(faults.len(), 2, "{st}: a kill and a hang: {r}");
+        for fault in faults {
+            assert!(
+                fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
+                "{st}: a fault not noticed or not recovered from: {fault}"
+            );
+        }
+    }
+    assert!(
+        o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

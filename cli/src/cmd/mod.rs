@@ -6,6 +6,7 @@ pub mod ctl;
 pub mod data;
 pub mod embed;
 pub mod eval;
+pub mod faults;
 pub mod launch;
 pub mod observe;
 pub mod reproduce;

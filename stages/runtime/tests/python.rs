@@ -462,7 +462,7 @@ fn python_reads_and_publishes_frames_over_zenoh() {
     assert_eq!(got_bits, bits(&want["score_bits"]));
     match sub_decisions.recv(T) {
         Err(BusError::Decode(DecodeError::Range { field, value })) => {
-            assert_eq!((field, value), ("mode", 3))
+            assert_eq!((field, value), ("mode", 4))
         }
         other => panic!("malformed decision: {other:?}"),
     }

@@ -1,0 +1,554 @@
+//! `poserefer faults`: fault injection on a real local pipeline. For each stage and trial it
+//! launches `launch/local.toml` over the first recordings of the data at a replay speed that
+//! keeps the run short, kills the stage (SIGKILL) at a seeded random moment, later hangs it
+//! (SIGSTOP, then SIGCONT after `--hang-ms`), lets the run finish, and measures from the
+//! pipeline's own topics and files:
+//!
+//! - `time_to_notice_ms`: fault to the first notice of it (fusion saying a pathway is absent,
+//!   the launcher reaping a killed stage or finding a hung one unresponsive), the worst trial;
+//! - `time_to_recover_ms`: the killed stage's restart (or the hung one's SIGCONT) to the first
+//!   fused decision after it, the worst trial;
+//! - `decisions_lost`, `decisions_duplicated`: references of the run with no line in the
+//!   decisions file, and lines beyond one per reference (counted as lines, never as a map);
+//! - `decisions_degraded`: lines not `fused`;
+//! - `decisions_differing`: fused lines that differ from the offline evaluator's decision (the
+//!   fault-free run: online equals offline).
+//!
+//! Every child runs under a hard time limit and is reaped.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use poserefer_method::dataset::Dataset;
+use poserefer_method::model::eval::Decision;
+use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
+use poserefer_runtime::messages as msg;
+use poserefer_runtime::stage::name as stage;
+use poserefer_runtime::{Bus, Namespace, topics};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Trials per stage (each a pipeline run with one kill and one hang of that stage).
+    #[arg(long, default_value_t = 3)]
+    pub trials: usize,
+    /// Seed of the fault moments.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// The dataset (generate it with `poserefer run --check-only` or `poserefer synth`).
+    #[arg(long, default_value = "data/standin")]
+    pub data: PathBuf,
+    /// The bundle (as `poserefer run` trains it).
+    #[arg(long, default_value = "bundles/standin-seed0")]
+    pub bundle: PathBuf,
+    #[arg(long, default_value = "PT_minilm")]
+    pub config: String,
+    #[arg(long, default_value = "launch/local.toml")]
+    pub launch: PathBuf,
+    /// Replay speed (real time is 1): fast enough to keep the run short, real time so the
+    /// pipeline's real-time rules (heartbeats, fusion's silence rule) apply.
+    #[arg(long, default_value_t = 20.0)]
+    pub speed: f64,
+    /// Only these stages (default: all six).
+    #[arg(long, value_delimiter = ',')]
+    pub stages: Vec<String>,
+    /// How long a hang lasts.
+    #[arg(long, default_value_t = 1000)]
+    pub hang_ms: u64,
+    /// Where the runs' files go.
+    #[arg(long, default_value = "runs/faults")]
+    pub out: PathBuf,
+}
+
+/// One stage's figures over its trials.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct StageReport {
+    pub trials: usize,
+    pub time_to_notice_ms: f64,
+    pub time_to_recover_ms: f64,
+    pub decisions_lost: usize,
+    pub decisions_duplicated: usize,
+    pub decisions_degraded: usize,
+    pub decisions_differing: usize,
+    /// Per fault: what was injected, and its notice and recovery times (ms).
+    pub faults: Vec<FaultReport>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultReport {
+    pub trial: usize,
+    pub kind: &'static str,
+    pub at_s: f64,
+    pub notice_ms: Option<f64>,
+    pub recover_ms: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub stages: BTreeMap<String, StageReport>,
+}
+
+/// What the harness heard, with the time it heard it.
+#[derive(Debug, Default)]
+struct Heard {
+    /// (time, speaker stage, status text) of health messages that are not plain heartbeats.
+    events: Vec<(Instant, String, String)>,
+    /// (time, mode) of every decision on the topic.
+    decisions: Vec<(Instant, u32)>,
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let stages: Vec<String> = if a.stages.is_empty() {
+        stage::ALL.iter().map(|s| s.to_string()).collect()
+    } else {
+        a.stages.clone()
+    };
+    for s in &stages {
+        if !stage::ALL.contains(&s.as_str()) {
+            bail!(
+                "--stages: no stage {s:?} (stages: {})",
+                stage::ALL.join(", ")
+            );
+        }
+    }
+    if !(a.speed > 0.0 && a.speed.is_finite()) {
+        bail!(
+            "--speed {}: faults are injected in real time (a speed above 0)",
+            a.speed
+        );
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let exe = std::env::current_exe().context("finding the poserefer binary")?;
+    let data = Dataset::load(&a.data).with_context(|| {
+        format!(
+            "reading the dataset at {} (make it with `poserefer run --check-only`)",
+            a.data.display()
+        )
+    })?;
+    // The fault-free decisions: the offline evaluator's (online equals offline).
+    let offline = offline_decisions(&exe, &a)?;
+    // Long enough for a kill, a recovery, a hang and a recovery, with room around them.
+    let wall_s = 16.0 + a.hang_ms as f64 / 1000.0;
+    let recordings = recordings_for(&data, wall_s * a.speed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
+    let mut report = Report {
+        stages: BTreeMap::new(),
+    };
+    for st in &stages {
+        let r = report.stages.entry(st.clone()).or_default();
+        for trial in 0..a.trials {
+            let kill_at = rng.random_range(3.0..5.0);
+            let hang_at = kill_at + rng.random_range(4.0..5.5);
+            eprintln!(
+                "faults: {st}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
+                trial + 1,
+                a.trials,
+                a.hang_ms,
+                a.speed
+            );
+            let t = one_trial(
+                &exe,
+                &a,
+                &Trial {
+                    stage: st,
+                    trial,
+                    kill_at,
+                    hang_at,
+                    recordings,
+                },
+                &offline,
+            )?;
+            r.trials += 1;
+            r.decisions_lost += t.lost;
+            r.decisions_duplicated += t.duplicated;
+            r.decisions_degraded += t.degraded;
+            r.decisions_differing += t.differing;
+            for f in t.faults {
+                r.time_to_notice_ms = r.time_to_notice_ms.max(f.notice_ms.unwrap_or(f64::NAN));
+                r.time_to_recover_ms = r.time_to_recover_ms.max(f.recover_ms.unwrap_or(f64::NAN));
+                r.faults.push(f);
+            }
+        }
+    }
+    let path = a.out.join("faults.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", table(&report));
+    }
+    eprintln!("faults: the report is in {}", path.display());
+    let bad = report.stages.values().any(|r| {
+        r.decisions_lost + r.decisions_duplicated + r.decisions_differing > 0
+            || r.faults
+                .iter()
+                .any(|f| f.notice_ms.is_none() || f.recover_ms.is_none())
+    });
+    Ok(if bad {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// The smallest number of recordings (in replay order) that last `recording_s` seconds.
+fn recordings_for(data: &Dataset, recording_s: f64) -> usize {
+    let mut total = 0.0;
+    let order = data.replay_order("", 0).unwrap_or_default();
+    for (k, &i) in order.iter().enumerate() {
+        total += data.recordings[i]
+            .motion
+            .as_ref()
+            .map_or(0.0, |m| m.duration());
+        if total >= recording_s {
+            return k + 1;
+        }
+    }
+    order.len().max(1)
+}
+
+/// `poserefer eval --decisions-out` of the bundle on the data: reference id -> decision.
+fn offline_decisions(exe: &Path, a: &Args) -> anyhow::Result<HashMap<String, Decision>> {
+    let path = a.out.join("offline.jsonl");
+    let mut c = Command::new(exe);
+    c.arg("eval")
+        .arg("--bundle")
+        .arg(&a.bundle)
+        .arg("--data")
+        .arg(&a.data)
+        .args(["--config", &a.config])
+        .arg("--decisions-out")
+        .arg(&path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    let st = c.status().context("running poserefer eval")?;
+    if !st.success() {
+        bail!("poserefer eval failed ({st}): the fault-free decisions are needed");
+    }
+    read_decisions(&path)?
+        .into_iter()
+        .map(|d| Ok((d.reference_id.clone(), d)))
+        .collect()
+}
+
+fn read_decisions(path: &Path) -> anyhow::Result<Vec<Decision>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| {
+            serde_json::from_str(l).with_context(|| format!("{}:{}", path.display(), i + 1))
+        })
+        .collect()
+}
+
+struct Trial<'a> {
+    stage: &'a str,
+    trial: usize,
+    kill_at: f64,
+    hang_at: f64,
+    recordings: usize,
+}
+
+struct TrialResult {
+    lost: usize,
+    duplicated: usize,
+    degraded: usize,
+    differing: usize,
+    faults: Vec<FaultReport>,
+}
+
+/// The launcher, killed and reaped on drop whatever happens.
+struct Launcher(std::process::Child);
+
+impl Drop for Launcher {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let pid = nix::unistd::Pid::from_raw(self.0.id() as i32);
+            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(10) {
+                if let Ok(Some(_)) = self.0.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+fn one_trial(
+    exe: &Path,
+    a: &Args,
+    t: &Trial<'_>,
+    offline: &HashMap<String, Decision>,
+) -> anyhow::Result<TrialResult> {
+    let name = format!("faults-{}-{}-{}", std::process::id(), t.stage, t.trial);
+    let dir = a.out.join(&name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let decisions_path = dir.join("decisions.jsonl");
+    let ns = Namespace::new(&name)?;
+    // Listen before the pipeline starts: every event and decision is heard.
+    let bus = IoxBus::new(&ns, "faults", IoxOptions::default())?;
+    let mut inbox = Inbox::new();
+    let mut health = inbox.add("health", bus.subscriber(topics::HEALTH)?, 1024)?;
+    let mut decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 1024)?;
+    let recs = t.recordings.to_string();
+    let log = std::fs::File::create(dir.join("launch.log"))?;
+    let child = Command::new(exe)
+        .arg("launch")
+        .arg(&a.launch)
+        .args(["--pipeline", &name])
+        .arg("--data")
+        .arg(&a.data)
+        .arg("--bundle")
+        .arg(&a.bundle)
+        .args(["--config", &a.config])
+        .args(["--speed", &a.speed.to_string()])
+        .arg("--until-done")
+        .arg("--decisions-out")
+        .arg(&decisions_path)
+        .arg("--log-dir")
+        .arg(dir.join("logs"))
+        .args(["--set", &format!("pose-replay.recordings={recs}")])
+        .args(["--set", &format!("speech-replay.recordings={recs}")])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("starting poserefer launch")?;
+    let mut launcher = Launcher(child);
+    let mut heard = Heard::default();
+    let mut pids: HashMap<String, u32> = HashMap::new();
+    let start = Instant::now();
+    let limit = Duration::from_secs_f64(180.0 + t.recordings as f64 * 600.0 / a.speed);
+    let mut kill: Option<Instant> = None;
+    let mut stop: Option<Instant> = None;
+    let mut cont: Option<Instant> = None;
+    let hang = Duration::from_millis(a.hang_ms);
+    // The first decision starts the clock of the faults (the pipeline is up by then).
+    let mut up: Option<Instant> = None;
+    loop {
+        let now = Instant::now();
+        while let Some(h) = health.pop() {
+            let (who, text) = (h.stage.as_str().to_string(), h.status.as_str().to_string());
+            if who == "launcher"
+                && let Some(rest) = text.strip_prefix("started ")
+                && let Some((st, pid)) = rest.split_once(" pid ")
+            {
+                pids.insert(st.to_string(), pid.trim().parse().unwrap_or(0));
+            }
+            if text != "running" {
+                heard.events.push((now, who, text));
+            }
+        }
+        while let Some(d) = decisions.pop() {
+            heard.decisions.push((now, d.mode));
+            up.get_or_insert(now);
+        }
+        if let Some(u) = up {
+            let since = now.duration_since(u).as_secs_f64();
+            if kill.is_none() && since >= t.kill_at {
+                signal(&pids, t.stage, nix::sys::signal::Signal::SIGKILL)?;
+                kill = Some(now);
+            }
+            if stop.is_none() && since >= t.hang_at {
+                signal(&pids, t.stage, nix::sys::signal::Signal::SIGSTOP)?;
+                stop = Some(now);
+            }
+            if let Some(s) = stop
+                && cont.is_none()
+                && now.duration_since(s) >= hang
+            {
+                signal(&pids, t.stage, nix::sys::signal::Signal::SIGCONT)?;
+                cont = Some(now);
+            }
+        }
+        if let Ok(Some(st)) = launcher.0.try_wait() {
+            if !st.success() {
+                bail!(
+                    "{}: the launch failed ({st}); see {}",
+                    t.stage,
+                    dir.join("launch.log").display()
+                );
+            }
+            break;
+        }
+        if start.elapsed() > limit {
+            bail!(
+                "{}: the run did not end within {limit:?}; see {}",
+                t.stage,
+                dir.join("launch.log").display()
+            );
+        }
+        inbox.wait(Duration::from_millis(5));
+    }
+    if cont.is_none() {
+        bail!(
+            "{}: the run ended before the faults were all injected (more recordings needed)",
+            t.stage
+        );
+    }
+    drop(launcher);
+    let lines = read_decisions(&decisions_path)?;
+    let expected = expected_references(a, t.recordings)?;
+    let mut count: HashMap<&str, usize> = HashMap::new();
+    for d in &lines {
+        *count.entry(d.reference_id.as_str()).or_default() += 1;
+    }
+    let lost = expected
+        .iter()
+        .filter(|r| !count.contains_key(r.as_str()))
+        .count();
+    let duplicated = count.values().map(|n| n.saturating_sub(1)).sum();
+    let degraded = lines.iter().filter(|d| d.mode != "fused").count();
+    let differing = lines
+        .iter()
+        .filter(|d| d.mode == "fused" && !same(d, offline.get(&d.reference_id)))
+        .count();
+    let st = t.stage;
+    let restarted = first_event(&heard, kill, |who, text| {
+        who == "launcher" && text.starts_with(&format!("started {st} "))
+    });
+    let faults = vec![
+        FaultReport {
+            trial: t.trial,
+            kind: "kill",
+            at_s: t.kill_at,
+            notice_ms: kill.and_then(|k| {
+                first_event(&heard, Some(k), |who, text| noticed(st, who, text, true))
+                    .map(|e| ms(e - k))
+            }),
+            recover_ms: restarted.and_then(|r| first_fused(&heard, r).map(|f| ms(f - r))),
+        },
+        FaultReport {
+            trial: t.trial,
+            kind: "hang",
+            at_s: t.hang_at,
+            notice_ms: stop.and_then(|s| {
+                first_event(&heard, Some(s), |who, text| noticed(st, who, text, false))
+                    .map(|e| ms(e - s))
+            }),
+            recover_ms: cont.and_then(|c| first_fused(&heard, c).map(|f| ms(f - c))),
+        },
+    ];
+    Ok(TrialResult {
+        lost,
+        duplicated,
+        degraded,
+        differing,
+        faults,
+    })
+}
+
+fn signal(
+    pids: &HashMap<String, u32>,
+    stage: &str,
+    sig: nix::sys::signal::Signal,
+) -> anyhow::Result<()> {
+    let Some(&pid) = pids.get(stage).filter(|&&p| p > 0) else {
+        bail!("{stage}: the launcher never said its pid");
+    };
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig)
+        .with_context(|| format!("sending {sig} to {stage} (pid {pid})"))
+}
+
+/// Whether an event says that `stage`'s fault was noticed: fusion finding a pathway absent,
+/// the launcher reaping it (a kill) or finding it unresponsive (a hang).
+fn noticed(stage: &str, who: &str, text: &str, killed: bool) -> bool {
+    (who == stage::FUSION && text == format!("{stage} absent"))
+        || (who == "launcher"
+            && if killed {
+                text.starts_with(&format!("{stage} exited"))
+            } else {
+                text == format!("{stage} unresponsive")
+            })
+}
+
+fn first_event(
+    h: &Heard,
+    after: Option<Instant>,
+    f: impl Fn(&str, &str) -> bool,
+) -> Option<Instant> {
+    let after = after?;
+    h.events
+        .iter()
+        .find(|(t, who, text)| *t >= after && f(who, text))
+        .map(|(t, _, _)| *t)
+}
+
+fn first_fused(h: &Heard, after: Instant) -> Option<Instant> {
+    h.decisions
+        .iter()
+        .find(|(t, mode)| *t >= after && *mode == msg::MODE_FUSED)
+        .map(|(t, _)| *t)
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1000.0
+}
+
+/// Whether an online decision is the offline one: the same ranking, scores within 1e-5.
+fn same(online: &Decision, offline: Option<&Decision>) -> bool {
+    let Some(o) = offline else { return false };
+    online.ranked == o.ranked
+        && online.scores.len() == o.scores.len()
+        && online
+            .scores
+            .iter()
+            .zip(&o.scores)
+            .all(|(a, b)| (a - b).abs() <= 1e-5)
+}
+
+/// The references of the run: what speech-replay sends of the first `recordings`.
+fn expected_references(a: &Args, recordings: usize) -> anyhow::Result<Vec<String>> {
+    let data = Dataset::load(&a.data)?;
+    let filtered = data.filter();
+    let sel = poserefer_method::dataset::Selection {
+        recordings,
+        ..Default::default()
+    };
+    Ok(data
+        .replay_plan(&filtered.references, &sel)?
+        .into_iter()
+        .flat_map(|(_, refs)| {
+            refs.into_iter()
+                .map(|r| data.records[r.record].reference_id.clone())
+        })
+        .collect())
+}
+
+fn table(r: &Report) -> String {
+    let mut out = format!(
+        "{:<14} {:>6} {:>10} {:>11} {:>5} {:>5} {:>9} {:>10}\n",
+        "stage", "trials", "notice ms", "recover ms", "lost", "dup", "degraded", "differing"
+    );
+    for (s, x) in &r.stages {
+        out.push_str(&format!(
+            "{s:<14} {:>6} {:>10.0} {:>11.0} {:>5} {:>5} {:>9} {:>10}\n",
+            x.trials,
+            x.time_to_notice_ms,
+            x.time_to_recover_ms,
+            x.decisions_lost,
+            x.decisions_duplicated,
+            x.decisions_degraded,
+            x.decisions_differing
+        ));
+    }
+    out
+}

@@ -458,7 +458,14 @@ impl TwoHosts {
     }
 
     /// `poserefer launch` of one host, inside its namespace.
-    fn launch(&self, f: &Fixture, robot: bool, data: &Path, speed: &str, extra: &[&str]) -> Stoppable {
+    fn launch(
+        &self,
+        f: &Fixture,
+        robot: bool,
+        data: &Path,
+        speed: &str,
+        extra: &[&str],
+    ) -> Stoppable {
         let (netns, host) = if robot {
             (&self.hosts.a, "robot")
         } else {
@@ -497,7 +504,13 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
     let mut ws = two.launch(f, false, &f.short, "0", &[]);
     let out_s = out.display().to_string();
-    let mut robot = two.launch(f, true, &f.short, "0", &["--until-done", "--decisions-out", &out_s]);
+    let mut robot = two.launch(
+        f,
+        true,
+        &f.short,
+        "0",
+        &["--until-done", "--decisions-out", &out_s],
+    );
     let status = robot.wait(Duration::from_secs(300));
     assert!(
         status.success(),
@@ -544,7 +557,8 @@ fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
     let mut decisions = inbox
         .add(
             "decisions",
-            bus.subscriber(poserefer_runtime::topics::DECISIONS).unwrap(),
+            bus.subscriber(poserefer_runtime::topics::DECISIONS)
+                .unwrap(),
             4096,
         )
         .unwrap();
@@ -623,7 +637,6 @@ fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
             same(d, &all[id]);
         }
     }
-}
 }
 
 /// The references of the first `n` recordings (in id order) of a dataset's offline decisions.
@@ -764,15 +777,17 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     let f = fixture();
     let out = f.root.join("faults");
     let mut c = poserefer();
-    c.args(["faults", "--trials", "1", "--seed", "7", "--json", "--speed", "20"])
-        .arg("--data")
-        .arg(&f.standin)
-        .arg("--bundle")
-        .arg(&f.bundle)
-        .arg("--launch")
-        .arg(poserefer_test_support::repo().join("launch/local.toml"))
-        .arg("--out")
-        .arg(&out);
+    c.args([
+        "faults", "--trials", "1", "--seed", "7", "--json", "--speed", "20",
+    ])
+    .arg("--data")
+    .arg(&f.standin)
+    .arg("--bundle")
+    .arg(&f.bundle)
+    .arg("--launch")
+    .arg(poserefer_test_support::repo().join("launch/local.toml"))
+    .arg("--out")
+    .arg(&out);
     let o = run(c, Duration::from_secs(1200));
     let stdout = String::from_utf8_lossy(&o.stdout);
     let report: Value = serde_json::from_str(stdout.trim())
@@ -787,7 +802,11 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     ] {
         let r = &report["stages"][st];
         assert_eq!(r["trials"], 1, "{st}: {r}");
-        for k in ["decisions_lost", "decisions_duplicated", "decisions_differing"] {
+        for k in [
+            "decisions_lost",
+            "decisions_duplicated",
+            "decisions_differing",
+        ] {
             assert_eq!(r[k], 0, "{st}: {k}: {r}");
         }
         let faults = r["faults"].as_array().unwrap();
@@ -799,9 +818,5 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
             );
         }
     }
-    assert!(
-        o.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

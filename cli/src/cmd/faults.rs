@@ -405,6 +405,12 @@ fn one_trial(
         );
     }
     drop(launcher);
+    write_timeline(
+        &dir,
+        &heard,
+        up,
+        [("kill", kill), ("stop", stop), ("cont", cont)],
+    )?;
     let lines = read_decisions(&decisions_path)?;
     let expected = expected_references(a, t.recordings)?;
     let mut count: HashMap<&str, usize> = HashMap::new();
@@ -454,6 +460,41 @@ fn one_trial(
         differing,
         faults,
     })
+}
+
+/// `timeline.jsonl` in the trial's directory: every event, fault and decision heard, in
+/// milliseconds from the first decision, for a person to see what happened when.
+fn write_timeline(
+    dir: &Path,
+    h: &Heard,
+    up: Option<Instant>,
+    faults: [(&str, Option<Instant>); 3],
+) -> anyhow::Result<()> {
+    let Some(up) = up else { return Ok(()) };
+    let at = |t: Instant| {
+        if t >= up { ms(t - up) } else { -ms(up - t) }
+    };
+    let mut rows: Vec<(f64, serde_json::Value)> = Vec::new();
+    for (t, who, text) in &h.events {
+        rows.push((at(*t), serde_json::json!({"event": text, "from": who})));
+    }
+    for (t, mode) in &h.decisions {
+        rows.push((at(*t), serde_json::json!({"decision": mode})));
+    }
+    for (what, t) in faults {
+        if let Some(t) = t {
+            rows.push((at(t), serde_json::json!({"fault": what})));
+        }
+    }
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut text = String::new();
+    for (t, mut v) in rows {
+        v["t_ms"] = serde_json::json!((t * 10.0).round() / 10.0);
+        text.push_str(&v.to_string());
+        text.push('\n');
+    }
+    let path = dir.join("timeline.jsonl");
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 fn signal(

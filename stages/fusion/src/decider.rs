@@ -4,7 +4,10 @@
 //!
 //! A reference is decided, in cue order, once each pathway has either scored it or is absent
 //! for it:
-//! - not alive: its node or liveliness token is gone, or it never announced itself;
+//! - not alive: it never announced itself, or its node or liveliness token has been gone for
+//!   `rejoin_grace` (a killed pathway that the launcher respawns is back well within it, with
+//!   the recent past of its inputs, and scores the references that came meanwhile: they are
+//!   fused, late, instead of degraded);
 //! - silent: in real time only, no heartbeat for `absent_after` (a hung process keeps its
 //!   node, so liveness alone does not see it);
 //! - past it: it scored a later cue (a pathway scores cues in order), or it marked the cue's
@@ -67,6 +70,9 @@ pub struct Rules {
     pub realtime: bool,
     /// In real time, a pathway not heard from for this long is absent.
     pub absent_after: Duration,
+    /// A pathway whose process went away counts as absent only after this long (zero: at
+    /// once); it may be respawned and rejoin first.
+    pub rejoin_grace: Duration,
     /// In real time, a reference waits at most this long after its cue (`None`: no limit).
     pub deadline: Option<Duration>,
     /// The configuration before a text-encoder says which.
@@ -135,6 +141,10 @@ struct Pending {
 #[derive(Default)]
 struct Pathway {
     alive: bool,
+    /// When liveness last said it went away (`None`: alive, or never seen).
+    gone_since: Option<Instant>,
+    /// It was alive at some point (else it never announced itself: absent at once).
+    seen_alive: bool,
     heard: Option<Instant>,
     /// The index of the latest cue it scored.
     progress: Option<u64>,
@@ -152,8 +162,12 @@ impl Pathway {
             && self
                 .heard
                 .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after);
-        !self.alive
-            || silent
+        let gone = !self.alive
+            && (!self.seen_alive
+                || self
+                    .gone_since
+                    .is_none_or(|t| now.saturating_duration_since(t) >= rules.rejoin_grace));
+        gone || silent
             || self.progress.is_some_and(|i| i > p.index)
             || self.done.contains(p.cue.recording_id.as_str())
     }
@@ -280,9 +294,17 @@ impl Decider {
         }
     }
 
-    /// What liveness says of a pathway (node or liveliness token present).
-    pub fn set_alive(&mut self, w: Which, alive: bool) {
-        self.pathway(w).alive = alive;
+    /// What liveness says of a pathway (node or liveliness token present), now.
+    pub fn set_alive(&mut self, w: Which, alive: bool, now: Instant) {
+        let p = self.pathway(w);
+        if p.alive && !alive {
+            p.gone_since = Some(now);
+        }
+        if alive {
+            p.gone_since = None;
+            p.seen_alive = true;
+        }
+        p.alive = alive;
     }
 
     /// A heartbeat of a pathway came (real time).

@@ -65,6 +65,7 @@ pub struct Settings {
     pub liveness_period_s: f64,
     pub realtime: bool,
     pub absent_after_ms: f64,
+    pub rejoin_grace_ms: f64,
     pub state_dir: String,
 }
 
@@ -179,6 +180,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut rule = decider::Decider::new(decider::Rules {
         realtime: s.realtime,
         absent_after: Duration::from_secs_f64(s.absent_after_ms / 1000.0),
+        rejoin_grace: Duration::from_secs_f64(s.rejoin_grace_ms / 1000.0),
         deadline: (s.deadline_s > 0.0).then(|| Duration::from_secs_f64(s.deadline_s)),
         config: s.config.clone(),
         bundle_id: manifest.bundle_id.clone(),
@@ -215,10 +217,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             rule.set_alive(
                 decider::Which::Pose,
                 ends.is_alive(stage::AFFORDANCE).unwrap_or(false),
+                now,
             );
             rule.set_alive(
                 decider::Which::Text,
                 ends.is_alive(stage::TEXT_ENCODER).unwrap_or(false),
+                now,
             );
             last_liveness = now;
         }

@@ -232,7 +232,12 @@ impl Bus for IoxBus {
                 .update_connections()
                 .map_err(|e| BusError::iox("connect publisher", e))?;
             notifier.notify().map_err(|e| BusError::iox("notify", e))?;
-            std::thread::sleep(self.opts.settle);
+            // Without history, what is sent before a reader attaches never reaches it: give
+            // them time to. With history a reader that attaches later gets it anyway, and a
+            // respawned stage is not held up (two publishers cost it 200 ms before).
+            if topic.history() == 0 {
+                std::thread::sleep(self.opts.settle);
+            }
         }
         Ok(IoxPublisher {
             publisher,

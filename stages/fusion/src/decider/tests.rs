@@ -37,6 +37,7 @@ fn rules(realtime: bool) -> Rules {
     Rules {
         realtime,
         absent_after: Duration::from_millis(250),
+        rejoin_grace: Duration::ZERO,
         deadline: None,
         config: "A".into(),
         bundle_id: BUNDLE.into(),
@@ -44,8 +45,8 @@ fn rules(realtime: bool) -> Rules {
 }
 
 fn both_alive(d: &mut Decider) {
-    d.set_alive(Which::Pose, true);
-    d.set_alive(Which::Text, true);
+    d.set_alive(Which::Pose, true, Instant::now());
+    d.set_alive(Which::Text, true, Instant::now());
 }
 
 fn scene(rec: &str, n: usize) -> Box<msg::SceneGraph> {
@@ -146,13 +147,13 @@ fn a_pathway_that_is_absent_then_returns() {
     both_alive(&mut d);
     d.on_scene(scene(REC, 2));
     // The affordance is gone: the text pathway decides alone, at once.
-    d.set_alive(Which::Pose, false);
+    d.set_alive(Which::Pose, false, now);
     d.on_cue(cue(REC, "r1", 7, 0), now);
     d.on_text_scores(text("r1", &[0.3, 0.1], "A", 2, 0));
     let out = d.decide(now, &SumGate).unwrap();
     assert_eq!(decisions(&out)[0].mode, Some(Mode::TextOnly));
     // It is back: the next reference waits for it and is fused.
-    d.set_alive(Which::Pose, true);
+    d.set_alive(Which::Pose, true, now);
     d.on_cue(cue(REC, "r2", 7, 1), now);
     d.on_text_scores(text("r2", &[0.3, 0.1], "A", 2, 1));
     assert!(
@@ -203,7 +204,7 @@ fn nothing_to_score_with_still_gives_one_decision_with_the_reason() {
         }
     }
     d.on_scene(scene(REC, 2));
-    d.set_alive(Which::Text, false);
+    d.set_alive(Which::Text, false, now);
     d.on_cue(cue(REC, "r3", 7, 2), now);
     d.on_pose_scores(pose("r3", &[0.0, 1.0], 3, 1));
     let out = d.decide(now, &TextOnlyGate).unwrap();
@@ -383,7 +384,7 @@ fn the_configuration_follows_the_text_encoder() {
     let out = d.decide(now, &SumGate).unwrap();
     assert_eq!(decisions(&out)[0].config, "B");
     // Without text, the last one stays.
-    d.set_alive(Which::Text, false);
+    d.set_alive(Which::Text, false, now);
     d.on_cue(cue(REC, "r2", 7, 1), now);
     d.on_pose_scores(pose("r2", &[1.0, 0.0], 1, 1));
     let out = d.decide(now, &SumGate).unwrap();
@@ -428,4 +429,58 @@ fn recording_and_stream_marks_follow_the_decisions() {
     d.on_cue(last, now);
     let out = d.decide(now, &SumGate).unwrap();
     assert_eq!(out, vec![Output::StreamDone { decided: 2 }]);
+}
+
+#[test]
+fn a_killed_pathway_respawned_within_the_grace_rejoins_and_its_references_are_fused() {
+    let t0 = Instant::now();
+    let mut r = rules(false);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    // The affordance dies; a cue comes while it is down.
+    d.set_alive(Which::Pose, false, t0);
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    let t1 = t0 + Duration::from_millis(600);
+    assert!(
+        d.decide(t1, &SumGate).unwrap().is_empty(),
+        "within the grace: waits"
+    );
+    // Respawned, it scores the reference from its inputs' history: fused.
+    d.set_alive(Which::Pose, true, t1);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 9, 0));
+    assert_eq!(
+        decisions(&d.decide(t1, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Gone for longer than the grace: decided without it.
+    let t2 = t1 + Duration::from_millis(10);
+    d.set_alive(Which::Pose, false, t2);
+    d.on_cue(cue(REC, "r2", 7, 1), t2);
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    assert!(
+        d.decide(t2 + Duration::from_millis(900), &SumGate)
+            .unwrap()
+            .is_empty()
+    );
+    assert_eq!(
+        decisions(
+            &d.decide(t2 + Duration::from_millis(1001), &SumGate)
+                .unwrap()
+        )[0]
+        .mode,
+        Some(Mode::TextOnly)
+    );
+    // A pathway that never announced itself is absent at once.
+    let mut d = Decider::new(rules(false));
+    d.set_alive(Which::Text, true, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r3", 7, 0), t0);
+    d.on_text_scores(text("r3", &[0.0, 1.0], "A", 2, 0));
+    assert_eq!(
+        decisions(&d.decide(t0, &SumGate).unwrap())[0].mode,
+        Some(Mode::TextOnly)
+    );
 }

@@ -158,7 +158,9 @@ struct Pathway {
 
 impl Pathway {
     fn absent_for(&self, p: &Pending, now: Instant, rules: &Rules) -> bool {
+        // Silence is the sign of a hang: a process that went away is judged by the grace.
         let silent = rules.realtime
+            && self.alive
             && self
                 .heard
                 .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after);
@@ -299,6 +301,10 @@ impl Decider {
         let p = self.pathway(w);
         if p.alive && !alive {
             p.gone_since = Some(now);
+        }
+        if alive && !p.alive {
+            // Back (respawned): its first heartbeat is due within `absent_after`, not at once.
+            p.heard = Some(now);
         }
         if alive {
             p.gone_since = None;

@@ -9,7 +9,8 @@
 //! With a state directory (the launcher gives one per run) it saves its position after every
 //! frame, and a respawned pose-replay resumes there: its readers get nothing twice (but for
 //! the one frame a kill can catch between its send and its save, which they count as a
-//! repeat), and in real time the rest of the recording keeps its pace from that frame.
+//! repeat), and in real time it keeps the recording's original schedule: the frames that fell
+//! due while it was down go at once, the rest on time, in step with speech-replay again.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -17,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Recording};
-use poserefer_runtime::resume::{Checkpoint, Position};
+use poserefer_runtime::resume::{Checkpoint, Position, Saved};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short, sleep_until,
@@ -112,7 +113,13 @@ impl Replay<'_> {
     /// Sends recording `rec` (the `k`-th of the replay order) from frame `first` on: its
     /// scene graph, its frames, its end mark, saving the position after each. Whether it got
     /// to the end (false: asked to stop).
-    fn recording(&mut self, k: usize, rec: &Recording, first: usize) -> anyhow::Result<bool> {
+    fn recording(
+        &mut self,
+        k: usize,
+        rec: &Recording,
+        first: usize,
+        origin: Option<Instant>,
+    ) -> anyhow::Result<bool> {
         let Some(m) = rec.motion.as_ref() else {
             return Ok(true);
         };
@@ -122,14 +129,20 @@ impl Replay<'_> {
         self.scene.send(&g)?;
         let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
         let recording_id = id_text(&rec.recording_id);
-        // Paced as if frame `first` were due now (a resumed replay keeps the recording's rate).
+        // Frame 0 was due at `origin` (a resumed recording: its predecessor's schedule), else
+        // frame `first` is due now.
         let now = Instant::now();
-        let t0 = if speed > 0.0 {
-            now.checked_sub(Duration::from_secs_f64(first as f64 / m.fps / speed))
-                .unwrap_or(now)
-        } else {
-            now
-        };
+        let t0 = origin.unwrap_or_else(|| {
+            if speed > 0.0 {
+                now.checked_sub(Duration::from_secs_f64(first as f64 / m.fps / speed))
+                    .unwrap_or(now)
+            } else {
+                now
+            }
+        });
+        if speed > 0.0 {
+            self.checkpoint.save_origin(k as u64, t0);
+        }
         for t in first..m.frames {
             if speed > 0.0
                 && !sleep_until(
@@ -220,11 +233,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         Checkpoint::open(Path::new(&s.state_dir), stage::POSE_REPLAY)?
     };
-    let from = from.unwrap_or(Position::START);
+    let origin = from.and_then(|f: Saved| f.origin_instant());
+    let from = from.map_or(Position::START, |f| f.position);
     if from != Position::START {
         tracing::info!(
             recording = from.recording,
             frame = from.item,
+            on_schedule = origin.is_some(),
             "resuming where the previous pose-replay stopped"
         );
         metrics.event(&format!(
@@ -253,7 +268,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             0
         };
-        if !r.recording(k, rec, first)? {
+        let origin = origin.filter(|_| k as u64 == from.recording);
+        if !r.recording(k, rec, first, origin)? {
             finished = false;
             break;
         }

@@ -316,9 +316,17 @@ impl Latch {
             .spawn(move || {
                 loop {
                     let mut stop = false;
-                    if let Err(e) = listener.blocking_wait(|a| stop |= a.id == EVENT_LATCH_STOP) {
-                        tracing::warn!(?e, "latch listener failed");
-                        return;
+                    match listener.blocking_wait(|a| stop |= a.id == EVENT_LATCH_STOP) {
+                        Ok(_) => {}
+                        // A signal came (SIGTERM to stop, SIGCONT after a hang): the owner
+                        // stops this thread with its own event, so keep serving until then.
+                        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {
+                            continue;
+                        }
+                        Err(e) => {
+                            tracing::warn!(?e, "latch listener failed");
+                            return;
+                        }
                     }
                     if stop {
                         return;

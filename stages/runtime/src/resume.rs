@@ -4,9 +4,15 @@
 //! mapping (no system call per frame), which the kernel keeps when the process is killed: only
 //! a crash of the machine loses it. A replay saves after each send, so a kill between the
 //! send and the save sends that one item again, which readers count as a repeat.
+//!
+//! Beside the position it keeps the recording's schedule origin (the wall-clock time its
+//! item 0 was due): a respawned replay keeps the original schedule, sending what fell due
+//! while it was down at once and the rest on time, so after a fault the two replays are in
+//! step again instead of one trailing the other by the outage for the rest of the recording.
 
 use std::fs::OpenOptions;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use memmap2::MmapMut;
 
@@ -59,8 +65,27 @@ pub struct Checkpoint {
     map: Option<MmapMut>,
 }
 
-/// The file's first 8 bytes hold the packed position (0: none saved), little-endian.
-const SIZE: u64 = 8;
+/// The file's first 8 bytes hold the packed position (0: none saved), the next 8 the schedule
+/// origin in nanoseconds since the Unix epoch (0: none), the next 8 the recording (index + 1)
+/// whose origin it is, all little-endian.
+const SIZE: u64 = 24;
+
+/// What a predecessor left.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Saved {
+    pub position: Position,
+    /// When item 0 of the position's recording was due, if the predecessor paced it.
+    pub origin: Option<SystemTime>,
+}
+
+impl Saved {
+    /// The instant item 0 of the recording was due, as this process's clock sees it, if the
+    /// predecessor left an origin and it is not in the future (a clock step backwards).
+    pub fn origin_instant(&self) -> Option<Instant> {
+        let behind = SystemTime::now().duration_since(self.origin?).ok()?;
+        Instant::now().checked_sub(behind)
+    }
+}
 
 impl Checkpoint {
     /// No state directory: nothing is kept, a respawned replay starts over.
@@ -68,9 +93,9 @@ impl Checkpoint {
         Self { map: None }
     }
 
-    /// Opens (or creates) `<dir>/<stage>.position` and returns the position saved there, if
-    /// any.
-    pub fn open(dir: &Path, stage: &str) -> Result<(Self, Option<Position>), ResumeError> {
+    /// Opens (or creates) `<dir>/<stage>.position` and returns what was saved there, if
+    /// anything.
+    pub fn open(dir: &Path, stage: &str) -> Result<(Self, Option<Saved>), ResumeError> {
         let path = dir.join(format!("{stage}.position"));
         let io = |source| ResumeError::Io {
             path: path.clone(),
@@ -91,10 +116,42 @@ impl Checkpoint {
         // stage alone: one replay of each kind runs at a time, its predecessor is dead); no
         // other process truncates or writes it while it is mapped.
         let map = unsafe { MmapMut::map_mut(&file) }.map_err(io)?;
-        let mut word = [0u8; 8];
-        word.copy_from_slice(&map[..8]);
-        let saved = Position::unpack(u64::from_le_bytes(word));
+        let word = |at: usize| {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(&map[at..at + 8]);
+            u64::from_le_bytes(w)
+        };
+        let (ns, of) = (word(8), word(16));
+        let saved = Position::unpack(word(0)).map(|position| Saved {
+            position,
+            // Only the origin of the recording it is in (a kill between the end of one
+            // recording and the start of the next leaves the last one's).
+            origin: (ns != 0 && of == position.recording + 1)
+                .then(|| UNIX_EPOCH.checked_add(Duration::from_nanos(ns)))
+                .flatten(),
+        });
         Ok((Self { map: Some(map) }, saved))
+    }
+
+    /// Saves when item 0 of recording `recording` (its index in the replay order) is due
+    /// (`at`, this process's clock): once per recording, when it starts.
+    pub fn save_origin(&mut self, recording: u64, at: Instant) {
+        let Some(map) = &mut self.map else {
+            return;
+        };
+        let ago = Instant::now().saturating_duration_since(at);
+        let ns = SystemTime::now()
+            .checked_sub(ago)
+            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos().min(u64::MAX as u128) as u64);
+        for (at, v) in [(8, ns), (16, recording.saturating_add(1))] {
+            if let Some(slot) = map
+                .get_mut(at..at + 8)
+                .and_then(|s| <&mut [u8; 8]>::try_from(s).ok())
+            {
+                *slot = v.to_le_bytes();
+            }
+        }
     }
 
     /// Saves `pos` (one aligned 8-byte store; nothing with no state directory).
@@ -131,7 +188,7 @@ mod tests {
         drop(c);
         let (_, saved) = Checkpoint::open(dir.path(), "pose-replay").unwrap();
         assert_eq!(
-            saved,
+            saved.map(|s| s.position),
             Some(Position {
                 recording: 3,
                 item: 1234
@@ -144,7 +201,10 @@ mod tests {
         let (mut c, _) = Checkpoint::open(dir.path(), "x").unwrap();
         c.save(Position::START).unwrap();
         assert_eq!(
-            Checkpoint::open(dir.path(), "x").unwrap().1,
+            Checkpoint::open(dir.path(), "x")
+                .unwrap()
+                .1
+                .map(|s| s.position),
             Some(Position::START)
         );
     }
@@ -169,7 +229,10 @@ mod tests {
         }
         drop(c);
         assert_eq!(
-            Checkpoint::open(&dir, "p").unwrap().1.map(|p| p.item),
+            Checkpoint::open(&dir, "p")
+                .unwrap()
+                .1
+                .map(|s| s.position.item),
             Some(77)
         );
     }
@@ -186,11 +249,52 @@ mod tests {
             .unwrap();
         assert!(!st.success(), "the child was to die");
         assert_eq!(
-            Checkpoint::open(dir.path(), "p").unwrap().1,
+            Checkpoint::open(dir.path(), "p")
+                .unwrap()
+                .1
+                .map(|s| s.position),
             Some(Position {
                 recording: 4,
                 item: 77
             })
+        );
+    }
+
+    #[test]
+    fn the_schedule_origin_is_kept_and_read_back_on_this_clock() {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut c, _) = Checkpoint::open(dir.path(), "p").unwrap();
+        let due = Instant::now() - Duration::from_secs(3);
+        c.save_origin(1, due);
+        c.save(Position {
+            recording: 1,
+            item: 5,
+        })
+        .unwrap();
+        drop(c);
+        let saved = Checkpoint::open(dir.path(), "p").unwrap().1.unwrap();
+        let back = saved.origin_instant().unwrap();
+        let off = if back > due { back - due } else { due - back };
+        assert!(off < Duration::from_millis(50), "{off:?} off");
+        // Killed after recording 1 ended, before 2 began: 1's origin is not 2's.
+        let (mut c, _) = Checkpoint::open(dir.path(), "p").unwrap();
+        c.save(Position {
+            recording: 2,
+            item: 0,
+        })
+        .unwrap();
+        drop(c);
+        assert_eq!(
+            Checkpoint::open(dir.path(), "p").unwrap().1.unwrap().origin,
+            None
+        );
+        // A file with a position and no origin (an older file, or an unpaced replay).
+        let (mut c, _) = Checkpoint::open(dir.path(), "q").unwrap();
+        c.save(Position::START).unwrap();
+        drop(c);
+        assert_eq!(
+            Checkpoint::open(dir.path(), "q").unwrap().1.unwrap().origin,
+            None
         );
     }
 

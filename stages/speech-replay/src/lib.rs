@@ -113,20 +113,32 @@ impl Replay<'_> {
         rec: usize,
         refs: &[&Reference],
         first: usize,
+        origin: Option<Instant>,
     ) -> anyhow::Result<bool> {
         let data = self.data;
         let recording = &data.recordings[rec];
         let recording_id = id_text(&recording.recording_id);
         let speed = self.speed;
-        // Paced from the recording's start; a resumed replay paces the rest from the last
-        // reference its predecessor sent, as if that one had just gone.
-        let t0 = Instant::now();
-        let offset = first
-            .checked_sub(1)
-            .and_then(|i| refs.get(i))
-            .map_or(0.0, |r| data.records[r.record].timing.phrase_end.max(0.0));
-        let at =
-            |secs: f64| t0 + Duration::from_secs_f64((secs.max(0.0) - offset).max(0.0) / speed);
+        // Paced from the recording's start: a resumed replay keeps its predecessor's schedule
+        // (`origin`), sending what fell due meanwhile at once. Without one (an unpaced
+        // predecessor) it paces the rest from the last reference sent, as if that had just gone.
+        let t0 = origin.unwrap_or_else(|| {
+            let now = Instant::now();
+            let sent_up_to = first
+                .checked_sub(1)
+                .and_then(|i| refs.get(i))
+                .map_or(0.0, |r| data.records[r.record].timing.phrase_end.max(0.0));
+            if speed > 0.0 {
+                now.checked_sub(Duration::from_secs_f64(sent_up_to / speed))
+                    .unwrap_or(now)
+            } else {
+                now
+            }
+        });
+        if speed > 0.0 {
+            self.checkpoint.save_origin(k as u64, t0);
+        }
+        let at = |secs: f64| t0 + Duration::from_secs_f64(secs.max(0.0) / speed);
         for (i, r) in refs.iter().enumerate().skip(first) {
             let record = &data.records[r.record];
             if speed > 0.0 && !sleep_until(at(record.timing.phrase_end), &mut self.metrics) {
@@ -231,9 +243,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         Checkpoint::open(Path::new(&s.state_dir), stage::SPEECH_REPLAY)?
     };
-    let from = from.unwrap_or(Position::START);
+    let origin = from.and_then(|f| f.origin_instant());
+    let from = from.map_or(Position::START, |f| f.position);
     if from != Position::START {
         tracing::info!(
+            on_schedule = origin.is_some(),
             recording = from.recording,
             reference = from.item,
             "resuming where the previous speech-replay stopped"
@@ -266,7 +280,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             0
         };
-        if !r.recording(k, *rec, refs, first)? {
+        let origin = origin.filter(|_| k as u64 == from.recording);
+        if !r.recording(k, *rec, refs, first, origin)? {
             finished = false;
             break;
         }

@@ -484,3 +484,42 @@ fn a_killed_pathway_respawned_within_the_grace_rejoins_and_its_references_are_fu
         Some(Mode::TextOnly)
     );
 }
+
+#[test]
+fn in_real_time_a_killed_pathway_is_judged_by_the_grace_not_by_its_silence() {
+    let t0 = Instant::now();
+    let mut r = rules(true);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    both_alive(&mut d);
+    d.heard(Which::Pose, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    // Killed: its heartbeats stop with it, and liveness sees it go.
+    d.set_alive(Which::Pose, false, t0);
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    let t1 = t0 + Duration::from_millis(600);
+    d.heard(Which::Text, t1);
+    assert!(
+        d.decide(t1, &SumGate).unwrap().is_empty(),
+        "silent for 600 ms, but gone within the grace: waits"
+    );
+    // Respawned: not yet heard from, it is not taken for hung before its first heartbeat.
+    d.set_alive(Which::Pose, true, t1);
+    assert!(d.present(Which::Pose, t1 + Duration::from_millis(100)));
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 9, 0));
+    assert_eq!(
+        decisions(&d.decide(t1, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Alive but silent (hung) past `absent_after`: absent, whatever the grace.
+    let t2 = t1 + Duration::from_millis(300);
+    d.heard(Which::Text, t2);
+    d.on_cue(cue(REC, "r2", 7, 1), t2);
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    assert_eq!(
+        decisions(&d.decide(t2, &SumGate).unwrap())[0].mode,
+        Some(Mode::TextOnly)
+    );
+}

@@ -770,7 +770,8 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
 
 /// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
 /// processes): nothing lost, nothing twice, no fused decision that differs from the offline
-/// evaluator's, and every fault noticed and recovered from. (The time targets are measured by
+/// evaluator's, every fault noticed and recovered from, and a kill costs no fused decision (the
+/// stage is respawned within fusion's rejoin grace and scores what came meanwhile). (The time targets are measured by
 /// the benchmark, `poserefer faults --trials 3`, not asserted here.)
 #[test]
 fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
@@ -816,6 +817,12 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
                 fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
                 "{st}: a fault not noticed or not recovered from: {fault}"
             );
+            if fault["kind"] == "kill" {
+                assert_eq!(
+                    fault["degraded"], 0,
+                    "{st}: decided without the killed stage: {fault}"
+                );
+            }
         }
     }
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -10,7 +10,7 @@
 //!   fused decision after it, the worst trial;
 //! - `decisions_lost`, `decisions_duplicated`: references of the run with no line in the
 //!   decisions file, and lines beyond one per reference (counted as lines, never as a map);
-//! - `decisions_degraded`: lines not `fused`;
+//! - `decisions_degraded`: lines not `fused` (per fault: those heard from it to the next);
 //! - `decisions_differing`: fused lines that differ from the offline evaluator's decision (the
 //!   fault-free run: online equals offline).
 //!
@@ -89,6 +89,9 @@ pub struct FaultReport {
     pub at_s: f64,
     pub notice_ms: Option<f64>,
     pub recover_ms: Option<f64>,
+    /// Decisions heard from this fault to the next (or the end) that were not fused: what
+    /// the fault cost while it lasted and after.
+    pub degraded: usize,
 }
 
 #[derive(Debug, Serialize)]
@@ -441,6 +444,7 @@ fn one_trial(
                     .map(|e| ms(e - k))
             }),
             recover_ms: restarted.and_then(|r| first_fused(&heard, r).map(|f| ms(f - r))),
+            degraded: not_fused(&heard, kill, stop),
         },
         FaultReport {
             trial: t.trial,
@@ -451,6 +455,7 @@ fn one_trial(
                     .map(|e| ms(e - s))
             }),
             recover_ms: cont.and_then(|c| first_fused(&heard, c).map(|f| ms(f - c))),
+            degraded: not_fused(&heard, stop, None),
         },
     ];
     Ok(TrialResult {
@@ -538,6 +543,15 @@ fn first_fused(h: &Heard, after: Instant) -> Option<Instant> {
         .iter()
         .find(|(t, mode)| *t >= after && *mode == msg::MODE_FUSED)
         .map(|(t, _)| *t)
+}
+
+/// Decisions heard in `[from, to)` (`to` = none: to the end) that were not fused.
+fn not_fused(h: &Heard, from: Option<Instant>, to: Option<Instant>) -> usize {
+    let Some(from) = from else { return 0 };
+    h.decisions
+        .iter()
+        .filter(|(t, mode)| *t >= from && to.is_none_or(|to| *t < to) && *mode != msg::MODE_FUSED)
+        .count()
 }
 
 fn ms(d: Duration) -> f64 {

@@ -86,8 +86,10 @@ pub struct Defaults {
 fn default_restart() -> Restart {
     Restart::OnFailure
 }
+/// The first restart after 0.1 s (systemd's `RestartSec` default): a killed stage is back
+/// before its readers decide without it; a crash loop still backs off, doubling.
 fn default_backoff() -> f64 {
-    0.5
+    0.1
 }
 fn default_backoff_max() -> f64 {
     8.0
@@ -482,7 +484,7 @@ fn supervised(
 /// How long a running stage may go without a heartbeat before the launcher says it is
 /// unresponsive (in real time only; a stage held back at full speed is not hung). The same
 /// as fusion's `absent_after_ms`.
-const UNRESPONSIVE_AFTER: Duration = Duration::from_millis(250);
+const UNRESPONSIVE_AFTER: Duration = Duration::from_millis(200);
 
 /// The launcher's loop state: its stages and what it hears on the bus.
 struct Launcher<'a> {

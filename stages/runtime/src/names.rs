@@ -227,8 +227,9 @@ pub mod topics {
     use super::*;
     // Histories: what a respawned stage needs of its inputs' recent past. Frames: 1024 (34 s
     // at 30 fps, 1.7 s of wall time at speed 20), more than a restart takes (the launcher's
-    // 0.5 s back-off and 0.1 s to start) plus the 1-3 s a reference's windows reach back. Cues, scores, truth and decisions: 256 (minutes of
-    // references at any real-time speed; at full speed a restart may outlast them). Marks: 64.
+    // 0.1 s back-off and 0.1-0.3 s to start) plus the 1-3 s a reference's windows reach
+    // back. Cues, scores, truth and decisions: 256 (minutes of references at any real-time
+    // speed; at full speed a restart may outlast them). Marks: 64.
     pub const POSE_FRAMES: Topic<msg::PoseFrame> = Topic::new("pose-frames").with_history(1024);
     /// Latched, with the last 8 recordings' scenes: a respawned stage may still have cues of a
     /// recording before the one pose-replay is on (the replays do not keep step).

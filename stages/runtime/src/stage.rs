@@ -460,7 +460,7 @@ impl Metrics {
     }
 
     /// How often a stage says it is alive (a health message): fusion counts a pathway not
-    /// heard from for `absent_after_ms` (250 ms) as absent in real time, so a hung process is
+    /// heard from for `absent_after_ms` (200 ms) as absent in real time, so a hung process is
     /// noticed though its node lives. A stage's loop waits at most this long between ticks.
     pub const HEARTBEAT: Duration = Duration::from_millis(50);
 

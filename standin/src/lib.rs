@@ -27,7 +27,8 @@ use poserefer_method::dataset::annotations::write_poserefer;
 use poserefer_method::dataset::samples::{SampleRow, write_sample_table};
 use poserefer_method::dataset::truth::{Arms, GestureKind, GestureTruth, PointStyle, write_truth};
 use poserefer_method::dataset::{
-    AnnotationFormat, AnnotationSource, Metadata, Record, RefType, RoomEntry, SceneFrame, Timing,
+    AnnotationFormat, AnnotationSource, Metadata, Motion, Record, RefType, RoomEntry, SceneFrame,
+    Timing, Word,
 };
 use poserefer_method::geometry::{Vec3, angle_between, project_to_unity};
 use poserefer_method::hold::hold_frame_rule;
@@ -313,6 +314,40 @@ fn error_sd_deg(cfg: &SynthConfig, distance: f32, neighbours: usize, casual: boo
     }
 }
 
+/// What a recording's references have in common: the room, where the speaker can stand, what
+/// can be referred to, and this speaker's constant aiming bias.
+struct Setting<'a> {
+    cfg: &'a SynthConfig,
+    room: &'a GenRoom,
+    spots: Vec<(Vec3, Vec3)>,
+    candidates: Vec<usize>,
+    bias_yaw: f32,
+    bias_pitch: f32,
+    facing_sd: f64,
+}
+
+/// Where the recording is: the speaker's spot, the walk so far, and the times.
+struct Progress {
+    station: usize,
+    path: Vec<PathPoint>,
+    /// When the next utterance may start.
+    cursor: f64,
+    /// When the last event ended.
+    prev_end: f64,
+}
+
+/// A reference planned before the motion exists (its hold frame and sample row need it).
+struct Pending {
+    record: Record,
+    truth: GestureTruth,
+    target: usize,
+    primary: Option<Side>,
+    invalid_window: bool,
+}
+
+/// One recording: plan every reference (walks, targets, utterances, gestures, gaze, times and
+/// annotation errors), synthesise the motion, then finish the records from it. The random
+/// draws are made in one order from one seeded stream, so the same seed gives the same bytes.
 fn generate_recording(
     cfg: &SynthConfig,
     seed: u64,
@@ -321,315 +356,37 @@ fn generate_recording(
     out: &Path,
 ) -> Result<RecordingOutput, SynthError> {
     let rng = &mut ChaCha8Rng::seed_from_u64(sub_seed(seed, 2, spec.index as u64));
-    let fps = cfg.dataset.fps;
-    let spots = stations(cfg, room, rng);
-    let candidates: Vec<usize> = room
-        .objects
-        .iter()
-        .enumerate()
-        .filter(|(_, o)| o.kind.is_some())
-        .map(|(i, _)| i)
-        .collect();
-    let bias_pitch = normal(
-        rng,
-        cfg.gesture.bias_pitch_mean_deg,
-        cfg.gesture.bias_pitch_sd_deg,
-    )
-    .to_radians() as f32;
-    let bias_yaw = normal(rng, 0.0, cfg.gesture.bias_yaw_sd_deg).to_radians() as f32;
-    let facing_sd = cfg.speaker.facing_noise_deg.to_radians();
-
-    let mut station = 0usize;
-    let mut path = vec![PathPoint {
-        depart: 0.0,
-        arrive: 0.0,
-        position: spots[0].0,
-        listener: spots[0].1,
-        facing_noise: normal(rng, 0.0, facing_sd) as f32,
-    }];
-    let mut cursor = cfg.dataset.lead_in_s;
-    let mut prev_end = 0.0f64;
+    let set = setting(cfg, room, rng);
+    let mut at = Progress {
+        station: 0,
+        path: vec![PathPoint {
+            depart: 0.0,
+            arrive: 0.0,
+            position: set.spots[0].0,
+            listener: set.spots[0].1,
+            facing_noise: normal(rng, 0.0, set.facing_sd) as f32,
+        }],
+        cursor: cfg.dataset.lead_in_s,
+        prev_end: 0.0,
+    };
     let mut events = Vec::with_capacity(spec.records);
-    struct Pending {
-        record: Record,
-        truth: GestureTruth,
-        target: usize,
-        primary: Option<Side>,
-        invalid_window: bool,
-    }
-    let mut pending: Vec<Pending> = Vec::with_capacity(spec.records);
-
+    let mut pending = Vec::with_capacity(spec.records);
     for n in 0..spec.records {
-        // Sometimes walk to another spot during the gap.
-        if spots.len() > 1 && n > 0 && rng.random_bool(cfg.speaker.move_probability) {
-            let next = (station + rng.random_range(1..spots.len())) % spots.len();
-            let dist = (spots[next].0 - spots[station].0).norm() as f64;
-            let depart = prev_end + 0.2;
-            let arrive = depart + dist / cfg.speaker.walk_speed_m_s;
-            path.push(PathPoint {
-                depart,
-                arrive,
-                position: spots[next].0,
-                listener: spots[next].1,
-                facing_noise: normal(rng, 0.0, facing_sd) as f32,
-            });
-            station = next;
-            cursor = cursor.max(arrive + 0.3);
+        if n > 0 {
+            maybe_walk(&set, &mut at, rng);
         }
-        let here = &spots[station];
-        let target = *candidates.choose(rng).unwrap_or(&0);
-        let obj = &room.objects[target];
-        let kind_index = obj.kind.unwrap_or(0);
-        let kind = &cfg.object[kind_index];
-        let other_kind = {
-            let others: Vec<usize> = candidates
-                .iter()
-                .copied()
-                .filter(|&i| room.objects[i].kind != obj.kind)
-                .collect();
-            let oi = *others.choose(rng).unwrap_or(&target);
-            &cfg.object[room.objects[oi].kind.unwrap_or(0)]
-        };
-        let ref_type = pick_ref_type(cfg, rng);
-        let utt = language::utterance(&cfg.language, ref_type, kind, &obj.label, other_kind, rng);
-
-        let p_point = match ref_type {
-            RefType::Exact => cfg.gesture.point_exact,
-            RefType::Part => cfg.gesture.point_part,
-            RefType::Pronominal => cfg.gesture.point_pronominal,
-        };
-        let pointing = rng.random_bool(p_point);
-        let beat = !pointing && rng.random_bool(cfg.gesture.beat_share);
-        let casual = pointing && rng.random_bool(cfg.gesture.casual_share);
-        let style = if casual {
-            PointStyle::Casual
-        } else {
-            PointStyle::Deliberate
-        };
-        // The target's side of the listener-facing body decides the likely arm.
-        let facing = (here.1 - here.0).normalize();
-        let to_target = obj.center - here.0;
-        let target_on_left = facing.z * to_target.x - facing.x * to_target.z > 0.0;
-        let near_side = if target_on_left {
-            Side::Left
-        } else {
-            Side::Right
-        };
-        let far_side = if target_on_left {
-            Side::Right
-        } else {
-            Side::Left
-        };
-        let both = pointing && rng.random_bool(cfg.gesture.both_arms);
-        let one_side = if rng.random_bool(cfg.gesture.same_side_arm) {
-            near_side
-        } else {
-            far_side
-        };
-        let distance = to_target.norm();
-        let neighbours = candidates
-            .iter()
-            .filter(|&&i| {
-                i != target
-                    && (room.objects[i].center - obj.center).norm()
-                        < cfg.gesture.neighbour_radius_m as f32
-            })
-            .count();
-        let sd = error_sd_deg(cfg, distance, neighbours, casual);
-        let mut arm = |side| ArmPlan {
-            side,
-            style,
-            error_yaw: bias_yaw + normal(rng, 0.0, sd).to_radians() as f32,
-            error_pitch: bias_pitch + normal(rng, 0.0, sd).to_radians() as f32,
-        };
-        let arms = if pointing {
-            if both {
-                vec![arm(Side::Right), arm(Side::Left)]
-            } else {
-                vec![arm(one_side)]
-            }
-        } else if beat {
-            vec![arm(one_side)]
-        } else {
-            Vec::new()
-        };
-
-        // Timing: the utterance starts at the cursor; the stroke holds around the phrase onset.
-        let mut words = language::timings(&utt, cursor, cfg.language.words_per_minute, rng);
-        let phrase_start = words[utt.phrase.start].start;
-        let phrase_end = words[utt.phrase.end - 1].end;
-        let hold_start = phrase_start
-            + normal(
-                rng,
-                cfg.gesture.hold_onset_mean_s,
-                cfg.gesture.hold_onset_sd_s,
-            );
-        let (prep, hold_start, hold_end, end) = if pointing {
-            let prep = hold_start - uniform(rng, cfg.gesture.preparation_s);
-            let hold_end = hold_start + uniform(rng, cfg.gesture.hold_s);
-            (
-                prep,
-                hold_start,
-                hold_end,
-                hold_end + uniform(rng, cfg.gesture.retraction_s),
-            )
-        } else {
-            // A beat spans the phrase; with no gesture the times are unused.
-            (
-                phrase_start - 0.35,
-                phrase_start,
-                phrase_end,
-                phrase_end + 0.4,
-            )
-        };
-        let gaze_p = if pointing {
-            cfg.gaze.on_target_pointing
-        } else {
-            cfg.gaze.on_target_other
-        };
-        let gaze_on = rng.random_bool(gaze_p);
-        let gaze_lead = normal(rng, cfg.gaze.lead_s[0], cfg.gaze.lead_s[1]);
-        let gaze_sd = cfg.gaze.error_deg.to_radians();
-        let gaze = gaze_on.then(|| GazePlan {
-            on: hold_start.min(phrase_start) - gaze_lead.max(0.0),
-            off: hold_end.max(phrase_end) + 0.2,
-            error_yaw: normal(rng, 0.0, gaze_sd) as f32,
-            error_pitch: normal(rng, 0.0, gaze_sd) as f32,
-        });
-        let mut ev = EventPlan {
-            target: obj.center,
-            gesture: GesturePlan {
-                kind: if pointing {
-                    GestureKind::Point
-                } else if beat {
-                    GestureKind::Beat
-                } else {
-                    GestureKind::None
-                },
-                arms,
-                prep,
-                hold_start,
-                hold_end,
-                end,
-            },
-            gaze,
-            start: 0.0,
-            end: 0.0,
-        };
-        // Nothing of this event may start before the previous one has ended.
-        let earliest = ev
-            .gesture
-            .prep
-            .min(ev.gaze.as_ref().map_or(f64::MAX, |g| g.on - 0.25))
-            .min(cursor);
-        let shift = (prev_end + 0.2 - earliest).max(0.0);
-        for w in &mut words {
-            w.start += shift;
-            w.end += shift;
-        }
-        let g = &mut ev.gesture;
-        g.prep += shift;
-        g.hold_start += shift;
-        g.hold_end += shift;
-        g.end += shift;
-        if let Some(gz) = &mut ev.gaze {
-            gz.on += shift;
-            gz.off += shift;
-        }
-        ev.start = earliest + shift;
-        let utter_end = words.last().map_or(cursor, |w| w.end);
-        ev.end = utter_end
-            .max(ev.gesture.end)
-            .max(ev.gaze.as_ref().map_or(0.0, |g| g.off + 0.25));
-        prev_end = ev.end;
-        cursor = ev.end + uniform(rng, cfg.dataset.gap_s);
-
-        let reference_id = format!("{}_r{:03}", spec.recording_id, n);
-        let phrase_start = phrase_start + shift;
-        let phrase_end = phrase_end + shift;
-        let truth = GestureTruth {
-            reference_id: reference_id.clone(),
-            kind: ev.gesture.kind,
-            arms: match (pointing, ev.gesture.arms.as_slice()) {
-                (true, [_, _]) => Some(Arms::Both),
-                (true, [a]) => Some(if a.side == Side::Left {
-                    Arms::Left
-                } else {
-                    Arms::Right
-                }),
-                _ => None,
-            },
-            style: pointing.then_some(style),
-            stroke_start: pointing.then(|| (ev.gesture.prep * fps).round() as u64),
-            hold_start: pointing.then(|| (ev.gesture.hold_start * fps).round() as u64),
-            hold_end: pointing.then(|| (ev.gesture.hold_end * fps).round() as u64),
-            stroke_end: pointing.then(|| (ev.gesture.end * fps).round() as u64),
-            aim_error_deg: None,
-            gaze_on_target: gaze_on,
-        };
-        let primary = pointing.then(|| ev.gesture.arms[0].side);
-
-        // Annotation errors the validity filter must catch.
-        let u: f64 = rng.random();
-        let inv = &cfg.dataset.invalid;
-        let mut object_id = Some(obj.id.clone());
-        let mut utterance = utt.text();
-        let mut phrase = utt.phrase_text();
-        let mut timing = Timing {
-            phrase_start: round4(phrase_start),
-            phrase_end: round4(phrase_end),
-        };
-        let mut invalid_window = false;
-        if u < inv.no_valid_target {
-            object_id = [None, Some("Wall".to_string()), Some("floor".to_string())]
-                .choose(rng)
-                .cloned()
-                .flatten();
-        } else if u < inv.no_valid_target + inv.no_text {
-            utterance.clear();
-            phrase.clear();
-            words.clear();
-        } else if u < inv.no_valid_target + inv.no_text + inv.window_outside {
-            invalid_window = true;
-            timing = Timing {
-                phrase_start: timing.phrase_start,
-                phrase_end: timing.phrase_end,
-            };
-        }
-        for w in &mut words {
-            w.start = round4(w.start);
-            w.end = round4(w.end);
-        }
-        let record = Record {
-            reference_id,
-            recording_id: spec.recording_id.clone(),
-            segment_id: n.to_string(),
-            plurality: "single".into(),
-            ref_type,
-            phrase,
-            utterance,
-            object_id,
-            topic: obj.id.clone(),
-            timing,
-            hold_frame: None,
-            words,
-        };
+        let (ev, p) = plan_reference(&set, &mut at, rng, spec, n);
         events.push(ev);
-        pending.push(Pending {
-            record,
-            truth,
-            target,
-            primary,
-            invalid_window,
-        });
+        pending.push(p);
     }
 
-    let duration = prev_end.max(cursor) + cfg.dataset.tail_s;
+    let duration = at.prev_end.max(at.cursor) + cfg.dataset.tail_s;
+    let fps = cfg.dataset.fps;
     let frames = (duration * fps).ceil() as usize;
     let mut plan = RecordingPlan {
         fps,
         frames,
-        path,
+        path: at.path,
         events,
         sway_phase: [
             rng.random_range(0.0..std::f32::consts::TAU),
@@ -651,80 +408,435 @@ fn generate_recording(
         .write_npy(&motion_path)
         .map_err(io_err(&motion_path))?;
 
-    let mut records = Vec::with_capacity(pending.len());
-    let mut truth = Vec::with_capacity(pending.len());
-    let mut samples = Vec::new();
+    let mut output = RecordingOutput {
+        records: Vec::with_capacity(pending.len()),
+        truth: Vec::with_capacity(pending.len()),
+        samples: Vec::new(),
+        frames,
+    };
     for (p, ev) in pending.into_iter().zip(&plan.events) {
-        let Pending {
-            mut record,
-            truth: mut t,
+        finish_reference(room, &motion, duration, rng, p, ev, &mut output);
+    }
+    Ok(output)
+}
+
+fn setting<'a>(cfg: &'a SynthConfig, room: &'a GenRoom, rng: &mut ChaCha8Rng) -> Setting<'a> {
+    let spots = stations(cfg, room, rng);
+    let candidates: Vec<usize> = room
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.kind.is_some())
+        .map(|(i, _)| i)
+        .collect();
+    let bias_pitch = normal(
+        rng,
+        cfg.gesture.bias_pitch_mean_deg,
+        cfg.gesture.bias_pitch_sd_deg,
+    )
+    .to_radians() as f32;
+    let bias_yaw = normal(rng, 0.0, cfg.gesture.bias_yaw_sd_deg).to_radians() as f32;
+    Setting {
+        cfg,
+        room,
+        spots,
+        candidates,
+        bias_yaw,
+        bias_pitch,
+        facing_sd: cfg.speaker.facing_noise_deg.to_radians(),
+    }
+}
+
+/// Sometimes walk to another spot during the gap before the next reference.
+fn maybe_walk(set: &Setting<'_>, at: &mut Progress, rng: &mut ChaCha8Rng) {
+    let (cfg, spots) = (set.cfg, &set.spots);
+    if spots.len() > 1 && rng.random_bool(cfg.speaker.move_probability) {
+        let next = (at.station + rng.random_range(1..spots.len())) % spots.len();
+        let dist = (spots[next].0 - spots[at.station].0).norm() as f64;
+        let depart = at.prev_end + 0.2;
+        let arrive = depart + dist / cfg.speaker.walk_speed_m_s;
+        at.path.push(PathPoint {
+            depart,
+            arrive,
+            position: spots[next].0,
+            listener: spots[next].1,
+            facing_noise: normal(rng, 0.0, set.facing_sd) as f32,
+        });
+        at.station = next;
+        at.cursor = at.cursor.max(arrive + 0.3);
+    }
+}
+
+/// The gesture of one reference: whether and how the speaker points, with which arm(s) and
+/// how far off.
+struct Gesture {
+    pointing: bool,
+    beat: bool,
+    style: PointStyle,
+    arms: Vec<ArmPlan>,
+}
+
+fn plan_gesture(
+    set: &Setting<'_>,
+    here: &(Vec3, Vec3),
+    target: usize,
+    ref_type: RefType,
+    rng: &mut ChaCha8Rng,
+) -> Gesture {
+    let (cfg, room) = (set.cfg, set.room);
+    let obj = &room.objects[target];
+    let p_point = match ref_type {
+        RefType::Exact => cfg.gesture.point_exact,
+        RefType::Part => cfg.gesture.point_part,
+        RefType::Pronominal => cfg.gesture.point_pronominal,
+    };
+    let pointing = rng.random_bool(p_point);
+    let beat = !pointing && rng.random_bool(cfg.gesture.beat_share);
+    let casual = pointing && rng.random_bool(cfg.gesture.casual_share);
+    let style = if casual {
+        PointStyle::Casual
+    } else {
+        PointStyle::Deliberate
+    };
+    // The target's side of the listener-facing body decides the likely arm.
+    let facing = (here.1 - here.0).normalize();
+    let to_target = obj.center - here.0;
+    let target_on_left = facing.z * to_target.x - facing.x * to_target.z > 0.0;
+    let (near_side, far_side) = if target_on_left {
+        (Side::Left, Side::Right)
+    } else {
+        (Side::Right, Side::Left)
+    };
+    let both = pointing && rng.random_bool(cfg.gesture.both_arms);
+    let one_side = if rng.random_bool(cfg.gesture.same_side_arm) {
+        near_side
+    } else {
+        far_side
+    };
+    let distance = to_target.norm();
+    let neighbours = set
+        .candidates
+        .iter()
+        .filter(|&&i| {
+            i != target
+                && (room.objects[i].center - obj.center).norm()
+                    < cfg.gesture.neighbour_radius_m as f32
+        })
+        .count();
+    let sd = error_sd_deg(cfg, distance, neighbours, casual);
+    let mut arm = |side| ArmPlan {
+        side,
+        style,
+        error_yaw: set.bias_yaw + normal(rng, 0.0, sd).to_radians() as f32,
+        error_pitch: set.bias_pitch + normal(rng, 0.0, sd).to_radians() as f32,
+    };
+    let arms = if pointing {
+        if both {
+            vec![arm(Side::Right), arm(Side::Left)]
+        } else {
+            vec![arm(one_side)]
+        }
+    } else if beat {
+        vec![arm(one_side)]
+    } else {
+        Vec::new()
+    };
+    Gesture {
+        pointing,
+        beat,
+        style,
+        arms,
+    }
+}
+
+/// Reference `n`: its target, utterance, gesture, gaze and times (after the event before it),
+/// its truth, and the annotation errors the validity filter must catch.
+fn plan_reference(
+    set: &Setting<'_>,
+    at: &mut Progress,
+    rng: &mut ChaCha8Rng,
+    spec: &RecordingSpec,
+    n: usize,
+) -> (EventPlan, Pending) {
+    let (cfg, room) = (set.cfg, set.room);
+    let fps = cfg.dataset.fps;
+    let here = &set.spots[at.station];
+    let target = *set.candidates.choose(rng).unwrap_or(&0);
+    let obj = &room.objects[target];
+    let kind = &cfg.object[obj.kind.unwrap_or(0)];
+    let other_kind = {
+        let others: Vec<usize> = set
+            .candidates
+            .iter()
+            .copied()
+            .filter(|&i| room.objects[i].kind != obj.kind)
+            .collect();
+        let oi = *others.choose(rng).unwrap_or(&target);
+        &cfg.object[room.objects[oi].kind.unwrap_or(0)]
+    };
+    let ref_type = pick_ref_type(cfg, rng);
+    let utt = language::utterance(&cfg.language, ref_type, kind, &obj.label, other_kind, rng);
+    let Gesture {
+        pointing,
+        beat,
+        style,
+        arms,
+    } = plan_gesture(set, here, target, ref_type, rng);
+
+    // Timing: the utterance starts at the cursor; the stroke holds around the phrase onset.
+    let mut words = language::timings(&utt, at.cursor, cfg.language.words_per_minute, rng);
+    let phrase_start = words[utt.phrase.start].start;
+    let phrase_end = words[utt.phrase.end - 1].end;
+    let hold_start = phrase_start
+        + normal(
+            rng,
+            cfg.gesture.hold_onset_mean_s,
+            cfg.gesture.hold_onset_sd_s,
+        );
+    let (prep, hold_start, hold_end, end) = if pointing {
+        let prep = hold_start - uniform(rng, cfg.gesture.preparation_s);
+        let hold_end = hold_start + uniform(rng, cfg.gesture.hold_s);
+        (
+            prep,
+            hold_start,
+            hold_end,
+            hold_end + uniform(rng, cfg.gesture.retraction_s),
+        )
+    } else {
+        // A beat spans the phrase; with no gesture the times are unused.
+        (
+            phrase_start - 0.35,
+            phrase_start,
+            phrase_end,
+            phrase_end + 0.4,
+        )
+    };
+    let gaze_p = if pointing {
+        cfg.gaze.on_target_pointing
+    } else {
+        cfg.gaze.on_target_other
+    };
+    let gaze_on = rng.random_bool(gaze_p);
+    let gaze_lead = normal(rng, cfg.gaze.lead_s[0], cfg.gaze.lead_s[1]);
+    let gaze_sd = cfg.gaze.error_deg.to_radians();
+    let gaze = gaze_on.then(|| GazePlan {
+        on: hold_start.min(phrase_start) - gaze_lead.max(0.0),
+        off: hold_end.max(phrase_end) + 0.2,
+        error_yaw: normal(rng, 0.0, gaze_sd) as f32,
+        error_pitch: normal(rng, 0.0, gaze_sd) as f32,
+    });
+    let mut ev = EventPlan {
+        target: obj.center,
+        gesture: GesturePlan {
+            kind: if pointing {
+                GestureKind::Point
+            } else if beat {
+                GestureKind::Beat
+            } else {
+                GestureKind::None
+            },
+            arms,
+            prep,
+            hold_start,
+            hold_end,
+            end,
+        },
+        gaze,
+        start: 0.0,
+        end: 0.0,
+    };
+    let shift = schedule(&mut ev, &mut words, at);
+    at.cursor = ev.end + uniform(rng, cfg.dataset.gap_s);
+
+    let reference_id = format!("{}_r{:03}", spec.recording_id, n);
+    let truth = GestureTruth {
+        reference_id: reference_id.clone(),
+        kind: ev.gesture.kind,
+        arms: match (pointing, ev.gesture.arms.as_slice()) {
+            (true, [_, _]) => Some(Arms::Both),
+            (true, [a]) => Some(if a.side == Side::Left {
+                Arms::Left
+            } else {
+                Arms::Right
+            }),
+            _ => None,
+        },
+        style: pointing.then_some(style),
+        stroke_start: pointing.then(|| (ev.gesture.prep * fps).round() as u64),
+        hold_start: pointing.then(|| (ev.gesture.hold_start * fps).round() as u64),
+        hold_end: pointing.then(|| (ev.gesture.hold_end * fps).round() as u64),
+        stroke_end: pointing.then(|| (ev.gesture.end * fps).round() as u64),
+        aim_error_deg: None,
+        gaze_on_target: gaze_on,
+    };
+    let primary = pointing.then(|| ev.gesture.arms[0].side);
+    let timing = Timing {
+        phrase_start: round4(phrase_start + shift),
+        phrase_end: round4(phrase_end + shift),
+    };
+    let mut record = Record {
+        reference_id,
+        recording_id: spec.recording_id.clone(),
+        segment_id: n.to_string(),
+        plurality: "single".into(),
+        ref_type,
+        phrase: utt.phrase_text(),
+        utterance: utt.text(),
+        object_id: Some(obj.id.clone()),
+        topic: obj.id.clone(),
+        timing,
+        hold_frame: None,
+        words: Vec::new(),
+    };
+    let invalid_window = annotation_errors(cfg, &mut record, &mut words, rng);
+    for w in &mut words {
+        w.start = round4(w.start);
+        w.end = round4(w.end);
+    }
+    record.words = words;
+    (
+        ev,
+        Pending {
+            record,
+            truth,
             target,
             primary,
             invalid_window,
-        } = p;
-        let true_start = record.timing.phrase_start;
-        let true_end = record.timing.phrase_end;
-        let hold = match (t.hold_start, t.hold_end) {
-            (Some(a), Some(b)) => ((a + b) / 2).min(frames as u64 - 1) as usize,
-            _ => hold_frame_rule(&motion, true_start, true_end),
-        };
-        record.hold_frame = Some(hold as u64);
-        if let Some(side) = primary {
-            let (el, wr) = if side == Side::Left {
-                (joint::ELBOW_L, joint::WRIST_L)
-            } else {
-                (joint::ELBOW_R, joint::WRIST_R)
-            };
-            let (e, w) = (motion.joint(hold, el), motion.joint(hold, wr));
-            let err = angle_between(&(w - e), &(ev.target - w))
-                .map(|a| round4(f64::from(a.to_degrees())));
-            t.aim_error_deg = err;
-            let obj = &room.objects[target];
-            let pelvis = motion.joint(hold, joint::PELVIS);
-            let rel = obj.center - pelvis;
-            let start = t.stroke_start.unwrap_or(0).min(frames as u64 - 1);
-            let end = t.stroke_end.unwrap_or(0).min(frames as u64 - 1).max(start);
-            let world = project_to_unity([
-                f64::from(obj.center.x),
-                f64::from(obj.center.y),
-                f64::from(obj.center.z),
-            ]);
-            samples.push(SampleRow {
-                sample_id: record.reference_id.clone(),
-                recording_id: record.recording_id.clone(),
-                room_id: room.room_id.clone(),
-                object_id: obj.id.clone(),
-                hand: u8::from(side == Side::Right),
-                peak_frame: hold as u64 - start.min(hold as u64),
-                clip_length: end - start,
-                target_pelvis_x: round4(f64::from(rel.x)),
-                target_pelvis_y: round4(f64::from(rel.y)),
-                target_pelvis_z: round4(f64::from(rel.z)),
-                target_world_x: round4(world[0]),
-                target_world_y: round4(world[1]),
-                target_world_z: round4(world[2]),
-                alignment_score: round4(err.map_or(0.0, |d| d.to_radians().cos())),
-                alignment_angle_deg: err.unwrap_or(0.0),
-                global_recording_start_frame: start,
-                global_recording_end_frame: end,
-            });
-        }
-        if invalid_window {
-            // An alignment error: the window lands past the end of the recording.
-            let past = duration + rng.random_range(0.5..30.0);
-            let len = true_end - true_start;
-            record.timing = Timing {
-                phrase_start: round4(past),
-                phrase_end: round4(past + len),
-            };
-        }
-        records.push(record);
-        truth.push(t);
+        },
+    )
+}
+
+/// Moves the event (and its words) so that nothing of it starts before the previous one has
+/// ended, and records its extent; returns the shift (seconds).
+fn schedule(ev: &mut EventPlan, words: &mut [Word], at: &mut Progress) -> f64 {
+    let earliest = ev
+        .gesture
+        .prep
+        .min(ev.gaze.as_ref().map_or(f64::MAX, |g| g.on - 0.25))
+        .min(at.cursor);
+    let shift = (at.prev_end + 0.2 - earliest).max(0.0);
+    for w in words.iter_mut() {
+        w.start += shift;
+        w.end += shift;
     }
-    Ok(RecordingOutput {
-        records,
-        truth,
-        samples,
-        frames,
-    })
+    let g = &mut ev.gesture;
+    g.prep += shift;
+    g.hold_start += shift;
+    g.hold_end += shift;
+    g.end += shift;
+    if let Some(gz) = &mut ev.gaze {
+        gz.on += shift;
+        gz.off += shift;
+    }
+    ev.start = earliest + shift;
+    let utter_end = words.last().map_or(at.cursor, |w| w.end);
+    ev.end = utter_end
+        .max(ev.gesture.end)
+        .max(ev.gaze.as_ref().map_or(0.0, |g| g.off + 0.25));
+    at.prev_end = ev.end;
+    shift
+}
+
+/// The annotation errors of the published data, at their configured rates: no valid target,
+/// no text, or (returned true) a window that the finishing step moves past the recording.
+fn annotation_errors(
+    cfg: &SynthConfig,
+    record: &mut Record,
+    words: &mut Vec<Word>,
+    rng: &mut ChaCha8Rng,
+) -> bool {
+    let u: f64 = rng.random();
+    let inv = &cfg.dataset.invalid;
+    if u < inv.no_valid_target {
+        record.object_id = [None, Some("Wall".to_string()), Some("floor".to_string())]
+            .choose(rng)
+            .cloned()
+            .flatten();
+    } else if u < inv.no_valid_target + inv.no_text {
+        record.utterance.clear();
+        record.phrase.clear();
+        words.clear();
+    } else if u < inv.no_valid_target + inv.no_text + inv.window_outside {
+        return true;
+    }
+    false
+}
+
+/// A planned reference, finished from the motion: its hold frame, the aim error of its
+/// pointing and its row of the samples table, and the annotation error that moves its window.
+fn finish_reference(
+    room: &GenRoom,
+    motion: &Motion,
+    duration: f64,
+    rng: &mut ChaCha8Rng,
+    p: Pending,
+    ev: &EventPlan,
+    out: &mut RecordingOutput,
+) {
+    let frames = out.frames;
+    let Pending {
+        mut record,
+        truth: mut t,
+        target,
+        primary,
+        invalid_window,
+    } = p;
+    let true_start = record.timing.phrase_start;
+    let true_end = record.timing.phrase_end;
+    let hold = match (t.hold_start, t.hold_end) {
+        (Some(a), Some(b)) => ((a + b) / 2).min(frames as u64 - 1) as usize,
+        _ => hold_frame_rule(motion, true_start, true_end),
+    };
+    record.hold_frame = Some(hold as u64);
+    if let Some(side) = primary {
+        let (el, wr) = if side == Side::Left {
+            (joint::ELBOW_L, joint::WRIST_L)
+        } else {
+            (joint::ELBOW_R, joint::WRIST_R)
+        };
+        let (e, w) = (motion.joint(hold, el), motion.joint(hold, wr));
+        let err =
+            angle_between(&(w - e), &(ev.target - w)).map(|a| round4(f64::from(a.to_degrees())));
+        t.aim_error_deg = err;
+        let obj = &room.objects[target];
+        let pelvis = motion.joint(hold, joint::PELVIS);
+        let rel = obj.center - pelvis;
+        let start = t.stroke_start.unwrap_or(0).min(frames as u64 - 1);
+        let end = t.stroke_end.unwrap_or(0).min(frames as u64 - 1).max(start);
+        let world = project_to_unity([
+            f64::from(obj.center.x),
+            f64::from(obj.center.y),
+            f64::from(obj.center.z),
+        ]);
+        out.samples.push(SampleRow {
+            sample_id: record.reference_id.clone(),
+            recording_id: record.recording_id.clone(),
+            room_id: room.room_id.clone(),
+            object_id: obj.id.clone(),
+            hand: u8::from(side == Side::Right),
+            peak_frame: hold as u64 - start.min(hold as u64),
+            clip_length: end - start,
+            target_pelvis_x: round4(f64::from(rel.x)),
+            target_pelvis_y: round4(f64::from(rel.y)),
+            target_pelvis_z: round4(f64::from(rel.z)),
+            target_world_x: round4(world[0]),
+            target_world_y: round4(world[1]),
+            target_world_z: round4(world[2]),
+            alignment_score: round4(err.map_or(0.0, |d| d.to_radians().cos())),
+            alignment_angle_deg: err.unwrap_or(0.0),
+            global_recording_start_frame: start,
+            global_recording_end_frame: end,
+        });
+    }
+    if invalid_window {
+        // An alignment error: the window lands past the end of the recording.
+        let past = duration + rng.random_range(0.5..30.0);
+        let len = true_end - true_start;
+        record.timing = Timing {
+            phrase_start: round4(past),
+            phrase_end: round4(past + len),
+        };
+    }
+    out.records.push(record);
+    out.truth.push(t);
 }

@@ -6,8 +6,8 @@
 //!
 //! - `time_to_notice_ms`: fault to the first notice of it (fusion saying a pathway is absent,
 //!   the launcher reaping a killed stage or finding a hung one unresponsive), the worst trial;
-//! - `time_to_recover_ms`: the killed stage's restart (or the hung one's SIGCONT) to the first
-//!   fused decision after it, the worst trial;
+//! - `time_to_recover_ms`: the killed stage's restart to the first fused decision after it,
+//!   the worst trial (`time_to_recover_after_hang_ms`: the same from the hung one's SIGCONT);
 //! - `decisions_lost`, `decisions_duplicated`: references of the run with no line in the
 //!   decisions file, and lines beyond one per reference (counted as lines, never as a map);
 //! - `decisions_degraded`: lines not `fused` (per fault: those heard from it to the next);
@@ -30,7 +30,7 @@ use poserefer_runtime::messages as msg;
 use poserefer_runtime::stage::name as stage;
 use poserefer_runtime::{Bus, Namespace, topics};
 use rand::{Rng, SeedableRng};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -63,17 +63,24 @@ pub struct Args {
     /// How long a hang lasts.
     #[arg(long, default_value_t = 1000)]
     pub hang_ms: u64,
-    /// Where the runs' files go.
+    /// Where the runs' files go (and the report: `faults.json`, and `faults.md`, the table
+    /// that `docs/PERFORMANCE.md` publishes).
     #[arg(long, default_value = "runs/faults")]
     pub out: PathBuf,
+    /// Run nothing: print the Markdown table of a report written before (`faults.json`), as
+    /// `faults.md` has it (how the published table is checked against its source).
+    #[arg(long, value_name = "FAULTS_JSON")]
+    pub markdown_of: Option<PathBuf>,
 }
 
 /// One stage's figures over its trials.
-#[derive(Debug, Default, Clone, Serialize)]
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
 pub struct StageReport {
     pub trials: usize,
     pub time_to_notice_ms: f64,
     pub time_to_recover_ms: f64,
+    #[serde(default)]
+    pub time_to_recover_after_hang_ms: f64,
     pub decisions_lost: usize,
     pub decisions_duplicated: usize,
     pub decisions_degraded: usize,
@@ -82,10 +89,11 @@ pub struct StageReport {
     pub faults: Vec<FaultReport>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FaultReport {
     pub trial: usize,
-    pub kind: &'static str,
+    /// `kill` or `hang`.
+    pub kind: String,
     pub at_s: f64,
     pub notice_ms: Option<f64>,
     pub recover_ms: Option<f64>,
@@ -94,7 +102,7 @@ pub struct FaultReport {
     pub degraded: usize,
 }
 
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, Deserialize)]
 pub struct Report {
     pub stages: BTreeMap<String, StageReport>,
 }
@@ -109,6 +117,14 @@ struct Heard {
 }
 
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if let Some(path) = &a.markdown_of {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the fault report {}", path.display()))?;
+        let report: Report = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a fault report", path.display()))?;
+        print!("{}", markdown(&report));
+        return Ok(ExitCode::SUCCESS);
+    }
     let stages: Vec<String> = if a.stages.is_empty() {
         stage::ALL.iter().map(|s| s.to_string()).collect()
     } else {
@@ -176,7 +192,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             r.decisions_differing += t.differing;
             for f in t.faults {
                 r.time_to_notice_ms = r.time_to_notice_ms.max(f.notice_ms.unwrap_or(f64::NAN));
-                r.time_to_recover_ms = r.time_to_recover_ms.max(f.recover_ms.unwrap_or(f64::NAN));
+                let recover = f.recover_ms.unwrap_or(f64::NAN);
+                if f.kind == "kill" {
+                    r.time_to_recover_ms = r.time_to_recover_ms.max(recover);
+                } else {
+                    r.time_to_recover_after_hang_ms = r.time_to_recover_after_hang_ms.max(recover);
+                }
                 r.faults.push(f);
             }
         }
@@ -184,6 +205,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let path = a.out.join("faults.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
+    let md = a.out.join("faults.md");
+    std::fs::write(&md, markdown(&report)).with_context(|| format!("writing {}", md.display()))?;
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -437,7 +460,7 @@ fn one_trial(
     let faults = vec![
         FaultReport {
             trial: t.trial,
-            kind: "kill",
+            kind: "kill".into(),
             at_s: t.kill_at,
             notice_ms: kill.and_then(|k| {
                 first_event(&heard, Some(k), |who, text| noticed(st, who, text, true))
@@ -448,7 +471,7 @@ fn one_trial(
         },
         FaultReport {
             trial: t.trial,
-            kind: "hang",
+            kind: "hang".into(),
             at_s: t.hang_at,
             notice_ms: stop.and_then(|s| {
                 first_event(&heard, Some(s), |who, text| noticed(st, who, text, false))
@@ -588,17 +611,70 @@ fn expected_references(a: &Args, recordings: usize) -> anyhow::Result<Vec<String
         .collect())
 }
 
-fn table(r: &Report) -> String {
-    let mut out = format!(
-        "{:<14} {:>6} {:>10} {:>11} {:>5} {:>5} {:>9} {:>10}\n",
-        "stage", "trials", "notice ms", "recover ms", "lost", "dup", "degraded", "differing"
+/// The report as a Markdown table: per stage the worst trial of each kind of fault, and what
+/// each kind cost. `docs/PERFORMANCE.md` publishes it as written (a test compares the two).
+pub fn markdown(r: &Report) -> String {
+    // The worst of the trials; "never" when a trial did not notice or did not recover.
+    let worst = |x: &StageReport, kind: &str, f: fn(&FaultReport) -> Option<f64>| {
+        let v: Vec<Option<f64>> = x.faults.iter().filter(|g| g.kind == kind).map(f).collect();
+        if v.is_empty() {
+            "-".to_string()
+        } else if v.iter().any(Option::is_none) {
+            "never".to_string()
+        } else {
+            let m = v.iter().flatten().copied().fold(f64::MIN, f64::max);
+            format!("{m:.0}")
+        }
+    };
+    let degraded = |x: &StageReport, kind: &str| -> usize {
+        x.faults
+            .iter()
+            .filter(|g| g.kind == kind)
+            .map(|g| g.degraded)
+            .sum()
+    };
+    let mut out = String::from(
+        "| stage | trials | kill noticed (ms) | hang noticed (ms) | fused again after the restart (ms) | after SIGCONT (ms) | lost | duplicated | degraded by the kills | by the hangs | differing |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (s, x) in &r.stages {
         out.push_str(&format!(
-            "{s:<14} {:>6} {:>10.0} {:>11.0} {:>5} {:>5} {:>9} {:>10}\n",
+            "| {s} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            x.trials,
+            worst(x, "kill", |g| g.notice_ms),
+            worst(x, "hang", |g| g.notice_ms),
+            worst(x, "kill", |g| g.recover_ms),
+            worst(x, "hang", |g| g.recover_ms),
+            x.decisions_lost,
+            x.decisions_duplicated,
+            degraded(x, "kill"),
+            degraded(x, "hang"),
+            x.decisions_differing
+        ));
+    }
+    out
+}
+
+fn table(r: &Report) -> String {
+    let mut out = format!(
+        "{:<14} {:>6} {:>10} {:>11} {:>12} {:>5} {:>5} {:>9} {:>10}\n",
+        "stage",
+        "trials",
+        "notice ms",
+        "recover ms",
+        "(after hang)",
+        "lost",
+        "dup",
+        "degraded",
+        "differing"
+    );
+    for (s, x) in &r.stages {
+        out.push_str(&format!(
+            "{s:<14} {:>6} {:>10.0} {:>11.0} {:>12.0} {:>5} {:>5} {:>9} {:>10}\n",
             x.trials,
             x.time_to_notice_ms,
             x.time_to_recover_ms,
+            x.time_to_recover_after_hang_ms,
             x.decisions_lost,
             x.decisions_duplicated,
             x.decisions_degraded,

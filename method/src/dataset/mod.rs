@@ -372,6 +372,19 @@ pub struct Filtered {
 #[error("start_recording {0:?}: no such recording with motion")]
 pub struct NoSuchRecording(pub String);
 
+/// The id of a recording or a reference in pass `pass` of a looped replay (the soak
+/// benchmark's): pass 0 keeps the dataset's id, a later pass prefixes `~<pass, 4 digits>~`, so
+/// each pass's references are new to every stage (fusion decides each reference once) and the
+/// ids still sort in replay order (`~` sorts after the characters of ids, the stages take
+/// recordings in the order of their ids).
+pub fn id_in_pass(id: &str, pass: usize) -> String {
+    if pass == 0 {
+        id.to_string()
+    } else {
+        format!("~{pass:04}~{id}")
+    }
+}
+
 /// Where a replay starts and how much it sends.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Selection {
@@ -665,6 +678,25 @@ mod tests {
             text.references[0], full.references[0],
             "a reference with motion is checked as before"
         );
+    }
+
+    #[test]
+    fn ids_of_later_passes_are_new_and_sort_after_the_earlier_passes() {
+        let ids = ["hsi_1_0101_209_001", "hsi_1_0710_211_007", "Zz_9"];
+        let mut all: Vec<String> = (0..12)
+            .flat_map(|p| ids.iter().map(move |i| id_in_pass(i, p)))
+            .collect();
+        assert_eq!(id_in_pass(ids[0], 0), ids[0]);
+        all.sort();
+        // Within a pass the dataset's order; every id of pass p before those of pass p + 1.
+        let mut sorted_ids = ids.to_vec();
+        sorted_ids.sort();
+        let expected: Vec<String> = (0..12)
+            .flat_map(|p| sorted_ids.iter().map(move |i| id_in_pass(i, p)))
+            .collect();
+        assert_eq!(all, expected);
+        all.dedup();
+        assert_eq!(all.len(), 36, "every pass's ids are new");
     }
 
     #[test]

@@ -23,7 +23,10 @@
 //! again, so a mark is matched with the scores of the same writer (`header.source`, the
 //! writer's instance id).
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{HashMap, VecDeque};
+use std::num::NonZeroUsize;
+
+use lru::LruCache;
 use std::time::{Duration, Instant};
 
 use poserefer_messages as msg;
@@ -137,6 +140,26 @@ struct Pending {
     arrived: Instant,
 }
 
+/// Recordings marked done, bounded.
+struct Done(LruCache<String, ()>);
+
+impl Default for Done {
+    fn default() -> Self {
+        Self(LruCache::new(
+            NonZeroUsize::new(DONE_KEPT).unwrap_or(NonZeroUsize::MIN),
+        ))
+    }
+}
+
+impl Done {
+    fn contains(&self, r: &str) -> bool {
+        self.0.contains(r)
+    }
+    fn insert(&mut self, r: String) {
+        self.0.put(r, ());
+    }
+}
+
 /// What fusion knows of one pathway.
 #[derive(Default)]
 struct Pathway {
@@ -148,8 +171,9 @@ struct Pathway {
     heard: Option<Instant>,
     /// The index of the latest cue it scored.
     progress: Option<u64>,
-    /// Recordings it marked done, once every score before the mark came.
-    done: HashSet<String>,
+    /// Recordings it marked done, once every score before the mark came (the latest
+    /// [`DONE_KEPT`]).
+    done: Done,
     /// Marks that came before the scores they close: (writer, recording) -> `next_sequence`.
     marks: HashMap<(u32, String), u64>,
     /// The highest score sequence seen, per writer.
@@ -217,8 +241,10 @@ pub struct Decider {
     /// Reference id -> cue index, for the pending ones.
     index_of: HashMap<String, u64>,
     next_index: u64,
-    /// Every reference decided, by this process or (restored) a predecessor.
-    decided: HashSet<String>,
+    /// The references decided lately, by this process or (restored) a predecessor: the last
+    /// [`DECIDED_KEPT`], far more than the topics' history can bring back, so a session of any
+    /// length keeps bounded memory (the soak benchmark's looped replay).
+    decided: LruCache<String, ()>,
     pose_scores: HashMap<String, Box<msg::PoseScores>>,
     text_scores: HashMap<String, Box<msg::TextScores>>,
     pose: Pathway,
@@ -238,6 +264,11 @@ pub struct Decider {
     pub counts: Counts,
 }
 
+/// How many decided references are remembered (see `Decider::decided`).
+pub const DECIDED_KEPT: usize = 65_536;
+/// How many recordings a pathway's done marks are remembered for.
+const DONE_KEPT: usize = 4_096;
+
 /// Scores kept for references whose cue has not come: bounded, so a stream of scores for
 /// references that never come cannot grow without end.
 const MAX_EARLY_SCORES: usize = 4096;
@@ -250,7 +281,7 @@ impl Decider {
             pending: VecDeque::new(),
             index_of: HashMap::new(),
             next_index: 0,
-            decided: HashSet::new(),
+            decided: LruCache::new(NonZeroUsize::new(DECIDED_KEPT).unwrap_or(NonZeroUsize::MIN)),
             pose_scores: HashMap::new(),
             text_scores: HashMap::new(),
             pose: Pathway::default(),
@@ -269,7 +300,9 @@ impl Decider {
 
     /// References a predecessor decided (its log): they are not decided again.
     pub fn restore(&mut self, decided: impl IntoIterator<Item = String>) {
-        self.decided.extend(decided);
+        for r in decided {
+            self.decided.put(r, ());
+        }
     }
 
     /// The scene's object ids of `recording` at `indices` (empty if its scene is gone).
@@ -456,7 +489,7 @@ impl Decider {
             };
             let d = self.decide_one(&p.cue, gate)?;
             self.index_of.remove(&d.reference_id);
-            self.decided.insert(d.reference_id.clone());
+            self.decided.put(d.reference_id.clone(), ());
             *self.decided_in.entry(d.recording_id.clone()).or_default() += 1;
             self.counts.decided += 1;
             if d.mode.is_none() {

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, Recording};
+use poserefer_method::dataset::{Dataset, Recording, id_in_pass};
 use poserefer_runtime::resume::{Checkpoint, Position, Saved};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -53,6 +53,8 @@ pub struct Settings {
     pub speed: f64,
     pub start_recording: String,
     pub recordings: usize,
+    /// Times through the selection (0: until stopped).
+    pub passes: usize,
     pub linger: bool,
     pub wait_for_readers_s: f64,
     pub state_dir: String,
@@ -116,6 +118,7 @@ impl Replay<'_> {
     fn recording(
         &mut self,
         k: usize,
+        pass: usize,
         rec: &Recording,
         first: usize,
         origin: Option<Instant>,
@@ -125,10 +128,11 @@ impl Replay<'_> {
         };
         let speed = self.speed;
         let joints = m.joints.min(msg::MAX_JOINTS);
-        let g = scene_graph(self.data, rec)?;
+        let recording_id = id_text(&id_in_pass(&rec.recording_id, pass));
+        let mut g = scene_graph(self.data, rec)?;
+        g.recording_id = recording_id;
         self.scene.send(&g)?;
         let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
-        let recording_id = id_text(&rec.recording_id);
         // Frame 0 was due at `origin` (a resumed recording: its predecessor's schedule), else
         // frame `first` is due now.
         let now = Instant::now();
@@ -261,15 +265,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         checkpoint,
         metrics,
     };
+    // Position k is recording k % n of pass k / n.
+    let n = order.len();
+    let end = if s.passes == 0 {
+        usize::MAX
+    } else {
+        s.passes.saturating_mul(n)
+    };
     let mut finished = true;
-    for (k, rec) in order.iter().enumerate().skip(from.recording as usize) {
+    for k in (from.recording as usize)..end {
+        let Some(rec) = order.get(k % n.max(1)) else {
+            break;
+        };
         let first = if k as u64 == from.recording {
             from.item as usize
         } else {
             0
         };
         let origin = origin.filter(|_| k as u64 == from.recording);
-        if !r.recording(k, rec, first, origin)? {
+        if !r.recording(k, k / n, rec, first, origin)? {
             finished = false;
             break;
         }
@@ -281,7 +295,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             e.next_sequence = next;
         })?;
         r.checkpoint.save(Position {
-            recording: order.len() as u64,
+            recording: end as u64,
             item: 0,
         })?;
         tracing::info!("every recording sent");

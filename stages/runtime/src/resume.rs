@@ -31,17 +31,18 @@ impl Position {
         item: 0,
     };
 
-    /// Recordings up to 2^16 - 1, items up to 2^48 - 1, in one word (so one store saves it).
+    /// Recordings up to 2^24 - 2 (a looped replay counts on through its passes), items up to
+    /// 2^40 - 1 (a frame a millisecond for 34 years), in one word (so one store saves it).
     fn pack(self) -> Option<u64> {
-        (self.recording < 0xFFFF && self.item < (1 << 48))
-            .then(|| ((self.recording + 1) << 48) | self.item)
+        (self.recording < 0xFF_FFFF && self.item < (1 << 40))
+            .then(|| ((self.recording + 1) << 40) | self.item)
     }
 
     fn unpack(v: u64) -> Option<Self> {
-        let rec = v >> 48;
+        let rec = v >> 40;
         (rec > 0).then(|| Position {
             recording: rec - 1,
-            item: v & ((1 << 48) - 1),
+            item: v & ((1 << 40) - 1),
         })
     }
 }
@@ -67,8 +68,11 @@ pub struct Checkpoint {
 
 /// The file's first 8 bytes hold the packed position (0: none saved), the next 8 the schedule
 /// origin in nanoseconds since the Unix epoch (0: none), the next 8 the recording (index + 1)
-/// whose origin it is, all little-endian.
-const SIZE: u64 = 24;
+/// whose origin it is, all little-endian, and the last 8 [`FORMAT`].
+const SIZE: u64 = 32;
+
+/// This layout's tag: a file without it (another version's) holds no position this one reads.
+const FORMAT: [u8; 8] = *b"PRPOS\0\0\x02";
 
 /// What a predecessor left.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -122,7 +126,11 @@ impl Checkpoint {
             u64::from_le_bytes(w)
         };
         let (ns, of) = (word(8), word(16));
-        let saved = Position::unpack(word(0)).map(|position| Saved {
+        let ours = map[24..32] == FORMAT;
+        if !ours && word(0) != 0 {
+            tracing::warn!(path = %path.display(), "a position file of another version: starting over");
+        }
+        let saved = Position::unpack(if ours { word(0) } else { 0 }).map(|position| Saved {
             position,
             // Only the origin of the recording it is in (a kill between the end of one
             // recording and the start of the next leaves the last one's).
@@ -160,6 +168,9 @@ impl Checkpoint {
             return Ok(());
         };
         let v = pos.pack().ok_or(ResumeError::TooFar(pos))?;
+        if map[24..32] != FORMAT {
+            map[24..32].copy_from_slice(&FORMAT);
+        }
         if let Some(slot) = map
             .get_mut(..8)
             .and_then(|s| <&mut [u8; 8]>::try_from(s).ok())

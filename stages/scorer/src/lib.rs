@@ -19,7 +19,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use std::num::NonZeroUsize;
+
 use anyhow::Context;
+use lru::LruCache;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Selection};
 use poserefer_method::model::eval::{Decision, confidence};
@@ -121,44 +124,39 @@ impl Tallies {
 struct Ledger {
     path: Option<PathBuf>,
     file: Option<std::fs::File>,
-    lines: Vec<Decision>,
-    ids: HashSet<String>,
+    /// Lines in the file.
+    count: usize,
+    /// The references with a line, lately: the last [`LINES_REMEMBERED`] (a reference comes
+    /// again only from the topics' history, a few hundred back), so a session of any length
+    /// keeps bounded memory. The lines themselves stay in the file.
+    recent: LruCache<String, ()>,
 }
 
+/// See [`Ledger::recent`].
+const LINES_REMEMBERED: usize = 65_536;
+
 impl Ledger {
-    fn open(path: Option<PathBuf>) -> anyhow::Result<Self> {
+    /// Opens (appending) the decisions file, and returns it with the decisions already in it
+    /// (a predecessor's, for the tallies).
+    fn open(path: Option<PathBuf>) -> anyhow::Result<(Self, Vec<Decision>)> {
         let mut me = Self {
             path: path.clone(),
             file: None,
-            lines: Vec::new(),
-            ids: HashSet::new(),
+            count: 0,
+            recent: LruCache::new(NonZeroUsize::new(LINES_REMEMBERED).unwrap_or(NonZeroUsize::MIN)),
         };
         let Some(p) = path else {
-            return Ok(me);
+            return Ok((me, Vec::new()));
         };
         if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        let text = match std::fs::read_to_string(&p) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-            Err(e) => return Err(e).with_context(|| format!("reading {}", p.display())),
-        };
-        // Whole lines only: a line cut short by a kill is not a decision.
-        let whole = text.rfind('\n').map_or(0, |i| i + 1);
-        for (i, line) in text[..whole].lines().enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let d: Decision = serde_json::from_str(line).with_context(|| {
-                format!(
-                    "{}:{}: not a decision line (a file of another program?)",
-                    p.display(),
-                    i + 1
-                )
-            })?;
-            if me.ids.insert(d.reference_id.clone()) {
-                me.lines.push(d);
+        let (lines, whole, len) = read_lines(&p)?;
+        let mut kept = Vec::with_capacity(lines.len());
+        for d in lines {
+            if !me.recent.contains(&d.reference_id) {
+                me.recent.put(d.reference_id.clone(), ());
+                kept.push(d);
             }
         }
         let file = std::fs::OpenOptions::new()
@@ -166,32 +164,39 @@ impl Ledger {
             .append(true)
             .open(&p)
             .with_context(|| format!("opening {}", p.display()))?;
-        if whole < text.len() {
+        if whole < len {
             file.set_len(whole as u64)
                 .with_context(|| format!("cutting the partial last line of {}", p.display()))?;
         }
-        if !me.lines.is_empty() {
+        if !kept.is_empty() {
             tracing::info!(
-                decisions = me.lines.len(),
+                decisions = kept.len(),
                 "resuming: decisions already in the file are not written again"
             );
         }
+        me.count = kept.len();
         me.file = Some(file);
-        Ok(me)
+        Ok((me, kept))
+    }
+
+    /// Whether `reference` has a line.
+    fn has(&self, reference: &str) -> bool {
+        self.recent.contains(reference)
     }
 
     /// Writes `d` unless its reference has a line; whether it did.
-    fn add(&mut self, d: Decision) -> anyhow::Result<bool> {
-        if !self.ids.insert(d.reference_id.clone()) {
+    fn add(&mut self, d: &Decision) -> anyhow::Result<bool> {
+        if self.has(&d.reference_id) {
             return Ok(false);
         }
         if let Some(f) = &mut self.file {
-            let mut line = serde_json::to_vec(&d)?;
+            let mut line = serde_json::to_vec(d)?;
             line.push(b'\n');
             // One write per line: a kill leaves whole lines or none of this one.
             f.write_all(&line).context("appending a decision")?;
         }
-        self.lines.push(d);
+        self.recent.put(d.reference_id.clone(), ());
+        self.count += 1;
         Ok(true)
     }
 
@@ -200,19 +205,46 @@ impl Ledger {
         let Some(p) = &self.path else {
             return Ok(());
         };
-        self.lines.sort_by(|a, b| {
+        let (mut lines, _, _) = read_lines(p)?;
+        lines.sort_by(|a, b| {
             a.reference_id
                 .cmp(&b.reference_id)
                 .then(a.config.cmp(&b.config))
         });
         let mut text = Vec::new();
-        for l in &self.lines {
+        for l in &lines {
             serde_json::to_writer(&mut text, l)?;
             text.push(b'\n');
         }
         poserefer_method::gesture::write_atomic(p, &text)
             .with_context(|| format!("rewriting {}", p.display()))
     }
+}
+
+/// The whole lines of a decisions file (none if it is not there), where they end, and the
+/// file's length: a line cut short by a kill is not a decision.
+fn read_lines(p: &Path) -> anyhow::Result<(Vec<Decision>, usize, usize)> {
+    let text = match std::fs::read_to_string(p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", p.display())),
+    };
+    let whole = text.rfind('\n').map_or(0, |i| i + 1);
+    let mut out = Vec::new();
+    for (i, line) in text[..whole].lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let d: Decision = serde_json::from_str(line).with_context(|| {
+            format!(
+                "{}:{}: not a decision line (a file of another program?)",
+                p.display(),
+                i + 1
+            )
+        })?;
+        out.push(d);
+    }
+    Ok((out, whole, text.len()))
 }
 
 /// The references to be decided and their targets, from the dataset, with the replays'
@@ -265,13 +297,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut end_in = ends.subscribe(&mut inbox, topics::DECISIONS_END, 64)?;
     let mut metrics = Metrics::new(stage::SCORER, &ends);
     let out_path = (!s.decisions_out.is_empty()).then(|| PathBuf::from(&s.decisions_out));
-    let mut ledger = Ledger::open(out_path)?;
+    let (mut ledger, before) = Ledger::open(out_path)?;
     let mut truth: HashMap<String, String> = expected.clone().unwrap_or_default();
+    // The expected references still without a line (none expected: done when fusion says).
+    let mut missing: Option<HashSet<String>> =
+        expected.as_ref().map(|e| e.keys().cloned().collect());
     let mut tallies = Tallies::default();
-    for d in &ledger.lines {
+    for d in &before {
         let t = truth.get(&d.reference_id).map_or("", String::as_str);
         tallies.add(&d.config, &d.mode, &d.ranked, t);
+        if let Some(m) = &mut missing {
+            m.remove(&d.reference_id);
+        }
     }
+    drop(before);
     let mut waiting: Vec<Box<msg::Decision>> = Vec::new();
     let mut last_report = Instant::now();
     let mut done = false;
@@ -297,6 +336,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut keep = Vec::new();
         for d in waiting.drain(..) {
             let line = decision_of(&d);
+            if ledger.has(&line.reference_id) {
+                metrics.repeated += 1;
+                continue;
+            }
             let target = match truth.get(&line.reference_id) {
                 Some(t) => t.clone(),
                 None if done => {
@@ -309,11 +352,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     continue;
                 }
             };
-            let (config, mode, ranked) =
-                (line.config.clone(), line.mode.clone(), line.ranked.clone());
-            if ledger.add(line)? {
-                tallies.add(&config, &mode, &ranked, &target);
+            if ledger.add(&line)? {
+                tallies.add(&line.config, &line.mode, &line.ranked, &target);
                 metrics.messages_in += 1;
+                if let Some(m) = &mut missing {
+                    m.remove(&line.reference_id);
+                }
+                // What came on the topic is needed once (what the data gives stays).
+                if !expected
+                    .as_ref()
+                    .is_some_and(|e| e.contains_key(&line.reference_id))
+                {
+                    truth.remove(&line.reference_id);
+                }
             } else {
                 metrics.repeated += 1;
             }
@@ -327,7 +378,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         done = match &expected {
             // Every reference the replays send has its line.
-            Some(want) => want.keys().all(|r| ledger.ids.contains(r)),
+            Some(_) => missing.as_ref().is_some_and(HashSet::is_empty),
             // Fusion says so, and what its mark counts has come.
             None => {
                 stream_mark.is_some_and(|(w, next)| all_in(decision_seq.get(&w).copied(), next))
@@ -350,7 +401,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let summary = serde_json::json!({
         "scorer": {
-            "decisions": ledger.lines.len(),
+            "decisions": ledger.count,
             "expected": expected.as_ref().map(HashMap::len),
             "complete": done,
             "without_ground_truth": unscored,

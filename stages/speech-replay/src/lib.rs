@@ -22,7 +22,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, HoldSource, MotionNeed, Reference, Selection};
+use poserefer_method::dataset::{
+    Dataset, HoldSource, MotionNeed, Reference, Selection, id_in_pass,
+};
 use poserefer_runtime::resume::{Checkpoint, Position};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -61,6 +63,8 @@ pub struct Settings {
     pub recordings: usize,
     /// Whether a recording needs motion to be replayed (`required`, `optional`).
     pub motion: MotionNeed,
+    /// Times through the selection (0: until stopped).
+    pub passes: usize,
     pub linger: bool,
     pub wait_for_readers_s: f64,
     pub state_dir: String,
@@ -107,9 +111,11 @@ impl Replay<'_> {
     /// `first` on, each at its phrase's end (paced by `speed`), then the recording's end mark
     /// at its end, saving the position after each. Whether it got to the end (false: asked to
     /// stop).
+    #[allow(clippy::too_many_arguments)]
     fn recording(
         &mut self,
         k: usize,
+        pass: usize,
         rec: usize,
         refs: &[&Reference],
         first: usize,
@@ -117,7 +123,7 @@ impl Replay<'_> {
     ) -> anyhow::Result<bool> {
         let data = self.data;
         let recording = &data.recordings[rec];
-        let recording_id = id_text(&recording.recording_id);
+        let recording_id = id_text(&id_in_pass(&recording.recording_id, pass));
         let speed = self.speed;
         // Paced from the recording's start: a resumed replay keeps its predecessor's schedule
         // (`origin`), sending what fell due meanwhile at once. Without one (an unpaced
@@ -149,11 +155,12 @@ impl Replay<'_> {
             }
             let started = Instant::now();
             let event_ns = (record.timing.phrase_end.max(0.0) * 1e9) as u64;
+            let reference_id = id_text(&id_in_pass(&record.reference_id, pass));
             let room = &data.rooms[r.room];
             let target = &room.objects[r.target].id;
             self.truth.send_with(|g| {
                 g.header.event_time_ns = event_ns;
-                g.reference_id = id_text(&record.reference_id);
+                g.reference_id = reference_id;
                 g.recording_id = recording_id;
                 g.target_object_id = id_text(target);
             })?;
@@ -163,7 +170,7 @@ impl Replay<'_> {
             };
             self.cues.send_with(|c| {
                 c.header.event_time_ns = event_ns;
-                c.reference_id = id_text(&record.reference_id);
+                c.reference_id = reference_id;
                 c.recording_id = recording_id;
                 c.hold_frame = hold;
                 c.phrase_start_s = record.timing.phrase_start;
@@ -273,15 +280,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         checkpoint,
         metrics,
     };
+    // Position k is recording k % n of pass k / n.
+    let n = plan.len();
+    let end = if s.passes == 0 {
+        usize::MAX
+    } else {
+        s.passes.saturating_mul(n)
+    };
     let mut finished = true;
-    for (k, (rec, refs)) in plan.iter().enumerate().skip(from.recording as usize) {
+    for k in (from.recording as usize)..end {
+        let Some((rec, refs)) = plan.get(k % n.max(1)) else {
+            break;
+        };
         let first = if k as u64 == from.recording {
             from.item as usize
         } else {
             0
         };
         let origin = origin.filter(|_| k as u64 == from.recording);
-        if !r.recording(k, *rec, refs, first, origin)? {
+        if !r.recording(k, k / n, *rec, refs, first, origin)? {
             finished = false;
             break;
         }
@@ -290,14 +307,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let next = r.cues.next_sequence();
         r.end.send_with(|e| {
             e.recording_id = id_text(topics::END_OF_STREAM);
-            e.frame_count = total as u64;
+            e.frame_count = (total * s.passes) as u64;
             e.next_sequence = next;
         })?;
         r.checkpoint.save(Position {
-            recording: plan.len() as u64,
+            recording: end as u64,
             item: 0,
         })?;
-        tracing::info!(references = total, "every reference sent");
+        tracing::info!(
+            references = total,
+            passes = s.passes,
+            "every reference sent"
+        );
     }
     let mut metrics = r.metrics;
     while s.linger && !shutdown::requested() {

@@ -523,3 +523,36 @@ fn in_real_time_a_killed_pathway_is_judged_by_the_grace_not_by_its_silence() {
         Some(Mode::TextOnly)
     );
 }
+
+#[test]
+fn memory_is_bounded_however_long_the_session() {
+    let mut d = Decider::new(rules(false));
+    both_alive(&mut d);
+    let n = DECIDED_KEPT + 1000;
+    let t0 = Instant::now();
+    let mut made = 0;
+    // One recording per 100 references, each done by both pathways' marks.
+    for k in 0..n {
+        let rec = format!("hsi_1_0101_209_{:06}", k / 100);
+        if k % 100 == 0 {
+            d.on_scene(scene(&rec, 2));
+        }
+        let rid = format!("r{k}");
+        d.on_cue(cue(&rec, &rid, 7, k as u64), t0);
+        d.on_text_scores(text(&rid, &[0.0, 1.0], "A", 2, k as u64));
+        d.on_pose_scores(pose(&rid, &[1.0, 0.0], 3, k as u64));
+        made += decisions(&d.decide(t0, &SumGate).unwrap()).len();
+    }
+    assert_eq!(made, n, "every reference decided once");
+    assert!(
+        d.decided.len() <= DECIDED_KEPT,
+        "{} remembered",
+        d.decided.len()
+    );
+    // The latest are remembered: a repeat of one is still refused.
+    d.on_cue(
+        cue("hsi_1_0101_209_999999", &format!("r{}", n - 1), 7, n as u64),
+        t0,
+    );
+    assert_eq!(d.pending(), 0);
+}

@@ -11,6 +11,17 @@
 //! pool, whose wake-up is far cheaper than a blocking one.
 //!
 //! Results equal a plain fp32 matmul up to summation order (about 1e-7 relative).
+//!
+//! Why not the training's kernel (`poserefer_method::model::net::fused`): the two products
+//! differ in what is costly. Here the weight is fixed, read once per utterance from memory and
+//! worth packing once at load, and the rows are few (12 tokens: one 12 x 32 tile). The
+//! training's weights change every step (packing them would cost as much as the product),
+//! both operands are read through strides (the forward and the weight gradient use the same
+//! kernel on transposed views), the rows are many (a batch's objects) and the epilogue is
+//! fused (ReLU, dropout mask, gathered bias). A shared micro-kernel would have to give up
+//! either the packed, read-once weight stream (the encoder's 2.4 ms p50 is at the core's
+//! memory bandwidth) or the strided, pack-free operands (the training's epoch time); each was
+//! measured against candle's gemm on its own shapes (docs/PERFORMANCE.md).
 
 use std::ops::Range;
 

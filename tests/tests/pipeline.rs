@@ -768,6 +768,27 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("nosuchstage"));
 }
 
+/// A non-finite, negative or absurd duration in a stage's settings is refused before the stage
+/// starts, in one line naming the key, instead of panicking in `Duration::from_secs_f64`.
+#[test]
+fn a_non_finite_setting_is_refused_with_its_key() {
+    for (stage, set) in [
+        ("scorer", "report_period_s=inf"),
+        ("fusion", "absent_after_ms=nan"),
+        ("fusion", "rejoin_grace_ms=-1"),
+        ("speech-replay", "wait_for_readers_s=1e12"),
+    ] {
+        let mut c = poserefer();
+        c.args(["stage", stage, "--set", set]);
+        let o = run(c, Duration::from_secs(60));
+        let e = String::from_utf8_lossy(&o.stderr);
+        let key = set.split('=').next().unwrap();
+        assert!(!o.status.success(), "{stage} --set {set}: started");
+        assert!(!e.contains("panicked"), "{stage} --set {set}: {e}");
+        assert!(e.contains(key), "{stage} --set {set}: {e}");
+    }
+}
+
 /// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
 /// processes): nothing lost, nothing twice, no fused decision that differs from the offline
 /// evaluator's, every fault noticed and recovered from, and a kill costs no fused decision (the

@@ -24,14 +24,13 @@
 //! writer's instance id).
 
 use std::collections::{HashMap, VecDeque};
-use std::num::NonZeroUsize;
 
-use lru::LruCache;
 use std::time::{Duration, Instant};
 
 use poserefer_messages as msg;
 use poserefer_method::model::Mode;
 use poserefer_runtime::marks::all_in;
+use poserefer_runtime::recent::Recent;
 use poserefer_runtime::scenes::Scenes;
 use poserefer_runtime::topics::END_OF_STREAM;
 
@@ -141,13 +140,11 @@ struct Pending {
 }
 
 /// Recordings marked done, bounded.
-struct Done(LruCache<String, ()>);
+struct Done(Recent<String>);
 
 impl Default for Done {
     fn default() -> Self {
-        Self(LruCache::new(
-            NonZeroUsize::new(DONE_KEPT).unwrap_or(NonZeroUsize::MIN),
-        ))
+        Self(Recent::new(DONE_KEPT))
     }
 }
 
@@ -156,7 +153,7 @@ impl Done {
         self.0.contains(r)
     }
     fn insert(&mut self, r: String) {
-        self.0.put(r, ());
+        self.0.put(r);
     }
 }
 
@@ -244,7 +241,7 @@ pub struct Decider {
     /// The references decided lately, by this process or (restored) a predecessor: the last
     /// [`DECIDED_KEPT`], far more than the topics' history can bring back, so a session of any
     /// length keeps bounded memory (the soak benchmark's looped replay).
-    decided: LruCache<String, ()>,
+    decided: Recent<String>,
     pose_scores: HashMap<String, Box<msg::PoseScores>>,
     text_scores: HashMap<String, Box<msg::TextScores>>,
     pose: Pathway,
@@ -265,7 +262,7 @@ pub struct Decider {
 }
 
 /// How many decided references are remembered (see `Decider::decided`).
-pub const DECIDED_KEPT: usize = 65_536;
+pub const DECIDED_KEPT: usize = 16_384;
 /// How many recordings a pathway's done marks are remembered for.
 const DONE_KEPT: usize = 4_096;
 
@@ -281,7 +278,7 @@ impl Decider {
             pending: VecDeque::new(),
             index_of: HashMap::new(),
             next_index: 0,
-            decided: LruCache::new(NonZeroUsize::new(DECIDED_KEPT).unwrap_or(NonZeroUsize::MIN)),
+            decided: Recent::new(DECIDED_KEPT),
             pose_scores: HashMap::new(),
             text_scores: HashMap::new(),
             pose: Pathway::default(),
@@ -301,7 +298,7 @@ impl Decider {
     /// References a predecessor decided (its log): they are not decided again.
     pub fn restore(&mut self, decided: impl IntoIterator<Item = String>) {
         for r in decided {
-            self.decided.put(r, ());
+            self.decided.put(r);
         }
     }
 
@@ -489,7 +486,7 @@ impl Decider {
             };
             let d = self.decide_one(&p.cue, gate)?;
             self.index_of.remove(&d.reference_id);
-            self.decided.put(d.reference_id.clone(), ());
+            self.decided.put(d.reference_id.clone());
             *self.decided_in.entry(d.recording_id.clone()).or_default() += 1;
             self.counts.decided += 1;
             if d.mode.is_none() {

@@ -21,6 +21,7 @@ pub mod iox;
 pub mod marks;
 pub mod names;
 pub mod placement;
+pub mod recent;
 pub mod resume;
 pub mod scenes;
 pub mod settings;

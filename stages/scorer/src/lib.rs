@@ -19,15 +19,13 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use std::num::NonZeroUsize;
-
 use anyhow::Context;
-use lru::LruCache;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Selection};
 use poserefer_method::model::eval::{Decision, confidence};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::marks::all_in;
+use poserefer_runtime::recent::Recent;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, name as stage};
 use poserefer_runtime::{shutdown, topics};
@@ -129,11 +127,11 @@ struct Ledger {
     /// The references with a line, lately: the last [`LINES_REMEMBERED`] (a reference comes
     /// again only from the topics' history, a few hundred back), so a session of any length
     /// keeps bounded memory. The lines themselves stay in the file.
-    recent: LruCache<String, ()>,
+    recent: Recent<String>,
 }
 
 /// See [`Ledger::recent`].
-const LINES_REMEMBERED: usize = 65_536;
+const LINES_REMEMBERED: usize = 16_384;
 
 impl Ledger {
     /// Opens (appending) the decisions file, and returns it with the decisions already in it
@@ -143,7 +141,7 @@ impl Ledger {
             path: path.clone(),
             file: None,
             count: 0,
-            recent: LruCache::new(NonZeroUsize::new(LINES_REMEMBERED).unwrap_or(NonZeroUsize::MIN)),
+            recent: Recent::new(LINES_REMEMBERED),
         };
         let Some(p) = path else {
             return Ok((me, Vec::new()));
@@ -155,7 +153,7 @@ impl Ledger {
         let mut kept = Vec::with_capacity(lines.len());
         for d in lines {
             if !me.recent.contains(&d.reference_id) {
-                me.recent.put(d.reference_id.clone(), ());
+                me.recent.put(d.reference_id.clone());
                 kept.push(d);
             }
         }
@@ -195,7 +193,7 @@ impl Ledger {
             // One write per line: a kill leaves whole lines or none of this one.
             f.write_all(&line).context("appending a decision")?;
         }
-        self.recent.put(d.reference_id.clone(), ());
+        self.recent.put(d.reference_id.clone());
         self.count += 1;
         Ok(true)
     }

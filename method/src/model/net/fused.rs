@@ -13,6 +13,11 @@
 //! order, so results are the same bits for the same inputs. They equal candle's unfused layers up
 //! to summation order (about 1e-6 relative; the tests check the gradients against candle's
 //! autograd).
+//!
+//! The text encoder has an AVX-512 kernel of its own (`poserefer_minilm::dense`), on purpose:
+//! its weights are fixed and packed once at load into panels it streams once per utterance,
+//! while here the weights change every step and both operands are strided views (no packing
+//! pays off), with a fused epilogue; see that module for the measured trade.
 
 use std::sync::Arc;
 

@@ -1,0 +1,97 @@
+//! Published numbers have one source: every block of the README and `docs/PERFORMANCE.md`
+//! marked `<!-- published: FILE -->` ... `<!-- end published -->` is that file (written by the
+//! command that measured it), and each such file is what its program makes of the raw report
+//! beside it.
+
+use std::time::Duration;
+
+use poserefer_test_support::{poserefer, repo, run};
+
+const DOCS: [&str; 2] = ["README.md", "docs/PERFORMANCE.md"];
+const OPEN: &str = "<!-- published: ";
+const CLOSE: &str = "<!-- end published -->";
+
+/// (source file, text between the marks) of every published block of `doc`.
+fn blocks(doc: &str) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut rest = doc;
+    while let Some(i) = rest.find(OPEN) {
+        let after = &rest[i + OPEN.len()..];
+        let end_name = after
+            .find(" -->")
+            .unwrap_or_else(|| panic!("an unclosed mark: {}", &after[..after.len().min(80)]));
+        let name = after[..end_name].trim().to_string();
+        let body_start = &after[end_name + " -->".len()..];
+        let close = body_start
+            .find(CLOSE)
+            .unwrap_or_else(|| panic!("published: {name}: no {CLOSE}"));
+        out.push((name, body_start[..close].trim().to_string()));
+        rest = &body_start[close + CLOSE.len()..];
+    }
+    out
+}
+
+#[test]
+fn every_published_block_is_its_source_file() {
+    let root = repo();
+    let mut seen = 0;
+    for doc in DOCS {
+        let text = std::fs::read_to_string(root.join(doc)).unwrap_or_else(|e| panic!("{doc}: {e}"));
+        for (name, body) in blocks(&text) {
+            let source = std::fs::read_to_string(root.join(&name))
+                .unwrap_or_else(|e| panic!("{doc}: published {name}: {e}"));
+            assert_eq!(
+                body,
+                source.trim(),
+                "{doc}: the block published from {name} is not that file (copy it in again)"
+            );
+            seen += 1;
+        }
+    }
+    assert!(
+        seen >= 2,
+        "the fault and soak tables are published ({seen} blocks)"
+    );
+}
+
+#[test]
+fn the_fault_table_is_what_the_fault_report_says() {
+    let dir = repo().join("docs/results/faults");
+    let mut c = poserefer();
+    c.arg("faults")
+        .arg("--markdown-of")
+        .arg(dir.join("faults.json"));
+    let o = run(c, Duration::from_secs(60));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(dir.join("faults.md")).unwrap();
+    assert_eq!(String::from_utf8_lossy(&o.stdout), md);
+}
+
+#[test]
+fn the_soak_table_is_what_the_soak_summary_says() {
+    let dir = repo().join("docs/results/soak");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("soak.json")).unwrap()).unwrap();
+    let md = std::fs::read_to_string(dir.join("soak.md")).unwrap();
+    assert!(
+        md.contains(&format!("{} decisions", summary["decisions"])),
+        "{md}"
+    );
+    let stages = summary["stages"].as_object().unwrap();
+    assert_eq!(stages.len(), 6);
+    for (s, x) in stages {
+        let row = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {s} |")))
+            .unwrap_or_else(|| panic!("no row for {s}"));
+        let growth = x["rss_growth_pct"].as_f64().unwrap();
+        assert!(row.contains(&format!("{growth:+.2}%")), "{s}: {row}");
+        // What the benchmark is for: flat after the warm-up.
+        assert!(growth < 5.0, "{s}: resident memory grew {growth}%");
+        assert!(
+            x["fds_end"].as_u64() <= x["fds_after_warmup"].as_u64(),
+            "{s}: {x}"
+        );
+    }
+    assert!(summary["shm_end"].as_u64() <= summary["shm_after_warmup"].as_u64());
+}

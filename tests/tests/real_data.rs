@@ -617,3 +617,63 @@ fn model_chooses_which_model_scores_and_the_default_follows_the_data() {
     );
     assert_eq!(v["results"][0]["model"], "fold:FloorPlan209");
 }
+
+/// The pipeline's text-only mode on the real records (no motion, categories the bundle never
+/// saw): `launch/text-only.toml` runs speech-replay, the text-encoder, fusion and the scorer as
+/// processes; every reference gets its one line, `text_only`, equal to `eval`'s decision by
+/// the same model (the fold that held out the room: the stages' default), unseen categories
+/// scored by the MiniLM vectors of their names.
+#[test]
+fn the_text_only_pipeline_decides_every_real_reference_as_eval_does() {
+    let f = fixture();
+    let (_, offline, _) = eval(
+        f,
+        "real-T_minilm-loro",
+        &[
+            "--data",
+            s(&f.real),
+            "--config",
+            "T_minilm",
+            "--model",
+            "loro",
+        ],
+    );
+    let out = f.root.join("text-only-online.jsonl");
+    let pipeline = poserefer_test_support::unique_pipeline("text-only");
+    let mut c = poserefer();
+    c.arg("launch")
+        .arg(repo().join("launch/text-only.toml"))
+        .args(["--pipeline", &pipeline, "--speed", "0", "--until-done"])
+        .args(["--config", "T_minilm", "--data", s(&f.real), "--bundle"])
+        .arg(&f.bundle)
+        .arg("--decisions-out")
+        .arg(&out)
+        .arg("--log-dir")
+        .arg(f.root.join("text-only-logs"));
+    let mut l = poserefer_test_support::Stoppable::spawn(c, &f.root, &pipeline);
+    let status = l.wait(Duration::from_secs(300));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let text = std::fs::read_to_string(&out).unwrap();
+    let online: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(online.len(), real_references(), "one line per reference");
+    let ids: BTreeSet<&str> = online
+        .iter()
+        .map(|d| d["reference_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids.len(), online.len(), "a reference decided twice");
+    for d in &online {
+        let id = d["reference_id"].as_str().unwrap();
+        assert_eq!(d["mode"], "text_only", "{id}: {d}");
+        let o = offline
+            .iter()
+            .find(|o| o["reference_id"] == d["reference_id"])
+            .unwrap_or_else(|| panic!("{id}: not in eval's decisions"));
+        assert_eq!(
+            d["ranked"], o["ranked"],
+            "{id}: online ranks differ from eval's"
+        );
+    }
+}

@@ -54,6 +54,16 @@ pub enum ServeError {
     NoModel { config: String, room: String },
     #[error("category {0:?} is not in the bundle's vocabulary")]
     UnknownCategory(String),
+    #[error(
+        "categories the bundle never saw, for {config:?}, whose {part} pathway learned its category table (only a frozen MiniLM table takes new ones): {categories:?}"
+    )]
+    UnseenLearned {
+        config: String,
+        part: &'static str,
+        categories: Vec<String>,
+    },
+    #[error("embedding category names: {0}")]
+    Embedding(String),
     #[error("{what}: {got} values, expected {want}")]
     Shape {
         what: &'static str,
@@ -187,6 +197,70 @@ fn load_one(
     Ok(model)
 }
 
+/// The categories a stage scores with: the bundle's, then those it has met since in the scenes
+/// it was sent, as `poserefer eval` aligns a dataset's (issue 13: real rooms hold categories
+/// the stand-in never had). A category the bundle never saw gets, in every frozen MiniLM
+/// table of the served parts, the MiniLM vector of its name: exactly the row it would have had
+/// in training. A learned table cannot take one, and the reference is refused, naming them.
+#[derive(Debug, Clone)]
+pub struct StageCategories {
+    names: Vec<String>,
+}
+
+impl StageCategories {
+    pub fn new(manifest: &Manifest) -> Self {
+        Self {
+            names: manifest.categories.clone(),
+        }
+    }
+
+    /// Each of `names`' index, extending every part of `parts` first with the categories never
+    /// met before (their vectors from `embedder`).
+    pub fn indices(
+        &mut self,
+        names: &[&str],
+        parts: &mut [ServedPart],
+        embedder: &dyn super::prepare::TextEmbedder,
+    ) -> Result<Vec<u32>, ServeError> {
+        let mut new: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| !self.names.iter().any(|x| x == n))
+            .collect();
+        new.sort_unstable();
+        new.dedup();
+        if !new.is_empty() {
+            if let Some(p) = parts.iter().find(|p| !p.takes_unseen()) {
+                return Err(ServeError::UnseenLearned {
+                    config: p.config.name.clone(),
+                    part: p.part.name(),
+                    categories: new.iter().map(|c| c.to_string()).collect(),
+                });
+            }
+            let vectors = embedder.embed(&new).map_err(ServeError::Embedding)?;
+            let k = vectors.len();
+            let flat: Vec<f32> = vectors.concat();
+            if flat.len() != k * TEXT_DIM || k != new.len() {
+                return Err(ServeError::Shape {
+                    what: "category vectors",
+                    got: flat.len(),
+                    want: new.len() * TEXT_DIM,
+                });
+            }
+            let t = Tensor::from_slice(&flat, (k, TEXT_DIM), &Device::Cpu)?;
+            for p in parts.iter_mut() {
+                p.extend_categories(&t)?;
+            }
+            tracing::info!(categories = ?new, "categories the bundle never saw: their MiniLM vectors join the frozen tables");
+            self.names.extend(new.iter().map(|c| c.to_string()));
+        }
+        Ok(names
+            .iter()
+            .map(|n| self.names.iter().position(|x| x == n).unwrap_or(0) as u32)
+            .collect())
+    }
+}
+
 /// One reference's input to a pathway.
 #[derive(Debug, Clone, Copy)]
 pub struct Reference<'a> {
@@ -213,6 +287,26 @@ impl ServedPart {
                 config: self.config.name.clone(),
                 room: room.into(),
             })
+    }
+
+    /// Whether the part can take categories the bundle never saw: its pathway's category
+    /// table is the frozen MiniLM vectors of the names (or it has none).
+    pub fn takes_unseen(&self) -> bool {
+        let c = match self.part {
+            Part::Pose => self.config.pose.map(|p| p.category),
+            Part::Text => self.config.text.map(|p| p.category),
+            Part::Gate => None,
+        };
+        c != Some(CategoryEmbedding::Learned16)
+    }
+
+    /// Appends rows for categories the bundle never saw (their frozen MiniLM vectors,
+    /// `[k, 384]`) to every fold model's table ([`PoseRefer::extend_categories`]).
+    pub fn extend_categories(&mut self, vectors: &Tensor) -> Result<(), ServeError> {
+        for (_, m) in &mut self.models {
+            m.extend_categories(vectors)?;
+        }
+        Ok(())
     }
 
     /// The pathway's raw scores of one reference's candidates. `features`: `n x 6`

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, Recording, id_in_pass};
+use poserefer_method::dataset::{Dataset, MotionNeed, Recording, id_in_pass};
 use poserefer_runtime::resume::{Checkpoint, Position, Saved};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
@@ -53,6 +53,9 @@ pub struct Settings {
     pub speed: f64,
     pub start_recording: String,
     pub recordings: usize,
+    /// `required`: only recordings with motion. `optional`: also those without (a text-only
+    /// pipeline): their scene graph and end mark, no frames.
+    pub motion: MotionNeed,
     /// Times through the selection (0: until stopped).
     pub passes: usize,
     pub linger: bool,
@@ -112,6 +115,27 @@ struct Replay<'a> {
 }
 
 impl Replay<'_> {
+    /// A recording without motion (a text-only pipeline's): its scene graph, which the text
+    /// pathway scores with, and its end mark, with no frames.
+    fn without_motion(&mut self, k: usize, pass: usize, rec: &Recording) -> anyhow::Result<bool> {
+        let recording_id = id_text(&id_in_pass(&rec.recording_id, pass));
+        let mut g = scene_graph(self.data, rec)?;
+        g.recording_id = recording_id;
+        self.scene.send(&g)?;
+        let next = self.frames.next_sequence();
+        self.end.send_with(|e| {
+            e.recording_id = recording_id;
+            e.frame_count = 0;
+            e.next_sequence = next;
+        })?;
+        self.checkpoint.save(Position {
+            recording: k as u64 + 1,
+            item: 0,
+        })?;
+        self.metrics.tick();
+        Ok(true)
+    }
+
     /// Sends recording `rec` (the `k`-th of the replay order) from frame `first` on: its
     /// scene graph, its frames, its end mark, saving the position after each. Whether it got
     /// to the end (false: asked to stop).
@@ -124,7 +148,7 @@ impl Replay<'_> {
         origin: Option<Instant>,
     ) -> anyhow::Result<bool> {
         let Some(m) = rec.motion.as_ref() else {
-            return Ok(true);
+            return self.without_motion(k, pass, rec);
         };
         let speed = self.speed;
         let joints = m.joints.min(msg::MAX_JOINTS);
@@ -214,7 +238,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
     let order: Vec<&Recording> = data
-        .replay_order(&s.start_recording, s.recordings)?
+        .replay_order_with(&s.start_recording, s.recordings, s.motion)?
         .into_iter()
         .map(|i| &data.recordings[i])
         .collect();

@@ -80,10 +80,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             msg::MAX_CONFIGS
         );
     }
-    let served = names
+    let mut served = names
         .iter()
         .map(|n| serve::load_part(&s.bundle, &manifest, n, Part::Text))
         .collect::<Result<Vec<_>, _>>()?;
+    // The bundle's categories, and those of real rooms it never saw, as they come.
+    let mut categories = serve::StageCategories::new(&manifest);
     let model_dir = (!s.model_dir.is_empty()).then(|| PathBuf::from(&s.model_dir));
     let embedder = MiniLmEmbedder::provision(model_dir).context("provisioning all-MiniLM-L6-v2")?;
     if embedder.model_sha256() != manifest.minilm_sha256 && !manifest.minilm_sha256.is_empty() {
@@ -144,7 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let names_: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
             let room = scene.scene_id.as_str().to_string();
             let n = objects.len();
-            match serve::category_indices(&manifest, &names_) {
+            match categories.indices(&names_, &mut served, &embedder) {
                 Err(e) => {
                     tracing::error!(reference = cue.reference_id.as_str(), scene = %room, "not scored: {e}")
                 }

@@ -122,18 +122,28 @@ impl Replay<'_> {
         let mut g = scene_graph(self.data, rec)?;
         g.recording_id = recording_id;
         self.scene.send(&g)?;
-        let next = self.frames.next_sequence();
-        self.end.send_with(|e| {
-            e.recording_id = recording_id;
-            e.frame_count = 0;
-            e.next_sequence = next;
-        })?;
-        self.checkpoint.save(Position {
-            recording: k as u64 + 1,
-            item: 0,
-        })?;
+        self.end_recording(k, recording_id, 0, 0)?;
         self.metrics.tick();
         Ok(true)
+    }
+
+    /// Recording `k`'s end mark (`frames` sent, the last at `end_ns`), and its position saved.
+    fn end_recording(
+        &mut self,
+        k: usize,
+        recording_id: msg::IdText,
+        frames: u64,
+        end_ns: u64,
+    ) -> anyhow::Result<()> {
+        let next = self.frames.next_sequence();
+        self.end.send_with(|e| {
+            e.header.event_time_ns = end_ns;
+            e.recording_id = recording_id;
+            e.frame_count = frames;
+            e.next_sequence = next;
+        })?;
+        self.checkpoint.save_recording_done(k)?;
+        Ok(())
     }
 
     /// Sends recording `rec` (the `k`-th of the replay order) from frame `first` on: its
@@ -207,17 +217,7 @@ impl Replay<'_> {
         }
         let frames_sent = m.frames as u64;
         let end_ns = (m.frames as f64 / m.fps * 1e9) as u64;
-        let next = self.frames.next_sequence();
-        self.end.send_with(|e| {
-            e.header.event_time_ns = end_ns;
-            e.recording_id = recording_id;
-            e.frame_count = frames_sent;
-            e.next_sequence = next;
-        })?;
-        self.checkpoint.save(Position {
-            recording: k as u64 + 1,
-            item: 0,
-        })?;
+        self.end_recording(k, recording_id, frames_sent, end_ns)?;
         Ok(true)
     }
 }

@@ -141,6 +141,15 @@ impl Checkpoint {
         Ok((Self { map: Some(map) }, saved))
     }
 
+    /// Saves that recording `k` of the replay order is done, its end mark sent: the next
+    /// process starts at the next recording's first item.
+    pub fn save_recording_done(&mut self, k: usize) -> Result<(), ResumeError> {
+        self.save(Position {
+            recording: k as u64 + 1,
+            item: 0,
+        })
+    }
+
     /// Saves when item 0 of recording `recording` (its index in the replay order) is due
     /// (`at`, this process's clock): once per recording, when it starts.
     pub fn save_origin(&mut self, recording: u64, at: Instant) {

@@ -206,10 +206,7 @@ impl Replay<'_> {
             e.frame_count = n;
             e.next_sequence = next;
         })?;
-        self.checkpoint.save(Position {
-            recording: k as u64 + 1,
-            item: 0,
-        })?;
+        self.checkpoint.save_recording_done(k)?;
         Ok(true)
     }
 }

@@ -185,11 +185,15 @@ impl Pathway {
             && self
                 .heard
                 .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after);
+        // Never announced and never heard from: absent at once (an ablated pathway). One
+        // whose scores came is there, whatever liveness says yet (a remote host's liveliness
+        // can trail its data): absent only once gone for the grace.
+        let known = self.seen_alive || !self.seq.is_empty();
         let gone = !self.alive
-            && (!self.seen_alive
+            && (!known
                 || self
                     .gone_since
-                    .is_none_or(|t| now.saturating_duration_since(t) >= rules.rejoin_grace));
+                    .is_some_and(|t| now.saturating_duration_since(t) >= rules.rejoin_grace));
         gone || silent
             || self.progress.is_some_and(|i| i > p.index)
             || self.done.contains(p.cue.recording_id.as_str())
@@ -461,6 +465,12 @@ impl Decider {
 
     /// Everything that can be decided now, in cue order, then the end marks that follow.
     pub fn decide(&mut self, now: Instant, gate: &dyn Gate) -> anyhow::Result<Vec<Output>> {
+        // A pathway that scored but that liveness has not shown: its grace runs from now.
+        for p in [&mut self.pose, &mut self.text] {
+            if !p.alive && !p.seen_alive && !p.seq.is_empty() && p.gone_since.is_none() {
+                p.gone_since = Some(now);
+            }
+        }
         let mut out = Vec::new();
         while let Some(p) = self.pending.front() {
             let rid = p.cue.reference_id.as_str();

@@ -556,3 +556,43 @@ fn memory_is_bounded_however_long_the_session() {
     );
     assert_eq!(d.pending(), 0);
 }
+
+#[test]
+fn a_pathway_whose_scores_come_before_its_liveliness_is_waited_for() {
+    let t0 = Instant::now();
+    let mut r = rules(false);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    d.set_alive(Which::Pose, true, t0);
+    d.on_scene(scene(REC, 2));
+    // The text pathway on another host: its first score came, its liveliness not yet.
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 3, 0));
+    d.on_cue(cue(REC, "r2", 7, 1), t0);
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 3, 1));
+    let out = d.decide(t0, &SumGate).unwrap();
+    assert_eq!(
+        decisions(&out).len(),
+        1,
+        "r1 fused, r2 waits for its text score"
+    );
+    assert_eq!(decisions(&out)[0].mode, Some(Mode::Fused));
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    assert_eq!(
+        decisions(&d.decide(t0 + Duration::from_millis(300), &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Never heard of again and never shown alive: absent once the grace is over.
+    d.on_cue(cue(REC, "r3", 7, 2), t0);
+    d.on_pose_scores(pose("r3", &[1.0, 0.0], 3, 2));
+    assert!(decisions(&d.decide(t0 + Duration::from_millis(900), &SumGate).unwrap()).is_empty());
+    assert_eq!(
+        decisions(
+            &d.decide(t0 + Duration::from_millis(1001), &SumGate)
+                .unwrap()
+        )[0]
+        .mode,
+        Some(Mode::PoseOnly)
+    );
+}

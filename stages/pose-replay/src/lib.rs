@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Recording, id_in_pass};
-use poserefer_runtime::resume::{Checkpoint, Position, Saved};
+use poserefer_runtime::resume::{Checkpoint, Position, Saved, Walk};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short, sleep_until,
@@ -289,25 +289,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         checkpoint,
         metrics,
     };
-    // Position k is recording k % n of pass k / n.
-    let n = order.len();
-    let end = if s.passes == 0 {
-        usize::MAX
-    } else {
-        s.passes.saturating_mul(n)
+    let walk = Walk {
+        n: order.len(),
+        passes: s.passes,
     };
+    let end = walk.end();
     let mut finished = true;
-    for k in (from.recording as usize)..end {
-        let Some(rec) = order.get(k % n.max(1)) else {
+    for step in walk.from(from) {
+        let Some(rec) = order.get(step.index) else {
             break;
         };
-        let first = if k as u64 == from.recording {
-            from.item as usize
-        } else {
-            0
-        };
-        let origin = origin.filter(|_| k as u64 == from.recording);
-        if !r.recording(k, k / n, rec, first, origin)? {
+        let origin = origin.filter(|_| step.resumed);
+        if !r.recording(step.k, step.pass, rec, step.first, origin)? {
             finished = false;
             break;
         }

@@ -47,6 +47,52 @@ impl Position {
     }
 }
 
+/// A replay's walk over the replay order: `n` recordings, `passes` times (0: until stopped);
+/// position `k` is recording `k % n` of pass `k / n`. Both replays walk it the same way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Walk {
+    pub n: usize,
+    pub passes: usize,
+}
+
+/// One recording of a [`Walk`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Step {
+    /// The position's recording index (what [`Checkpoint::save`] keeps).
+    pub k: usize,
+    pub pass: usize,
+    /// The recording's index in the replay order.
+    pub index: usize,
+    /// The first item to send (the resumed recording's saved item, else 0).
+    pub first: usize,
+    /// The recording the replay resumed in (its predecessor's schedule origin applies).
+    pub resumed: bool,
+}
+
+impl Walk {
+    /// The position after the last recording (the end of the stream).
+    pub fn end(self) -> usize {
+        match (self.n, self.passes) {
+            (0, _) => 0,
+            (_, 0) => usize::MAX,
+            (n, p) => p.saturating_mul(n),
+        }
+    }
+
+    /// The recordings from `from` on.
+    pub fn from(self, from: Position) -> impl Iterator<Item = Step> {
+        let start = from.recording as usize;
+        let n = self.n.max(1);
+        (start..self.end()).map(move |k| Step {
+            k,
+            pass: k / n,
+            index: k % n,
+            first: if k == start { from.item as usize } else { 0 },
+            resumed: k == start,
+        })
+    }
+}
+
 /// Errors of the position file.
 #[derive(Debug, thiserror::Error)]
 pub enum ResumeError {
@@ -315,6 +361,37 @@ mod tests {
         assert_eq!(
             Checkpoint::open(dir.path(), "q").unwrap().1.unwrap().origin,
             None
+        );
+    }
+
+    #[test]
+    fn a_walk_resumes_mid_recording_and_goes_on_through_its_passes() {
+        let w = Walk { n: 3, passes: 2 };
+        let steps: Vec<(usize, usize, usize, usize, bool)> = w
+            .from(Position {
+                recording: 1,
+                item: 7,
+            })
+            .map(|s| (s.k, s.pass, s.index, s.first, s.resumed))
+            .collect();
+        assert_eq!(
+            steps,
+            [
+                (1, 0, 1, 7, true),
+                (2, 0, 2, 0, false),
+                (3, 1, 0, 0, false),
+                (4, 1, 1, 0, false),
+                (5, 1, 2, 0, false)
+            ]
+        );
+        assert_eq!(w.end(), 6);
+        assert_eq!(Walk { n: 0, passes: 0 }.from(Position::START).count(), 0);
+        assert_eq!(
+            Walk { n: 2, passes: 0 }
+                .from(Position::START)
+                .take(5)
+                .count(),
+            5
         );
     }
 

@@ -3,6 +3,7 @@
 //! - [`paths`]: the repository, the target directory, the built `poserefer` program, and a
 //!   cache of the tests' own (under `target/`, never the user's `~/.cache/poserefer`);
 //! - [`process`]: child processes with hard timeouts that are always reaped;
+//! - [`python`]: a venv with eclipse-zenoh for the interoperability tests and foreign peers;
 //! - [`netns`]: two "hosts" as network namespaces joined by a veth pair, removed on drop;
 //! - [`require`]: a test whose environment is missing fails and says what is missing. Such
 //!   tests are also marked `#[ignore = "needs ..."]`, so a plain `cargo test` lists them as
@@ -13,6 +14,7 @@
 pub mod netns;
 pub mod paths;
 pub mod process;
+pub mod python;
 
 pub use paths::{bin_dir, poserefer, repo, target_dir, test_cache};
 pub use process::{Output, Reaped, Stoppable, run, spawn_ready, try_run};

@@ -21,8 +21,9 @@ use std::time::{Duration, Instant};
 
 use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
+use poserefer_test_support::python::python_with_zenoh;
 use poserefer_test_support::{
-    Stoppable, bin_dir, poserefer, require, run, small_synth_config, unique_pipeline,
+    Stoppable, bin_dir, poserefer, repo, require, run, small_synth_config, unique_pipeline,
 };
 use serde_json::Value;
 
@@ -404,6 +405,9 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
 struct TwoHosts {
     hosts: HostPair,
     file: PathBuf,
+    /// The lab's CA and certificates (`poserefer certs`): the stages', the hosts', and
+    /// `visitor`'s, a valid lab certificate with no stage's name.
+    certs: PathBuf,
     pipeline: String,
     id: String,
 }
@@ -429,6 +433,7 @@ impl TwoHosts {
             "text-encoder",
             "fusion",
             "scorer",
+            "visitor",
         ] {
             c.args(["--name", n]);
         }
@@ -452,6 +457,7 @@ impl TwoHosts {
         Self {
             hosts,
             file,
+            certs,
             pipeline: unique_pipeline("e2e-2h"),
             id,
         }
@@ -641,6 +647,105 @@ fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
         if d["mode"] == "fused" {
             same(d, &all[id]);
         }
+    }
+}
+
+/// A foreign Zenoh peer (Python, with a valid lab certificate that is no stage's) writes junk
+/// on every topic key of the pipeline for as long as it runs across the two hosts. The stages
+/// that read those keys over Zenoh (the text-encoder its cues and scenes, fusion the text
+/// scores) count it and log it at a limited rate, and carry on: every reference is decided
+/// once, fused, as the offline evaluator decides it.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces), and python3 with eclipse-zenoh from PyPI; the README's test command runs it"]
+fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_decision() {
+    let py = require(
+        "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10)",
+        python_with_zenoh(),
+    );
+    let f = fixture();
+    let two = TwoHosts::new(f, "junk");
+    let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
+    // The peer, on the workstation's host, dials its router as any client of the lab would.
+    let mut peer = HostPair::exec(&two.hosts.b, &py);
+    peer.arg(repo().join("messages/python/junk_peer.py"))
+        .args(["--connect", &format!("tls/{}:7447", two.hosts.ip_b)])
+        .args(["--space", &format!("poserefer/{}", two.pipeline)])
+        .arg("--ca")
+        .arg(two.certs.join("ca.pem"))
+        .arg("--cert")
+        .arg(two.certs.join("visitor.pem"))
+        .arg("--key")
+        .arg(two.certs.join("visitor.key"))
+        .args(["--seconds", "600", "--period-ms", "2"]);
+    let mut peer = Stoppable::spawn(peer, &f.root, &format!("junk-peer-{}", two.id));
+    let mut ws = two.launch(f, false, &f.short, "10", &[]);
+    let out_s = out.display().to_string();
+    let mut robot = two.launch(
+        f,
+        true,
+        &f.short,
+        "10",
+        &["--until-done", "--decisions-out", &out_s],
+    );
+    let status = robot.wait(Duration::from_secs(300));
+    let peer_alive = peer.running();
+    peer.stop();
+    ws.stop();
+    assert!(
+        status.success(),
+        "robot's launch failed:\n{}\nworkstation:\n{}",
+        robot.stderr_text(),
+        ws.stderr_text()
+    );
+    assert!(
+        peer_alive && peer.stdout_text().contains("\"ready\""),
+        "the junk peer did not run along: {}\n{}",
+        peer.stdout_text(),
+        peer.stderr_text()
+    );
+    // Counted: each reading stage's summary (printed on exit) has its decode errors.
+    let summaries: Vec<Value> = [robot.stdout_text(), ws.stdout_text()]
+        .iter()
+        .flat_map(|t| t.lines().map(str::to_owned).collect::<Vec<_>>())
+        .filter_map(|l| serde_json::from_str::<Value>(&l).ok())
+        .filter(|v| v.get("decode_errors").is_some())
+        .collect();
+    let errors = |stage: &str| {
+        summaries
+            .iter()
+            .filter(|v| v["stage"] == stage)
+            .map(|v| v["decode_errors"].as_u64().unwrap_or(0))
+            .sum::<u64>()
+    };
+    for (stage, host) in [("text-encoder", "workstation"), ("fusion", "robot")] {
+        let n = errors(stage);
+        assert!(
+            n >= 20,
+            "{stage} counted {n} invalid messages: {summaries:?}"
+        );
+        // Logged at a limited rate: a line per topic every 5 s at most, with the count.
+        let log = f
+            .root
+            .join(format!("two-hosts-{}-{host}.logs/{stage}.log", two.id));
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let lines = text.matches("skipped an invalid message").count() as u64;
+        eprintln!("{stage}: {n} invalid messages counted, {lines} log lines");
+        assert!(
+            lines >= 1 && lines * 10 <= n,
+            "{stage}: {lines} log lines for {n} invalid messages ({})",
+            log.display()
+        );
+    }
+    // Changed nothing: one line per reference, all fused, equal to the offline evaluator.
+    let online = lines(&out);
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    assert_eq!(
+        online.keys().collect::<Vec<_>>(),
+        offline.keys().collect::<Vec<_>>()
+    );
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
     }
 }
 

@@ -24,9 +24,11 @@ use poserefer_method::model::Mode;
 use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::eval::confidence;
 use poserefer_method::model::serve::{self, Part, ServedPart};
-use poserefer_runtime::inbox::Inbox;
+use poserefer_runtime::inbox::{Inbox, Queue};
 use poserefer_runtime::settings::Flags;
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, id_text, name as stage, short};
+use poserefer_runtime::stage::{
+    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
+};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/fusion.toml");
@@ -158,6 +160,49 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     else {
         return Ok(());
     };
+    let (gate, manifest, names) = load_gate(&s)?;
+    let (mut log, before) = DecidedLog::open(&s.state_dir)?;
+    let mut rule = decider::Decider::new(rules(&s, &manifest));
+    if !before.is_empty() {
+        tracing::info!(
+            decided = before.len(),
+            "resuming: references a predecessor decided are not decided again"
+        );
+    }
+    rule.restore(before);
+    let ends = Endpoints::open(stage::FUSION, &args.common.bus)?;
+    let mut inbox = Inbox::new();
+    let liveness_period = Duration::from_secs_f64(s.liveness_period_s.max(0.01));
+    let mut wiring = Wiring::open(&ends, &mut inbox, liveness_period)?;
+    let mut metrics = Metrics::new(stage::FUSION, &ends);
+    let bundle_id = manifest.bundle_id;
+    tracing::info!(configs = ?names, config = %s.config, bundle = %bundle_id, realtime = s.realtime, "fusing");
+    while !shutdown::requested() {
+        let now = Instant::now();
+        wiring.watch_pathways(&ends, &mut rule, &mut metrics, now);
+        let mut progressed = wiring.feed(&mut rule, now);
+        let started = Instant::now();
+        for out in rule.decide(now, &gate)? {
+            progressed = true;
+            wiring.publish(out, &rule, &bundle_id, &mut log, &mut metrics, started)?;
+        }
+        wiring.count(&rule, &mut metrics);
+        metrics.tick();
+        if !progressed {
+            let wait = if rule.pending() == 0 {
+                Duration::from_millis(200)
+            } else {
+                liveness_period
+            };
+            inbox.wait(wait.min(metrics.heartbeat_period()));
+        }
+    }
+    metrics.finish();
+    Ok(())
+}
+
+/// The gate of every configuration served, from the bundle; the one decided must be among them.
+fn load_gate(s: &Settings) -> anyhow::Result<(Served, Manifest, Vec<String>)> {
     let manifest = Manifest::read(&s.bundle)
         .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
     let names = serve::select_configs(&manifest, &s.configs, Part::Gate)?;
@@ -176,61 +221,88 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         parts,
         fold: (!s.fold.is_empty()).then(|| s.fold.clone()),
     };
-    let (mut log, before) = DecidedLog::open(&s.state_dir)?;
-    let mut rule = decider::Decider::new(decider::Rules {
+    Ok((gate, manifest, names))
+}
+
+/// The decision rule's settings.
+fn rules(s: &Settings, manifest: &Manifest) -> decider::Rules {
+    decider::Rules {
         realtime: s.realtime,
         absent_after: Duration::from_secs_f64(s.absent_after_ms / 1000.0),
         rejoin_grace: Duration::from_secs_f64(s.rejoin_grace_ms / 1000.0),
         deadline: (s.deadline_s > 0.0).then(|| Duration::from_secs_f64(s.deadline_s)),
         config: s.config.clone(),
         bundle_id: manifest.bundle_id.clone(),
-    });
-    if !before.is_empty() {
-        tracing::info!(
-            decided = before.len(),
-            "resuming: references a predecessor decided are not decided again"
-        );
     }
-    rule.restore(before);
-    let ends = Endpoints::open(stage::FUSION, &args.common.bus)?;
-    let mut inbox = Inbox::new();
-    let mut scenes_in = ends.subscribe(&mut inbox, topics::SCENE, 16)?;
-    let mut cues_in = ends.subscribe(&mut inbox, topics::CUES, 256)?;
-    let mut cues_end_in = ends.subscribe(&mut inbox, topics::CUES_END, 64)?;
-    let mut pose_in = ends.subscribe(&mut inbox, topics::POSE_SCORES, 256)?;
-    let mut pose_end_in = ends.subscribe(&mut inbox, topics::POSE_SCORES_END, 64)?;
-    let mut text_in = ends.subscribe(&mut inbox, topics::TEXT_SCORES, 256)?;
-    let mut text_end_in = ends.subscribe(&mut inbox, topics::TEXT_SCORES_END, 64)?;
-    let mut health_in = ends.subscribe_all(&mut inbox, topics::HEALTH, 256)?;
-    let mut decisions = ends.publisher(topics::DECISIONS)?;
-    let mut decisions_end = ends.publisher(topics::DECISIONS_END)?;
-    let mut metrics = Metrics::new(stage::FUSION, &ends);
-    let bundle_id = manifest.bundle_id.clone();
-    let mut last_liveness = Instant::now() - Duration::from_secs(60);
-    let liveness_period = Duration::from_secs_f64(s.liveness_period_s.max(0.01));
-    let mut was_present = (None, None);
-    tracing::info!(configs = ?names, config = %s.config, bundle = %bundle_id, realtime = s.realtime, "fusing");
-    while !shutdown::requested() {
-        let mut progressed = false;
-        let now = Instant::now();
-        if now.duration_since(last_liveness) >= liveness_period {
+}
+
+/// Fusion's ports, and what it watches of the pathways: the wiring between the topics and
+/// the [`decider::Decider`].
+struct Wiring {
+    scenes_in: Queue<msg::SceneGraph>,
+    cues_in: Queue<msg::ReferenceCue>,
+    cues_end_in: Queue<msg::EndOfRecording>,
+    pose_in: Queue<msg::PoseScores>,
+    pose_end_in: Queue<msg::EndOfRecording>,
+    text_in: Queue<msg::TextScores>,
+    text_end_in: Queue<msg::EndOfRecording>,
+    health_in: Vec<Queue<msg::StageHealth>>,
+    decisions: Out<msg::Decision>,
+    decisions_end: Out<msg::EndOfRecording>,
+    last_liveness: Instant,
+    liveness_period: Duration,
+    /// Whether each pathway (pose, text) was present at the last look.
+    was_present: (Option<bool>, Option<bool>),
+}
+
+impl Wiring {
+    fn open(
+        ends: &Endpoints,
+        inbox: &mut Inbox,
+        liveness_period: Duration,
+    ) -> anyhow::Result<Self> {
+        Ok(Self {
+            scenes_in: ends.subscribe(inbox, topics::SCENE, 16)?,
+            cues_in: ends.subscribe(inbox, topics::CUES, 256)?,
+            cues_end_in: ends.subscribe(inbox, topics::CUES_END, 64)?,
+            pose_in: ends.subscribe(inbox, topics::POSE_SCORES, 256)?,
+            pose_end_in: ends.subscribe(inbox, topics::POSE_SCORES_END, 64)?,
+            text_in: ends.subscribe(inbox, topics::TEXT_SCORES, 256)?,
+            text_end_in: ends.subscribe(inbox, topics::TEXT_SCORES_END, 64)?,
+            health_in: ends.subscribe_all(inbox, topics::HEALTH, 256)?,
+            decisions: ends.publisher(topics::DECISIONS)?,
+            decisions_end: ends.publisher(topics::DECISIONS_END)?,
+            last_liveness: Instant::now() - Duration::from_secs(60),
+            liveness_period,
+            was_present: (None, None),
+        })
+    }
+
+    /// Tells the rule which pathways are alive (every liveness period) and when each was last
+    /// heard (their heartbeats); says when a pathway comes or goes (what `poserefer faults`
+    /// times).
+    fn watch_pathways(
+        &mut self,
+        ends: &Endpoints,
+        rule: &mut decider::Decider,
+        metrics: &mut Metrics,
+        now: Instant,
+    ) {
+        use decider::Which::{Pose, Text};
+        if now.duration_since(self.last_liveness) >= self.liveness_period {
+            rule.set_alive(Pose, ends.is_alive(stage::AFFORDANCE).unwrap_or(false), now);
             rule.set_alive(
-                decider::Which::Pose,
-                ends.is_alive(stage::AFFORDANCE).unwrap_or(false),
-                now,
-            );
-            rule.set_alive(
-                decider::Which::Text,
+                Text,
                 ends.is_alive(stage::TEXT_ENCODER).unwrap_or(false),
                 now,
             );
-            last_liveness = now;
+            self.last_liveness = now;
         }
-        for q in health_in.iter_mut() {
+        for q in self.health_in.iter_mut() {
             while let Some(h) = q.pop() {
                 let which = match h.stage.as_str() {
-                    stage::AFFORDANCE => decider::Which::Pose,
-                    stage::TEXT_ENCODER => decider::Which::Text,
+                    stage::AFFORDANCE => Pose,
+                    stage::TEXT_ENCODER => Text,
                     _ => continue,
                 };
                 if h.state == msg::health::RUNNING {
@@ -238,14 +310,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        // Say when a pathway comes and goes (what `poserefer faults` times).
-        let present = (
-            Some(rule.present(decider::Which::Pose, now)),
-            Some(rule.present(decider::Which::Text, now)),
-        );
+        let present = (Some(rule.present(Pose, now)), Some(rule.present(Text, now)));
         for (w, was, is) in [
-            (stage::AFFORDANCE, was_present.0, present.0),
-            (stage::TEXT_ENCODER, was_present.1, present.1),
+            (stage::AFFORDANCE, self.was_present.0, present.0),
+            (stage::TEXT_ENCODER, self.was_present.1, present.1),
         ] {
             if was.is_some() && was != is {
                 let what = if is == Some(true) { "back" } else { "absent" };
@@ -253,88 +321,97 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 metrics.event(&format!("{w} {what}"));
             }
         }
-        was_present = present;
-        while let Some(g) = scenes_in.pop() {
+        self.was_present = present;
+    }
+
+    /// Hands the rule everything that came; whether anything did.
+    fn feed(&mut self, rule: &mut decider::Decider, now: Instant) -> bool {
+        let mut n = 0usize;
+        while let Some(g) = self.scenes_in.pop() {
             rule.on_scene(g);
-            progressed = true;
+            n += 1;
         }
-        while let Some(c) = cues_in.pop() {
+        while let Some(c) = self.cues_in.pop() {
             rule.on_cue(c, now);
-            progressed = true;
+            n += 1;
         }
-        while let Some(p) = pose_in.pop() {
+        while let Some(p) = self.pose_in.pop() {
             rule.on_pose_scores(p);
-            progressed = true;
+            n += 1;
         }
-        while let Some(t) = text_in.pop() {
+        while let Some(t) = self.text_in.pop() {
             rule.on_text_scores(t);
-            progressed = true;
+            n += 1;
         }
-        while let Some(e) = pose_end_in.pop() {
+        while let Some(e) = self.pose_end_in.pop() {
             rule.on_scores_end(decider::Which::Pose, &e);
-            progressed = true;
+            n += 1;
         }
-        while let Some(e) = text_end_in.pop() {
+        while let Some(e) = self.text_end_in.pop() {
             rule.on_scores_end(decider::Which::Text, &e);
-            progressed = true;
+            n += 1;
         }
-        while let Some(e) = cues_end_in.pop() {
+        while let Some(e) = self.cues_end_in.pop() {
             rule.on_cues_end(&e);
-            progressed = true;
+            n += 1;
         }
-        let started = Instant::now();
-        for out in rule.decide(now, &gate)? {
-            progressed = true;
-            match out {
-                decider::Output::Decision(d) => {
-                    log.append(&d.reference_id)?;
-                    send_decision(&mut decisions, &d, &bundle_id, &rule)?;
-                    metrics.messages_out += 1;
-                    metrics.record(started.elapsed());
-                }
-                decider::Output::RecordingDone { recording, decided } => {
-                    let next = decisions.next_sequence();
-                    decisions_end.send_with(|e| {
-                        e.recording_id = id_text(&recording);
-                        e.frame_count = decided;
-                        e.next_sequence = next;
-                    })?;
-                }
-                decider::Output::StreamDone { decided } => {
-                    let next = decisions.next_sequence();
-                    decisions_end.send_with(|e| {
-                        e.recording_id = id_text(topics::END_OF_STREAM);
-                        e.frame_count = decided;
-                        e.next_sequence = next;
-                    })?;
-                    tracing::info!(?rule.counts, "end of the stream: every reference decided");
-                }
+        n > 0
+    }
+
+    /// Sends what the rule decided: a Decision (logged as decided first, so a respawned
+    /// fusion does not decide it again), or a recording's or the stream's end mark.
+    fn publish(
+        &mut self,
+        out: decider::Output,
+        rule: &decider::Decider,
+        bundle_id: &str,
+        log: &mut DecidedLog,
+        metrics: &mut Metrics,
+        started: Instant,
+    ) -> anyhow::Result<()> {
+        let (recording, decided) = match out {
+            decider::Output::Decision(d) => {
+                log.append(&d.reference_id)?;
+                send_decision(&mut self.decisions, &d, bundle_id, rule)?;
+                metrics.messages_out += 1;
+                metrics.record(started.elapsed());
+                return Ok(());
             }
-        }
-        metrics.messages_in = cues_in.received() + pose_in.received() + text_in.received();
-        metrics.decode_errors = cues_in.decode_errors()
-            + pose_in.decode_errors()
-            + text_in.decode_errors()
-            + scenes_in.decode_errors();
+            decider::Output::RecordingDone { recording, decided } => (recording, decided),
+            decider::Output::StreamDone { decided } => {
+                tracing::info!(?rule.counts, "end of the stream: every reference decided");
+                (topics::END_OF_STREAM.to_owned(), decided)
+            }
+        };
+        let next = self.decisions.next_sequence();
+        self.decisions_end.send_with(|e| {
+            e.recording_id = id_text(&recording);
+            e.frame_count = decided;
+            e.next_sequence = next;
+        })?;
+        Ok(())
+    }
+
+    /// The counters of the stage's metrics.
+    fn count(&self, rule: &decider::Decider, metrics: &mut Metrics) {
+        metrics.messages_in =
+            self.cues_in.received() + self.pose_in.received() + self.text_in.received();
+        metrics.decode_errors = self.scenes_in.decode_errors()
+            + self.cues_in.decode_errors()
+            + self.cues_end_in.decode_errors()
+            + self.pose_in.decode_errors()
+            + self.pose_end_in.decode_errors()
+            + self.text_in.decode_errors()
+            + self.text_end_in.decode_errors()
+            + self.health_in.iter().map(Queue::decode_errors).sum::<u64>();
         metrics.dropped = rule.counts.refused;
         metrics.repeated = rule.counts.repeated;
-        metrics.tick();
-        if !progressed {
-            let wait = if rule.pending() == 0 {
-                Duration::from_millis(200)
-            } else {
-                liveness_period
-            };
-            inbox.wait(wait.min(metrics.heartbeat_period()));
-        }
     }
-    metrics.finish();
-    Ok(())
 }
 
 /// Publishes one decision (the scene's object ids for the ranked indices).
 fn send_decision(
-    out: &mut poserefer_runtime::stage::Out<msg::Decision>,
+    out: &mut Out<msg::Decision>,
     d: &decider::Decided,
     bundle_id: &str,
     rule: &decider::Decider,

@@ -11,6 +11,12 @@
 //! only when the publisher next updates its connections, so a latched publisher runs a small
 //! thread that sleeps on a third event service (`.../latch`), which a new subscriber rings.
 //!
+//! A reliable topic's queue holds its publisher back only once the subscriber has attached
+//! its end of the connection, which it does when it next receives; until then a full queue
+//! drops. So a subscriber attaches as soon as it is made (to the publishers already there),
+//! and a new publisher rings its subscribers (`EVENT_HELLO`) and waits, at most
+//! [`IoxOptions::settle`], for each to answer on `.../attached` that it has attached.
+//!
 //! Services are `ipc_threadsafe`: the same shared-memory layout as `ipc`, with ports that may
 //! move between threads (the latch thread shares the publisher).
 
@@ -31,6 +37,14 @@ type Svc = ipc_threadsafe::Service;
 const EVENT_DATA: EventId = EventId::new(0);
 const EVENT_LATCH_REQUEST: EventId = EventId::new(1);
 const EVENT_LATCH_STOP: EventId = EventId::new(2);
+/// On the wake service: a new publisher asks its subscribers to attach.
+const EVENT_HELLO: EventId = EventId::new(3);
+/// Event ids of the `attached` service: a subscriber answers a hello with the id of its slot
+/// (iceoryx2 merges notifications of one id, so each subscriber needs its own).
+const ATTACH_SLOTS: usize = 4096;
+
+/// How often a publisher held back by a full queue looks for a dead reader to clean up.
+const DEAD_READER_CHECK: Duration = Duration::from_millis(50);
 
 /// Settings of an iceoryx2 bus.
 #[derive(Debug, Clone)]
@@ -46,11 +60,12 @@ pub struct IoxOptions {
     /// room before it gives that subscriber up (a reader that is alive but stuck; a dead one
     /// is cleaned up long before). The wait ends early when the stage is asked to stop.
     pub give_up: Duration,
-    /// How long a new publisher of a reliable topic lets its subscribers attach before it
-    /// sends. iceoryx2 creates a connection's sending end with the publisher, but a subscriber
-    /// attaches its end only the next time it receives; until then a full queue drops instead
-    /// of blocking. The publisher rings the subscribers' wake event, which makes them receive
-    /// (and attach) at once, and waits this long.
+    /// How long a new publisher of a reliable topic waits at most for its subscribers to
+    /// attach before it sends. iceoryx2 creates a connection's sending end with the publisher,
+    /// but a subscriber attaches its end only the next time it receives; until then a full
+    /// queue drops instead of blocking. The publisher rings the subscribers, which attach and
+    /// answer at once when they are waiting for messages; one that is busy elsewhere answers
+    /// late, and is not waited for longer than this.
     pub settle: Duration,
 }
 
@@ -78,6 +93,39 @@ pub struct IoxBus {
 
 fn service_name(s: &str) -> Result<ServiceName, BusError> {
     ServiceName::new(s).map_err(|e| BusError::iox(format!("service name {s}"), e))
+}
+
+/// The nodes whose names start with `prefix` (stage name after it, alive or not); dead ones
+/// are cleaned up on the way, which disconnects their ports from every peer.
+fn nodes_of(
+    config: &iceoryx2::config::Config,
+    prefix: &str,
+) -> Result<Vec<(String, bool)>, BusError> {
+    let mut out = Vec::new();
+    let mut dead = Vec::new();
+    Node::<Svc>::list(config, |state| {
+        let (alive, details) = match &state {
+            NodeState::Alive(v) => (true, v.details().clone()),
+            NodeState::Dead(v) => (false, v.details().clone()),
+            _ => return CallbackProgression::Continue,
+        };
+        if let Some(d) = details
+            && let Some(stage) = d.name().as_str().strip_prefix(prefix)
+        {
+            out.push((stage.to_owned(), alive));
+            if let NodeState::Dead(v) = state {
+                dead.push(v);
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::iox("list nodes", e))?;
+    for v in dead {
+        if let Err(e) = v.try_remove_stale_resources() {
+            tracing::warn!(?e, "could not clean up a dead iceoryx2 node");
+        }
+    }
+    Ok(out)
 }
 
 impl IoxBus {
@@ -129,40 +177,112 @@ impl IoxBus {
             .map_err(|e| BusError::iox(format!("open event {name}"), e))
     }
 
+    /// The event service on which a reliable topic's subscribers answer a new publisher.
+    fn attached_events(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, BusError> {
+        let name = self.ns.iox_attached(topic);
+        self.node
+            .service_builder(&service_name(&name)?)
+            .event()
+            .event_id_max_value(ATTACH_SLOTS - 1)
+            .open_or_create()
+            .map_err(|e| BusError::iox(format!("open event {name}"), e))
+    }
+
     /// Every node of this namespace, alive or dead; dead ones are cleaned up (their shared
     /// memory and ports removed) so that peers notice and resources do not leak.
     pub fn stages(&self) -> Result<Vec<(String, bool)>, BusError> {
-        let prefix = self.ns.iox_node_prefix();
-        let mut out = Vec::new();
-        let mut dead = Vec::new();
-        Node::<Svc>::list(self.node.config(), |state| {
-            let (alive, details) = match &state {
-                NodeState::Alive(v) => (true, v.details().clone()),
-                NodeState::Dead(v) => (false, v.details().clone()),
-                _ => return CallbackProgression::Continue,
-            };
-            if let Some(d) = details
-                && let Some(stage) = d.name().as_str().strip_prefix(&prefix)
-            {
-                out.push((stage.to_owned(), alive));
-                if let NodeState::Dead(v) = state {
-                    dead.push(v);
-                }
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(|e| BusError::iox("list nodes", e))?;
-        for v in dead {
-            if let Err(e) = v.try_remove_stale_resources() {
-                tracing::warn!(?e, "could not clean up a dead iceoryx2 node");
-            }
-        }
-        Ok(out)
+        nodes_of(self.node.config(), &self.ns.iox_node_prefix())
     }
 
     /// The node, for stages that wait on it (`node.wait(cycle)`).
     pub fn node(&self) -> &Node<Svc> {
         &self.node
+    }
+}
+
+impl IoxBus {
+    /// What a publisher of a reliable topic does while a subscriber's queue is full: waits
+    /// for room, first spinning, then sleeping in short naps so a held-back publisher costs
+    /// little CPU; looks for a dead reader to clean up every [`DEAD_READER_CHECK`]; and gives
+    /// a reader that stays stuck up after [`IoxOptions::give_up`] (or when asked to stop).
+    fn held_back(
+        &self,
+        topic: &'static str,
+    ) -> impl Fn(&iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction + Send + 'static
+    {
+        use iceoryx2::port::BackpressureAction::{DiscardData, Retry};
+        let give_up = self.opts.give_up;
+        let (config, prefix) = (self.node.config().clone(), self.ns.iox_node_prefix());
+        // (elapsed time at the last call, when to look for dead readers next)
+        let dead_check = std::cell::Cell::new((Duration::ZERO, DEAD_READER_CHECK));
+        move |info: &iceoryx2::port::BackpressureInfo| {
+            // The full queue may be a killed reader's, and nothing else may be there to clean
+            // its node up (a launcher's liveness check does, but a stage may run alone).
+            // Removing it disconnects the queue, and the send goes on.
+            let (last, mut next) = dead_check.get();
+            if info.elapsed_time < last {
+                next = DEAD_READER_CHECK; // a new wait
+            }
+            if info.elapsed_time >= next {
+                next = info.elapsed_time + DEAD_READER_CHECK;
+                if let Err(e) = nodes_of(&config, &prefix) {
+                    tracing::warn!(%e, "could not look for dead readers");
+                }
+            }
+            dead_check.set((info.elapsed_time, next));
+            if crate::shutdown::requested() || info.elapsed_time >= give_up {
+                tracing::warn!(
+                    topic,
+                    waited_ms = info.elapsed_time.as_millis() as u64,
+                    "a subscriber's queue stayed full: this message is not delivered to it"
+                );
+                return DiscardData;
+            }
+            if info.retries > 64 {
+                std::thread::sleep(Duration::from_micros((info.retries.min(1000) * 2).max(50)));
+            } else {
+                std::hint::spin_loop();
+            }
+            Retry
+        }
+    }
+
+    /// Makes a new publisher's subscribers attach before it sends (see the module's doc):
+    /// rings them and waits, at most [`IoxOptions::settle`], for each to answer.
+    fn greet_subscribers<M: Message>(
+        &self,
+        topic: Topic<M>,
+        service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>,
+        publisher: &iceoryx2::port::publisher::Publisher<Svc, M, ()>,
+        notifier: &iceoryx2::port::notifier::Notifier<Svc>,
+    ) -> Result<(), BusError> {
+        let answers = self
+            .attached_events(topic.name())?
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::iox("create attached listener", e))?;
+        // A killed reader never answers: clean it up first.
+        if let Err(e) = self.stages() {
+            tracing::warn!(%e, "could not look for dead readers");
+        }
+        publisher
+            .update_connections()
+            .map_err(|e| BusError::iox("connect publisher", e))?;
+        notifier
+            .notify_with_custom_event_id(EVENT_HELLO)
+            .map_err(|e| BusError::iox("notify", e))?;
+        let waiting = wait_for_subscribers(service, &answers, self.opts.settle)?;
+        if waiting > 0 {
+            tracing::debug!(
+                topic = topic.name(),
+                waiting,
+                "subscribers did not answer in time; sending anyway"
+            );
+        }
+        Ok(())
     }
 }
 
@@ -178,30 +298,9 @@ impl Bus for IoxBus {
         let service = self.pubsub(topic)?;
         let mut builder = service.publisher_builder();
         if !topic.is_lossy() {
-            // Back-pressure: wait for room, first spinning, then sleeping in short naps so a
-            // held-back publisher costs little CPU; give up on a reader that stays stuck.
-            let give_up = self.opts.give_up;
-            let name = topic.name();
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
-                    if crate::shutdown::requested() || info.elapsed_time >= give_up {
-                        tracing::warn!(
-                            topic = name,
-                            waited_ms = info.elapsed_time.as_millis() as u64,
-                            "a subscriber's queue stayed full: this message is not delivered to it"
-                        );
-                        return iceoryx2::port::BackpressureAction::DiscardData;
-                    }
-                    if info.retries > 64 {
-                        std::thread::sleep(Duration::from_micros(
-                            (info.retries.min(1000) * 2).max(50),
-                        ));
-                    } else {
-                        std::hint::spin_loop();
-                    }
-                    iceoryx2::port::BackpressureAction::Retry
-                });
+                .set_backpressure_handler(self.held_back(topic.name()));
         }
         let publisher = Arc::new(
             builder
@@ -228,16 +327,7 @@ impl Bus for IoxBus {
             None
         };
         if !topic.is_lossy() {
-            publisher
-                .update_connections()
-                .map_err(|e| BusError::iox("connect publisher", e))?;
-            notifier.notify().map_err(|e| BusError::iox("notify", e))?;
-            // Without history, what is sent before a reader attaches never reaches it: give
-            // them time to. With history a reader that attaches later gets it anyway, and a
-            // respawned stage is not held up (two publishers cost it 200 ms before).
-            if topic.history() == 0 {
-                std::thread::sleep(self.opts.settle);
-            }
+            self.greet_subscribers(topic, &service, &publisher, &notifier)?;
         }
         Ok(IoxPublisher {
             publisher,
@@ -258,6 +348,21 @@ impl Bus for IoxBus {
         let subscriber = b
             .create()
             .map_err(|e| BusError::iox("create subscriber", e))?;
+        // Attach to the publishers already there now, not at the first receive: until then
+        // a publisher running at full speed would fill the queue and drop.
+        subscriber
+            .update_connections()
+            .map_err(|e| BusError::iox("connect subscriber", e))?;
+        let answer = if topic.is_lossy() {
+            None
+        } else {
+            let n = self
+                .attached_events(topic.name())?
+                .notifier_builder()
+                .create()
+                .map_err(|e| BusError::iox("create attached notifier", e))?;
+            Some((n, EventId::new(attach_slot(subscriber.id().value()))))
+        };
         let listener = self
             .event(&self.ns.iox_wake(topic.name()))?
             .listener_builder()
@@ -276,6 +381,7 @@ impl Bus for IoxBus {
         Ok(IoxSubscriber {
             subscriber,
             listener,
+            answer,
             spin: self.opts.spin,
         })
     }
@@ -287,6 +393,43 @@ impl Bus for IoxBus {
             .filter_map(|(s, alive)| alive.then_some(s))
             .collect())
     }
+}
+
+/// A subscriber's slot among the `attached` event ids.
+fn attach_slot(port_id: u128) -> usize {
+    let x = (port_id as u64) ^ ((port_id >> 64) as u64);
+    (x.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 52) as usize % ATTACH_SLOTS
+}
+
+/// Waits until every subscriber of `service` has answered on `answers`, or `limit` passed;
+/// returns how many did not answer.
+fn wait_for_subscribers<M: Message>(
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>,
+    answers: &iceoryx2::port::listener::Listener<Svc>,
+    limit: Duration,
+) -> Result<usize, BusError> {
+    let mut waiting = std::collections::HashSet::new();
+    service.dynamic_config().list_subscribers(|d| {
+        waiting.insert(attach_slot(d.subscriber_id.value()));
+        CallbackProgression::Continue
+    });
+    let deadline = Instant::now() + limit;
+    while !waiting.is_empty() {
+        let now = Instant::now();
+        if now >= deadline {
+            break;
+        }
+        match answers.timed_wait(
+            |a| {
+                waiting.remove(&a.id.as_value());
+            },
+            deadline - now,
+        ) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(BusError::iox("wait for subscribers", e)),
+        }
+    }
+    Ok(waiting.len())
 }
 
 /// A latched publisher's helper thread: on each latch request it updates the publisher's
@@ -410,6 +553,8 @@ impl<M: Message> Publish<M> for IoxPublisher<M> {
 pub struct IoxSubscriber<M: Message> {
     subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
     listener: iceoryx2::port::listener::Listener<Svc>,
+    /// Reliable topics: how this subscriber answers a new publisher's hello.
+    answer: Option<(iceoryx2::port::notifier::Notifier<Svc>, EventId)>,
     spin: Duration,
 }
 
@@ -467,9 +612,18 @@ impl<M: Message> Subscribe<M> for IoxSubscriber<M> {
             if now >= deadline {
                 return Ok(None);
             }
+            let mut hello = false;
             self.listener
-                .timed_wait(|_| {}, deadline - now)
+                .timed_wait(|a| hello |= a.id == EVENT_HELLO, deadline - now)
                 .map_err(|e| BusError::iox("wait", e))?;
+            if hello && let Some((notifier, slot)) = &self.answer {
+                self.subscriber
+                    .update_connections()
+                    .map_err(|e| BusError::iox("connect subscriber", e))?;
+                notifier
+                    .notify_with_custom_event_id(*slot)
+                    .map_err(|e| BusError::iox("answer publisher", e))?;
+            }
             if let Some(r) = self.try_take(&mut read)? {
                 return Ok(Some(r));
             }

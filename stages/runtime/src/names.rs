@@ -90,6 +90,12 @@ impl Namespace {
         format!("{ROOT}/{}/{topic}/wake", self.0)
     }
 
+    /// The iceoryx2 event service on which `topic`'s subscribers tell a new publisher that
+    /// they have attached to it.
+    pub fn iox_attached(&self, topic: &str) -> String {
+        format!("{ROOT}/{}/{topic}/attached", self.0)
+    }
+
     /// The iceoryx2 event service a late subscriber of a latched `topic` rings.
     pub fn iox_latch(&self, topic: &str) -> String {
         format!("{ROOT}/{}/{topic}/latch", self.0)

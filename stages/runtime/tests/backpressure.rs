@@ -23,11 +23,8 @@ fn a_slow_reader_gets_every_frame_in_order() {
         )
         .unwrap();
     let mut p = writer.publisher(topics::POSE_FRAMES).unwrap();
-    // Connected before the writer starts, as the replays wait for their readers: a reliable
-    // publisher whose history (1,024 frames) fills while no reader is connected blocks and, in
-    // iceoryx2 0.10 as used here, does not resume when the reader connects (a known hazard,
-    // not what this test is about).
-    std::thread::sleep(Duration::from_millis(300));
+    // No pause here: the publisher waits for the reader to attach (before that, a full
+    // queue would drop).
     const N: u64 = 2000;
     let w = std::thread::spawn(move || {
         for i in 0..N {

@@ -11,7 +11,6 @@
 //! and reaped by this test on every path.
 
 use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -19,65 +18,14 @@ use std::time::{Duration, Instant};
 use poserefer_runtime::messages::{DecodeError, MAGIC, SCHEMA_VERSION, example as ex, kind};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, topics};
-use poserefer_test_support::{Reaped, eventually, free_port, repo, require, target_dir, try_run};
+use poserefer_test_support::python::python_with_zenoh;
+use poserefer_test_support::{Reaped, eventually, free_port, repo, require};
 use serde_json::Value;
 use zenoh::Wait;
 
-/// The PyPI requirement the issue names.
-const ZENOH_REQUIREMENT: &str = "eclipse-zenoh==1.10.*";
 /// Valid frames each way.
 const N: usize = 20;
 const T: Duration = Duration::from_secs(30);
-
-/// Runs `cmd` to completion, killed after `timeout`. `Ok(stdout)` on success, `Err(text)`
-/// with its stderr otherwise (or why it could not run).
-fn run(cmd: &mut Command, timeout: Duration) -> Result<String, String> {
-    let cmd = std::mem::replace(cmd, Command::new("true"));
-    let out = try_run(cmd, timeout)?;
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
-    } else {
-        Err(format!(
-            "exit {}: {}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        ))
-    }
-}
-
-fn python_with_zenoh() -> Result<PathBuf, String> {
-    let venv = target_dir().join("py-venv");
-    let py = venv.join("bin/python");
-    let check = "import importlib.metadata as m, zenoh; v = m.version('eclipse-zenoh'); \
-                 assert v.startswith('1.10.'), v; print(v)";
-    if py.exists() && run(Command::new(&py).args(["-c", check]), T).is_ok() {
-        return Ok(py);
-    }
-    run(Command::new("python3").arg("--version"), T)
-        .map_err(|e| format!("python3 is not available ({e})"))?;
-    run(
-        Command::new("python3").args(["-m", "venv"]).arg(&venv),
-        Duration::from_secs(180),
-    )
-    .map_err(|e| format!("`python3 -m venv` failed (python3-venv missing?): {e}"))?;
-    run(Command::new(&py).args(["-m", "pip", "--version"]), T)
-        .map_err(|e| format!("pip is not available in the venv: {e}"))?;
-    run(
-        Command::new(&py).args([
-            "-m",
-            "pip",
-            "install",
-            "--disable-pip-version-check",
-            "--quiet",
-            ZENOH_REQUIREMENT,
-        ]),
-        Duration::from_secs(600),
-    )
-    .map_err(|e| format!("`pip install {ZENOH_REQUIREMENT}` failed (PyPI unreachable?): {e}"))?;
-    run(Command::new(&py).args(["-c", check]), T)
-        .map_err(|e| format!("eclipse-zenoh 1.10 not importable after install: {e}"))?;
-    Ok(py)
-}
 
 /// The name of a `DecodeError` variant, as the Python module names its errors.
 fn variant(e: &DecodeError) -> &'static str {

@@ -12,16 +12,16 @@
 //! repeat), and in real time it keeps the recording's original schedule: the frames that fell
 //! due while it was down go at once, the rest on time, in step with speech-replay again.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Recording, id_in_pass};
-use poserefer_runtime::resume::{Checkpoint, Position, Saved, Walk};
+use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short, sleep_until,
+    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
 };
 use poserefer_runtime::{shutdown, topics};
 
@@ -160,7 +160,6 @@ impl Replay<'_> {
         let Some(m) = rec.motion.as_ref() else {
             return self.without_motion(k, pass, rec);
         };
-        let speed = self.speed;
         let joints = m.joints.min(msg::MAX_JOINTS);
         let recording_id = id_text(&id_in_pass(&rec.recording_id, pass));
         let mut g = scene_graph(self.data, rec)?;
@@ -169,28 +168,15 @@ impl Replay<'_> {
         let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
         // Frame 0 was due at `origin` (a resumed recording: its predecessor's schedule), else
         // frame `first` is due now.
-        let now = Instant::now();
-        let t0 = origin.unwrap_or_else(|| {
-            if speed > 0.0 {
-                now.checked_sub(Duration::from_secs_f64(first as f64 / m.fps / speed))
-                    .unwrap_or(now)
-            } else {
-                now
-            }
-        });
-        if speed > 0.0 {
-            self.checkpoint.save_origin(k as u64, t0);
-        }
+        let schedule = Schedule::start(
+            k,
+            origin,
+            first as f64 / m.fps,
+            self.speed,
+            &mut self.checkpoint,
+        );
         for t in first..m.frames {
-            if speed > 0.0
-                && !sleep_until(
-                    t0 + Duration::from_secs_f64(t as f64 / m.fps / speed),
-                    &mut self.metrics,
-                )
-            {
-                return Ok(false);
-            }
-            if shutdown::requested() {
+            if !schedule.wait_for(t as f64 / m.fps, &mut self.metrics) {
                 return Ok(false);
             }
             let started = Instant::now();
@@ -229,12 +215,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     else {
         return Ok(());
     };
-    if !(s.speed >= 0.0 && s.speed.is_finite()) {
-        anyhow::bail!(
-            "speed {}: must be 0 (as fast as possible) or positive",
-            s.speed
-        );
-    }
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
     let order: Vec<&Recording> = data
@@ -246,23 +226,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scene = ends.publisher(topics::SCENE)?;
     let frames = ends.publisher(topics::POSE_FRAMES)?;
     let end = ends.publisher(topics::POSE_END)?;
-    if s.wait_for_readers_s > 0.0 {
-        let missing = ends.wait_for_readers(
-            &["pose-frames", "pose-end", "scene"],
-            Duration::from_secs_f64(s.wait_for_readers_s),
-        );
-        if !missing.is_empty() {
-            tracing::warn!(?missing, "starting without these readers");
-        }
-    }
+    // (the settings are checked: finite, not negative)
+    ends.wait_for_readers(
+        &["pose-frames", "pose-end", "scene"],
+        Duration::from_secs_f64(s.wait_for_readers_s),
+    );
     let mut metrics = Metrics::new(stage::POSE_REPLAY, &ends);
-    let (checkpoint, from) = if s.state_dir.is_empty() {
-        (Checkpoint::none(), None)
-    } else {
-        Checkpoint::open(Path::new(&s.state_dir), stage::POSE_REPLAY)?
-    };
-    let origin = from.and_then(|f: Saved| f.origin_instant());
-    let from = from.map_or(Position::START, |f| f.position);
+    let Resume {
+        checkpoint,
+        from,
+        origin,
+    } = Resume::open(&s.state_dir, stage::POSE_REPLAY)?;
     if from != Position::START {
         tracing::info!(
             recording = from.recording,
@@ -317,11 +291,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })?;
         tracing::info!("every recording sent");
     }
-    let mut metrics = r.metrics;
-    while s.linger && !shutdown::requested() {
-        std::thread::sleep(Metrics::HEARTBEAT);
-        metrics.tick();
-    }
-    metrics.finish();
+    r.metrics.linger_then_finish(s.linger);
     Ok(())
 }

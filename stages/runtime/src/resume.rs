@@ -16,6 +16,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use memmap2::MmapMut;
 
+use crate::stage::{Metrics, sleep_until};
+
 /// A place in a replay: the recording's index in the replay order and the next item (frame or
 /// reference) of it to send. `item == len` means that recording's items are all sent and its
 /// end mark is next.
@@ -134,6 +136,88 @@ impl Saved {
     pub fn origin_instant(&self) -> Option<Instant> {
         let behind = SystemTime::now().duration_since(self.origin?).ok()?;
         Instant::now().checked_sub(behind)
+    }
+}
+
+/// The pacing of one recording of a replay: the item at `secs` seconds into the recording is
+/// due at `t0 + secs / speed` (at speed 0 everything is due at once). Both replays pace by it,
+/// so that after a fault they are in step again.
+#[derive(Debug, Clone, Copy)]
+pub struct Schedule {
+    t0: Instant,
+    speed: f64,
+}
+
+impl Schedule {
+    /// Recording `k`'s schedule: its predecessor's `origin` when it resumes a paced recording
+    /// (what fell due meanwhile goes at once), else the one on which `sent_up_to_s` seconds
+    /// of it are due now. The origin is kept in `checkpoint` for a successor.
+    pub fn start(
+        k: usize,
+        origin: Option<Instant>,
+        sent_up_to_s: f64,
+        speed: f64,
+        checkpoint: &mut Checkpoint,
+    ) -> Self {
+        let now = Instant::now();
+        let t0 = origin.unwrap_or_else(|| {
+            if speed > 0.0 {
+                now.checked_sub(Duration::from_secs_f64(sent_up_to_s.max(0.0) / speed))
+                    .unwrap_or(now)
+            } else {
+                now
+            }
+        });
+        if speed > 0.0 {
+            checkpoint.save_origin(k as u64, t0);
+        }
+        Self { t0, speed }
+    }
+
+    /// Waits until the item at `secs` seconds is due, ticking the stage's metrics; false when
+    /// the stage is asked to stop meanwhile.
+    pub fn wait_for(&self, secs: f64, metrics: &mut Metrics) -> bool {
+        if let Some(due) = self.due(secs)
+            && !sleep_until(due, metrics)
+        {
+            return false;
+        }
+        !crate::shutdown::requested()
+    }
+
+    /// When the item at `secs` seconds is due (`None` at speed 0: at once).
+    pub fn due(&self, secs: f64) -> Option<Instant> {
+        (self.speed > 0.0).then(|| self.t0 + Duration::from_secs_f64(secs.max(0.0) / self.speed))
+    }
+}
+
+/// Where a replay starts: its checkpoint (none without a state directory), and the position
+/// and schedule origin its predecessor left (the start, and no origin, the first time).
+#[derive(Debug)]
+pub struct Resume {
+    pub checkpoint: Checkpoint,
+    pub from: Position,
+    pub origin: Option<Instant>,
+}
+
+impl Resume {
+    /// Opens `stage`'s position file in `state_dir` (`""`: none).
+    pub fn open(state_dir: &str, stage: &str) -> Result<Self, ResumeError> {
+        let (checkpoint, saved) = if state_dir.is_empty() {
+            (Checkpoint::none(), None)
+        } else {
+            Checkpoint::open(Path::new(state_dir), stage)?
+        };
+        Ok(Self {
+            checkpoint,
+            origin: saved.as_ref().and_then(Saved::origin_instant),
+            from: saved.map_or(Position::START, |f| f.position),
+        })
+    }
+
+    /// Whether a predecessor left a position to resume from.
+    pub fn resumed(&self) -> bool {
+        self.from != Position::START
     }
 }
 
@@ -279,6 +363,60 @@ mod tests {
 
     /// As a child of the next test: saves a position, then dies at once (`abort`: no
     /// destructor, no flush, as a SIGKILL). On its own: the same save, read back.
+    #[test]
+    fn a_resume_starts_at_the_start_without_a_state_dir_and_where_the_last_one_was_with_it() {
+        let none = Resume::open("", "pose-replay").unwrap();
+        assert!(!none.resumed() && none.origin.is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().to_str().unwrap();
+        let mut first = Resume::open(state, "pose-replay").unwrap();
+        assert!(!first.resumed());
+        let at = Position {
+            recording: 2,
+            item: 7,
+        };
+        first.checkpoint.save(at).unwrap();
+        first.checkpoint.save_origin(2, Instant::now());
+        drop(first);
+        let again = Resume::open(state, "pose-replay").unwrap();
+        assert!(again.resumed());
+        assert_eq!(again.from, at);
+        assert!(again.origin.is_some(), "the schedule origin is kept");
+    }
+
+    #[test]
+    fn a_schedule_keeps_its_predecessors_origin_or_makes_what_was_sent_due_now() {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut c, _) = Checkpoint::open(dir.path(), "p").unwrap();
+        let close = |a: Instant, b: Instant| {
+            let d = if a > b { a - b } else { b - a };
+            d < Duration::from_millis(20)
+        };
+        // No origin: 2 s of the recording were sent, at speed 10 they were due 0.2 s ago.
+        let before = Instant::now();
+        let s = Schedule::start(1, None, 2.0, 10.0, &mut c);
+        assert!(close(s.due(2.0).unwrap(), before));
+        assert!(close(
+            s.due(3.0).unwrap(),
+            before + Duration::from_millis(100)
+        ));
+        // Its origin is kept for a successor (readable with a position in recording 1),
+        // which resumes on it.
+        c.save(Position {
+            recording: 1,
+            item: 5,
+        })
+        .unwrap();
+        drop(c);
+        let (mut c, saved) = Checkpoint::open(dir.path(), "p").unwrap();
+        let origin = saved.and_then(|x| x.origin_instant());
+        assert!(origin.is_some(), "{saved:?}");
+        let resumed = Schedule::start(1, origin, 99.0, 10.0, &mut c);
+        assert!(close(resumed.due(2.0).unwrap(), s.due(2.0).unwrap()));
+        // Speed 0: everything at once, no origin kept.
+        assert_eq!(Schedule::start(2, None, 5.0, 0.0, &mut c).due(1.0), None);
+    }
+
     #[test]
     fn child_saves_and_dies() {
         let own = tempfile::tempdir().unwrap();

@@ -281,10 +281,22 @@ impl Endpoints {
     }
 
     /// Waits until every stage that reads one of `topics` has said it is running (its
-    /// subscriptions made; up to `timeout`); the ones still missing. Replays wait for their
-    /// readers: at `--speed 0` "as fast as the readers take it" needs readers, and a message
-    /// sent before a reader subscribed never reaches it.
+    /// subscriptions made; up to `timeout`, not at all when it is zero); the ones still
+    /// missing, which it also warns of. Replays wait for their readers: at `--speed 0` "as fast
+    /// as the readers take it" needs readers, and a message sent before a reader subscribed
+    /// never reaches it.
     pub fn wait_for_readers(&self, topics: &[&str], timeout: Duration) -> Vec<String> {
+        if timeout.is_zero() {
+            return Vec::new();
+        }
+        let missing = self.readers_missing_after(topics, timeout);
+        if !missing.is_empty() {
+            tracing::warn!(?missing, "starting without these readers");
+        }
+        missing
+    }
+
+    fn readers_missing_after(&self, topics: &[&str], timeout: Duration) -> Vec<String> {
         let mut want: Vec<&str> = topics
             .iter()
             .flat_map(|t| edge(t).1.iter().copied())
@@ -546,6 +558,16 @@ impl Metrics {
             "busy_fraction": (self.busy.as_secs_f64() / wall).min(1.0),
             "wall_s": wall,
         })
+    }
+
+    /// With `linger`, stays up saying it is alive until asked to stop (a replay that has sent
+    /// everything, so that its readers do not see it go); then [`Self::finish`].
+    pub fn linger_then_finish(&mut self, linger: bool) {
+        while linger && !crate::shutdown::requested() {
+            std::thread::sleep(Self::HEARTBEAT);
+            self.tick();
+        }
+        self.finish();
     }
 
     /// Publishes the last metrics, says the stage is stopping and prints the summary.

@@ -17,7 +17,7 @@
 //! filter keeps (`Dataset::filter_for`), as `poserefer eval` scores a configuration without a
 //! pose pathway. The default, `"required"`, replays what pose-replay replays.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -25,11 +25,9 @@ use poserefer_messages as msg;
 use poserefer_method::dataset::{
     Dataset, HoldSource, MotionNeed, Reference, Selection, id_in_pass,
 };
-use poserefer_runtime::resume::{Checkpoint, Position, Walk};
+use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
 use poserefer_runtime::settings::Flags;
-use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, sleep_until,
-};
+use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, Out, id_text, name as stage};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/speech-replay.toml");
@@ -124,33 +122,17 @@ impl Replay<'_> {
         let data = self.data;
         let recording = &data.recordings[rec];
         let recording_id = id_text(&id_in_pass(&recording.recording_id, pass));
-        let speed = self.speed;
         // Paced from the recording's start: a resumed replay keeps its predecessor's schedule
         // (`origin`), sending what fell due meanwhile at once. Without one (an unpaced
         // predecessor) it paces the rest from the last reference sent, as if that had just gone.
-        let t0 = origin.unwrap_or_else(|| {
-            let now = Instant::now();
-            let sent_up_to = first
-                .checked_sub(1)
-                .and_then(|i| refs.get(i))
-                .map_or(0.0, |r| data.records[r.record].timing.phrase_end.max(0.0));
-            if speed > 0.0 {
-                now.checked_sub(Duration::from_secs_f64(sent_up_to / speed))
-                    .unwrap_or(now)
-            } else {
-                now
-            }
-        });
-        if speed > 0.0 {
-            self.checkpoint.save_origin(k as u64, t0);
-        }
-        let at = |secs: f64| t0 + Duration::from_secs_f64(secs.max(0.0) / speed);
+        let sent_up_to = first
+            .checked_sub(1)
+            .and_then(|i| refs.get(i))
+            .map_or(0.0, |r| data.records[r.record].timing.phrase_end);
+        let schedule = Schedule::start(k, origin, sent_up_to, self.speed, &mut self.checkpoint);
         for (i, r) in refs.iter().enumerate().skip(first) {
             let record = &data.records[r.record];
-            if speed > 0.0 && !sleep_until(at(record.timing.phrase_end), &mut self.metrics) {
-                return Ok(false);
-            }
-            if shutdown::requested() {
+            if !schedule.wait_for(record.timing.phrase_end, &mut self.metrics) {
                 return Ok(false);
             }
             let started = Instant::now();
@@ -195,7 +177,7 @@ impl Replay<'_> {
             },
             |m| m.duration(),
         );
-        if speed > 0.0 && !sleep_until(at(duration), &mut self.metrics) {
+        if !schedule.wait_for(duration, &mut self.metrics) {
             return Ok(false);
         }
         let n = refs.len() as u64;
@@ -218,12 +200,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     else {
         return Ok(());
     };
-    if !(s.speed >= 0.0 && s.speed.is_finite()) {
-        anyhow::bail!(
-            "speed {}: must be 0 (as fast as possible) or positive",
-            s.speed
-        );
-    }
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
     let filtered = data.filter_for(s.motion);
@@ -232,23 +208,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let truth = ends.publisher(topics::GROUND_TRUTH)?;
     let cues = ends.publisher(topics::CUES)?;
     let end = ends.publisher(topics::CUES_END)?;
-    if s.wait_for_readers_s > 0.0 {
-        let missing = ends.wait_for_readers(
-            &["cues", "cues-end", "ground-truth"],
-            Duration::from_secs_f64(s.wait_for_readers_s),
-        );
-        if !missing.is_empty() {
-            tracing::warn!(?missing, "starting without these readers");
-        }
-    }
+    // (the settings are checked: finite, not negative)
+    ends.wait_for_readers(
+        &["cues", "cues-end", "ground-truth"],
+        Duration::from_secs_f64(s.wait_for_readers_s),
+    );
     let mut metrics = Metrics::new(stage::SPEECH_REPLAY, &ends);
-    let (checkpoint, from) = if s.state_dir.is_empty() {
-        (Checkpoint::none(), None)
-    } else {
-        Checkpoint::open(Path::new(&s.state_dir), stage::SPEECH_REPLAY)?
-    };
-    let origin = from.and_then(|f| f.origin_instant());
-    let from = from.map_or(Position::START, |f| f.position);
+    let Resume {
+        checkpoint,
+        from,
+        origin,
+    } = Resume::open(&s.state_dir, stage::SPEECH_REPLAY)?;
     if from != Position::START {
         tracing::info!(
             on_schedule = origin.is_some(),
@@ -310,12 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "every reference sent"
         );
     }
-    let mut metrics = r.metrics;
-    while s.linger && !shutdown::requested() {
-        std::thread::sleep(Metrics::HEARTBEAT);
-        metrics.tick();
-    }
-    metrics.finish();
+    r.metrics.linger_then_finish(s.linger);
     Ok(())
 }
 

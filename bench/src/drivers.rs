@@ -24,6 +24,47 @@ pub const SRC_STREAM: u32 = 0xB000_0001;
 /// the pong's `event_time_ns`.
 pub const SRC_STREAM_END: u32 = 0xB000_0002;
 
+/// Header `source` of a request for a paced run: the echo sends `count` messages, one every
+/// `period`, each stamped with the clock just before it is sent (see [`paced_request`]).
+pub const SRC_PACED: u32 = 0xB000_0003;
+
+/// The `event_time_ns` of a paced request: the period in microseconds in the high 32 bits,
+/// the count in the low 32.
+pub fn paced_request(count: u32, period: Duration) -> u64 {
+    let us = period.as_micros().min(u32::MAX as u128) as u64;
+    (us << 32) | u64::from(count)
+}
+
+fn paced_request_parts(v: u64) -> (u32, Duration) {
+    ((v & 0xFFFF_FFFF) as u32, Duration::from_micros(v >> 32))
+}
+
+/// This host's monotonic clock in nanoseconds, the same in every process (`CLOCK_MONOTONIC`):
+/// a paced message's send stamp and its receive time are read on it.
+pub fn monotonic_ns() -> u64 {
+    clock_ns(nix::time::ClockId::CLOCK_MONOTONIC)
+}
+
+/// CPU time of the calling thread in nanoseconds (`CLOCK_THREAD_CPUTIME_ID`).
+pub fn thread_cpu_ns() -> u64 {
+    clock_ns(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+}
+
+fn clock_ns(id: nix::time::ClockId) -> u64 {
+    nix::time::clock_gettime(id).map_or(0, |t| {
+        (t.tv_sec() as u64).saturating_mul(1_000_000_000) + t.tv_nsec() as u64
+    })
+}
+
+/// What a paced run's receiver saw and spent.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PacedRun {
+    pub received: u64,
+    /// The receiving thread's CPU time over the run, and the run's wall time.
+    pub cpu_ns: u64,
+    pub wall_ns: u64,
+}
+
 /// A benchmark payload of `D` data bytes after the header: `Blob<992>` is [`Blob1K`].
 ///
 /// Each size is a struct of its own, made by `blobs!`: zerocopy checks a generic struct for
@@ -185,6 +226,18 @@ pub trait Driver {
     fn stream(&mut self, n: usize) -> Result<f64, BusError>;
     /// The size of one message in bytes.
     fn payload_bytes(&self) -> usize;
+    /// Asks the echo for `n` messages, one every `period`, and records each one's one-way
+    /// latency (receive time minus send stamp, nanoseconds) into `h`.
+    fn paced(
+        &mut self,
+        _n: u32,
+        _period: Duration,
+        _h: &mut Histogram<u64>,
+    ) -> Result<PacedRun, BusError> {
+        Err(BusError::Config(
+            "paced runs are measured over the bus's own ports only".into(),
+        ))
+    }
 }
 
 /// [`Driver`] over a [`Bus`]'s publisher and subscriber (the echo runs [`echo`] or a copy).
@@ -256,6 +309,69 @@ impl<M: Message, P: Publish<M>, S: Subscribe<M>> Driver for BusDriver<M, P, S> {
     fn payload_bytes(&self) -> usize {
         core::mem::size_of::<M>()
     }
+
+    fn paced(
+        &mut self,
+        n: u32,
+        period: Duration,
+        h: &mut Histogram<u64>,
+    ) -> Result<PacedRun, BusError> {
+        let request = paced_request(n, period);
+        self.ping.publish_with(|m| {
+            m.header_mut().source = SRC_PACED;
+            m.header_mut().event_time_ns = request;
+        })?;
+        let (cpu0, wall0) = (thread_cpu_ns(), monotonic_ns());
+        let mut received = 0u64;
+        let timeout = period * 4 + Duration::from_secs(5);
+        while received < u64::from(n) {
+            // The receive time is read in the closure, with the sample just taken.
+            let got = self.pong.recv_with(timeout, |m| {
+                let at = monotonic_ns();
+                (
+                    m.header().source,
+                    at.saturating_sub(m.header().event_time_ns),
+                )
+            })?;
+            match got {
+                Some((SRC_PACED, one_way)) => {
+                    let _ = h.record(one_way.max(1));
+                    received += 1;
+                }
+                Some(_) => {} // a late pong of something else
+                None => {
+                    return Err(BusError::Config(format!(
+                        "{}: paced message {received} of {n} lost",
+                        self.transport
+                    )));
+                }
+            }
+        }
+        Ok(PacedRun {
+            received,
+            cpu_ns: thread_cpu_ns().saturating_sub(cpu0),
+            wall_ns: monotonic_ns().saturating_sub(wall0),
+        })
+    }
+}
+
+/// The echo's side of a paced run: `count` messages one every `period` on `pong`, each
+/// stamped with [`monotonic_ns`] as the last thing before it is sent.
+pub fn send_paced<M: Message, P: Publish<M>>(pong: &mut P, request: u64) -> Result<(), BusError> {
+    let (count, period) = paced_request_parts(request);
+    let start = Instant::now();
+    for i in 0..count {
+        let due = start + period * i;
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        pong.publish_with(|m| {
+            m.header_mut().source = SRC_PACED;
+            m.header_mut().event_time_ns = monotonic_ns();
+        })?;
+    }
+    Ok(())
 }
 
 /// Echo side: answers every ping with the same message and every stream end with a count.
@@ -267,12 +383,13 @@ pub fn echo<M: Message, P: Publish<M>, S: Subscribe<M>>(
 ) -> Result<(), BusError> {
     let mut streamed = 0u64;
     loop {
-        let got = ping.recv_with(idle, |m: &M| (m.header().source, m.header().sequence))?;
-        let Some((src, _)) = got else {
+        let got = ping.recv_with(idle, |m: &M| (m.header().source, m.header().event_time_ns))?;
+        let Some((src, value)) = got else {
             return Ok(());
         };
         match src {
             SRC_STREAM => streamed += 1,
+            SRC_PACED => send_paced(pong, value)?,
             SRC_STREAM_END => {
                 streamed += 1;
                 let n = streamed;
@@ -717,6 +834,22 @@ pub fn pin_to_core(core: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_paced_request_carries_its_count_and_period() {
+        let v = paced_request(5000, Duration::from_millis(2));
+        assert_eq!(paced_request_parts(v), (5000, Duration::from_millis(2)));
+    }
+
+    #[test]
+    fn the_clocks_move() {
+        let (a, c) = (monotonic_ns(), thread_cpu_ns());
+        let mut x = 0u64;
+        for i in 0..2_000_000u64 {
+            x = std::hint::black_box(x.wrapping_add(i));
+        }
+        assert!(monotonic_ns() > a && thread_cpu_ns() > c, "{x}");
+    }
 
     #[test]
     fn payload_sizes_are_exact() {

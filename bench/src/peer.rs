@@ -174,6 +174,7 @@ fn echo_copy<M: Message>(
                     p.header_mut().event_time_ns = n;
                 })?;
             }
+            bench::SRC_PACED => bench::send_paced(pong, m.header().event_time_ns)?,
             _ => pong.publish(&m)?,
         }
     }

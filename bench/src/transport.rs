@@ -59,6 +59,10 @@ enum Run {
     ZenohShipped,
     /// Zenoh's default transport (queues, batching, fragmentation).
     ZenohDefault,
+    /// iceoryx2 with a receiver that spins through the wait instead of sleeping after
+    /// [`IoxOptions::spin`] (50 us): the paced runs' other end of the trade between latency
+    /// and idle CPU.
+    Iceoryx2Spin,
     /// The shipped configuration with callback subscriptions at both ends
     /// (`ZenohBus::subscribe_callback`): each message is handled, and answered, on Zenoh's
     /// receive thread, with no hop to another thread (as raw TCP reads in its own thread).
@@ -78,6 +82,7 @@ impl Run {
         match self {
             Run::Tcp => "tcp",
             Run::Iceoryx2 => "iceoryx2",
+            Run::Iceoryx2Spin => "iceoryx2/spin",
             Run::ZenohShipped => "zenoh/ll",
             Run::ZenohDefault => "zenoh/def",
             Run::ZenohCallback => "zenoh/cb",
@@ -131,6 +136,8 @@ fn spawn_peer(args: &[String]) -> anyhow::Result<Peer> {
 }
 
 struct Plan {
+    /// Paced messages per row.
+    paced: u32,
     warmup: usize,
     iters: usize,
     stream: usize,
@@ -176,7 +183,7 @@ impl Run {
     fn transport(self) -> &'static str {
         match self {
             Run::Tcp => "tcp",
-            Run::Iceoryx2 => "iceoryx2",
+            Run::Iceoryx2 | Run::Iceoryx2Spin => "iceoryx2",
             Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
         }
     }
@@ -184,6 +191,7 @@ impl Run {
     fn config(self) -> Option<&'static str> {
         match self {
             Run::Tcp | Run::Iceoryx2 => None,
+            Run::Iceoryx2Spin => Some("spinning receiver"),
             Run::ZenohShipped => Some("lowlatency"),
             Run::ZenohCallback => Some("lowlatency+callback"),
             Run::ZenohDefault => Some("default"),
@@ -219,13 +227,17 @@ fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
                 _peer: peer,
             }
         }
-        Run::Iceoryx2 => {
+        Run::Iceoryx2 | Run::Iceoryx2Spin => {
             let peer = spawn_peer(&args)?;
-            let opts = IoxOptions {
+            let mut opts = IoxOptions {
                 max_subscribers: 2,
                 max_publishers: 2,
                 ..IoxOptions::default()
             };
+            if run == Run::Iceoryx2Spin {
+                // Longer than any wait of a run: the receiver never sleeps.
+                opts.spin = Duration::from_secs(10);
+            }
             let bus = IoxBus::new(&ns, "bench", opts)?;
             macro_rules! d {
                 ($m:ty) => {
@@ -327,6 +339,86 @@ fn measure(rows: &mut [Row], plan: &Plan) -> anyhow::Result<Vec<Figures>> {
     Ok(out)
 }
 
+/// The paced pattern of a robotics pipeline: one 1 KiB message every [`PACED_PERIOD`],
+/// one-way (receive time minus the send stamp, both on this host's monotonic clock), from the
+/// echo (on core `theirs`) to this process. Rows alternate in blocks, as the round trips do.
+const PACED_PERIOD: Duration = Duration::from_millis(2);
+const PACED_BYTES: usize = 1024;
+
+fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Value> {
+    let runs = [Run::Iceoryx2, Run::Iceoryx2Spin, Run::ZenohShipped];
+    let mut rows = Vec::new();
+    for run in runs {
+        if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
+            continue;
+        }
+        rows.push(
+            open_row(run, PACED_BYTES, theirs)
+                .with_context(|| format!("{} (paced)", run.label()))?,
+        );
+    }
+    let mut hists = rows
+        .iter()
+        .map(|_| bench::histogram())
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut spent = vec![bench::PacedRun::default(); rows.len()];
+    let per_block = plan.paced.div_ceil(BLOCKS as u32);
+    let mut done = 0;
+    let mut block = 0;
+    while done < plan.paced {
+        let n = per_block.min(plan.paced - done);
+        for k in 0..rows.len() {
+            let i = (block + k) % rows.len();
+            let r = rows[i]
+                .driver
+                .paced(n, PACED_PERIOD, &mut hists[i])
+                .with_context(|| format!("{} paced", rows[i].run.label()))?;
+            spent[i].received += r.received;
+            spent[i].cpu_ns += r.cpu_ns;
+            spent[i].wall_ns += r.wall_ns;
+        }
+        done += n;
+        block += 1;
+    }
+    let mut out = Vec::new();
+    for ((r, h), run) in rows.iter().zip(&hists).zip(&spent) {
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+        let cpu = run.cpu_ns as f64 / run.wall_ns.max(1) as f64;
+        let waits = match r.run {
+            Run::Iceoryx2 => "as a stage: spins 50 us, then sleeps on the wake-up event",
+            Run::Iceoryx2Spin => "spins until the message comes (never sleeps)",
+            _ => "as a stage: sleeps on Zenoh's channel until the message comes",
+        };
+        eprintln!(
+            "paced {:<13} {} B every {} ms  p50 {:>7.2} us  p99 {:>7.2} us  max {:>8.2} us  receiver CPU {:>5.1}%",
+            r.run.label(),
+            PACED_BYTES,
+            PACED_PERIOD.as_millis(),
+            us(0.5),
+            us(0.99),
+            h.max() as f64 / 1000.0,
+            cpu * 100.0
+        );
+        out.push(serde_json::json!({
+            "transport": r.run.transport(),
+            "config": r.run.config(),
+            "receiver_waits": waits,
+            "payload_bytes": PACED_BYTES,
+            "period_us": PACED_PERIOD.as_micros() as u64,
+            "messages": run.received,
+            "p50_us": us(0.5),
+            "p99_us": us(0.99),
+            "max_us": h.max() as f64 / 1000.0,
+            "receiver_cpu_fraction": cpu,
+        }));
+    }
+    Ok(serde_json::json!({
+        "what": "one 1 KiB message every 2 ms, one-way: receive time minus send stamp on CLOCK_MONOTONIC; sender (the echo) and receiver (this process) on different cores",
+        "targets": {"iceoryx2_p50_us": 10.0, "iceoryx2_p99_us": 50.0},
+        "rows": out,
+    }))
+}
+
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     // The layout is read once per process, when Zenoh starts; the echo processes inherit it.
     if std::env::var_os(zen::ZENOH_RUNTIME_ENV).is_none() {
@@ -346,12 +438,14 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     eprintln!("Zenoh runtime layout (ZENOH_RUNTIME): {zenoh_runtime}");
     let plan = if a.quick {
         Plan {
+            paced: 1_000,
             warmup: 200,
             iters: 2_000,
             stream: 5_000,
         }
     } else {
         Plan {
+            paced: 10_000,
             warmup: 1_000,
             iters: 20_000,
             stream: 50_000,
@@ -436,6 +530,7 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
             "default": def,
         }));
     }
+    let paced = paced(&a, &plan, theirs)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let path = a.out.join("bench.json");
     let doc = serde_json::json!({
@@ -447,6 +542,7 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
         "transport": figures,
         "not_carried": not_carried,
         "zenoh_vs_tcp": ratios,
+        "paced": paced,
     });
     std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;

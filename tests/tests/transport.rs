@@ -175,3 +175,44 @@ fn frames_cross_network_namespaces_over_zenoh_tls() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The paced pattern (`poserefer bench`'s `paced` section): the echo, another process, sends
+/// one message every 2 ms with its send stamp, and the receiver reads one-way latencies on
+/// the same monotonic clock. Paced, not a burst: 50 messages take about 100 ms.
+#[test]
+fn a_paced_run_comes_one_message_every_period_with_one_way_latencies() {
+    use poserefer_bench::drivers::{Blob, Driver, histogram};
+    let ns = Namespace::unique("paced");
+    let mut c = poserefer();
+    c.args([
+        "bus-peer",
+        "echo",
+        "--transport",
+        "iceoryx2",
+        "--ns",
+        ns.as_str(),
+    ])
+    .args(["--size", "1024", "--idle-secs", "60"]);
+    let _echo = spawn_ready(c, T);
+    let bus = IoxBus::new(&ns, "driver", IoxOptions::default()).unwrap();
+    let mut pong = bus.subscriber(pong_topic::<Blob<992>>()).unwrap();
+    let mut ping = bus.publisher(ping_topic::<Blob<992>>()).unwrap();
+    assert!(bench::handshake(&mut ping, &mut pong, &Blob::<992>::default(), T).unwrap());
+    let mut d = bench::BusDriver::<Blob<992>, _, _>::new("iceoryx2", ping, pong);
+    let mut h = histogram().unwrap();
+    let period = Duration::from_millis(2);
+    let run = d.paced(50, period, &mut h).unwrap();
+    assert_eq!((run.received, h.len()), (50, 50));
+    // 49 periods between the first and the last (the first comes at once).
+    assert!(
+        run.wall_ns >= 45 * 2_000_000 && run.wall_ns < 2_000_000_000,
+        "50 paced messages took {} ms",
+        run.wall_ns / 1_000_000
+    );
+    // One-way, on one clock: positive and far below a period's worth of queueing.
+    assert!(
+        h.min() >= 1 && h.value_at_quantile(0.5) < 1_000_000,
+        "{h:?}"
+    );
+    assert!(run.cpu_ns > 0 && run.cpu_ns < run.wall_ns);
+}

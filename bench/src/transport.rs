@@ -40,7 +40,8 @@ pub struct Args {
     #[arg(long)]
     same_core: bool,
     /// Measure only these rows (comma-separated labels: tcp, iceoryx2, zenoh/ll, zenoh/cb,
-    /// zenoh/def), e.g. to profile one of them; all by default.
+    /// zenoh/def, and the paced section's iceoryx2/spin and iceoryx2/ahead), e.g. to profile
+    /// one of them; all by default.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
     /// Zenoh's runtime layout in both processes: `single` (one runtime, one worker:
@@ -63,6 +64,9 @@ enum Run {
     /// [`IoxOptions::spin`] (50 us): the paced runs' other end of the trade between latency
     /// and idle CPU.
     Iceoryx2Spin,
+    /// iceoryx2 with a receiver that learns its input's period and spins only from
+    /// [`ANTICIPATE`] before the next message is due (`IoxOptions::anticipate`).
+    Iceoryx2Ahead,
     /// The shipped configuration with callback subscriptions at both ends
     /// (`ZenohBus::subscribe_callback`): each message is handled, and answered, on Zenoh's
     /// receive thread, with no hop to another thread (as raw TCP reads in its own thread).
@@ -83,6 +87,7 @@ impl Run {
             Run::Tcp => "tcp",
             Run::Iceoryx2 => "iceoryx2",
             Run::Iceoryx2Spin => "iceoryx2/spin",
+            Run::Iceoryx2Ahead => "iceoryx2/ahead",
             Run::ZenohShipped => "zenoh/ll",
             Run::ZenohDefault => "zenoh/def",
             Run::ZenohCallback => "zenoh/cb",
@@ -183,7 +188,7 @@ impl Run {
     fn transport(self) -> &'static str {
         match self {
             Run::Tcp => "tcp",
-            Run::Iceoryx2 | Run::Iceoryx2Spin => "iceoryx2",
+            Run::Iceoryx2 | Run::Iceoryx2Spin | Run::Iceoryx2Ahead => "iceoryx2",
             Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
         }
     }
@@ -192,6 +197,7 @@ impl Run {
         match self {
             Run::Tcp | Run::Iceoryx2 => None,
             Run::Iceoryx2Spin => Some("spinning receiver"),
+            Run::Iceoryx2Ahead => Some("anticipating receiver"),
             Run::ZenohShipped => Some("lowlatency"),
             Run::ZenohCallback => Some("lowlatency+callback"),
             Run::ZenohDefault => Some("default"),
@@ -227,7 +233,7 @@ fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
                 _peer: peer,
             }
         }
-        Run::Iceoryx2 | Run::Iceoryx2Spin => {
+        Run::Iceoryx2 | Run::Iceoryx2Spin | Run::Iceoryx2Ahead => {
             let peer = spawn_peer(&args)?;
             let mut opts = IoxOptions {
                 max_subscribers: 2,
@@ -237,6 +243,9 @@ fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
             if run == Run::Iceoryx2Spin {
                 // Longer than any wait of a run: the receiver never sleeps.
                 opts.spin = Duration::from_secs(10);
+            }
+            if run == Run::Iceoryx2Ahead {
+                opts.anticipate = Some(ANTICIPATE);
             }
             let bus = IoxBus::new(&ns, "bench", opts)?;
             macro_rules! d {
@@ -344,9 +353,19 @@ fn measure(rows: &mut [Row], plan: &Plan) -> anyhow::Result<Vec<Figures>> {
 /// echo (on core `theirs`) to this process. Rows alternate in blocks, as the round trips do.
 const PACED_PERIOD: Duration = Duration::from_millis(2);
 const PACED_BYTES: usize = 1024;
+/// How long before the next paced message is due an anticipating receiver starts to spin
+/// (and, past it, twice this): room for the kernel's timer slack (50 us), a wake-up (about
+/// 30 us here) and a sender's own late wake-ups on a shared machine. 250 us missed more than
+/// 1% of the messages here (p99 730 us); 500 us costs about a fifth of a core at 2 ms.
+const ANTICIPATE: Duration = Duration::from_micros(500);
 
 fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Value> {
-    let runs = [Run::Iceoryx2, Run::Iceoryx2Spin, Run::ZenohShipped];
+    let runs = [
+        Run::Iceoryx2,
+        Run::Iceoryx2Ahead,
+        Run::Iceoryx2Spin,
+        Run::ZenohShipped,
+    ];
     let mut rows = Vec::new();
     for run in runs {
         if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
@@ -387,6 +406,9 @@ fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Val
         let waits = match r.run {
             Run::Iceoryx2 => "as a stage: spins 50 us, then sleeps on the wake-up event",
             Run::Iceoryx2Spin => "spins until the message comes (never sleeps)",
+            Run::Iceoryx2Ahead => {
+                "learns the period (6 messages); sleeps until 500 us before the next is due, then spins"
+            }
             _ => "as a stage: sleeps on Zenoh's channel until the message comes",
         };
         eprintln!(

@@ -51,6 +51,11 @@ const DEAD_READER_CHECK: Duration = Duration::from_millis(50);
 pub struct IoxOptions {
     /// How long a subscriber polls before it sleeps on the wake-up event.
     pub spin: Duration,
+    /// A subscriber whose input comes at a steady period (a sensor's frames) sleeps until
+    /// this long before the next message is due, then spins for it (up to twice this past
+    /// the due time): close to a spinning reader's latency for a fraction of its CPU. `None`
+    /// (the default): spin for [`Self::spin`], then sleep until the message comes.
+    pub anticipate: Option<Duration>,
     /// Samples a subscriber may queue before the oldest is overwritten.
     pub buffer: usize,
     /// Publishers and subscribers per topic.
@@ -73,6 +78,7 @@ impl Default for IoxOptions {
     fn default() -> Self {
         Self {
             spin: Duration::from_micros(50),
+            anticipate: None,
             buffer: 64,
             // Every stage publishes health and metrics; a topic may have readers on each stage.
             max_publishers: 16,
@@ -383,6 +389,8 @@ impl Bus for IoxBus {
             listener,
             answer,
             spin: self.opts.spin,
+            anticipate: self.opts.anticipate,
+            cadence: Cadence::default(),
         })
     }
 
@@ -556,6 +564,8 @@ pub struct IoxSubscriber<M: Message> {
     /// Reliable topics: how this subscriber answers a new publisher's hello.
     answer: Option<(iceoryx2::port::notifier::Notifier<Svc>, EventId)>,
     spin: Duration,
+    anticipate: Option<Duration>,
+    cadence: Cadence,
 }
 
 impl<M: Message> std::fmt::Debug for IoxSubscriber<M> {
@@ -584,37 +594,39 @@ impl<M: Message> IoxSubscriber<M> {
             }
         }
     }
-}
 
-impl<M: Message> Subscribe<M> for IoxSubscriber<M> {
-    fn recv_with<R>(
-        &mut self,
-        timeout: Duration,
-        read: impl FnOnce(&M) -> R,
+    /// Spins until `until`, taking a sample as soon as it is there.
+    fn spin_until<R>(
+        &self,
+        until: Instant,
+        read: &mut Option<impl FnOnce(&M) -> R>,
     ) -> Result<Option<R>, BusError> {
-        let mut read = Some(read);
-        let start = Instant::now();
-        let deadline = start + timeout;
-        // Spin: a sample that arrives now is seen without a wake-up.
-        let spin_until = start + self.spin.min(timeout);
         loop {
-            if let Some(r) = self.try_take(&mut read)? {
+            if let Some(r) = self.try_take(read)? {
                 return Ok(Some(r));
             }
-            if Instant::now() >= spin_until {
-                break;
+            if Instant::now() >= until {
+                return Ok(None);
             }
             std::hint::spin_loop();
         }
-        // Sleep on the wake-up event; a notify after the check above still wakes us.
+    }
+
+    /// Sleeps on the wake-up event until `until`, taking a sample whenever woken (a notify
+    /// after the last check still wakes it), and answering a new publisher's hello.
+    fn sleep_until<R>(
+        &self,
+        until: Instant,
+        read: &mut Option<impl FnOnce(&M) -> R>,
+    ) -> Result<Option<R>, BusError> {
         loop {
             let now = Instant::now();
-            if now >= deadline {
+            if now >= until {
                 return Ok(None);
             }
             let mut hello = false;
             self.listener
-                .timed_wait(|a| hello |= a.id == EVENT_HELLO, deadline - now)
+                .timed_wait(|a| hello |= a.id == EVENT_HELLO, until - now)
                 .map_err(|e| BusError::iox("wait", e))?;
             if hello && let Some((notifier, slot)) = &self.answer {
                 self.subscriber
@@ -624,9 +636,124 @@ impl<M: Message> Subscribe<M> for IoxSubscriber<M> {
                     .notify_with_custom_event_id(*slot)
                     .map_err(|e| BusError::iox("answer publisher", e))?;
             }
-            if let Some(r) = self.try_take(&mut read)? {
+            if let Some(r) = self.try_take(read)? {
                 return Ok(Some(r));
             }
         }
+    }
+
+    fn wait_for_one<R>(
+        &mut self,
+        timeout: Duration,
+        read: &mut Option<impl FnOnce(&M) -> R>,
+    ) -> Result<Option<R>, BusError> {
+        let start = Instant::now();
+        let deadline = start + timeout;
+        // Spin: a sample that arrives now is seen without a wake-up.
+        if let Some(r) = self.spin_until(start + self.spin.min(timeout), read)? {
+            return Ok(Some(r));
+        }
+        // A steady input: sleep until shortly before the next is due, then spin for it. The
+        // sleep is the thread's, not the listener's: iceoryx2's timed wait on this event
+        // overshoots by more than a period, and a message that comes early is seen at the
+        // wake-up (its stream is steady, so that is rare). A hello that comes meanwhile is
+        // answered at the next listener wait, within a period, and so within `settle`.
+        if let Some(ahead) = self.anticipate
+            && let Some(due) = self.cadence.next_due()
+        {
+            let wake = due.checked_sub(ahead).unwrap_or(due).min(deadline);
+            std::thread::sleep(wake.saturating_duration_since(Instant::now()));
+            if let Some(r) = self.spin_until((due + ahead * 2).min(deadline), read)? {
+                return Ok(Some(r));
+            }
+        }
+        self.sleep_until(deadline, read)
+    }
+}
+
+impl<M: Message> Subscribe<M> for IoxSubscriber<M> {
+    fn recv_with<R>(
+        &mut self,
+        timeout: Duration,
+        read: impl FnOnce(&M) -> R,
+    ) -> Result<Option<R>, BusError> {
+        let got = self.wait_for_one(timeout, &mut Some(read))?;
+        if got.is_some() && self.anticipate.is_some() {
+            self.cadence.arrived(Instant::now());
+        }
+        Ok(got)
+    }
+}
+
+/// The cadence of a subscriber's input, learnt from arrival times: once the gaps between
+/// messages have been steady (each within a quarter of their running mean) for a few
+/// messages, when the next one is due. A gap off the cadence starts the learning again from
+/// itself, so a pause costs a few messages, not a slow decay.
+#[derive(Debug, Default, Clone)]
+struct Cadence {
+    last: Option<Instant>,
+    period_ns: f64,
+    steady: u32,
+}
+
+impl Cadence {
+    /// Gaps longer than this are not a cadence worth spinning for; shorter than the writer's
+    /// `settle`, so a hello that comes during the sleep is answered in time.
+    const MAX_PERIOD_NS: f64 = 50e6;
+    const STEADY_AFTER: u32 = 4;
+
+    fn arrived(&mut self, at: Instant) {
+        if let Some(last) = self.last {
+            let gap = at.saturating_duration_since(last).as_nanos() as f64;
+            if self.period_ns > 0.0 && (gap - self.period_ns).abs() <= self.period_ns * 0.25 {
+                self.steady = self.steady.saturating_add(1);
+                self.period_ns += (gap - self.period_ns) / 8.0;
+            } else {
+                // Off the cadence (a pause, a new stream): learn it again from this gap.
+                self.period_ns = gap;
+                self.steady = 0;
+            }
+        }
+        self.last = Some(at);
+    }
+
+    fn next_due(&self) -> Option<Instant> {
+        let steady = self.steady >= Self::STEADY_AFTER
+            && self.period_ns > 0.0
+            && self.period_ns <= Self::MAX_PERIOD_NS;
+        steady.then(|| {
+            self.last
+                .map(|l| l + Duration::from_nanos(self.period_ns as u64))
+        })?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_steady_cadence_predicts_the_next_message_and_a_broken_one_does_not() {
+        let t0 = Instant::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut c = Cadence::default();
+        for k in 0..6 {
+            c.arrived(ms(2 * k));
+        }
+        let due = c.next_due().expect("steady after a few periods");
+        assert!(
+            due >= ms(11) && due <= ms(11) + Duration::from_millis(2),
+            "{:?}",
+            due - t0
+        );
+        // A gap far off the period: no prediction until it is steady again.
+        c.arrived(ms(60));
+        assert_eq!(c.next_due(), None);
+        // Too slow to be worth spinning for.
+        let mut slow = Cadence::default();
+        for k in 0..8 {
+            slow.arrived(t0 + Duration::from_millis(500 * k));
+        }
+        assert_eq!(slow.next_due(), None);
     }
 }

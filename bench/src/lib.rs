@@ -8,6 +8,7 @@
 
 pub mod drivers;
 pub mod peer;
+pub mod report;
 pub mod transport;
 
 pub use poserefer_runtime::BusError;

@@ -2,7 +2,8 @@
 //! raw TCP with TCP_NODELAY as the floor) and payload (64 B .. 64 KiB), a ping-pong between
 //! this process and a `poserefer bus-peer` echo (p50/p99 one-way = round trip / 2), then a
 //! streaming run (messages per second). This process runs on core 0 and the echo on core 1
-//! (`--same-core` puts both on core 0). Writes `bench.json`.
+//! (`--same-core` puts both on core 0). Writes `bench.json` and its report, `bench.md`
+//! ([`crate::report`]).
 //!
 //! Zenoh is measured three times in the same run, size by size beside TCP: with the shipped
 //! configuration (`ZenohOptions::default()`, the low-latency transport, which cannot carry
@@ -33,9 +34,12 @@ pub struct Args {
     /// Fewer round trips (2,000 per size) and a shorter stream.
     #[arg(long)]
     quick: bool,
-    /// Where bench.json goes.
+    /// Where bench.json and its report, bench.md, go.
     #[arg(long, default_value = "target/bench")]
     out: PathBuf,
+    /// Measure nothing: print the report (bench.md) of this bench.json.
+    #[arg(long, value_name = "BENCH_JSON")]
+    markdown_of: Option<PathBuf>,
     /// Run both processes on core 0 instead of cores 0 and 1.
     #[arg(long)]
     same_core: bool,
@@ -442,6 +446,18 @@ fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Val
 }
 
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
+    if let Some(path) = &a.markdown_of {
+        let doc: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("{}: not JSON", path.display()))?;
+        print!(
+            "{}",
+            crate::report::markdown(&doc).with_context(|| path.display().to_string())?
+        );
+        return Ok(std::process::ExitCode::SUCCESS);
+    }
     // The layout is read once per process, when Zenoh starts; the echo processes inherit it.
     if std::env::var_os(zen::ZENOH_RUNTIME_ENV).is_none() {
         // SAFETY: nothing has started a thread yet (the command's first statement; `main`
@@ -568,6 +584,10 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
     });
     std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
+    let md = a.out.join("bench.md");
+    std::fs::write(&md, crate::report::markdown(&doc)?)
+        .with_context(|| format!("writing {}", md.display()))?;
     println!("{}", path.display());
+    println!("{}", md.display());
     Ok(std::process::ExitCode::SUCCESS)
 }

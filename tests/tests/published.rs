@@ -68,6 +68,19 @@ fn the_fault_table_is_what_the_fault_report_says() {
 }
 
 #[test]
+fn the_bench_report_is_what_its_bench_json_says() {
+    let dir = repo().join("docs/results/bench-full");
+    let mut c = poserefer();
+    c.arg("bench")
+        .arg("--markdown-of")
+        .arg(dir.join("bench.json"));
+    let o = run(c, Duration::from_secs(60));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(dir.join("bench.md")).unwrap();
+    assert_eq!(String::from_utf8_lossy(&o.stdout), md);
+}
+
+#[test]
 fn the_soak_table_is_what_the_soak_summary_says() {
     let dir = repo().join("docs/results/soak");
     let summary: serde_json::Value =

@@ -1,0 +1,232 @@
+//! `bench.md`: the tables a person reads, made from `bench.json` and nothing else, so the
+//! report and the figures it shows cannot disagree (`poserefer bench --markdown-of
+//! bench.json` makes it again from a published file; the tests compare the two).
+
+use std::fmt::Write as _;
+
+use serde_json::Value;
+
+/// A section of `bench.json` was missing a field the report shows, or had it of another type.
+#[derive(Debug, thiserror::Error)]
+#[error("bench.json: {at}: {what}")]
+pub struct ReportError {
+    at: String,
+    what: &'static str,
+}
+
+fn field<'a>(v: &'a Value, at: &str, key: &str) -> Result<&'a Value, ReportError> {
+    v.get(key).ok_or_else(|| ReportError {
+        at: format!("{at}.{key}"),
+        what: "missing",
+    })
+}
+
+fn num(v: &Value, at: &str, key: &str) -> Result<f64, ReportError> {
+    field(v, at, key)?.as_f64().ok_or_else(|| ReportError {
+        at: format!("{at}.{key}"),
+        what: "not a number",
+    })
+}
+
+fn text<'a>(v: &'a Value, at: &str, key: &str) -> Result<&'a str, ReportError> {
+    field(v, at, key)?.as_str().ok_or_else(|| ReportError {
+        at: format!("{at}.{key}"),
+        what: "not a string",
+    })
+}
+
+fn rows<'a>(v: &'a Value, at: &str, key: &str) -> Result<&'a [Value], ReportError> {
+    field(v, at, key)?
+        .as_array()
+        .map(Vec::as_slice)
+        .ok_or_else(|| ReportError {
+            at: format!("{at}.{key}"),
+            what: "not a list",
+        })
+}
+
+/// A row's label: the transport, and its configuration where it has one.
+fn label(row: &Value) -> String {
+    let t = row.get("transport").and_then(Value::as_str).unwrap_or("?");
+    match row.get("config").and_then(Value::as_str) {
+        Some(c) => format!("{t} ({c})"),
+        None => t.to_string(),
+    }
+}
+
+/// Thousands separated by commas, for counts and rates.
+fn grouped(x: f64) -> String {
+    let s = format!("{:.0}", x.max(0.0));
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// The report of one `bench.json`: a table per section it holds.
+pub fn markdown(doc: &Value) -> Result<String, ReportError> {
+    let mut md = String::from("# Benchmark report\n");
+    let placement = text(doc, "$", "placement")?;
+    // Writing to a String cannot fail.
+    let _ = writeln!(md, "\nProcesses: {placement}.");
+    transport(doc, &mut md)?;
+    if let Some(paced) = doc.get("paced") {
+        paced_section(paced, &mut md)?;
+    }
+    Ok(md)
+}
+
+fn transport(doc: &Value, md: &mut String) -> Result<(), ReportError> {
+    let trips = num(doc, "$", "round_trips_per_size")?;
+    let stream = num(doc, "$", "stream_messages")?;
+    let _ = writeln!(
+        md,
+        "\n## Transport\n\nOne-way latency (half a round trip; {} round trips per size) and a \
+         stream of {} messages.\n\n\
+         | transport | payload | p50 one-way | p99 one-way | stream msg/s |\n\
+         |---|---:|---:|---:|---:|",
+        grouped(trips),
+        grouped(stream)
+    );
+    for (i, r) in rows(doc, "$", "transport")?.iter().enumerate() {
+        let at = format!("transport[{i}]");
+        let _ = writeln!(
+            md,
+            "| {} | {} B | {:.1} us | {:.1} us | {} |",
+            label(r),
+            num(r, &at, "payload_bytes")?,
+            num(r, &at, "p50_us")?,
+            num(r, &at, "p99_us")?,
+            grouped(num(r, &at, "msgs_per_s")?)
+        );
+    }
+    if let Some(ratios) = doc.get("zenoh_vs_tcp").and_then(Value::as_array) {
+        let _ = writeln!(
+            md,
+            "\nZenoh's p50 over raw TCP's, measured side by side:\n\n\
+             | payload | lowlatency (shipped) | lowlatency + callback | default |\n\
+             |---:|---:|---:|---:|"
+        );
+        let show = |v: Option<&Value>| {
+            v.and_then(Value::as_f64)
+                .map_or("not carried".to_string(), |x| format!("{x:.2}x"))
+        };
+        for (i, r) in ratios.iter().enumerate() {
+            let _ = writeln!(
+                md,
+                "| {} B | {} | {} | {} |",
+                num(r, &format!("zenoh_vs_tcp[{i}]"), "payload_bytes")?,
+                show(r.get("lowlatency")),
+                show(r.get("lowlatency_callback")),
+                show(r.get("default")),
+            );
+        }
+    }
+    Ok(())
+}
+
+fn paced_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
+    let what = text(p, "paced", "what")?;
+    let mut what = what.chars();
+    let first = what.next().map(|c| c.to_uppercase().to_string());
+    let _ = writeln!(
+        md,
+        "\n## Paced hops\n\n{}{}.",
+        first.unwrap_or_default(),
+        what.as_str()
+    );
+    if let Some(t) = p.get("targets") {
+        let _ = writeln!(
+            md,
+            "Target for iceoryx2: p50 at most {} us, p99 at most {} us.",
+            num(t, "paced.targets", "iceoryx2_p50_us")?,
+            num(t, "paced.targets", "iceoryx2_p99_us")?
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n| transport | the receiver, while it waits | messages | p50 | p99 | max | receiver CPU |\n\
+         |---|---|---:|---:|---:|---:|---:|"
+    );
+    for (i, r) in rows(p, "paced", "rows")?.iter().enumerate() {
+        let at = format!("paced.rows[{i}]");
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.1} us | {:.1} us | {:.0} us | {:.1}% |",
+            label(r),
+            text(r, &at, "receiver_waits")?,
+            grouped(num(r, &at, "messages")?),
+            num(r, &at, "p50_us")?,
+            num(r, &at, "p99_us")?,
+            num(r, &at, "max_us")?,
+            num(r, &at, "receiver_cpu_fraction")? * 100.0
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> Value {
+        serde_json::json!({
+            "placement": "driver on core 0, echo on core 1",
+            "round_trips_per_size": 2000,
+            "stream_messages": 5000,
+            "transport": [
+                {"transport": "iceoryx2", "payload_bytes": 1024, "p50_us": 1.1, "p99_us": 3.33,
+                 "msgs_per_s": 1000565.2, "samples": 2000},
+                {"transport": "zenoh", "config": "lowlatency", "payload_bytes": 1024,
+                 "p50_us": 48.0, "p99_us": 104.3, "msgs_per_s": 190821.0, "samples": 2000}
+            ],
+            "zenoh_vs_tcp": [{"payload_bytes": 1024, "lowlatency": 1.34,
+                              "lowlatency_callback": null, "default": 1.4}],
+            "paced": {"what": "one message every 2 ms",
+                      "targets": {"iceoryx2_p50_us": 10.0, "iceoryx2_p99_us": 50.0},
+                      "rows": [{"transport": "iceoryx2", "config": "spinning receiver",
+                                "receiver_waits": "spins", "payload_bytes": 1024,
+                                "period_us": 2000, "messages": 10000, "p50_us": 1.17,
+                                "p99_us": 4.535, "max_us": 3989.5,
+                                "receiver_cpu_fraction": 0.9996}]}
+        })
+    }
+
+    #[test]
+    fn every_row_of_every_section_is_in_the_report() {
+        let md = markdown(&doc()).unwrap();
+        assert!(
+            md.contains("| iceoryx2 | 1024 B | 1.1 us | 3.3 us | 1,000,565 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| zenoh (lowlatency) | 1024 B | 48.0 us |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| 1024 B | 1.34x | not carried | 1.40x |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "| iceoryx2 (spinning receiver) | spins | 10,000 | 1.2 us | 4.5 us | 3990 us | 100.0% |"
+            ),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn a_missing_figure_is_named_with_where_it_was() {
+        let mut d = doc();
+        d["paced"]["rows"][0]
+            .as_object_mut()
+            .unwrap()
+            .remove("p99_us");
+        let e = markdown(&d).unwrap_err().to_string();
+        assert_eq!(e, "bench.json: paced.rows[0].p99_us: missing");
+    }
+}

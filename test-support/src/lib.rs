@@ -17,7 +17,7 @@ pub mod process;
 pub mod python;
 
 pub use paths::{bin_dir, poserefer, repo, target_dir, test_cache};
-pub use process::{Output, Reaped, Stoppable, run, spawn_ready, try_run};
+pub use process::{Output, Reaped, Stoppable, placement_of, run, spawn_ready, try_run};
 
 use std::time::{Duration, Instant};
 

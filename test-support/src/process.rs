@@ -188,3 +188,28 @@ impl Drop for Stoppable {
         self.stop();
     }
 }
+
+/// Where a running process is placed, from /proc: its CPU list (`Cpus_allowed_list`, e.g.
+/// "0" or "0-1") and its nice value.
+pub fn placement_of(pid: u32) -> std::io::Result<(String, i32)> {
+    let bad = |what: &str| std::io::Error::other(format!("/proc/{pid}: {what}"));
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    let cpus = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .ok_or_else(|| bad("no Cpus_allowed_list"))?
+        .trim()
+        .to_string();
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
+    // After "(comm) " come fields 3 onwards; nice is field 19.
+    let after = stat
+        .rfind(") ")
+        .map(|i| &stat[i + 2..])
+        .ok_or_else(|| bad("stat has no command"))?;
+    let nice = after
+        .split(' ')
+        .nth(19 - 3)
+        .and_then(|n| n.parse().ok())
+        .ok_or_else(|| bad("stat has no nice value"))?;
+    Ok((cpus, nice))
+}

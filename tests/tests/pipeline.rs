@@ -23,7 +23,8 @@ use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
 use poserefer_test_support::python::python_with_zenoh;
 use poserefer_test_support::{
-    Stoppable, bin_dir, poserefer, repo, require, run, small_synth_config, unique_pipeline,
+    Stoppable, bin_dir, placement_of, poserefer, repo, require, run, small_synth_config,
+    unique_pipeline,
 };
 use serde_json::Value;
 
@@ -179,9 +180,22 @@ fn launch(
     out: &Path,
     extra: &[&str],
 ) -> Stoppable {
+    let local = poserefer_test_support::repo().join("launch/local.toml");
+    launch_file(f, &local, pipeline, data, speed, out, extra)
+}
+
+fn launch_file(
+    f: &Fixture,
+    file: &Path,
+    pipeline: &str,
+    data: &Path,
+    speed: &str,
+    out: &Path,
+    extra: &[&str],
+) -> Stoppable {
     let mut c = poserefer();
     c.arg("launch")
-        .arg(poserefer_test_support::repo().join("launch/local.toml"))
+        .arg(file)
         .args([
             "--pipeline",
             pipeline,
@@ -778,8 +792,19 @@ fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
     let f = fixture();
     let pipeline = unique_pipeline("e2e-kill");
     let out = f.root.join("kill.jsonl");
-    let mut l = launch(
+    // The affordance placed on CPU 0 at nice 5: its respawn is placed the same.
+    let local =
+        std::fs::read_to_string(poserefer_test_support::repo().join("launch/local.toml")).unwrap();
+    let placed = local.replace(
+        "name = \"affordance\"\n",
+        "name = \"affordance\"\ncpus = [0]\nnice = 5\n",
+    );
+    assert_ne!(placed, local);
+    let file = f.root.join("kill-placed.toml");
+    std::fs::write(&file, placed).unwrap();
+    let mut l = launch_file(
         f,
+        &file,
         &pipeline,
         &f.standin,
         "20",
@@ -798,6 +823,11 @@ fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
     wait_for(&out, 5, fused, &l, "fused decisions before the kill");
     let before = pid_of(&ctl(&pipeline, &["status"]), "affordance");
     assert!(before > 0);
+    assert_eq!(
+        placement_of(before).unwrap(),
+        ("0".to_string(), 5),
+        "the placed stage"
+    );
     let killed = std::process::Command::new("kill")
         .args(["-KILL", &before.to_string()])
         .status()
@@ -808,6 +838,11 @@ fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
     loop {
         let after = pid_of(&ctl(&pipeline, &["status"]), "affordance");
         if after != 0 && after != before {
+            assert_eq!(
+                placement_of(after).unwrap(),
+                ("0".to_string(), 5),
+                "the respawned stage"
+            );
             break;
         }
         assert!(
@@ -868,6 +903,22 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         e.contains("afordance") && e.contains("stages[0]") && e.contains("bad-launch.toml"),
+        "{e}"
+    );
+    // A placement this host cannot give: refused by the stage's name before anything starts.
+    let placed = f.root.join("bad-placement.toml");
+    std::fs::write(
+        &placed,
+        "pipeline = \"x\"\n[[stages]]\nname = \"fusion\"\ncpus = [999]\n",
+    )
+    .unwrap();
+    let mut c = poserefer();
+    c.arg("launch").arg(&placed);
+    let o = run(c, Duration::from_secs(60));
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("\"fusion\"") && e.contains("CPU 999") && e.contains("bad-placement.toml"),
         "{e}"
     );
     let mut c = poserefer();

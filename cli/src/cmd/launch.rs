@@ -118,6 +118,88 @@ pub struct StageEntry {
     #[serde(default)]
     pub args: Vec<String>,
     pub restart: Option<Restart>,
+    /// The CPUs it may run on (`sched_setaffinity`), e.g. `[1]`: a real-time stage kept away
+    /// from a competing load. Default: every CPU the launcher may use.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// Its scheduling priority, as `nice` (-20, the highest, to 19); below 0 needs root or
+    /// `CAP_SYS_NICE`. Default: the launcher's.
+    pub nice: Option<i32>,
+}
+
+/// A stage's CPU set and priority, checked against this host, applied to its process
+/// between fork and exec.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pinning {
+    cpus: Option<nix::sched::CpuSet>,
+    nice: Option<i32>,
+}
+
+impl Pinning {
+    /// `entry`'s placement on this host: every CPU it names must be one this launcher may run
+    /// on, and its nice value in -20..=19.
+    fn of(entry: &StageEntry) -> anyhow::Result<Self> {
+        let name = &entry.name;
+        if let Some(n) = entry.nice
+            && !(-20..=19).contains(&n)
+        {
+            anyhow::bail!("stage {name:?}: nice = {n}: must be in -20..=19");
+        }
+        if entry.cpus.is_empty() {
+            return Ok(Self {
+                cpus: None,
+                nice: entry.nice,
+            });
+        }
+        let mine = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
+            .context("reading the launcher's own CPU set")?;
+        let usable: Vec<usize> = (0..nix::sched::CpuSet::count())
+            .filter(|&c| mine.is_set(c).unwrap_or(false))
+            .collect();
+        let mut set = nix::sched::CpuSet::new();
+        for &c in &entry.cpus {
+            if !usable.contains(&c) {
+                anyhow::bail!(
+                    "stage {name:?}: cpus: CPU {c} is not one this host lets the launcher use \
+                     (it may use {usable:?})"
+                );
+            }
+            set.set(c)
+                .with_context(|| format!("stage {name:?}: cpus: CPU {c}"))?;
+        }
+        Ok(Self {
+            cpus: Some(set),
+            nice: entry.nice,
+        })
+    }
+
+    /// Applies it to the calling process. Only async-signal-safe calls: it runs in the child
+    /// between fork and exec.
+    fn apply(&self) -> std::io::Result<()> {
+        if let Some(set) = &self.cpus {
+            nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), set)
+                .map_err(std::io::Error::from)?;
+        }
+        if let Some(n) = self.nice {
+            // SAFETY: setpriority only reads its arguments; `who` = 0 is the calling process.
+            if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, n) } != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+        }
+        Ok(())
+    }
+
+    /// "cpus [1], nice 5", for messages.
+    fn describe(entry: &StageEntry) -> String {
+        let mut parts = Vec::new();
+        if !entry.cpus.is_empty() {
+            parts.push(format!("cpus {:?}", entry.cpus));
+        }
+        if let Some(n) = entry.nice {
+            parts.push(format!("nice {n}"));
+        }
+        parts.join(", ")
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -224,6 +306,7 @@ impl Drop for StateDir {
 /// One stage under the launcher.
 struct Supervised {
     entry: StageEntry,
+    pinning: Pinning,
     args: Vec<String>,
     /// `--set` overrides from `ctl start`, kept for its respawns.
     overrides: Vec<String>,
@@ -257,13 +340,16 @@ impl Supervised {
             cmd.arg("--set").arg(kv);
         }
         cmd.stdin(Stdio::null());
+        let pinning = self.pinning;
         // A stage dies with its launcher, even a killed one: no orphan keeps the namespace.
-        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+        // SAFETY: prctl, sched_setaffinity and setpriority are async-signal-safe; nothing
+        // else runs between fork and exec.
         unsafe {
             use std::os::unix::process::CommandExt;
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
-                    .map_err(std::io::Error::from)
+                    .map_err(std::io::Error::from)?;
+                pinning.apply()
             });
         }
         if let Some(dir) = log_dir {
@@ -275,9 +361,14 @@ impl Supervised {
                 .with_context(|| format!("opening {}", path.display()))?;
             cmd.stderr(f);
         }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting {}", self.entry.name))?;
+        let child = cmd.spawn().with_context(|| {
+            let placed = Pinning::describe(&self.entry);
+            if placed.is_empty() {
+                format!("starting {}", self.entry.name)
+            } else {
+                format!("starting {} ({placed})", self.entry.name)
+            }
+        })?;
         tracing::info!(stage = %self.entry.name, pid = child.id(), "started");
         self.child = Some(child);
         self.starts += 1;
@@ -435,9 +526,10 @@ fn supervised(
         );
     }
     let zenoh = file.hosts.get(host).map(|h| h.zenoh.clone());
-    Ok(mine
-        .iter()
+    mine.iter()
         .map(|e| {
+            let pinning =
+                Pinning::of(e).with_context(|| format!("launch file {}", a.file.display()))?;
             let mut args = vec![
                 "--pipeline".to_string(),
                 pipeline.to_string(),
@@ -464,8 +556,9 @@ fn supervised(
                     args.push(rest.to_string());
                 }
             }
-            Supervised {
+            Ok(Supervised {
                 entry: (*e).clone(),
+                pinning,
                 args,
                 overrides: Vec::new(),
                 child: None,
@@ -476,9 +569,9 @@ fn supervised(
                 last_exit: None,
                 heard: None,
                 unresponsive: false,
-            }
+            })
         })
-        .collect())
+        .collect()
 }
 
 /// How long a running stage may go without a heartbeat before the launcher says it is
@@ -858,5 +951,60 @@ fn print_settings(s: &Supervised, sets: &[String]) -> Result<String, String> {
         Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     } else {
         Err(String::from_utf8_lossy(&out.stderr).trim().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(cpus: Vec<usize>, nice: Option<i32>) -> StageEntry {
+        StageEntry {
+            name: "fusion".into(),
+            host: None,
+            args: Vec::new(),
+            restart: None,
+            cpus,
+            nice,
+        }
+    }
+
+    #[test]
+    fn a_cpu_this_host_does_not_give_or_a_nice_out_of_range_is_refused_by_name() {
+        let e = Pinning::of(&entry(vec![1000], None))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"fusion\"") && e.contains("CPU 1000"), "{e}");
+        let e = Pinning::of(&entry(Vec::new(), Some(25)))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"fusion\"") && e.contains("nice = 25"), "{e}");
+    }
+
+    /// A child placed by `p` (a `sleep`), seen from /proc: its CPU list and its nice value.
+    fn placed_child(p: Pinning) -> (String, i32) {
+        use std::os::unix::process::CommandExt;
+        let mut cmd = Command::new("sleep");
+        cmd.arg("5");
+        // SAFETY: `apply` makes async-signal-safe calls only.
+        unsafe {
+            cmd.pre_exec(move || p.apply());
+        }
+        let mut child = poserefer_test_support::Reaped(cmd.spawn().unwrap());
+        let placed = poserefer_test_support::placement_of(child.0.id()).unwrap();
+        child.kill_and_reap();
+        placed
+    }
+
+    #[test]
+    fn a_placed_stage_runs_on_its_cpus_at_its_priority() {
+        let p = Pinning::of(&entry(vec![0], Some(7))).unwrap();
+        let (cpus, nice) = placed_child(p);
+        assert_eq!(cpus, "0");
+        assert_eq!(nice, 7);
+        // Unplaced: the launcher's own.
+        let (_, nice) = placed_child(Pinning::default());
+        let (_, ours) = poserefer_test_support::placement_of(std::process::id()).unwrap();
+        assert_eq!(nice, ours);
     }
 }

@@ -70,12 +70,17 @@ fn grouped(x: f64) -> String {
 /// The report of one `bench.json`: a table per section it holds.
 pub fn markdown(doc: &Value) -> Result<String, ReportError> {
     let mut md = String::from("# Benchmark report\n");
-    let placement = text(doc, "$", "placement")?;
-    // Writing to a String cannot fail.
-    let _ = writeln!(md, "\nProcesses: {placement}.");
-    transport(doc, &mut md)?;
+    if doc.get("transport").is_some() {
+        let placement = text(doc, "$", "placement")?;
+        // Writing to a String cannot fail.
+        let _ = writeln!(md, "\nProcesses: {placement}.");
+        transport(doc, &mut md)?;
+    }
     if let Some(paced) = doc.get("paced") {
         paced_section(paced, &mut md)?;
+    }
+    if let Some(p) = doc.get("pipeline") {
+        pipeline_section(p, &mut md)?;
     }
     Ok(md)
 }
@@ -169,6 +174,44 @@ fn paced_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
     Ok(())
 }
 
+fn pipeline_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
+    let fast = field(p, "pipeline", "speed0")?;
+    let live = field(p, "pipeline", "speed1")?;
+    let at0 = "pipeline.speed0";
+    let at1 = "pipeline.speed1";
+    let _ = writeln!(
+        md,
+        "\n## The pipeline as processes\n\n\
+         `{}` on `{}`, every stage a process of its own.\n\n\
+         | run | recordings | decisions | wall | real time | decisions/s |\n\
+         |---|---:|---:|---:|---:|---:|\n\
+         | `--speed 0` | {} | {} | {:.1} s | {:.0}x ({:.0} s recorded) | {} |",
+        text(p, "pipeline", "config")?,
+        text(p, "pipeline", "data")?,
+        num(fast, at0, "recordings")?,
+        grouped(num(fast, at0, "decisions")?),
+        num(fast, at0, "wall_s")?,
+        num(fast, at0, "times_real_time")?,
+        num(fast, at0, "recorded_s")?,
+        grouped(num(fast, at0, "decisions_per_s")?),
+    );
+    let _ = writeln!(
+        md,
+        "\nIn real time (`--speed 1`, {} recording watched for {:.0} s): decision latency after \
+         the last frame each reference needs.\n\n\
+         | decisions | p50 | p99 | max |\n\
+         |---:|---:|---:|---:|\n\
+         | {} | {:.2} ms | {:.2} ms | {:.2} ms |",
+        num(live, at1, "recordings")?,
+        num(live, at1, "window_s")?,
+        num(live, at1, "decisions")?,
+        num(live, at1, "p50_ms")?,
+        num(live, at1, "p99_ms")?,
+        num(live, at1, "max_ms")?,
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,7 +235,13 @@ mod tests {
                                 "receiver_waits": "spins", "payload_bytes": 1024,
                                 "period_us": 2000, "messages": 10000, "p50_us": 1.17,
                                 "p99_us": 4.535, "max_us": 3989.5,
-                                "receiver_cpu_fraction": 0.9996}]}
+                                "receiver_cpu_fraction": 0.9996}]},
+            "pipeline": {"data": "data/standin", "config": "PT_minilm",
+                         "speed0": {"recordings": 80, "recorded_s": 23000.0, "wall_s": 9.8,
+                                    "decisions": 3354, "times_real_time": 2346.9,
+                                    "decisions_per_s": 342.2},
+                         "speed1": {"recordings": 1, "window_s": 30.0, "decisions": 4,
+                                    "p50_ms": 1.25, "p99_ms": 2.5, "max_ms": 2.5}}
         })
     }
 
@@ -217,6 +266,11 @@ mod tests {
             ),
             "{md}"
         );
+        assert!(
+            md.contains("| `--speed 0` | 80 | 3,354 | 9.8 s | 2347x (23000 s recorded) | 342 |"),
+            "{md}"
+        );
+        assert!(md.contains("| 4 | 1.25 ms | 2.50 ms | 2.50 ms |"), "{md}");
     }
 
     #[test]

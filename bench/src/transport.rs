@@ -2,7 +2,8 @@
 //! raw TCP with TCP_NODELAY as the floor) and payload (64 B .. 64 KiB), a ping-pong between
 //! this process and a `poserefer bus-peer` echo (p50/p99 one-way = round trip / 2), then a
 //! streaming run (messages per second). This process runs on core 0 and the echo on core 1
-//! (`--same-core` puts both on core 0). Writes `bench.json` and its report, `bench.md`
+//! (`--same-core` puts both on core 0). `poserefer bench` (the CLI) writes the sections into
+//! `bench.json` and its report, `bench.md`
 //! ([`crate::report`]).
 //!
 //! Zenoh is measured three times in the same run, size by size beside TCP: with the shipped
@@ -31,15 +32,16 @@ use poserefer_runtime::{Bus, BusError, Message, Namespace};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Fewer round trips (2,000 per size) and a shorter stream.
+    /// Fewer round trips (2,000 per size), a shorter stream, fewer paced messages and a
+    /// shorter real-time pipeline run.
     #[arg(long)]
-    quick: bool,
+    pub quick: bool,
     /// Where bench.json and its report, bench.md, go.
     #[arg(long, default_value = "target/bench")]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Measure nothing: print the report (bench.md) of this bench.json.
     #[arg(long, value_name = "BENCH_JSON")]
-    markdown_of: Option<PathBuf>,
+    pub markdown_of: Option<PathBuf>,
     /// Run both processes on core 0 instead of cores 0 and 1.
     #[arg(long)]
     same_core: bool,
@@ -445,19 +447,9 @@ fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Val
     }))
 }
 
-pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
-    if let Some(path) = &a.markdown_of {
-        let doc: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?,
-        )
-        .with_context(|| format!("{}: not JSON", path.display()))?;
-        print!(
-            "{}",
-            crate::report::markdown(&doc).with_context(|| path.display().to_string())?
-        );
-        return Ok(std::process::ExitCode::SUCCESS);
-    }
+/// Measures the transport and paced sections: the `bench.json` object with `transport`,
+/// `not_carried`, `zenoh_vs_tcp` and `paced` (and how they were measured).
+pub fn measure_transport(a: &Args) -> anyhow::Result<serde_json::Value> {
     // The layout is read once per process, when Zenoh starts; the echo processes inherit it.
     if std::env::var_os(zen::ZENOH_RUNTIME_ENV).is_none() {
         // SAFETY: nothing has started a thread yet (the command's first statement; `main`
@@ -568,10 +560,8 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
             "default": def,
         }));
     }
-    let paced = paced(&a, &plan, theirs)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let path = a.out.join("bench.json");
-    let doc = serde_json::json!({
+    let paced = paced(a, &plan, theirs)?;
+    Ok(serde_json::json!({
         "placement": if mine == theirs { "same core (0)" } else { "driver on core 0, echo on core 1" },
         "round_trips_per_size": plan.iters,
         "stream_messages": plan.stream,
@@ -581,13 +571,32 @@ pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
         "not_carried": not_carried,
         "zenoh_vs_tcp": ratios,
         "paced": paced,
-    });
-    std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
+    }))
+}
+
+/// Writes `bench.json` and its report `bench.md` into `out`; prints both paths.
+pub fn write(out: &std::path::Path, doc: &serde_json::Value) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("bench.json");
+    std::fs::write(&path, serde_json::to_string_pretty(doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    let md = a.out.join("bench.md");
-    std::fs::write(&md, crate::report::markdown(&doc)?)
+    let md = out.join("bench.md");
+    std::fs::write(&md, crate::report::markdown(doc)?)
         .with_context(|| format!("writing {}", md.display()))?;
     println!("{}", path.display());
     println!("{}", md.display());
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(())
+}
+
+/// Prints the report of a `bench.json` file.
+pub fn print_markdown_of(path: &std::path::Path) -> anyhow::Result<()> {
+    let doc: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("{}: not JSON", path.display()))?;
+    print!(
+        "{}",
+        crate::report::markdown(&doc).with_context(|| path.display().to_string())?
+    );
+    Ok(())
 }

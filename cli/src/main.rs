@@ -31,8 +31,9 @@ enum Command {
     Embed(cmd::embed::Args),
     /// Normalise object ids or labels to categories, as datasets are read (JSON lines).
     Vocab(cmd::vocab::Args),
-    /// Benchmark the transports: ping-pong and streaming over iceoryx2, Zenoh and raw TCP.
-    Bench(poserefer_bench::transport::Args),
+    /// Benchmark the transports (ping-pong, streaming, paced hops over iceoryx2, Zenoh and raw
+    /// TCP) and the whole pipeline as processes (at --speed 0 and in real time).
+    Bench(cmd::bench::Args),
     /// Make a lab's CA and mutual-TLS certificates for Zenoh between hosts.
     Certs(cmd::certs::Args),
     /// Train a model bundle (one seed; every configuration's fold models).
@@ -84,7 +85,7 @@ fn main() -> std::process::ExitCode {
         Command::Data(args) => cmd::data::run(args),
         Command::Embed(args) => cmd::embed::run(args),
         Command::Vocab(args) => cmd::vocab::run(args),
-        Command::Bench(args) => poserefer_bench::transport::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
         Command::Certs(args) => cmd::certs::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),

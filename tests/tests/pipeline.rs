@@ -1010,3 +1010,52 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     }
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// `poserefer bench --quick` measures every section it has (the transports, paced hops, the
+/// pipeline at --speed 0 and in real time) into `bench.json`, and `bench.md` is that file's
+/// report.
+#[test]
+fn bench_quick_writes_every_section_and_its_report() {
+    let f = fixture();
+    let out = f.root.join("bench");
+    let mut c = poserefer();
+    c.args(["bench", "--quick", "--out"])
+        .arg(&out)
+        .arg("--data")
+        .arg(&f.standin)
+        .arg("--bundle")
+        .arg(&f.bundle)
+        .arg("--launch")
+        .arg(repo().join("launch/local.toml"));
+    let o = run(c, Duration::from_secs(600));
+    ok(&o, "bench --quick");
+    let doc: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    for section in ["transport", "paced", "pipeline"] {
+        assert!(doc.get(section).is_some(), "bench.json has no {section}");
+    }
+    assert_eq!(doc["paced"]["rows"].as_array().unwrap().len(), 4);
+    let all = eval(f, &f.standin, "PT_minilm", false);
+    let fast = &doc["pipeline"]["speed0"];
+    assert_eq!(
+        fast["decisions"].as_u64().unwrap() as usize,
+        all.len(),
+        "one decision per reference at --speed 0"
+    );
+    assert!(fast["times_real_time"].as_f64().unwrap() > 1.0, "{fast}");
+    let live = &doc["pipeline"]["speed1"];
+    assert!(live["decisions"].as_u64().unwrap() >= 1, "{live}");
+    assert!(live["p50_ms"].as_f64().unwrap() > 0.0, "{live}");
+    let mut c = poserefer();
+    c.arg("bench")
+        .arg("--markdown-of")
+        .arg(out.join("bench.json"));
+    let md = run(c, Duration::from_secs(60));
+    ok(&md, "bench --markdown-of");
+    let written = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert_eq!(String::from_utf8_lossy(&md.stdout), written);
+    assert!(
+        written.contains("## The pipeline as processes"),
+        "{written}"
+    );
+}

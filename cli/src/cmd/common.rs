@@ -97,3 +97,20 @@ pub fn bar(total: u64, msg: &str) -> ProgressBar {
     bar.set_message(msg.to_string());
     bar
 }
+
+/// What a command that launches the pipeline on the default data runs: the dataset, the
+/// bundle, the configuration served and the launch file (the defaults are what `poserefer run`
+/// makes and uses).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PipelineInputs {
+    /// The dataset (generate it with `poserefer run --check-only` or `poserefer synth`).
+    #[arg(long, default_value = "data/standin")]
+    pub data: std::path::PathBuf,
+    /// The bundle (as `poserefer run` trains it).
+    #[arg(long, default_value = "bundles/standin-seed0")]
+    pub bundle: std::path::PathBuf,
+    #[arg(long, default_value = "PT_minilm")]
+    pub config: String,
+    #[arg(long, default_value = "launch/local.toml")]
+    pub launch: std::path::PathBuf,
+}

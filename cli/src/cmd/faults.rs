@@ -43,16 +43,8 @@ pub struct Args {
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// The dataset (generate it with `poserefer run --check-only` or `poserefer synth`).
-    #[arg(long, default_value = "data/standin")]
-    pub data: PathBuf,
-    /// The bundle (as `poserefer run` trains it).
-    #[arg(long, default_value = "bundles/standin-seed0")]
-    pub bundle: PathBuf,
-    #[arg(long, default_value = "PT_minilm")]
-    pub config: String,
-    #[arg(long, default_value = "launch/local.toml")]
-    pub launch: PathBuf,
+    #[command(flatten)]
+    pub inputs: super::common::PipelineInputs,
     /// Replay speed (real time is 1): fast enough to keep the run short, real time so the
     /// pipeline's real-time rules (heartbeats, fusion's silence rule) apply.
     #[arg(long, default_value_t = 20.0)]
@@ -146,10 +138,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let exe = std::env::current_exe().context("finding the poserefer binary")?;
-    let data = Dataset::load(&a.data).with_context(|| {
+    let data = Dataset::load(&a.inputs.data).with_context(|| {
         format!(
             "reading the dataset at {} (make it with `poserefer run --check-only`)",
-            a.data.display()
+            a.inputs.data.display()
         )
     })?;
     // The fault-free decisions: the offline evaluator's (online equals offline).
@@ -248,10 +240,10 @@ fn offline_decisions(exe: &Path, a: &Args) -> anyhow::Result<HashMap<String, Dec
     let mut c = Command::new(exe);
     c.arg("eval")
         .arg("--bundle")
-        .arg(&a.bundle)
+        .arg(&a.inputs.bundle)
         .arg("--data")
-        .arg(&a.data)
-        .args(["--config", &a.config])
+        .arg(&a.inputs.data)
+        .args(["--config", &a.inputs.config])
         .arg("--decisions-out")
         .arg(&path)
         .stdout(Stdio::null())
@@ -338,13 +330,13 @@ fn one_trial(
     let log = std::fs::File::create(dir.join("launch.log"))?;
     let child = Command::new(exe)
         .arg("launch")
-        .arg(&a.launch)
+        .arg(&a.inputs.launch)
         .args(["--pipeline", &name])
         .arg("--data")
-        .arg(&a.data)
+        .arg(&a.inputs.data)
         .arg("--bundle")
-        .arg(&a.bundle)
-        .args(["--config", &a.config])
+        .arg(&a.inputs.bundle)
+        .args(["--config", &a.inputs.config])
         .args(["--speed", &a.speed.to_string()])
         .arg("--until-done")
         .arg("--decisions-out")
@@ -595,7 +587,7 @@ fn same(online: &Decision, offline: Option<&Decision>) -> bool {
 
 /// The references of the run: what speech-replay sends of the first `recordings`.
 fn expected_references(a: &Args, recordings: usize) -> anyhow::Result<Vec<String>> {
-    let data = Dataset::load(&a.data)?;
+    let data = Dataset::load(&a.inputs.data)?;
     let filtered = data.filter();
     let sel = poserefer_method::dataset::Selection {
         recordings,

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod certs;
 pub mod common;
 pub mod ctl;

@@ -361,7 +361,8 @@ fn is_empty_dir(dir: &Path) -> bool {
     std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none())
 }
 
-fn count_lines(path: &Path) -> anyhow::Result<usize> {
+/// The non-empty lines of a file (0 when it does not exist): decisions written.
+pub(crate) fn count_lines(path: &Path) -> anyhow::Result<usize> {
     match std::fs::read_to_string(path) {
         Ok(t) => Ok(t.lines().filter(|l| !l.trim().is_empty()).count()),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(0),

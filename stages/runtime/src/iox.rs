@@ -655,9 +655,10 @@ impl<M: Message> IoxSubscriber<M> {
         }
         // A steady input: sleep until shortly before the next is due, then spin for it. The
         // sleep is the thread's, not the listener's: iceoryx2's timed wait on this event
-        // overshoots by more than a period, and a message that comes early is seen at the
-        // wake-up (its stream is steady, so that is rare). A hello that comes meanwhile is
-        // answered at the next listener wait, within a period, and so within `settle`.
+        // overshoots its timeout (in a paced probe it returned only after the message in
+        // 288 of 294 waits). A message that comes early is seen at the wake-up (its stream is
+        // steady, so that is rare). A hello that comes meanwhile is answered at the next
+        // listener wait, within a period, and so within `settle`.
         if let Some(ahead) = self.anticipate
             && let Some(due) = self.cadence.next_due()
         {

@@ -195,6 +195,33 @@ fn pipeline_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
         num(fast, at0, "recorded_s")?,
         grouped(num(fast, at0, "decisions_per_s")?),
     );
+    if let Some(stages) = fast.get("stages").and_then(Value::as_object)
+        && !stages.is_empty()
+    {
+        let _ = writeln!(
+            md,
+            "\nWhere the time goes at `--speed 0`: each stage's own figures (work per item, \
+             items out per second, the share of its wall time it was busy).\n\n\
+             | stage | items | p50 per item | p99 per item | out/s | busy |\n\
+             |---|---:|---:|---:|---:|---:|"
+        );
+        // A stage that timed no work (the scorer) has nothing to show here.
+        let timed = stages
+            .iter()
+            .filter(|(_, st)| st.get("work_items").and_then(Value::as_f64) > Some(0.0));
+        for (name, st) in timed {
+            let at = format!("pipeline.speed0.stages.{name}");
+            let _ = writeln!(
+                md,
+                "| {name} | {} | {:.1} us | {:.1} us | {} | {:.0}% |",
+                grouped(num(st, &at, "work_items")?),
+                num(st, &at, "latency_p50_us")?,
+                num(st, &at, "latency_p99_us")?,
+                grouped(num(st, &at, "out_per_s")?),
+                num(st, &at, "busy_fraction")? * 100.0
+            );
+        }
+    }
     let _ = writeln!(
         md,
         "\nIn real time (`--speed 1`, {} recording watched for {:.0} s): decision latency after \
@@ -239,7 +266,11 @@ mod tests {
             "pipeline": {"data": "data/standin", "config": "PT_minilm",
                          "speed0": {"recordings": 80, "recorded_s": 23000.0, "wall_s": 9.8,
                                     "decisions": 3354, "times_real_time": 2346.9,
-                                    "decisions_per_s": 342.2},
+                                    "decisions_per_s": 342.2,
+                                    "stages": {"fusion": {"work_items": 3354,
+                                        "latency_p50_us": 12.5, "latency_p99_us": 80.0,
+                                        "out_per_s": 340.0, "busy_fraction": 0.25,
+                                        "wall_s": 9.9}}},
                          "speed1": {"recordings": 1, "window_s": 30.0, "decisions": 4,
                                     "p50_ms": 1.25, "p99_ms": 2.5, "max_ms": 2.5}}
         })
@@ -271,6 +302,10 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| 4 | 1.25 ms | 2.50 ms | 2.50 ms |"), "{md}");
+        assert!(
+            md.contains("| fusion | 3,354 | 12.5 us | 80.0 us | 340 | 25% |"),
+            "{md}"
+        );
     }
 
     #[test]

@@ -1043,6 +1043,18 @@ fn bench_quick_writes_every_section_and_its_report() {
         "one decision per reference at --speed 0"
     );
     assert!(fast["times_real_time"].as_f64().unwrap() > 1.0, "{fast}");
+    // Where the time goes: every stage's own figures, from its exit summary.
+    for stage in [
+        "pose-replay",
+        "speech-replay",
+        "affordance",
+        "text-encoder",
+        "fusion",
+    ] {
+        let st = &fast["stages"][stage];
+        assert!(st["work_items"].as_u64().unwrap() > 0, "{stage}: {st}");
+        assert!(st["busy_fraction"].as_f64().is_some(), "{stage}: {st}");
+    }
     let live = &doc["pipeline"]["speed1"];
     assert!(live["decisions"].as_u64().unwrap() >= 1, "{live}");
     assert!(live["p50_ms"].as_f64().unwrap() > 0.0, "{live}");

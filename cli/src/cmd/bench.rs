@@ -76,6 +76,7 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
         );
     }
     let decisions = super::run::count_lines(&out0)?;
+    let stages = stage_summaries(&fast.stdout)?;
     eprintln!(
         "pipeline --speed 0: {decisions} decisions in {wall_s:.1} s ({:.0}x real time, {:.0} decisions/s)",
         recorded_s / wall_s,
@@ -136,6 +137,7 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
             "times_real_time": recorded_s / wall_s,
             "decisions_per_s": decisions as f64 / wall_s,
             "what": "the whole dataset at --speed 0 until every reference has its decision; wall time from the launch to its exit, start-up included",
+            "stages": stages,
         },
         "speed1": {
             "recordings": 1,
@@ -150,11 +152,47 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
     }))
 }
 
+/// Each stage's own figures from its exit summary (`Metrics::summary`, one JSON line on the
+/// launcher's stdout, which the stages share): its work per item (p50, p99), items out per
+/// second and the fraction of its wall time it was busy, which says where the time goes.
+fn stage_summaries(stdout: &Path) -> anyhow::Result<serde_json::Value> {
+    const KEEP: [&str; 6] = [
+        "work_items",
+        "latency_p50_us",
+        "latency_p99_us",
+        "out_per_s",
+        "busy_fraction",
+        "wall_s",
+    ];
+    let text =
+        std::fs::read_to_string(stdout).with_context(|| format!("reading {}", stdout.display()))?;
+    let mut out = serde_json::Map::new();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        let Some(stage) = v.get("stage").and_then(|s| s.as_str()) else {
+            continue;
+        };
+        if v.get("busy_fraction").is_none() {
+            continue;
+        }
+        let kept: serde_json::Map<String, serde_json::Value> = KEEP
+            .iter()
+            .filter_map(|k| v.get(*k).map(|x| (k.to_string(), x.clone())))
+            .collect();
+        out.insert(stage.to_string(), kept.into());
+    }
+    Ok(out.into())
+}
+
 /// A launcher running the pipeline, stopped and reaped when dropped.
 struct Launched {
     child: Option<Child>,
     pipeline: String,
     log: PathBuf,
+    /// The launcher's stdout, where each stage prints its summary when it stops.
+    stdout: PathBuf,
 }
 
 impl Launched {
@@ -170,6 +208,9 @@ impl Launched {
         let log = logs.with_extension("launch.log");
         let err =
             std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let stdout = logs.with_extension("stdout");
+        let summaries = std::fs::File::create(&stdout)
+            .with_context(|| format!("creating {}", stdout.display()))?;
         let child = Command::new(exe)
             .arg("launch")
             .arg(&a.inputs.launch)
@@ -190,7 +231,7 @@ impl Launched {
             .arg("--log-dir")
             .arg(logs)
             .args(extra)
-            .stdout(Stdio::null())
+            .stdout(summaries)
             .stderr(err)
             .spawn()
             .context("starting poserefer launch")?;
@@ -198,6 +239,7 @@ impl Launched {
             child: Some(child),
             pipeline,
             log,
+            stdout,
         })
     }
 

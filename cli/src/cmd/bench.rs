@@ -244,13 +244,12 @@ impl Launched {
     }
 
     fn wait(&mut self, limit: Duration) -> anyhow::Result<std::process::ExitStatus> {
-        let child = self
+        // Reaped either way (`wait_child` kills it past the limit): never signalled again.
+        let mut child = self
             .child
-            .as_mut()
+            .take()
             .context("the launcher was already stopped")?;
-        let status = wait_child(child, limit)?;
-        self.child = None;
-        Ok(status)
+        wait_child(&mut child, limit)
     }
 
     /// SIGTERM (the launcher stops its stages), then SIGKILL after 30 s; reaped.

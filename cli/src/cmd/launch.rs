@@ -378,29 +378,50 @@ impl Supervised {
 
     /// SIGTERM, then SIGKILL after `grace`; always reaped.
     fn stop(&mut self, grace: Duration) {
-        let Some(mut child) = self.child.take() else {
-            return;
-        };
-        let pid = nix::unistd::Pid::from_raw(child.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
-        let start = Instant::now();
-        loop {
+        stop_all(std::slice::from_mut(self), grace);
+    }
+
+    /// Sends SIGTERM to the running process, if any (reaped by [`stop_all`]).
+    fn terminate(&self) {
+        if let Some(child) = &self.child {
+            let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        }
+    }
+}
+
+/// Stops every stage at once: SIGTERM to all, then each reaped as it exits, SIGKILL to what is
+/// left after `grace`. All together, so the launch ends after its slowest stage, not after the
+/// sum of their exits.
+fn stop_all(stages: &mut [Supervised], grace: Duration) {
+    for s in stages.iter() {
+        s.terminate();
+    }
+    let start = Instant::now();
+    loop {
+        let mut running = false;
+        for s in stages.iter_mut() {
+            let Some(child) = s.child.as_mut() else {
+                continue;
+            };
             match child.try_wait() {
                 Ok(Some(st)) => {
-                    self.last_exit = Some(st.to_string());
-                    return;
+                    s.last_exit = Some(st.to_string());
+                    s.child = None;
                 }
-                Ok(None) if start.elapsed() < grace => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
+                Ok(None) if start.elapsed() < grace => running = true,
                 _ => {
                     let _ = child.kill();
                     let _ = child.wait();
-                    self.last_exit = Some("killed".into());
-                    return;
+                    s.last_exit = Some("killed".into());
+                    s.child = None;
                 }
             }
         }
+        if !running {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -489,9 +510,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         }
         inbox.wait(Duration::from_millis(50));
     };
-    for s in l.stages.iter_mut().rev() {
-        s.stop(Duration::from_secs(5));
-    }
+    stop_all(&mut l.stages, Duration::from_secs(5));
     drop(router);
     eprintln!("launch: {}", status_line(&l.stages, &l.seen));
     Ok(outcome)

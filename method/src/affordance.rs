@@ -232,7 +232,7 @@ mod tests {
             fps: 30.0,
             joints,
             frames,
-            data,
+            data: data.into(),
         }
     }
 

@@ -90,7 +90,7 @@ mod tests {
             fps: 30.0,
             joints,
             frames,
-            data,
+            data: data.into(),
         }
     }
 
@@ -118,7 +118,7 @@ mod tests {
             fps: 30.0,
             joints: 22,
             frames: 0,
-            data: vec![],
+            data: Vec::new().into(),
         };
         assert_eq!(hold_frame_rule(&empty, 0.0, 1.0), 0);
     }

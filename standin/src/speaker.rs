@@ -473,7 +473,7 @@ pub fn synthesize(plan: &RecordingPlan, cfg: &SynthConfig) -> Motion {
         fps: plan.fps,
         joints: 55,
         frames: plan.frames,
-        data,
+        data: data.into(),
     }
 }
 

@@ -406,7 +406,7 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
                 fps: f64::from(f.frame_rate_mhz) / 1000.0,
                 joints,
                 frames: 0,
-                data: Vec::new(),
+                data: Vec::new().into(),
             })
         }
     };
@@ -446,11 +446,11 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
         } else {
             vec![0.0; joints * 3]
         };
-        m.data.extend_from_slice(&filler);
+        m.data.to_mut().extend_from_slice(&filler);
         c.present.push(fill_gaps && m.frames > 0);
         m.frames += 1;
     }
-    m.data.extend(f.joints[..joints].iter().flatten());
+    m.data.to_mut().extend(f.joints[..joints].iter().flatten());
     c.present.push(true);
     m.frames += 1;
     Pushed::Frame { missing }

@@ -79,7 +79,7 @@ fn offline(frames: u64) -> Motion {
         fps: 30.0,
         joints: JOINTS,
         frames: frames as usize,
-        data,
+        data: data.into(),
     }
 }
 

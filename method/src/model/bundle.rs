@@ -297,8 +297,9 @@ pub fn save_model(model: &PoseRefer, dir: &Path) -> Result<Vec<String>, BundleEr
     Ok(parts)
 }
 
-/// Loads one model of a bundle. The frozen category vectors come from the bundle's buffers,
-/// so a model scores as it was trained even if MiniLM changed.
+/// Loads one model of a bundle, frozen for scoring ([`super::net::PoseRefer::freeze`]). The frozen
+/// category vectors come from the bundle's buffers, so a model scores as it was trained even
+/// if MiniLM changed.
 pub fn load_model(
     bundle: &Path,
     manifest: &Manifest,
@@ -357,6 +358,11 @@ pub fn load_model(
         tensors.extend(load(&format!("{part}.safetensors"))?);
     }
     model.load(&tensors).map_err(|source| BundleError::Tensor {
+        path: dir.clone(),
+        source,
+    })?;
+    // A bundle's model only scores: frozen, it does not redo per reference what is constant.
+    model.freeze().map_err(|source| BundleError::Tensor {
         path: dir.clone(),
         source,
     })?;

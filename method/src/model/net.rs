@@ -80,6 +80,10 @@ impl Rng64 {
 pub struct Dense {
     pub weight: Var,
     pub bias: Option<Var>,
+    /// `W^T`, kept by [`Dense::freeze`] for a model that only scores: the fused layer wants
+    /// `W^T` and would transpose `W` on every call otherwise (at one reference per call, the
+    /// transposes cost as much as the products).
+    transposed: Option<Arc<Vec<f32>>>,
 }
 
 impl Dense {
@@ -99,7 +103,23 @@ impl Dense {
         } else {
             None
         };
-        Ok(Self { weight, bias })
+        Ok(Self {
+            weight,
+            bias,
+            transposed: None,
+        })
+    }
+
+    /// Keeps `W^T` for scoring (see the field); [`Dense::thaw`] drops it.
+    fn freeze(&mut self) -> Result<()> {
+        let (n, k) = self.weight.as_tensor().dims2()?;
+        let w = self.weight.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+        self.transposed = Some(Arc::new(fused::transpose(&w, n, k)));
+        Ok(())
+    }
+
+    fn thaw(&mut self) {
+        self.transposed = None;
     }
 
     /// The fused layer `act(x W^T + b) * mask` (see [`fused`]); `addend` replaces the bias by a
@@ -115,8 +135,15 @@ impl Dense {
             Some((a, idx)) => (a.clone(), Some(idx.clone())),
             None => (self.bias_row()?, None),
         };
-        x.contiguous()?
-            .apply_op3(w, &a.contiguous()?, Linear { idx, epi })
+        x.contiguous()?.apply_op3(
+            w,
+            &a.contiguous()?,
+            Linear {
+                idx,
+                epi,
+                transposed: self.transposed.clone(),
+            },
+        )
     }
 
     /// The bias as one row `[1, out]` (zeros without a bias).
@@ -257,6 +284,9 @@ pub struct PosePathway {
     l2: Dense,
     l3: Dense,
     l4: Dense,
+    /// The category part of the first layer, kept while frozen (it depends on the weights and
+    /// the table only, not on the reference).
+    frozen_per_category: Option<Tensor>,
 }
 
 impl PosePathway {
@@ -289,7 +319,25 @@ impl PosePathway {
             l2: Dense::new(rng, h, h, true)?,
             l3: Dense::new(rng, h, h, true)?,
             l4: Dense::new(rng, h, 1, true)?,
+            frozen_per_category: None,
         })
+    }
+
+    /// The category part once per category, the first layer's bias folded in (`None` without
+    /// categories).
+    fn per_category(&self) -> Result<Option<Tensor>> {
+        let (Some(table), Some(l)) = (self.categories.table(), &self.l1_category) else {
+            return Ok(None);
+        };
+        l.fused(
+            &table,
+            Some((
+                &self.l1_features.bias_row()?,
+                &Arc::new(vec![0; table.dim(0)?]),
+            )),
+            Epilogue::default(),
+        )
+        .map(Some)
     }
 
     /// Scores `[B, n]`.
@@ -297,29 +345,54 @@ impl PosePathway {
         let rows = batch.b * batch.n;
         let x = batch.features.reshape((rows, POSE_FEATURES))?;
         let h = self.l1_features.weight.as_tensor().dim(0)?;
-        let h = match (self.categories.table(), &self.l1_category) {
-            (Some(table), Some(l)) => {
-                // The category part once per category, the first layer's bias folded in, then
-                // gathered for each candidate inside the fused layer.
-                let per_category = l.fused(
-                    &table,
-                    Some((
-                        &self.l1_features.bias_row()?,
-                        &Arc::new(vec![0; table.dim(0)?]),
-                    )),
-                    Epilogue::default(),
-                )?;
+        let per_category = match &self.frozen_per_category {
+            Some(t) => Some(t.clone()),
+            None => self.per_category()?,
+        };
+        let h = match per_category {
+            // Gathered for each candidate inside the fused layer.
+            Some(per_category) => {
                 let idx = category_indices(batch)?;
                 self.l1_features
                     .fused(&x, Some((&per_category, &idx)), hidden(rows, h, dropout))?
             }
-            _ => self.l1_features.fused(&x, None, hidden(rows, h, dropout))?,
+            None => self.l1_features.fused(&x, None, hidden(rows, h, dropout))?,
         };
         let h = self.l2.fused(&h, None, hidden(rows, h.dim(1)?, dropout))?;
         let h = self.l3.fused(&h, None, hidden(rows, h.dim(1)?, dropout))?;
         self.l4
             .fused(&h, None, Epilogue::default())?
             .reshape((batch.b, batch.n))
+    }
+
+    fn layers(&mut self) -> impl Iterator<Item = &mut Dense> {
+        [
+            &mut self.l1_features,
+            &mut self.l2,
+            &mut self.l3,
+            &mut self.l4,
+        ]
+        .into_iter()
+        .chain(self.l1_category.as_mut())
+    }
+
+    /// Keeps what does not depend on the reference (see [`PoseRefer::freeze`]).
+    fn freeze(&mut self) -> Result<()> {
+        self.frozen_per_category = None;
+        for l in self.layers() {
+            l.freeze()?;
+        }
+        self.frozen_per_category = self.per_category()?;
+        Ok(())
+    }
+
+    fn thaw(&mut self) {
+        self.frozen_per_category = None;
+        self.layers().for_each(Dense::thaw);
+    }
+
+    fn is_frozen(&self) -> bool {
+        self.l1_features.transposed.is_some()
     }
 
     fn vars(&self, out: &mut Vec<(String, Var)>) {
@@ -345,6 +418,8 @@ pub struct TextPathway {
     l1_utterance: Dense,
     l1_category: Option<Dense>,
     out: Dense,
+    /// The category part of the first layer, kept while frozen.
+    frozen_per_category: Option<(Tensor, bool)>,
 }
 
 impl TextPathway {
@@ -374,7 +449,43 @@ impl TextPathway {
             l1_utterance,
             l1_category,
             out: Dense::new(rng, h, 1, true)?,
+            frozen_per_category: None,
         })
+    }
+
+    /// The category part once per category, and whether there are categories (zero rows
+    /// without them).
+    fn per_category(&self, width: usize) -> Result<(Tensor, bool)> {
+        Ok(match (self.categories.table(), &self.l1_category) {
+            (Some(table), Some(l)) => (l.fused(&table, None, Epilogue::default())?, true),
+            _ => (Tensor::zeros((1, width), DType::F32, &Device::Cpu)?, false),
+        })
+    }
+
+    fn layers(&mut self) -> impl Iterator<Item = &mut Dense> {
+        [&mut self.projection, &mut self.l1_utterance, &mut self.out]
+            .into_iter()
+            .chain(self.l1_category.as_mut())
+    }
+
+    /// Keeps what does not depend on the reference (see [`PoseRefer::freeze`]).
+    fn freeze(&mut self) -> Result<()> {
+        self.frozen_per_category = None;
+        for l in self.layers() {
+            l.freeze()?;
+        }
+        let width = self.l1_utterance.weight.as_tensor().dim(0)?;
+        self.frozen_per_category = Some(self.per_category(width)?);
+        Ok(())
+    }
+
+    fn thaw(&mut self) {
+        self.frozen_per_category = None;
+        self.layers().for_each(Dense::thaw);
+    }
+
+    fn is_frozen(&self) -> bool {
+        self.projection.transposed.is_some()
     }
 
     /// Scores `[B, n]`.
@@ -388,12 +499,14 @@ impl TextPathway {
         let rows = batch.b * batch.n;
         // The category part once per category (zero without categories), then the two parts
         // summed for each candidate inside the fused layer.
-        let (per_category, idx) = match (self.categories.table(), &self.l1_category) {
-            (Some(table), Some(l)) => (
-                l.fused(&table, None, Epilogue::default())?,
-                Some(category_indices(batch)?),
-            ),
-            _ => (Tensor::zeros((1, width), DType::F32, &Device::Cpu)?, None),
+        let (per_category, has_categories) = match &self.frozen_per_category {
+            Some(kept) => kept.clone(),
+            None => self.per_category(width)?,
+        };
+        let idx = if has_categories {
+            Some(category_indices(batch)?)
+        } else {
+            None
         };
         let h = u.apply_op2(
             &per_category,
@@ -647,11 +760,40 @@ impl PoseRefer {
     pub fn extend_categories(&mut self, vectors: &Tensor) -> Result<()> {
         if let Some(p) = self.pose.as_mut() {
             p.categories.extend(vectors)?;
+            if p.is_frozen() {
+                p.freeze()?;
+            }
         }
         if let Some(t) = self.text.as_mut() {
             t.categories.extend(vectors)?;
+            if t.is_frozen() {
+                t.freeze()?;
+            }
         }
         Ok(())
+    }
+
+    /// Makes the model one that only scores, as the stages and `eval` use it: each layer keeps
+    /// `W^T` and each pathway the category part of its first layer, which otherwise every
+    /// forward computes again. The scores are the same bits (the same arithmetic on the same
+    /// values). Loading parameters ([`PoseRefer::load`]) thaws it; training never freezes.
+    pub fn freeze(&mut self) -> Result<()> {
+        if let Some(p) = self.pose.as_mut() {
+            p.freeze()?;
+        }
+        if let Some(t) = self.text.as_mut() {
+            t.freeze()?;
+        }
+        Ok(())
+    }
+
+    fn thaw(&mut self) {
+        if let Some(p) = self.pose.as_mut() {
+            p.thaw();
+        }
+        if let Some(t) = self.text.as_mut() {
+            t.thaw();
+        }
     }
 
     /// Every learned parameter, named.
@@ -680,6 +822,7 @@ impl PoseRefer {
 
     /// Replaces parameters by loaded ones (same names and shapes).
     pub fn load(&mut self, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        self.thaw();
         for (name, var) in self.vars() {
             if let Some(t) = tensors.get(&name) {
                 if t.dims() != var.as_tensor().dims() {
@@ -726,6 +869,66 @@ mod tests {
         let mut none = Categories::None;
         none.extend(&new).unwrap();
         assert!(none.table().is_none());
+    }
+
+    /// A frozen model (what the stages and `eval` score with) gives the same bits as the
+    /// model it was made from, for every shipped configuration with pathways, also after
+    /// categories were added to its tables.
+    #[test]
+    fn a_frozen_model_scores_the_same_bits_also_after_new_categories() {
+        use super::super::config::{ModelConfig, TrainingConfig};
+        let tc = TrainingConfig::shipped().unwrap();
+        let dev = Device::Cpu;
+        let c = 5;
+        let vectors = Tensor::randn(0f32, 1.0, (c, TEXT_DIM), &dev).unwrap();
+        let n = 4;
+        let batch = |cats: Vec<u32>| Batch {
+            features: Tensor::randn(0f32, 1.0, (1, n, POSE_FEATURES), &dev).unwrap(),
+            utterance: Tensor::randn(0f32, 1.0, (1, TEXT_DIM), &dev).unwrap(),
+            categories: Tensor::from_vec(cats, n, &dev).unwrap(),
+            mask: Tensor::ones((1, n), DType::F32, &dev).unwrap(),
+            targets: Tensor::zeros(1, DType::U32, &dev).unwrap(),
+            gesture: Tensor::zeros((1, 1), DType::F32, &dev).unwrap(),
+            b: 1,
+            n,
+        };
+        for name in ["PT", "PT_minilm", "PT_nocat", "T_minilm", "P"] {
+            let config = ModelConfig::shipped(name).unwrap().unwrap();
+            let plain = PoseRefer::new(&config, &tc, &vectors, 3).unwrap();
+            let mut frozen = PoseRefer::new(&config, &tc, &vectors, 3).unwrap();
+            frozen.freeze().unwrap();
+            let scores = |m: &PoseRefer, b: &Batch| -> Vec<Vec<u32>> {
+                [
+                    m.pose.as_ref().map(|p| p.forward(b, &mut None).unwrap()),
+                    m.text.as_ref().map(|t| t.forward(b, &mut None).unwrap()),
+                ]
+                .into_iter()
+                .flatten()
+                .map(|t| {
+                    t.flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap()
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .collect()
+                })
+                .collect()
+            };
+            let b = batch(vec![0, 4, 2, 4]);
+            assert_eq!(scores(&frozen, &b), scores(&plain, &b), "{name}");
+            assert!(!scores(&plain, &b).is_empty(), "{name}: no pathway scored");
+            let more = Tensor::randn(0f32, 1.0, (2, TEXT_DIM), &dev).unwrap();
+            let mut plain = plain;
+            plain.extend_categories(&more).unwrap();
+            frozen.extend_categories(&more).unwrap();
+            let b = batch(vec![6, 5, 0, 1]);
+            assert_eq!(
+                scores(&frozen, &b),
+                scores(&plain, &b),
+                "{name} with new categories"
+            );
+        }
     }
 
     #[test]

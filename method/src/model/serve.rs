@@ -194,6 +194,7 @@ fn load_one(
         }
     }
     model.load(&tensors).map_err(tensor_err(&file))?;
+    model.freeze().map_err(tensor_err(&file))?;
     Ok(model)
 }
 

@@ -64,6 +64,8 @@ impl Mask {
 pub(crate) struct Linear {
     pub idx: Option<Arc<Vec<u32>>>,
     pub epi: Epilogue,
+    /// `W^T` (`[K, N]`) when the layer keeps it (a frozen model): not transposed again.
+    pub transposed: Option<Arc<Vec<f32>>>,
 }
 
 /// `act(u[r / per] + c[idx(r)]) * mask`: `u: [B, N]`, `c: [A, N]`, output `[B * per, N]`.
@@ -211,7 +213,14 @@ impl CustomOp3 for Linear {
         self.epi.check(rows * n)?;
         let (x, w, a) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
         let mut out = vec![0f32; rows * n];
-        let wt = transpose(w, n, k);
+        let made;
+        let wt: &[f32] = match &self.transposed {
+            Some(t) if t.len() == n * k => t,
+            _ => {
+                made = transpose(w, n, k);
+                &made
+            }
+        };
         let init = Init {
             rows: a,
             idx: self.idx.as_deref().map(Vec::as_slice),
@@ -223,7 +232,7 @@ impl CustomOp3 for Linear {
             x,
             k,
             1,
-            &wt,
+            wt,
             &mut out,
             Some(init),
             Some(&self.epi),
@@ -355,7 +364,7 @@ impl CustomOp2 for PairSum {
 }
 
 /// `[rows, cols]` -> `[cols, rows]`, in 16 x 16 tiles so both sides stay in cache lines.
-fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+pub(crate) fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     const T: usize = 16;
     let mut t = vec![0f32; rows * cols];
     for i0 in (0..rows).step_by(T) {
@@ -827,6 +836,7 @@ mod tests {
                     relu,
                     mask: mask.clone().map(Arc::new),
                 },
+                transposed: None,
             };
             let fused = x
                 .as_tensor()
@@ -877,6 +887,7 @@ mod tests {
         let op = Linear {
             idx: None,
             epi: Epilogue::default(),
+            transposed: None,
         };
         let y = x.apply_op3(w.as_tensor(), &a, op).unwrap();
         assert_eq!(flat(&y), vec![3.0; 8]);

@@ -79,10 +79,59 @@ pub fn markdown(doc: &Value) -> Result<String, ReportError> {
     if let Some(paced) = doc.get("paced") {
         paced_section(paced, &mut md)?;
     }
+    if let Some(st) = doc.get("stages") {
+        stages_section(doc, st, &mut md)?;
+    }
     if let Some(p) = doc.get("pipeline") {
         pipeline_section(p, &mut md)?;
     }
     Ok(md)
+}
+
+/// The order stages are reported in: the data's path through the pipeline.
+pub const STAGE_ORDER: [&str; 5] = [
+    "pose-replay",
+    "speech-replay",
+    "affordance",
+    "text-encoder",
+    "fusion",
+];
+
+fn stages_section(doc: &Value, st: &Value, md: &mut String) -> Result<(), ReportError> {
+    let inputs = field(doc, "$", "stages_inputs")?;
+    let _ = writeln!(
+        md,
+        "\n## Each stage alone\n\n\
+         On recorded inputs ({} references of {} recordings of `{}`), no other stage running. \
+         Per second: items back to back (the replays: messages over their own wall time).\n\n\
+         | stage | items | p50 | p99 | max | per second | what is timed |\n\
+         |---|---:|---:|---:|---:|---:|---|",
+        grouped(num(inputs, "stages_inputs", "references")?),
+        num(inputs, "stages_inputs", "recordings")?,
+        text(inputs, "stages_inputs", "data")?,
+    );
+    let mut row = |name: &str, r: &Value, at: &str| -> Result<(), ReportError> {
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {:.1} us | {:.1} us | {:.0} us | {} | {} |",
+            grouped(num(r, at, "items")?),
+            num(r, at, "p50_us")?,
+            num(r, at, "p99_us")?,
+            num(r, at, "max_us")?,
+            grouped(num(r, at, "per_s")?),
+            text(r, at, "what")?,
+        );
+        Ok(())
+    };
+    for name in STAGE_ORDER {
+        let at = format!("stages.{name}");
+        let r = field(st, "stages", name)?;
+        row(name, r, &at)?;
+        if let Some(u) = r.get("uncached") {
+            row(&format!("{name} (uncached)"), u, &format!("{at}.uncached"))?;
+        }
+    }
+    Ok(())
 }
 
 fn transport(doc: &Value, md: &mut String) -> Result<(), ReportError> {
@@ -263,6 +312,21 @@ mod tests {
                                 "period_us": 2000, "messages": 10000, "p50_us": 1.17,
                                 "p99_us": 4.535, "max_us": 3989.5,
                                 "receiver_cpu_fraction": 0.9996}]},
+            "stages_inputs": {"data": "data/standin", "recordings": 4, "references": 201},
+            "stages": {
+                "pose-replay": {"p50_us": 1.0, "p99_us": 1.0, "max_us": 40.0, "per_s": 1361961.7,
+                                "items": 36357, "what": "per frame"},
+                "speech-replay": {"p50_us": 4.0, "p99_us": 20.0, "max_us": 50.0, "per_s": 158359.2,
+                                  "items": 201, "what": "per cue"},
+                "affordance": {"p50_us": 328.4, "p99_us": 554.5, "max_us": 900.0, "per_s": 2976.2,
+                               "items": 201, "what": "per reference"},
+                "text-encoder": {"p50_us": 24.1, "p99_us": 233.5, "max_us": 300.0, "per_s": 33182.5,
+                                 "items": 201, "what": "cached",
+                                 "uncached": {"p50_us": 4599.8, "p99_us": 6000.0, "max_us": 7000.0,
+                                              "per_s": 210.0, "items": 201, "what": "uncached"}},
+                "fusion": {"p50_us": 17.0, "p99_us": 47.0, "max_us": 60.0, "per_s": 53011.2,
+                           "items": 201, "what": "per decision"}
+            },
             "pipeline": {"data": "data/standin", "config": "PT_minilm",
                          "speed0": {"recordings": 80, "recorded_s": 23000.0, "wall_s": 9.8,
                                     "decisions": 3354, "times_real_time": 2346.9,
@@ -306,6 +370,17 @@ mod tests {
             md.contains("| fusion | 3,354 | 12.5 us | 80.0 us | 340 | 25% |"),
             "{md}"
         );
+        assert!(
+            md.contains(
+                "| pose-replay | 36,357 | 1.0 us | 1.0 us | 40 us | 1,361,962 | per frame |"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.contains("| text-encoder (uncached) | 201 | 4599.8 us | 6000.0 us | 7000 us | 210 | uncached |"),
+            "{md}"
+        );
+        assert!(md.contains("201 references of 4 recordings"), "{md}");
     }
 
     #[test]

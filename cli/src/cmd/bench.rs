@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use poserefer_method::dataset::Dataset;
 
+mod stages;
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
@@ -18,6 +20,9 @@ pub struct Args {
     /// Measure only the pipeline section (the transports and paced hops are skipped).
     #[arg(long)]
     pub pipeline: bool,
+    /// Measure only each stage alone, on recorded inputs (with `--pipeline`: both sections).
+    #[arg(long)]
+    pub stages: bool,
     #[command(flatten)]
     pub inputs: super::common::PipelineInputs,
 }
@@ -27,12 +32,24 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         poserefer_bench::transport::print_markdown_of(path)?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut doc = if a.pipeline {
-        serde_json::json!({})
-    } else {
+    let everything = !a.pipeline && !a.stages;
+    let mut doc = if everything {
         poserefer_bench::transport::measure_transport(&a.transport)?
+    } else {
+        serde_json::json!({})
     };
-    doc["pipeline"] = pipeline(&a).context("the pipeline section")?;
+    if everything || a.stages {
+        let alone = stages::measure(&a.inputs, a.transport.quick).context("the stages section")?;
+        doc["stages"] = alone["stages"].clone();
+        doc["stages_inputs"] = serde_json::json!({
+            "data": alone["data"],
+            "recordings": alone["recordings"],
+            "references": alone["references"],
+        });
+    }
+    if everything || a.pipeline {
+        doc["pipeline"] = pipeline(&a).context("the pipeline section")?;
+    }
     poserefer_bench::transport::write(&a.transport.out, &doc)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -80,6 +80,103 @@ struct Stage {
     scenes: Scenes,
 }
 
+/// One reference through the pose pathway: each candidate's affordance features and each
+/// configuration's raw scores. What the stage computes per cue, in one function, so that
+/// `poserefer bench --stages` times exactly this alone.
+#[derive(Debug, Clone)]
+pub struct PoseRows {
+    pub features: Vec<[f32; 6]>,
+    /// Each configuration served, with its raw scores of the candidates.
+    pub rows: Vec<(String, Vec<f32>)>,
+    /// The event time of the last frame the reference's windows read.
+    pub event_ns: u64,
+}
+
+/// Scores one cue on its recording's frames and scene. The inner error is a reference that
+/// cannot be scored (a category the bundle does not take); the outer one a model that failed.
+pub fn score_reference(
+    manifest: &Manifest,
+    served: &[ServedPart],
+    fold: Option<&str>,
+    scene: &msg::SceneGraph,
+    motion: &Motion,
+    layout: JointLayout,
+    cue: &msg::ReferenceCue,
+) -> anyhow::Result<Result<PoseRows, serve::ServeError>> {
+    let rid = cue.reference_id.as_str();
+    let objects = scene.objects();
+    let names: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
+    let cats = match serve::category_indices(manifest, &names) {
+        Ok(c) => c,
+        Err(e) => return Ok(Err(e)),
+    };
+    let centres: Vec<Vec3> = objects
+        .iter()
+        .map(|o| Vec3::new(o.centre[0], o.centre[1], o.centre[2]))
+        .collect();
+    let hold = match cue.hold() {
+        Some(h) => h as usize,
+        None => hold_frame_rule(motion, cue.phrase_start_s, cue.phrase_end_s),
+    };
+    let features = affordance::features(
+        motion,
+        layout,
+        hold,
+        cue.phrase_start_s,
+        cue.phrase_end_s,
+        &centres,
+    );
+    let flat: Vec<f32> = features.concat();
+    let room = scene.scene_id.as_str();
+    let mut rows = Vec::with_capacity(served.len());
+    for part in served {
+        let s = part
+            .score(
+                Reference {
+                    room,
+                    categories: &cats,
+                },
+                fold,
+                &flat,
+                &[],
+            )
+            .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
+        rows.push((part.config.name.clone(), s));
+    }
+    let needed = affordance::needed_frames(
+        motion.fps,
+        cue.hold().map(|h| h as usize),
+        cue.phrase_start_s,
+        cue.phrase_end_s,
+    );
+    let last = (*needed.end()).min(motion.frames.saturating_sub(1));
+    let event_ns = (last as f64 / motion.fps.max(1e-9) * 1e9) as u64;
+    Ok(Ok(PoseRows {
+        features,
+        rows,
+        event_ns,
+    }))
+}
+
+impl PoseRows {
+    /// The PoseScores message of these rows, for reference `cue` under `bundle`.
+    pub fn fill(&self, p: &mut msg::PoseScores, cue: &msg::ReferenceCue, bundle: &str) {
+        p.header.event_time_ns = self.event_ns;
+        p.reference_id = cue.reference_id;
+        p.bundle_id.set_truncated(bundle);
+        p.object_count = self.features.len() as u32;
+        p.config_count = self.rows.len() as u32;
+        for (o, f) in self.features.iter().enumerate() {
+            p.features[o] = *f;
+        }
+        let n = self.features.len();
+        for (c, (name, s)) in self.rows.iter().enumerate() {
+            p.configs[c] = short(name);
+            p.scores[c][..n].copy_from_slice(s);
+        }
+    }
+}
+
 impl Stage {
     /// Scores one cue on the recording's frames and publishes its PoseScores (or says why it
     /// cannot); whether it did.
@@ -100,10 +197,16 @@ impl Stage {
             );
             return Ok(false);
         };
-        let objects = scene.objects();
-        let names: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
-        let cats = match serve::category_indices(&self.manifest, &names) {
-            Ok(c) => c,
+        let scored = match score_reference(
+            &self.manifest,
+            &self.served,
+            self.fold.as_deref(),
+            scene,
+            motion,
+            layout,
+            cue,
+        )? {
+            Ok(s) => s,
             Err(e) => {
                 tracing::error!(
                     reference = rid,
@@ -113,63 +216,9 @@ impl Stage {
                 return Ok(false);
             }
         };
-        let centres: Vec<Vec3> = objects
-            .iter()
-            .map(|o| Vec3::new(o.centre[0], o.centre[1], o.centre[2]))
-            .collect();
-        let hold = match cue.hold() {
-            Some(h) => h as usize,
-            None => hold_frame_rule(motion, cue.phrase_start_s, cue.phrase_end_s),
-        };
-        let feats = affordance::features(
-            motion,
-            layout,
-            hold,
-            cue.phrase_start_s,
-            cue.phrase_end_s,
-            &centres,
-        );
-        let flat: Vec<f32> = feats.concat();
-        let room = scene.scene_id.as_str().to_string();
-        let mut rows = Vec::with_capacity(self.served.len());
-        for part in &self.served {
-            let s = part
-                .score(
-                    Reference {
-                        room: &room,
-                        categories: &cats,
-                    },
-                    self.fold.as_deref(),
-                    &flat,
-                    &[],
-                )
-                .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
-            rows.push((part.config.name.clone(), s));
-        }
-        let n = objects.len();
-        let needed = affordance::needed_frames(
-            motion.fps,
-            cue.hold().map(|h| h as usize),
-            cue.phrase_start_s,
-            cue.phrase_end_s,
-        );
-        let last = (*needed.end()).min(motion.frames.saturating_sub(1));
-        let event_ns = (last as f64 / motion.fps.max(1e-9) * 1e9) as u64;
         let bundle = id_text(&self.manifest.bundle_id);
-        self.scores.send_with(|p| {
-            p.header.event_time_ns = event_ns;
-            p.reference_id = cue.reference_id;
-            p.bundle_id.set_truncated(bundle.as_str());
-            p.object_count = n as u32;
-            p.config_count = rows.len() as u32;
-            for (o, f) in feats.iter().enumerate() {
-                p.features[o] = *f;
-            }
-            for (c, (name, s)) in rows.iter().enumerate() {
-                p.configs[c] = short(name);
-                p.scores[c][..n].copy_from_slice(s);
-            }
-        })?;
+        self.scores
+            .send_with(|p| scored.fill(p, cue, bundle.as_str()))?;
         self.metrics.messages_out += 1;
         self.metrics.record(started.elapsed());
         Ok(true)
@@ -187,16 +236,15 @@ impl Stage {
     }
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
-    let Some(s) = args
-        .common
-        .settings::<Settings>(stage::AFFORDANCE, SHIPPED, args.flags())?
-    else {
-        return Ok(());
-    };
-    let manifest = Manifest::read(&s.bundle)
-        .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
-    let names = serve::select_configs(&manifest, &s.config, Part::Pose)?;
+/// The bundle's manifest and the pose part of each configuration `config` selects (`*` or a
+/// comma-separated list), for every fold.
+pub fn load_pose_parts(
+    bundle: &std::path::Path,
+    config: &str,
+) -> anyhow::Result<(Manifest, Vec<ServedPart>)> {
+    let manifest = Manifest::read(bundle)
+        .with_context(|| format!("reading the bundle at {}", bundle.display()))?;
+    let names = serve::select_configs(&manifest, config, Part::Pose)?;
     if names.len() > msg::MAX_CONFIGS {
         anyhow::bail!(
             "{} configurations to serve; a PoseScores carries at most {}",
@@ -206,8 +254,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let served = names
         .iter()
-        .map(|n| serve::load_part(&s.bundle, &manifest, n, Part::Pose))
+        .map(|n| serve::load_part(bundle, &manifest, n, Part::Pose))
         .collect::<Result<Vec<_>, _>>()?;
+    Ok((manifest, served))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let Some(s) = args
+        .common
+        .settings::<Settings>(stage::AFFORDANCE, SHIPPED, args.flags())?
+    else {
+        return Ok(());
+    };
+    let (manifest, served) = load_pose_parts(&s.bundle, &s.config)?;
+    let names: Vec<String> = served.iter().map(|p| p.config.name.clone()).collect();
     let ends = Endpoints::open(stage::AFFORDANCE, &args.common.bus)?;
     let mut inbox = Inbox::new();
     let mut scenes_in = ends.subscribe(&mut inbox, topics::SCENE, 16)?;

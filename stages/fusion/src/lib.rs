@@ -85,9 +85,16 @@ impl Args {
 }
 
 /// The served configurations' gates, as the decision rule needs them.
-struct Served {
+/// The gate of every configuration served (what [`decider::Decider::decide`] fuses with).
+#[derive(Debug)]
+pub struct Served {
     parts: HashMap<String, ServedPart>,
     fold: Option<String>,
+}
+
+/// The shipped settings (`configs/stages/fusion.toml`).
+pub fn shipped() -> anyhow::Result<Settings> {
+    toml::from_str(SHIPPED).context("configs/stages/fusion.toml")
 }
 
 impl decider::Gate for Served {
@@ -202,7 +209,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// The gate of every configuration served, from the bundle; the one decided must be among them.
-fn load_gate(s: &Settings) -> anyhow::Result<(Served, Manifest, Vec<String>)> {
+pub fn load_gate(s: &Settings) -> anyhow::Result<(Served, Manifest, Vec<String>)> {
     let manifest = Manifest::read(&s.bundle)
         .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
     let names = serve::select_configs(&manifest, &s.configs, Part::Gate)?;
@@ -225,7 +232,7 @@ fn load_gate(s: &Settings) -> anyhow::Result<(Served, Manifest, Vec<String>)> {
 }
 
 /// The decision rule's settings.
-fn rules(s: &Settings, manifest: &Manifest) -> decider::Rules {
+pub fn rules(s: &Settings, manifest: &Manifest) -> decider::Rules {
     decider::Rules {
         realtime: s.realtime,
         absent_after: Duration::from_secs_f64(s.absent_after_ms / 1000.0),
@@ -416,32 +423,41 @@ fn send_decision(
     bundle_id: &str,
     rule: &decider::Decider,
 ) -> anyhow::Result<()> {
+    out.send_with(|m| fill_decision(m, d, bundle_id, rule))?;
+    Ok(())
+}
+
+/// The Decision message of one decided reference (the scene's object ids for the ranked
+/// indices, the confidence of the scores).
+pub fn fill_decision(
+    m: &mut msg::Decision,
+    d: &decider::Decided,
+    bundle_id: &str,
+    rule: &decider::Decider,
+) {
     let ids: Vec<msg::ObjectIdText> = rule.object_ids(&d.recording_id, &d.ranked);
     let conf = confidence(&d.scores) as f32;
-    out.send_with(|m| {
-        m.header.event_time_ns = d.event_time_ns;
-        m.reference_id = id_text(&d.reference_id);
-        m.recording_id = id_text(&d.recording_id);
-        m.bundle_id.set_truncated(bundle_id);
-        m.config = short(&d.config);
-        m.mode = match d.mode {
-            Some(Mode::Fused) => msg::MODE_FUSED,
-            Some(Mode::PoseOnly) => msg::MODE_POSE_ONLY,
-            Some(Mode::TextOnly) => msg::MODE_TEXT_ONLY,
-            None => msg::MODE_NONE,
-        };
-        m.reason = d.reason.map_or(msg::reason::NONE, msg::reason::code);
-        m.ranked_count = ids.len() as u32;
-        m.confidence = if ids.is_empty() {
-            0.0
-        } else {
-            conf.clamp(0.0, 1.0)
-        };
-        for (k, (&i, id)) in d.ranked.iter().zip(&ids).enumerate() {
-            m.ranked_indices[k] = i as u32;
-            m.ranked_ids[k] = *id;
-            m.ranked_scores[k] = d.scores[k];
-        }
-    })?;
-    Ok(())
+    m.header.event_time_ns = d.event_time_ns;
+    m.reference_id = id_text(&d.reference_id);
+    m.recording_id = id_text(&d.recording_id);
+    m.bundle_id.set_truncated(bundle_id);
+    m.config = short(&d.config);
+    m.mode = match d.mode {
+        Some(Mode::Fused) => msg::MODE_FUSED,
+        Some(Mode::PoseOnly) => msg::MODE_POSE_ONLY,
+        Some(Mode::TextOnly) => msg::MODE_TEXT_ONLY,
+        None => msg::MODE_NONE,
+    };
+    m.reason = d.reason.map_or(msg::reason::NONE, msg::reason::code);
+    m.ranked_count = ids.len() as u32;
+    m.confidence = if ids.is_empty() {
+        0.0
+    } else {
+        conf.clamp(0.0, 1.0)
+    };
+    for (k, (&i, id)) in d.ranked.iter().zip(&ids).enumerate() {
+        m.ranked_indices[k] = i as u32;
+        m.ranked_ids[k] = *id;
+        m.ranked_scores[k] = d.scores[k];
+    }
 }

@@ -553,6 +553,7 @@ impl Metrics {
             "latency_p50_us": self.p50_us(),
             "latency_p99_us": self.p99_us(),
             "latency_max_us": self.latency_us.max(),
+            "latency_quantiles_us": quantiles_us(&self.latency_us),
             "work_items": self.latency_us.len(),
             "out_per_s": self.messages_out as f64 / wall,
             "busy_fraction": (self.busy.as_secs_f64() / wall).min(1.0),
@@ -576,6 +577,22 @@ impl Metrics {
         self.health_state(msg::health::STOPPING, "stopping");
         println!("{}", self.summary());
     }
+}
+
+/// The quantiles a latency distribution is reported at (its plot's points).
+pub const QUANTILES: [f64; 12] = [
+    0.0, 0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95, 0.99, 0.995, 0.999, 1.0,
+];
+
+/// `[quantile, value]` of a histogram at each of [`QUANTILES`] (empty when it holds nothing).
+pub fn quantiles_us(h: &Histogram<u64>) -> Vec<[f64; 2]> {
+    if h.is_empty() {
+        return Vec::new();
+    }
+    QUANTILES
+        .iter()
+        .map(|&q| [q, h.value_at_quantile(q) as f64])
+        .collect()
 }
 
 fn unreachable_hist() -> Histogram<u64> {

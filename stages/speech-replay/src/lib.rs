@@ -146,20 +146,8 @@ impl Replay<'_> {
                 g.recording_id = recording_id;
                 g.target_object_id = id_text(target);
             })?;
-            let hold = match r.hold_source {
-                HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
-                HoldSource::Rule | HoldSource::None => -1,
-            };
-            self.cues.send_with(|c| {
-                c.header.event_time_ns = event_ns;
-                c.reference_id = reference_id;
-                c.recording_id = recording_id;
-                c.hold_frame = hold;
-                c.phrase_start_s = record.timing.phrase_start;
-                c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
-                c.utterance.set_truncated(&record.utterance);
-                fill_words(c, &record.words);
-            })?;
+            self.cues
+                .send_with(|c| fill_cue(c, data, r, event_ns, reference_id, recording_id))?;
             self.checkpoint.save(Position {
                 recording: k as u64,
                 item: i as u64 + 1,
@@ -285,6 +273,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// The word timings that fit: each word found in the utterance after the previous one.
+/// The ReferenceCue of reference `r` (what speech-replay sends; `poserefer bench --stages`
+/// feeds the stages the same): its phrase window, hold frame if the data gives one, utterance
+/// and word timings.
+pub fn fill_cue(
+    c: &mut msg::ReferenceCue,
+    data: &Dataset,
+    r: &Reference,
+    event_ns: u64,
+    reference_id: msg::IdText,
+    recording_id: msg::IdText,
+) {
+    let record = &data.records[r.record];
+    let hold = match r.hold_source {
+        HoldSource::Annotation | HoldSource::SampleTable => r.hold_frame as i64,
+        HoldSource::Rule | HoldSource::None => -1,
+    };
+    c.header.event_time_ns = event_ns;
+    c.reference_id = reference_id;
+    c.recording_id = recording_id;
+    c.hold_frame = hold;
+    c.phrase_start_s = record.timing.phrase_start;
+    c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
+    c.utterance.set_truncated(&record.utterance);
+    fill_words(c, &record.words);
+}
+
 fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_method::dataset::Word]) {
     let text = c.utterance.as_str().to_string();
     let mut from = 0usize;

@@ -16,7 +16,7 @@ use poserefer_messages as msg;
 use poserefer_method::model::TextEmbedder;
 use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::embed::MiniLmEmbedder;
-use poserefer_method::model::serve::{self, Part, Reference};
+use poserefer_method::model::serve::{self, Part, Reference, ServedPart};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::marks::all_in;
 use poserefer_runtime::scenes::Scenes;
@@ -62,6 +62,114 @@ impl Args {
     }
 }
 
+/// The bundle's manifest and the text part of each configuration `config` selects, for every
+/// fold (at least one, at most what a TextScores carries).
+pub fn load_text_parts(
+    bundle: &std::path::Path,
+    config: &str,
+) -> anyhow::Result<(Manifest, Vec<ServedPart>)> {
+    let manifest = Manifest::read(bundle)
+        .with_context(|| format!("reading the bundle at {}", bundle.display()))?;
+    let names = serve::select_configs(&manifest, config, Part::Text)?;
+    if names.is_empty() || names.len() > msg::MAX_CONFIGS {
+        anyhow::bail!(
+            "config {config:?}: {} configurations to serve (1..={})",
+            names.len(),
+            msg::MAX_CONFIGS
+        );
+    }
+    let served = names
+        .iter()
+        .map(|n| serve::load_part(bundle, &manifest, n, Part::Text))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((manifest, served))
+}
+
+/// Where an utterance's embedding comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Embed {
+    /// The project's embedding cache, computed on a miss (what the stage does).
+    Cached,
+    /// MiniLM itself every time (what a new utterance costs).
+    Uncached,
+}
+
+/// One cue through the text pathway: each configuration's raw scores of the scene's
+/// candidates.
+#[derive(Debug, Clone)]
+pub struct TextRows {
+    pub rows: Vec<(String, Vec<f32>)>,
+    pub objects: usize,
+}
+
+impl TextRows {
+    /// The TextScores message of these rows, for reference `cue` under `bundle`.
+    pub fn fill(&self, p: &mut msg::TextScores, cue: &msg::ReferenceCue, bundle: &str) {
+        p.header.event_time_ns = cue.header.event_time_ns;
+        p.reference_id = cue.reference_id;
+        p.bundle_id.set_truncated(bundle);
+        p.object_count = self.objects as u32;
+        p.config_count = self.rows.len() as u32;
+        for (c, (name, sc)) in self.rows.iter().enumerate() {
+            p.configs[c] = short(name);
+            p.scores[c][..self.objects].copy_from_slice(sc);
+        }
+    }
+}
+
+/// What the stage computes per cue, in one function so that `poserefer bench --stages` times
+/// exactly this alone: the candidates' categories (embedding those the bundle never saw), the
+/// utterance's embedding, then each configuration's text pathway. The inner error is a cue
+/// that cannot be scored; the outer one a model that failed.
+pub fn score_cue(
+    served: &mut [ServedPart],
+    categories: &mut serve::StageCategories,
+    embedder: &MiniLmEmbedder,
+    fold: Option<&str>,
+    scene: &msg::SceneGraph,
+    cue: &msg::ReferenceCue,
+    embed: Embed,
+) -> anyhow::Result<Result<TextRows, serve::ServeError>> {
+    let rid = cue.reference_id.as_str();
+    let objects = scene.objects();
+    let names: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
+    let cats = match categories.indices(&names, served, embedder) {
+        Ok(c) => c,
+        Err(e) => return Ok(Err(e)),
+    };
+    let text = [cue.utterance.as_str()];
+    let u = match embed {
+        Embed::Cached => embedder.embed(&text),
+        Embed::Uncached => embedder
+            .model
+            .embed_batch(&text)
+            .map(|e| e.into_iter().map(|e| e.vector).collect())
+            .map_err(|e| e.to_string()),
+    }
+    .map_err(|e| anyhow::anyhow!("embedding {rid}: {e}"))?;
+    let u = u.into_iter().next().unwrap_or_default();
+    let room = scene.scene_id.as_str();
+    let mut rows = Vec::with_capacity(served.len());
+    for part in served.iter() {
+        let sc = part
+            .score(
+                Reference {
+                    room,
+                    categories: &cats,
+                },
+                fold,
+                &[],
+                &u,
+            )
+            .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
+        rows.push((part.config.name.clone(), sc));
+    }
+    Ok(Ok(TextRows {
+        rows,
+        objects: objects.len(),
+    }))
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let Some(s) = args
         .common
@@ -69,21 +177,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     else {
         return Ok(());
     };
-    let manifest = Manifest::read(&s.bundle)
-        .with_context(|| format!("reading the bundle at {}", s.bundle.display()))?;
-    let names = serve::select_configs(&manifest, &s.config, Part::Text)?;
-    if names.is_empty() || names.len() > msg::MAX_CONFIGS {
-        anyhow::bail!(
-            "config {:?}: {} configurations to serve (1..={})",
-            s.config,
-            names.len(),
-            msg::MAX_CONFIGS
-        );
-    }
-    let mut served = names
-        .iter()
-        .map(|n| serve::load_part(&s.bundle, &manifest, n, Part::Text))
-        .collect::<Result<Vec<_>, _>>()?;
+    let (manifest, mut served) = load_text_parts(&s.bundle, &s.config)?;
+    let names: Vec<String> = served.iter().map(|p| p.config.name.clone()).collect();
     // The bundle's categories, and those of real rooms it never saw, as they come.
     let mut categories = serve::StageCategories::new(&manifest);
     let model_dir = (!s.model_dir.is_empty()).then(|| PathBuf::from(&s.model_dir));
@@ -142,52 +237,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 break;
             };
             let started = Instant::now();
-            let objects = scene.objects();
-            let names_: Vec<&str> = objects.iter().map(|o| o.category.as_str()).collect();
-            let room = scene.scene_id.as_str().to_string();
-            let n = objects.len();
-            match categories.indices(&names_, &mut served, &embedder) {
+            let scored = score_cue(
+                &mut served,
+                &mut categories,
+                &embedder,
+                fold.as_deref(),
+                scene,
+                cue,
+                Embed::Cached,
+            )?;
+            match scored {
                 Err(e) => {
-                    tracing::error!(reference = cue.reference_id.as_str(), scene = %room, "not scored: {e}")
+                    tracing::error!(
+                        reference = cue.reference_id.as_str(),
+                        scene = scene.scene_id.as_str(),
+                        "not scored: {e}"
+                    )
                 }
-                Ok(cats) => {
-                    let u = embedder.embed(&[cue.utterance.as_str()]).map_err(|e| {
-                        anyhow::anyhow!("embedding {}: {e}", cue.reference_id.as_str())
-                    })?;
-                    let u = u.into_iter().next().unwrap_or_default();
-                    let mut rows = Vec::with_capacity(served.len());
-                    for part in &served {
-                        let sc = part
-                            .score(
-                                Reference {
-                                    room: &room,
-                                    categories: &cats,
-                                },
-                                fold.as_deref(),
-                                &[],
-                                &u,
-                            )
-                            .with_context(|| {
-                                format!(
-                                    "{}: scoring {}",
-                                    part.config.name,
-                                    cue.reference_id.as_str()
-                                )
-                            })?;
-                        rows.push((part.config.name.clone(), sc));
-                    }
-                    let (rid, t) = (cue.reference_id, cue.header.event_time_ns);
-                    scores.send_with(|p| {
-                        p.header.event_time_ns = t;
-                        p.reference_id = rid;
-                        p.bundle_id.set_truncated(bundle.as_str());
-                        p.object_count = n as u32;
-                        p.config_count = rows.len() as u32;
-                        for (c, (name, sc)) in rows.iter().enumerate() {
-                            p.configs[c] = short(name);
-                            p.scores[c][..n].copy_from_slice(sc);
-                        }
-                    })?;
+                Ok(rows) => {
+                    scores.send_with(|p| rows.fill(p, cue, bundle.as_str()))?;
                     metrics.messages_out += 1;
                     *scored_in.entry(rec.clone()).or_default() += 1;
                 }

@@ -8,6 +8,7 @@
 
 pub mod drivers;
 pub mod peer;
+pub mod plots;
 pub mod report;
 pub mod transport;
 

@@ -85,6 +85,13 @@ pub fn markdown(doc: &Value) -> Result<String, ReportError> {
     if let Some(p) = doc.get("pipeline") {
         pipeline_section(p, &mut md)?;
     }
+    let plots = crate::plots::planned(doc);
+    if !plots.is_empty() {
+        md.push_str("\n## Plots\n");
+        for (file, what) in plots {
+            let _ = writeln!(md, "\n{what}:\n\n![{what}]({file})");
+        }
+    }
     Ok(md)
 }
 
@@ -254,9 +261,10 @@ fn pipeline_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
              | stage | items | p50 per item | p99 per item | out/s | busy |\n\
              |---|---:|---:|---:|---:|---:|"
         );
-        // A stage that timed no work (the scorer) has nothing to show here.
-        let timed = stages
+        // In the data's path; a stage that timed no work (the scorer) has nothing to show.
+        let timed = STAGE_ORDER
             .iter()
+            .filter_map(|&name| Some((name, stages.get(name)?)))
             .filter(|(_, st)| st.get("work_items").and_then(Value::as_f64) > Some(0.0));
         for (name, st) in timed {
             let at = format!("pipeline.speed0.stages.{name}");
@@ -273,18 +281,39 @@ fn pipeline_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
     }
     let _ = writeln!(
         md,
-        "\nIn real time (`--speed 1`, {} recording watched for {:.0} s): decision latency after \
-         the last frame each reference needs.\n\n\
-         | decisions | p50 | p99 | max |\n\
-         |---:|---:|---:|---:|\n\
-         | {} | {:.2} ms | {:.2} ms | {:.2} ms |",
+        "\nIn real time (`--speed 1`, {} recording watched for {:.0} s per run): decision \
+         latency after the last frame each reference needs. Under load: a busy loop on one CPU \
+         that the bench starts itself.\n\n\
+         | run | decisions | p50 | p99 | max | p99 target |\n\
+         |---|---:|---:|---:|---:|---:|",
         num(live, at1, "recordings")?,
         num(live, at1, "window_s")?,
-        num(live, at1, "decisions")?,
-        num(live, at1, "p50_ms")?,
-        num(live, at1, "p99_ms")?,
-        num(live, at1, "max_ms")?,
     );
+    let targets = field(p, "pipeline", "targets_ms")?;
+    let mut row = |run: &Value, at: &str, target: f64| -> Result<(), ReportError> {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.2} ms | {:.2} ms | {:.2} ms | {:.0} ms |",
+            text(run, at, "placement")?,
+            num(run, at, "decisions")?,
+            num(run, at, "p50_ms")?,
+            num(run, at, "p99_ms")?,
+            num(run, at, "max_ms")?,
+            target
+        );
+        Ok(())
+    };
+    row(live, at1, num(targets, "pipeline.targets_ms", "p99_quiet")?)?;
+    let loaded = field(p, "pipeline", "speed1_under_load")?;
+    let under = num(targets, "pipeline.targets_ms", "p99_under_load")?;
+    for key in ["placed", "unplaced"] {
+        if let Some(run) = loaded.get(key) {
+            row(run, &format!("pipeline.speed1_under_load.{key}"), under)?;
+        }
+    }
+    if let Some(why) = loaded.get("not_measured").and_then(Value::as_str) {
+        let _ = writeln!(md, "\nUnder load: not measured: {why}.");
+    }
     Ok(())
 }
 
@@ -336,7 +365,12 @@ mod tests {
                                         "out_per_s": 340.0, "busy_fraction": 0.25,
                                         "wall_s": 9.9}}},
                          "speed1": {"recordings": 1, "window_s": 30.0, "decisions": 4,
-                                    "p50_ms": 1.25, "p99_ms": 2.5, "max_ms": 2.5}}
+                                    "p50_ms": 1.25, "p99_ms": 2.5, "max_ms": 2.5,
+                                    "placement": "as launched, no competing load"},
+                         "speed1_under_load": {"placed": {"recordings": 1, "window_s": 30.0,
+                                    "decisions": 5, "p50_ms": 1.5, "p99_ms": 3.25, "max_ms": 3.25,
+                                    "placement": "a busy loop on CPU 0; every stage and observe placed on CPU 1"}},
+                         "targets_ms": {"p99_quiet": 5.0, "p99_under_load": 20.0}}
         })
     }
 
@@ -365,7 +399,16 @@ mod tests {
             md.contains("| `--speed 0` | 80 | 3,354 | 9.8 s | 2347x (23000 s recorded) | 342 |"),
             "{md}"
         );
-        assert!(md.contains("| 4 | 1.25 ms | 2.50 ms | 2.50 ms |"), "{md}");
+        assert!(
+            md.contains(
+                "| as launched, no competing load | 4 | 1.25 ms | 2.50 ms | 2.50 ms | 5 ms |"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.contains("| a busy loop on CPU 0; every stage and observe placed on CPU 1 | 5 | 1.50 ms | 3.25 ms | 3.25 ms | 20 ms |"),
+            "{md}"
+        );
         assert!(
             md.contains("| fusion | 3,354 | 12.5 us | 80.0 us | 340 | 25% |"),
             "{md}"

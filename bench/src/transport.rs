@@ -466,6 +466,17 @@ pub fn measure_transport(a: &Args) -> anyhow::Result<serde_json::Value> {
     }
     let zenoh_runtime = zen::runtime_layout().unwrap_or_default();
     eprintln!("Zenoh runtime layout (ZENOH_RUNTIME): {zenoh_runtime}");
+    // On a thread of its own: the driver pins itself to a core, and the rest of the bench
+    // (the pipeline's processes, which inherit the CPU set of the thread that starts them)
+    // must not run pinned with it.
+    std::thread::scope(|s| {
+        s.spawn(|| measure_pinned(a, zenoh_runtime))
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the transport measurement panicked")))
+    })
+}
+
+fn measure_pinned(a: &Args, zenoh_runtime: String) -> anyhow::Result<serde_json::Value> {
     let plan = if a.quick {
         Plan {
             paced: 1_000,
@@ -585,6 +596,9 @@ pub fn write(out: &std::path::Path, doc: &serde_json::Value) -> anyhow::Result<(
         .with_context(|| format!("writing {}", md.display()))?;
     println!("{}", path.display());
     println!("{}", md.display());
+    for plot in crate::plots::write_all(doc, out)? {
+        println!("{}", plot.display());
+    }
     Ok(())
 }
 

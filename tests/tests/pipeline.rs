@@ -1016,6 +1016,13 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
 /// report.
 #[test]
 fn bench_quick_writes_every_section_and_its_report() {
+    const STAGES: [&str; 5] = [
+        "pose-replay",
+        "speech-replay",
+        "affordance",
+        "text-encoder",
+        "fusion",
+    ];
     let f = fixture();
     let out = f.root.join("bench");
     let mut c = poserefer();
@@ -1031,9 +1038,40 @@ fn bench_quick_writes_every_section_and_its_report() {
     ok(&o, "bench --quick");
     let doc: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
-    for section in ["transport", "paced", "pipeline"] {
+    for section in ["transport", "paced", "stages", "pipeline"] {
         assert!(doc.get(section).is_some(), "bench.json has no {section}");
     }
+    // Each stage alone, with the figures the issue names, and its distribution for the plot.
+    for stage in STAGES {
+        let st = &doc["stages"][stage];
+        for k in ["p50_us", "p99_us", "per_s"] {
+            assert!(st[k].as_f64().unwrap() > 0.0, "stages.{stage}.{k}: {st}");
+        }
+        assert!(
+            st["p99_us"].as_f64() >= st["p50_us"].as_f64(),
+            "{stage}: {st}"
+        );
+        assert!(
+            st["quantiles_us"].as_array().unwrap().len() > 2,
+            "{stage}: {st}"
+        );
+    }
+    let uncached = &doc["stages"]["text-encoder"]["uncached"];
+    assert!(
+        uncached["p50_us"].as_f64() > doc["stages"]["text-encoder"]["p50_us"].as_f64(),
+        "MiniLM costs more than the cache: {uncached}"
+    );
+    assert_eq!(
+        doc["stages"]["fusion"]["items"], doc["stages_inputs"]["references"],
+        "fusion decided every reference fed"
+    );
+    // The launches ran on the host's CPUs, not on the one the transport driver pins itself to.
+    let cpus = doc["pipeline"]["cpus"].as_array().unwrap().len();
+    let host = std::thread::available_parallelism().map_or(1, |n| n.get());
+    assert_eq!(
+        cpus, host,
+        "the pipeline ran with {cpus} of the host's {host} CPUs"
+    );
     assert_eq!(doc["paced"]["rows"].as_array().unwrap().len(), 4);
     let all = eval(f, &f.standin, "PT_minilm", false);
     let fast = &doc["pipeline"]["speed0"];
@@ -1044,13 +1082,7 @@ fn bench_quick_writes_every_section_and_its_report() {
     );
     assert!(fast["times_real_time"].as_f64().unwrap() > 1.0, "{fast}");
     // Where the time goes: every stage's own figures, from its exit summary.
-    for stage in [
-        "pose-replay",
-        "speech-replay",
-        "affordance",
-        "text-encoder",
-        "fusion",
-    ] {
+    for stage in STAGES {
         let st = &fast["stages"][stage];
         assert!(st["work_items"].as_u64().unwrap() > 0, "{stage}: {st}");
         assert!(st["busy_fraction"].as_f64().is_some(), "{stage}: {st}");
@@ -1058,6 +1090,23 @@ fn bench_quick_writes_every_section_and_its_report() {
     let live = &doc["pipeline"]["speed1"];
     assert!(live["decisions"].as_u64().unwrap() >= 1, "{live}");
     assert!(live["p50_ms"].as_f64().unwrap() > 0.0, "{live}");
+    // Under a competing load with the stages placed away from it (this host has 2 CPUs).
+    let loaded = &doc["pipeline"]["speed1_under_load"]["placed"];
+    assert!(loaded["decisions"].as_u64().unwrap() >= 1, "{loaded}");
+    assert!(
+        loaded["placement"].as_str().unwrap().contains("busy loop"),
+        "{loaded}"
+    );
+    let counted = fast["decisions_over_time"].as_array().unwrap();
+    assert_eq!(
+        counted.last().unwrap()[1].as_f64(),
+        fast["decisions"].as_f64(),
+        "the throughput series ends at every decision"
+    );
+    for plot in ["stages-latency.svg", "pipeline-throughput.svg"] {
+        let svg = std::fs::read_to_string(out.join(plot)).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{plot}");
+    }
     let mut c = poserefer();
     c.arg("bench")
         .arg("--markdown-of")
@@ -1066,8 +1115,11 @@ fn bench_quick_writes_every_section_and_its_report() {
     ok(&md, "bench --markdown-of");
     let written = std::fs::read_to_string(out.join("bench.md")).unwrap();
     assert_eq!(String::from_utf8_lossy(&md.stdout), written);
-    assert!(
-        written.contains("## The pipeline as processes"),
-        "{written}"
-    );
+    for heading in [
+        "## Each stage alone",
+        "## The pipeline as processes",
+        "## Plots",
+    ] {
+        assert!(written.contains(heading), "{heading}: {written}");
+    }
 }

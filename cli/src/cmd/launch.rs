@@ -130,7 +130,7 @@ pub struct StageEntry {
 /// A stage's CPU set and priority, checked against this host, applied to its process
 /// between fork and exec.
 #[derive(Debug, Clone, Copy, Default)]
-struct Pinning {
+pub(crate) struct Pinning {
     cpus: Option<nix::sched::CpuSet>,
     nice: Option<i32>,
 }
@@ -139,38 +139,54 @@ impl Pinning {
     /// `entry`'s placement on this host: every CPU it names must be one this launcher may run
     /// on, and its nice value in -20..=19.
     fn of(entry: &StageEntry) -> anyhow::Result<Self> {
-        let name = &entry.name;
-        if let Some(n) = entry.nice
+        Self::new(&format!("stage {:?}", entry.name), &entry.cpus, entry.nice)
+    }
+
+    /// `cpus` (none: any) and `nice` (none: the launcher's) for what `name` says, checked as
+    /// for a stage.
+    pub(crate) fn new(name: &str, cpus: &[usize], nice: Option<i32>) -> anyhow::Result<Self> {
+        if let Some(n) = nice
             && !(-20..=19).contains(&n)
         {
-            anyhow::bail!("stage {name:?}: nice = {n}: must be in -20..=19");
+            anyhow::bail!("{name}: nice = {n}: must be in -20..=19");
         }
-        if entry.cpus.is_empty() {
-            return Ok(Self {
-                cpus: None,
-                nice: entry.nice,
-            });
+        if cpus.is_empty() {
+            return Ok(Self { cpus: None, nice });
         }
-        let mine = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
-            .context("reading the launcher's own CPU set")?;
-        let usable: Vec<usize> = (0..nix::sched::CpuSet::count())
-            .filter(|&c| mine.is_set(c).unwrap_or(false))
-            .collect();
+        let usable = Self::usable_cpus()?;
         let mut set = nix::sched::CpuSet::new();
-        for &c in &entry.cpus {
+        for &c in cpus {
             if !usable.contains(&c) {
                 anyhow::bail!(
-                    "stage {name:?}: cpus: CPU {c} is not one this host lets the launcher use \
+                    "{name}: cpus: CPU {c} is not one this host lets the launcher use \
                      (it may use {usable:?})"
                 );
             }
             set.set(c)
-                .with_context(|| format!("stage {name:?}: cpus: CPU {c}"))?;
+                .with_context(|| format!("{name}: cpus: CPU {c}"))?;
         }
         Ok(Self {
             cpus: Some(set),
-            nice: entry.nice,
+            nice,
         })
+    }
+
+    /// The CPUs this process may run on.
+    pub(crate) fn usable_cpus() -> anyhow::Result<Vec<usize>> {
+        let mine = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
+            .context("reading this process's CPU set")?;
+        Ok((0..nix::sched::CpuSet::count())
+            .filter(|&c| mine.is_set(c).unwrap_or(false))
+            .collect())
+    }
+
+    /// Makes `cmd`'s process start placed.
+    pub(crate) fn apply_to(self, cmd: &mut Command) {
+        // SAFETY: `apply` makes async-signal-safe calls only, as `pre_exec` requires.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(move || self.apply());
+        }
     }
 
     /// Applies it to the calling process. Only async-signal-safe calls: it runs in the child

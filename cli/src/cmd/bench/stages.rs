@@ -357,8 +357,8 @@ fn replay_alone(inputs: &PipelineInputs, stage: &str, recordings: usize) -> anyh
         "quantiles_us": get("latency_quantiles_us"),
         "wall_s": get("wall_s"),
         "what": format!(
-            "per message, its own process alone at --speed 0 with nobody reading: building the message and handing it to iceoryx2 (per_s: messages over its wall time, {:.1} s)",
-            us("wall_s").unwrap_or(0.0)
+            "per message, its own process alone at --speed 0 with nobody reading: building the message and handing it to iceoryx2 (per second: messages over its wall time, {:.0} ms)",
+            us("wall_s").unwrap_or(0.0) * 1000.0
         ),
     }))
 }

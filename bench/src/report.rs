@@ -85,11 +85,15 @@ pub fn markdown(doc: &Value) -> Result<String, ReportError> {
     if let Some(p) = doc.get("pipeline") {
         pipeline_section(p, &mut md)?;
     }
+    // Named, not embedded: the report is also published inside other documents, where a
+    // relative image would not resolve.
     let plots = crate::plots::planned(doc);
     if !plots.is_empty() {
-        md.push_str("\n## Plots\n");
+        md.push_str(
+            "\n## Plots\n\nBeside this report (SVG, drawn from the same `bench.json`):\n\n",
+        );
         for (file, what) in plots {
-            let _ = writeln!(md, "\n{what}:\n\n![{what}]({file})");
+            let _ = writeln!(md, "- `{file}`: {what}");
         }
     }
     Ok(md)

@@ -376,7 +376,7 @@ fn stage_summaries(stdout: &Path) -> anyhow::Result<serde_json::Value> {
 
 /// A launcher running the pipeline, stopped and reaped when dropped.
 struct Launched {
-    child: Option<Child>,
+    guard: super::common::LaunchGuard,
     pipeline: String,
     log: PathBuf,
     /// The launcher's stdout, where each stage prints its summary when it stops.
@@ -392,7 +392,6 @@ impl Launched {
         extra: &[&str],
         logs: &Path,
     ) -> anyhow::Result<Self> {
-        let exe = std::env::current_exe().context("finding the poserefer binary")?;
         let pipeline = format!(
             "bench-{}-{}",
             std::process::id(),
@@ -404,32 +403,16 @@ impl Launched {
         let stdout = logs.with_extension("stdout");
         let summaries = std::fs::File::create(&stdout)
             .with_context(|| format!("creating {}", stdout.display()))?;
-        let child = Command::new(exe)
-            .arg("launch")
-            .arg(launch)
-            .args([
-                "--pipeline",
-                &pipeline,
-                "--speed",
-                speed,
-                "--config",
-                &a.inputs.config,
-            ])
-            .arg("--data")
-            .arg(&a.inputs.data)
-            .arg("--bundle")
-            .arg(&a.inputs.bundle)
-            .arg("--decisions-out")
-            .arg(decisions)
-            .arg("--log-dir")
-            .arg(logs)
+        let child = a
+            .inputs
+            .launch_command(launch, &pipeline, speed, decisions, logs)?
             .args(extra)
             .stdout(summaries)
             .stderr(err)
             .spawn()
             .context("starting poserefer launch")?;
         Ok(Self {
-            child: Some(child),
+            guard: super::common::LaunchGuard::new(child, Duration::from_secs(30)),
             pipeline,
             log,
             stdout,
@@ -445,7 +428,7 @@ impl Launched {
     ) -> anyhow::Result<std::process::ExitStatus> {
         // Reaped either way (killed past the limit): never signalled again.
         let mut child = self
-            .child
+            .guard
             .take()
             .context("the launcher was already stopped")?;
         let deadline = Instant::now() + limit;
@@ -470,21 +453,7 @@ impl Launched {
 
     /// SIGTERM (the launcher stops its stages), then SIGKILL after 30 s; reaped.
     fn stop(&mut self) {
-        let Some(mut child) = self.child.take() else {
-            return;
-        };
-        let pid = nix::unistd::Pid::from_raw(child.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
-        if wait_child(&mut child, Duration::from_secs(30)).is_err() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
-}
-
-impl Drop for Launched {
-    fn drop(&mut self) {
-        self.stop();
+        self.guard.stop();
     }
 }
 

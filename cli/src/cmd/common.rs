@@ -114,3 +114,93 @@ pub struct PipelineInputs {
     #[arg(long, default_value = "launch/local.toml")]
     pub launch: std::path::PathBuf,
 }
+
+impl PipelineInputs {
+    /// `poserefer launch LAUNCH` of these inputs as pipeline `pipeline` at `speed`, writing
+    /// the decisions to `decisions` and the stages' logs under `logs` (callers add the rest:
+    /// `--until-done`, `--set`s, where its output goes).
+    pub fn launch_command(
+        &self,
+        launch: &Path,
+        pipeline: &str,
+        speed: &str,
+        decisions: &Path,
+        logs: &Path,
+    ) -> anyhow::Result<std::process::Command> {
+        let exe = std::env::current_exe().context("finding the poserefer binary")?;
+        let mut cmd = std::process::Command::new(exe);
+        cmd.arg("launch")
+            .arg(launch)
+            .args([
+                "--pipeline",
+                pipeline,
+                "--speed",
+                speed,
+                "--config",
+                &self.config,
+            ])
+            .arg("--data")
+            .arg(&self.data)
+            .arg("--bundle")
+            .arg(&self.bundle)
+            .arg("--decisions-out")
+            .arg(decisions)
+            .arg("--log-dir")
+            .arg(logs)
+            .stdin(std::process::Stdio::null());
+        Ok(cmd)
+    }
+}
+
+/// A launcher process, stopped and reaped when dropped whatever happens: SIGTERM (it stops
+/// its stages), then SIGKILL after `grace`.
+#[derive(Debug)]
+pub struct LaunchGuard {
+    child: Option<std::process::Child>,
+    grace: std::time::Duration,
+}
+
+impl LaunchGuard {
+    pub fn new(child: std::process::Child, grace: std::time::Duration) -> Self {
+        Self {
+            child: Some(child),
+            grace,
+        }
+    }
+
+    /// The running launcher (none once stopped or taken).
+    pub fn child(&mut self) -> Option<&mut std::process::Child> {
+        self.child.as_mut()
+    }
+
+    /// Takes the launcher out of the guard (the caller waits for it and reaps it).
+    pub fn take(&mut self) -> Option<std::process::Child> {
+        self.child.take()
+    }
+
+    /// SIGTERM, then SIGKILL after the grace; reaped. Nothing once stopped.
+    pub fn stop(&mut self) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if let Ok(None) = child.try_wait() {
+            let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+            let t = std::time::Instant::now();
+            while t.elapsed() < self.grace {
+                if let Ok(Some(_)) = child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            let _ = child.kill();
+        }
+        let _ = child.wait();
+    }
+}
+
+impl Drop for LaunchGuard {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}

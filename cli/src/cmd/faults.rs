@@ -166,7 +166,6 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 a.speed
             );
             let t = one_trial(
-                &exe,
                 &a,
                 &Trial {
                     stage: st,
@@ -289,29 +288,7 @@ struct TrialResult {
     faults: Vec<FaultReport>,
 }
 
-/// The launcher, killed and reaped on drop whatever happens.
-struct Launcher(std::process::Child);
-
-impl Drop for Launcher {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let pid = nix::unistd::Pid::from_raw(self.0.id() as i32);
-            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
-            let t = Instant::now();
-            while t.elapsed() < Duration::from_secs(10) {
-                if let Ok(Some(_)) = self.0.try_wait() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
-
 fn one_trial(
-    exe: &Path,
     a: &Args,
     t: &Trial<'_>,
     offline: &HashMap<String, Decision>,
@@ -328,29 +305,23 @@ fn one_trial(
     let mut decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 1024)?;
     let recs = t.recordings.to_string();
     let log = std::fs::File::create(dir.join("launch.log"))?;
-    let child = Command::new(exe)
-        .arg("launch")
-        .arg(&a.inputs.launch)
-        .args(["--pipeline", &name])
-        .arg("--data")
-        .arg(&a.inputs.data)
-        .arg("--bundle")
-        .arg(&a.inputs.bundle)
-        .args(["--config", &a.inputs.config])
-        .args(["--speed", &a.speed.to_string()])
+    let child = a
+        .inputs
+        .launch_command(
+            &a.inputs.launch,
+            &name,
+            &a.speed.to_string(),
+            &decisions_path,
+            &dir.join("logs"),
+        )?
         .arg("--until-done")
-        .arg("--decisions-out")
-        .arg(&decisions_path)
-        .arg("--log-dir")
-        .arg(dir.join("logs"))
         .args(["--set", &format!("pose-replay.recordings={recs}")])
         .args(["--set", &format!("speech-replay.recordings={recs}")])
-        .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
         .context("starting poserefer launch")?;
-    let mut launcher = Launcher(child);
+    let mut launcher = super::common::LaunchGuard::new(child, Duration::from_secs(10));
     let mut heard = Heard::default();
     let mut pids: HashMap<String, u32> = HashMap::new();
     let start = Instant::now();
@@ -397,7 +368,7 @@ fn one_trial(
                 cont = Some(now);
             }
         }
-        if let Ok(Some(st)) = launcher.0.try_wait() {
+        if let Some(Ok(Some(st))) = launcher.child().map(|c| c.try_wait()) {
             if !st.success() {
                 bail!(
                     "{}: the launch failed ({st}); see {}",

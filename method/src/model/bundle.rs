@@ -446,6 +446,37 @@ mod tests {
         m
     }
 
+    /// A stage refuses a selection its message cannot carry, naming the count and the range,
+    /// before it loads any model file (there are none here).
+    #[test]
+    fn a_stage_serving_a_count_of_configurations_it_cannot_carry_is_refused() {
+        use crate::model::serve::{Part, ServeError, load_parts};
+        let dir = tempfile::tempdir().unwrap();
+        with_models(&[None]).write(dir.path()).unwrap();
+        let e = load_parts(dir.path(), "*", Part::Text, 2..=4).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ServeError::ConfigCount {
+                    found: 1,
+                    min: 2,
+                    max: 4,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("1 configurations with a text part"),
+            "{e}"
+        );
+        // T_minilm has no pose part: none selected, and a pose stage may serve none.
+        let e = load_parts(dir.path(), "*", Part::Pose, 1..=4).unwrap_err();
+        assert!(matches!(e, ServeError::ConfigCount { found: 0, .. }), "{e}");
+        let (_, served) = load_parts(dir.path(), "*", Part::Pose, 0..=4).unwrap();
+        assert!(served.is_empty());
+    }
+
     #[test]
     fn model_choices_parse_and_print() {
         for text in ["all", "loro", "fold:FloorPlan209"] {

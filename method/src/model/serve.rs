@@ -42,6 +42,16 @@ pub enum ServeError {
     Bundle(#[from] BundleError),
     #[error(transparent)]
     UnknownConfig(#[from] super::bundle::UnknownConfig),
+    #[error(
+        "config {spec:?}: {found} configurations with a {part} part to serve; this stage serves {min}..={max}"
+    )]
+    ConfigCount {
+        spec: String,
+        part: &'static str,
+        found: usize,
+        min: usize,
+        max: usize,
+    },
     #[error("configuration {config:?} has no {part} part")]
     NoPart { config: String, part: &'static str },
     #[error(
@@ -496,6 +506,33 @@ pub fn select_configs(
         }
     }
     Ok(out)
+}
+
+/// What a pathway stage serves: part `part` of each configuration `spec` selects
+/// ([`select_configs`]), for every fold, with the bundle's manifest. `count` is how many
+/// configurations its message can carry; a selection outside it is refused.
+pub fn load_parts(
+    bundle: &Path,
+    spec: &str,
+    part: Part,
+    count: std::ops::RangeInclusive<usize>,
+) -> Result<(Manifest, Vec<ServedPart>), ServeError> {
+    let manifest = Manifest::read(bundle)?;
+    let names = select_configs(&manifest, spec, part)?;
+    if !count.contains(&names.len()) {
+        return Err(ServeError::ConfigCount {
+            spec: spec.to_string(),
+            part: part.name(),
+            found: names.len(),
+            min: *count.start(),
+            max: *count.end(),
+        });
+    }
+    let served = names
+        .iter()
+        .map(|n| load_part(bundle, &manifest, n, part))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((manifest, served))
 }
 
 /// What fusion needs of a configuration: the gate of a fused one (every fold), nothing for a

@@ -242,21 +242,8 @@ pub fn load_pose_parts(
     bundle: &std::path::Path,
     config: &str,
 ) -> anyhow::Result<(Manifest, Vec<ServedPart>)> {
-    let manifest = Manifest::read(bundle)
-        .with_context(|| format!("reading the bundle at {}", bundle.display()))?;
-    let names = serve::select_configs(&manifest, config, Part::Pose)?;
-    if names.len() > msg::MAX_CONFIGS {
-        anyhow::bail!(
-            "{} configurations to serve; a PoseScores carries at most {}",
-            names.len(),
-            msg::MAX_CONFIGS
-        );
-    }
-    let served = names
-        .iter()
-        .map(|n| serve::load_part(bundle, &manifest, n, Part::Pose))
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok((manifest, served))
+    serve::load_parts(bundle, config, Part::Pose, 0..=msg::MAX_CONFIGS)
+        .with_context(|| format!("serving the bundle at {}", bundle.display()))
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

@@ -68,21 +68,8 @@ pub fn load_text_parts(
     bundle: &std::path::Path,
     config: &str,
 ) -> anyhow::Result<(Manifest, Vec<ServedPart>)> {
-    let manifest = Manifest::read(bundle)
-        .with_context(|| format!("reading the bundle at {}", bundle.display()))?;
-    let names = serve::select_configs(&manifest, config, Part::Text)?;
-    if names.is_empty() || names.len() > msg::MAX_CONFIGS {
-        anyhow::bail!(
-            "config {config:?}: {} configurations to serve (1..={})",
-            names.len(),
-            msg::MAX_CONFIGS
-        );
-    }
-    let served = names
-        .iter()
-        .map(|n| serve::load_part(bundle, &manifest, n, Part::Text))
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok((manifest, served))
+    serve::load_parts(bundle, config, Part::Text, 1..=msg::MAX_CONFIGS)
+        .with_context(|| format!("serving the bundle at {}", bundle.display()))
 }
 
 /// Where an utterance's embedding comes from.

@@ -18,6 +18,7 @@ pub struct SynthConfig {
     pub gesture: GestureParams,
     pub gaze: GazeParams,
     pub language: LanguageParams,
+    pub discourse: DiscourseParams,
     /// The object catalogue (from the objects file).
     #[serde(default)]
     pub object: Vec<ObjectKind>,
@@ -61,6 +62,7 @@ pub struct RoomLayoutParams {
     pub clearance_m: f64,
     pub messy_id_share: f64,
     pub modifier_label_share: f64,
+    pub colours: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,6 +89,8 @@ pub struct GestureParams {
     pub both_arms: f64,
     pub same_side_arm: f64,
     pub casual_share: f64,
+    pub reduced_share: f64,
+    pub reduced_extent: [f64; 2],
     pub beat_share: f64,
     pub hold_onset_mean_s: f64,
     pub hold_onset_sd_s: f64,
@@ -124,9 +128,27 @@ pub struct LanguageParams {
     pub pronominal: f64,
     pub words_per_minute: f64,
     pub disfluency: f64,
-    pub distractor: f64,
+    pub other_mention: f64,
     pub synonym: f64,
     pub modifier: f64,
+    pub one_anaphora: f64,
+    pub hedge: f64,
+    pub extra_clauses_mean: f64,
+    pub predicate_exact: f64,
+    pub predicate_other: f64,
+    /// Carrier frames by predicate class (`{}` the phrase, `{s}` a small thing).
+    pub predicates: std::collections::BTreeMap<String, Vec<String>>,
+}
+
+/// Which objects people talk about, and how a conversation stays on one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscourseParams {
+    pub salience_exponent: f64,
+    pub segment_refs_mean: f64,
+    pub on_topic_named: f64,
+    pub on_topic_pronominal: f64,
+    pub other_is_topic: f64,
 }
 
 /// Where an object kind goes in a room.
@@ -155,6 +177,9 @@ pub struct ObjectKind {
     pub top: Vec<f64>,
     #[serde(default)]
     pub seat: bool,
+    /// Predicate classes beyond what the placement implies (`switch`, `open`).
+    #[serde(default)]
+    pub affords: Vec<String>,
     pub nouns: Vec<String>,
     pub plural: String,
     pub max: usize,
@@ -221,7 +246,18 @@ impl SynthConfig {
             ("gaze.on_target_pointing", self.gaze.on_target_pointing),
             ("gaze.on_target_other", self.gaze.on_target_other),
             ("language.disfluency", self.language.disfluency),
-            ("language.distractor", self.language.distractor),
+            ("language.other_mention", self.language.other_mention),
+            ("language.one_anaphora", self.language.one_anaphora),
+            ("language.hedge", self.language.hedge),
+            ("language.predicate_exact", self.language.predicate_exact),
+            ("language.predicate_other", self.language.predicate_other),
+            ("gesture.reduced_share", g.reduced_share),
+            ("discourse.on_topic_named", self.discourse.on_topic_named),
+            (
+                "discourse.on_topic_pronominal",
+                self.discourse.on_topic_pronominal,
+            ),
+            ("discourse.other_is_topic", self.discourse.other_is_topic),
             ("language.synonym", self.language.synonym),
             ("language.modifier", self.language.modifier),
             ("gesture.same_side_arm", g.same_side_arm),
@@ -241,6 +277,33 @@ impl SynthConfig {
             ),
         ] {
             prob(n, p)?;
+        }
+        if g.casual_share + g.reduced_share > 1.0 {
+            return Err("gesture.casual_share + reduced_share add up to more than 1".into());
+        }
+        let [lo, hi] = g.reduced_extent;
+        if !(0.0 < lo && lo <= hi && hi <= 1.0) {
+            return Err(format!(
+                "gesture.reduced_extent {:?} must be a range within (0, 1]",
+                g.reduced_extent
+            ));
+        }
+        let d = &self.discourse;
+        if d.segment_refs_mean.is_nan() || d.segment_refs_mean < 1.0 || !d.salience_exponent.is_finite() {
+            return Err(
+                "discourse.segment_refs_mean must be at least 1 and salience_exponent finite"
+                    .into(),
+            );
+        }
+        for (class, frames) in &self.language.predicates {
+            if let Some(f) = frames.iter().find(|f| f.matches("{}").count() != 1) {
+                return Err(format!(
+                    "language.predicates.{class}: {f:?} must hold the phrase's {{}} once"
+                ));
+            }
+        }
+        if self.room.colours.is_empty() {
+            return Err("room.colours is empty".into());
         }
         let inv = &self.dataset.invalid;
         if inv.no_valid_target + inv.no_text + inv.window_outside > 1.0 {
@@ -285,6 +348,14 @@ impl SynthConfig {
                     "object {:?}: needs labels, nouns and max >= 1",
                     o.labels
                 ));
+            }
+            for a in &o.affords {
+                if !self.language.predicates.contains_key(a) {
+                    return Err(format!(
+                        "object {:?}: affords {a:?}, which language.predicates does not list",
+                        o.labels
+                    ));
+                }
             }
         }
         Ok(())

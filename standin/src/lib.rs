@@ -288,6 +288,66 @@ fn stations(cfg: &SynthConfig, room: &GenRoom, rng: &mut ChaCha8Rng) -> Vec<(Vec
     out
 }
 
+/// A candidate drawn in proportion to salience from `among` (indices into the room's
+/// objects), leaving out `except`.
+fn salient(
+    set: &Setting<'_>,
+    among: &[usize],
+    except: Option<usize>,
+    rng: &mut ChaCha8Rng,
+) -> usize {
+    let weight = |i: usize| {
+        if Some(i) == except {
+            return 0.0;
+        }
+        set.candidates
+            .iter()
+            .position(|&c| c == i)
+            .map_or(0.0, |k| set.salience[k])
+    };
+    among
+        .choose_weighted(rng, |&i| weight(i))
+        .copied()
+        .unwrap_or(among.first().copied().unwrap_or(0))
+}
+
+/// How many references a segment of the conversation lasts (geometric, at least one).
+fn segment_length(mean: f64, rng: &mut ChaCha8Rng) -> usize {
+    let stop = (1.0 / mean.max(1.0)).min(1.0);
+    let mut n = 1;
+    while n < 64 && !rng.random_bool(stop) {
+        n += 1;
+    }
+    n
+}
+
+/// The reference's type and target: the segment's topic with the type's probability, else a
+/// salient candidate. A partitive is said only of a kind the room holds at least twice; in a
+/// room with no such kind it becomes an exact reference.
+fn pick_target(set: &Setting<'_>, topic: usize, rng: &mut ChaCha8Rng) -> (RefType, usize) {
+    let d = &set.cfg.discourse;
+    let mut ref_type = pick_ref_type(set.cfg, rng);
+    if ref_type == RefType::Part && set.multiples.is_empty() {
+        ref_type = RefType::Exact;
+    }
+    let p_topic = match ref_type {
+        RefType::Pronominal => d.on_topic_pronominal,
+        _ => d.on_topic_named,
+    };
+    let among = if ref_type == RefType::Part {
+        &set.multiples
+    } else {
+        &set.candidates
+    };
+    let topic_fits = among.contains(&topic);
+    let target = if topic_fits && rng.random_bool(p_topic) {
+        topic
+    } else {
+        salient(set, among, None, rng)
+    };
+    (ref_type, target)
+}
+
 fn pick_ref_type(cfg: &SynthConfig, rng: &mut ChaCha8Rng) -> RefType {
     let u: f64 = rng.random();
     let l = &cfg.language;
@@ -321,6 +381,10 @@ struct Setting<'a> {
     room: &'a GenRoom,
     spots: Vec<(Vec3, Vec3)>,
     candidates: Vec<usize>,
+    /// Each candidate's salience (the weight of its being talked about), by candidate.
+    salience: Vec<f64>,
+    /// Candidates whose kind the room holds at least twice (what a partitive can be said of).
+    multiples: Vec<usize>,
     bias_yaw: f32,
     bias_pitch: f32,
     facing_sd: f64,
@@ -334,6 +398,10 @@ struct Progress {
     cursor: f64,
     /// When the last event ended.
     prev_end: f64,
+    /// The conversation's segment: its number, topic object and references left in it.
+    segment: usize,
+    topic: usize,
+    segment_left: usize,
 }
 
 /// A reference planned before the motion exists (its hold frame and sample row need it).
@@ -368,6 +436,9 @@ fn generate_recording(
         }],
         cursor: cfg.dataset.lead_in_s,
         prev_end: 0.0,
+        segment: 0,
+        topic: 0,
+        segment_left: 0,
     };
     let mut events = Vec::with_capacity(spec.records);
     let mut pending = Vec::with_capacity(spec.records);
@@ -429,6 +500,26 @@ fn setting<'a>(cfg: &'a SynthConfig, room: &'a GenRoom, rng: &mut ChaCha8Rng) ->
         .filter(|(_, o)| o.kind.is_some())
         .map(|(i, _)| i)
         .collect();
+    let salience = candidates
+        .iter()
+        .map(|&i| {
+            room.objects[i]
+                .largest_face()
+                .sqrt()
+                .powf(cfg.discourse.salience_exponent)
+        })
+        .collect();
+    let multiples = candidates
+        .iter()
+        .copied()
+        .filter(|&i| {
+            candidates
+                .iter()
+                .filter(|&&j| room.objects[j].kind == room.objects[i].kind)
+                .count()
+                >= 2
+        })
+        .collect();
     let bias_pitch = normal(
         rng,
         cfg.gesture.bias_pitch_mean_deg,
@@ -441,6 +532,8 @@ fn setting<'a>(cfg: &'a SynthConfig, room: &'a GenRoom, rng: &mut ChaCha8Rng) ->
         room,
         spots,
         candidates,
+        salience,
+        multiples,
         bias_yaw,
         bias_pitch,
         facing_sd: cfg.speaker.facing_noise_deg.to_radians(),
@@ -492,11 +585,19 @@ fn plan_gesture(
     };
     let pointing = rng.random_bool(p_point);
     let beat = !pointing && rng.random_bool(cfg.gesture.beat_share);
-    let casual = pointing && rng.random_bool(cfg.gesture.casual_share);
-    let style = if casual {
+    let u: f64 = rng.random();
+    let style = if u < cfg.gesture.casual_share {
         PointStyle::Casual
+    } else if u < cfg.gesture.casual_share + cfg.gesture.reduced_share {
+        PointStyle::Reduced
     } else {
         PointStyle::Deliberate
+    };
+    let casual = style == PointStyle::Casual;
+    let extent = if style == PointStyle::Reduced {
+        uniform(rng, cfg.gesture.reduced_extent) as f32
+    } else {
+        1.0
     };
     // The target's side of the listener-facing body decides the likely arm.
     let facing = (here.1 - here.0).normalize();
@@ -527,6 +628,7 @@ fn plan_gesture(
     let mut arm = |side| ArmPlan {
         side,
         style,
+        extent,
         error_yaw: set.bias_yaw + normal(rng, 0.0, sd).to_radians() as f32,
         error_pitch: set.bias_pitch + normal(rng, 0.0, sd).to_radians() as f32,
     };
@@ -561,21 +663,36 @@ fn plan_reference(
     let (cfg, room) = (set.cfg, set.room);
     let fps = cfg.dataset.fps;
     let here = &set.spots[at.station];
-    let target = *set.candidates.choose(rng).unwrap_or(&0);
+    if at.segment_left == 0 {
+        at.segment += 1;
+        at.topic = salient(set, &set.candidates, None, rng);
+        at.segment_left = segment_length(cfg.discourse.segment_refs_mean, rng);
+    }
+    at.segment_left -= 1;
+    let (ref_type, target) = pick_target(set, at.topic, rng);
     let obj = &room.objects[target];
-    let kind = &cfg.object[obj.kind.unwrap_or(0)];
-    let other_kind = {
-        let others: Vec<usize> = set
-            .candidates
-            .iter()
-            .copied()
-            .filter(|&i| room.objects[i].kind != obj.kind)
-            .collect();
-        let oi = *others.choose(rng).unwrap_or(&target);
-        &cfg.object[room.objects[oi].kind.unwrap_or(0)]
+    let named = |i: usize| {
+        let o = &room.objects[i];
+        language::Named {
+            kind: &cfg.object[o.kind.unwrap_or(0)],
+            label: &o.label,
+            colour: &o.colour,
+        }
     };
-    let ref_type = pick_ref_type(cfg, rng);
-    let utt = language::utterance(&cfg.language, ref_type, kind, &obj.label, other_kind, rng);
+    let other = rng.random_bool(cfg.language.other_mention).then(|| {
+        if at.topic != target && rng.random_bool(cfg.discourse.other_is_topic) {
+            at.topic
+        } else {
+            salient(set, &set.candidates, Some(target), rng)
+        }
+    });
+    let utt = language::utterance(
+        &cfg.language,
+        ref_type,
+        named(target),
+        other.map(named),
+        rng,
+    );
     let Gesture {
         pointing,
         beat,
@@ -667,6 +784,7 @@ fn plan_reference(
         hold_end: pointing.then(|| (ev.gesture.hold_end * fps).round() as u64),
         stroke_end: pointing.then(|| (ev.gesture.end * fps).round() as u64),
         aim_error_deg: None,
+        extent: pointing.then(|| round4(f64::from(ev.gesture.arms[0].extent))),
         gaze_on_target: gaze_on,
     };
     let primary = pointing.then(|| ev.gesture.arms[0].side);
@@ -677,13 +795,13 @@ fn plan_reference(
     let mut record = Record {
         reference_id,
         recording_id: spec.recording_id.clone(),
-        segment_id: n.to_string(),
+        segment_id: at.segment.to_string(),
         plurality: "single".into(),
         ref_type,
         phrase: utt.phrase_text(),
         utterance: utt.text(),
         object_id: Some(obj.id.clone()),
-        topic: obj.id.clone(),
+        topic: room.objects[at.topic].id.clone(),
         timing,
         hold_frame: None,
         words: Vec::new(),

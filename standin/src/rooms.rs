@@ -18,11 +18,23 @@ pub struct GenObject {
     pub kind: Option<usize>,
     pub center: Vec3,
     pub size: Vec3,
+    /// The colour a speaker sees (from `room.colours`; not written to the scene file).
+    pub colour: String,
 }
 
 impl GenObject {
     pub fn volume(&self) -> f64 {
         f64::from(self.size.x * self.size.y * self.size.z)
+    }
+
+    /// The area of the largest face of the box (square metres).
+    pub fn largest_face(&self) -> f64 {
+        let (x, y, z) = (
+            f64::from(self.size.x),
+            f64::from(self.size.y),
+            f64::from(self.size.z),
+        );
+        (x * y).max(x * z).max(y * z)
     }
 }
 
@@ -238,6 +250,12 @@ pub fn generate_room(cfg: &SynthConfig, room_index: usize, rng: &mut ChaCha8Rng)
             kind: Some(k),
             center,
             size: footprint_size,
+            colour: cfg
+                .room
+                .colours
+                .choose(rng)
+                .cloned()
+                .unwrap_or_default(),
         });
     }
     // Structure, as in the published scene files.
@@ -247,6 +265,7 @@ pub fn generate_room(cfg: &SynthConfig, room_index: usize, rng: &mut ChaCha8Rng)
         kind: None,
         center: Vec3::new(w / 2.0, cfg.room.wall_height_m as f32 / 2.0, 0.0),
         size: Vec3::new(w, cfg.room.wall_height_m as f32, 0.1),
+        colour: String::new(),
     });
     room.objects.push(GenObject {
         id: "floor".into(),
@@ -254,6 +273,7 @@ pub fn generate_room(cfg: &SynthConfig, room_index: usize, rng: &mut ChaCha8Rng)
         kind: None,
         center: Vec3::new(w / 2.0, 0.0, d / 2.0),
         size: Vec3::new(w, 0.02, d),
+        colour: String::new(),
     });
     room
 }

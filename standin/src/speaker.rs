@@ -36,6 +36,9 @@ impl Side {
 pub struct ArmPlan {
     pub side: Side,
     pub style: PointStyle,
+    /// How far the arm goes from rest toward the full point (1 for a full point; less for a
+    /// reduced one).
+    pub extent: f32,
     /// Ray error added to the aim, radians (yaw about the vertical, pitch up).
     pub error_yaw: f32,
     pub error_pitch: f32,
@@ -453,7 +456,7 @@ pub fn synthesize(plan: &RecordingPlan, cfg: &SynthConfig) -> Motion {
                                 torso_yaw,
                                 side,
                             );
-                            blend(&rest_pose, &point, w)
+                            blend(&rest_pose, &point, w * a.extent)
                         }
                         (GestureKind::Beat, Some(_)) => {
                             blend(&rest_pose, &beat(torso_yaw, side, t), w)
@@ -511,5 +514,26 @@ mod tests {
         let angle = poserefer_method::geometry::angle_between(&pose.fore, &(target - wrist))
             .unwrap_or(f32::NAN);
         assert!(angle.to_degrees() < 0.5, "{}", angle.to_degrees());
+    }
+
+    #[test]
+    fn a_reduced_point_reaches_out_less_the_smaller_its_extent() {
+        let body = Body {
+            pelvis_height: 0.93,
+            upper_arm: 0.27,
+            forearm: 0.25,
+        };
+        let shoulder = Vec3::new(-0.17, 1.36, 0.0);
+        let target = Vec3::new(-0.5, 1.0, 3.0);
+        let point = aim(shoulder, target, &body, false, (0.0, 0.0), 0.0, Side::Right);
+        let rest_pose = rest(0.0, Side::Right);
+        let reach = |extent: f32| {
+            let p = blend(&rest_pose, &point, extent);
+            let wrist = shoulder + p.upper * body.upper_arm + p.fore * body.forearm;
+            (wrist - shoulder).z
+        };
+        let (low, mid, full) = (reach(0.2), reach(0.5), reach(1.0));
+        assert!(low < mid && mid < full, "{low} {mid} {full}");
+        assert!(full > 0.4 && low < 0.3, "{low} {full}");
     }
 }

@@ -34,6 +34,8 @@ pub enum PointStyle {
     Deliberate,
     /// Casual, "hip-fire" pointing: bent elbow, low arm, less accurate.
     Casual,
+    /// Reduced pointing (a "small" point): the arm raised only part of the way, a weak cue.
+    Reduced,
 }
 
 /// The truth about one reference's gesture.
@@ -50,6 +52,9 @@ pub struct GestureTruth {
     pub stroke_end: Option<u64>,
     /// Angle between the forearm ray and the direction to the target at the hold (degrees).
     pub aim_error_deg: Option<f64>,
+    /// How far the arm went from rest toward the full point (1 for a full point), pointing only.
+    #[serde(default)]
+    pub extent: Option<f64>,
     /// Whether the head turned toward the target during the phrase.
     pub gaze_on_target: bool,
 }

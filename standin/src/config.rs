@@ -289,7 +289,10 @@ impl SynthConfig {
             ));
         }
         let d = &self.discourse;
-        if d.segment_refs_mean.is_nan() || d.segment_refs_mean < 1.0 || !d.salience_exponent.is_finite() {
+        if d.segment_refs_mean.is_nan()
+            || d.segment_refs_mean < 1.0
+            || !d.salience_exponent.is_finite()
+        {
             return Err(
                 "discourse.segment_refs_mean must be at least 1 and salience_exponent finite"
                     .into(),

@@ -69,7 +69,9 @@ const PARTITIVES: &[&str] = &[
     "one of these here",
     "one of the ones over there",
 ];
-const HEDGES: &[&str] = &["I think", "maybe", "actually", "kind of", "I guess", "I mean"];
+const HEDGES: &[&str] = &[
+    "I think", "maybe", "actually", "kind of", "I guess", "I mean",
+];
 /// Words whose first letters a speaker cuts off before restarting ("eve- but").
 const RESTART_WORDS: &[&str] = &["even", "what", "when", "so", "if", "but", "we", "maybe"];
 
@@ -90,7 +92,13 @@ const CARRIERS: &[&str] = &[
 ];
 /// Another object named beside the target: spatial relations, so the other object is right
 /// about where the target is, never a wrong answer by construction. `{d}` is its phrase.
-const RELATIONS: &[&str] = &["next to {d}", "by {d}", "near {d}", "with {d}", "beside {d}"];
+const RELATIONS: &[&str] = &[
+    "next to {d}",
+    "by {d}",
+    "near {d}",
+    "with {d}",
+    "beside {d}",
+];
 /// Clauses of conversation around the reference, naming nothing in the room.
 const CLAUSES: &[&str] = &[
     "I don't know",
@@ -108,7 +116,13 @@ const CLAUSES: &[&str] = &[
 ];
 /// Small things a speaker may put on a surface: they need not be in the room.
 const SMALL_THINGS: &[&str] = &[
-    "the cup", "my keys", "the book", "the plant", "the remote", "the vase", "the lamp",
+    "the cup",
+    "my keys",
+    "the book",
+    "the plant",
+    "the remote",
+    "the vase",
+    "the lamp",
 ];
 
 fn label_modifier(label: &str) -> Option<&'static str> {
@@ -243,7 +257,10 @@ pub fn utterance(
         let c = CLAUSES.choose(rng).copied().unwrap_or("right");
         let mut tokens: Vec<&str> = c.split(' ').collect();
         if rng.random_bool(0.5) {
-            tokens.insert(0, ["and", "but", "so"].choose(rng).copied().unwrap_or("and"));
+            tokens.insert(
+                0,
+                ["and", "but", "so"].choose(rng).copied().unwrap_or("and"),
+            );
             let end = u.words.len();
             u.insert(end, &tokens);
         } else {

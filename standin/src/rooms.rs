@@ -250,12 +250,7 @@ pub fn generate_room(cfg: &SynthConfig, room_index: usize, rng: &mut ChaCha8Rng)
             kind: Some(k),
             center,
             size: footprint_size,
-            colour: cfg
-                .room
-                .colours
-                .choose(rng)
-                .cloned()
-                .unwrap_or_default(),
+            colour: cfg.room.colours.choose(rng).cloned().unwrap_or_default(),
         });
     }
     // Structure, as in the published scene files.

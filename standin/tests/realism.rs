@@ -49,7 +49,10 @@ fn generated() -> &'static Generated {
                 .iter()
                 .map(|(id, o)| (id.clone(), o["category"].as_str().unwrap().to_string()))
                 .collect();
-            scenes.insert(p.file_stem().unwrap().to_string_lossy().into_owned(), objects);
+            scenes.insert(
+                p.file_stem().unwrap().to_string_lossy().into_owned(),
+                objects,
+            );
         }
         Generated {
             _dir: dir,
@@ -118,7 +121,11 @@ fn partitives_name_no_category_and_only_kinds_the_room_holds_twice() {
             .values()
             .filter(|l| g.cfg.object[k].labels.contains(l))
             .count();
-        assert!(same >= 2, "a partitive of the only {:?}: {r}", g.cfg.object[k].labels);
+        assert!(
+            same >= 2,
+            "a partitive of the only {:?}: {r}",
+            g.cfg.object[k].labels
+        );
     }
     assert!(n > 300, "only {n} partitives");
 }
@@ -131,7 +138,10 @@ fn pronominals_carry_predicates_of_their_targets_kind_often() {
     let said_frame = |utterance: &str, class: &str| {
         frames[class].iter().any(|f| {
             let lead: Vec<&str> = f.split("{}").next().unwrap().split_whitespace().collect();
-            let lead: Vec<&str> = lead.into_iter().take_while(|w| !w.contains("{s}")).collect();
+            let lead: Vec<&str> = lead
+                .into_iter()
+                .take_while(|w| !w.contains("{s}"))
+                .collect();
             !lead.is_empty() && says(utterance, &lead.join(" "))
         })
     };
@@ -177,7 +187,10 @@ fn segments_have_a_topic_that_persists_and_pronominals_prefer_it() {
     assert!((2.5..6.0).contains(&mean_len), "segment length {mean_len}");
     let on_topic = |t: &str| {
         let all: Vec<_> = g.of_type(t).collect();
-        all.iter().filter(|(r, _)| r["topic"] == r["object_id"]).count() as f64 / all.len() as f64
+        all.iter()
+            .filter(|(r, _)| r["topic"] == r["object_id"])
+            .count() as f64
+            / all.len() as f64
     };
     let (pron, exact) = (on_topic("pronominal"), on_topic("exact"));
     assert!(
@@ -192,23 +205,34 @@ fn other_objects_named_beside_the_target_are_sometimes_of_its_kind() {
     let (mut with_other, mut same_kind) = (0, 0);
     for (r, k) in g.valid() {
         let u = r["utterance"].as_str().unwrap();
-        let Some(rel) = ["next to the", "by the", "near the", "with the", "beside the"]
-            .iter()
-            .find_map(|rel| u.split(rel).nth(1))
-        else {
+        let Some(rel) = [
+            "next to the",
+            "by the",
+            "near the",
+            "with the",
+            "beside the",
+        ]
+        .iter()
+        .find_map(|rel| u.split(rel).nth(1)) else {
             continue;
         };
         with_other += 1;
-        if g.cfg.object[k].nouns.iter().any(|n| {
-            words(rel)
-                .join(" ")
-                .starts_with(&words(n).join(" "))
-        }) {
+        if g.cfg.object[k]
+            .nouns
+            .iter()
+            .any(|n| words(rel).join(" ").starts_with(&words(n).join(" ")))
+        {
             same_kind += 1;
         }
     }
-    assert!(with_other > 500, "only {with_other} utterances name another object");
-    assert!(same_kind > 0, "the other object is never of the target's kind");
+    assert!(
+        with_other > 500,
+        "only {with_other} utterances name another object"
+    );
+    assert!(
+        same_kind > 0,
+        "the other object is never of the target's kind"
+    );
 }
 
 #[test]
@@ -220,7 +244,7 @@ fn targets_are_long_tailed_and_large_things_dominate() {
     }
     let total: usize = by_kind.values().sum();
     let mut ranked: Vec<(usize, usize)> = by_kind.into_iter().collect();
-    ranked.sort_by(|a, b| b.1.cmp(&a.1));
+    ranked.sort_by_key(|r| std::cmp::Reverse(r.1));
     let face = |k: usize| {
         let s = g.cfg.object[k].size;
         (s[0] * s[1]).max(s[0] * s[2]).max(s[1] * s[2])
@@ -269,7 +293,10 @@ fn some_pointing_is_reduced_with_a_graded_extent() {
         "extents {first}..{last}, configured {lo}..{hi}"
     );
     let median = extents[extents.len() / 2];
-    assert!((median - (lo + hi) / 2.0).abs() < 0.05, "median extent {median}");
+    assert!(
+        (median - (lo + hi) / 2.0).abs() < 0.05,
+        "median extent {median}"
+    );
     assert!(
         g.truth
             .values()

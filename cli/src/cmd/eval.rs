@@ -13,11 +13,11 @@ use std::process::ExitCode;
 use anyhow::Context;
 use poserefer_method::dataset::{FilterReason, MotionNeed};
 use poserefer_method::model::bundle::{Manifest, ModelChoice};
-use poserefer_method::model::eval::{Decision, decision, hit, random_hit};
+use poserefer_method::model::eval::{Decision, decision, hit, random_hit, zero_shot};
 use poserefer_method::model::runner::{
     RunError, Scoring, align_categories, evaluate_with, fallback_pathways, needs_motion,
 };
-use poserefer_method::model::{Mode, ModelKind};
+use poserefer_method::model::{Mode, ModelKind, Prepared};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Only {
@@ -46,8 +46,13 @@ struct Line {
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
+    /// The bundle to evaluate (not needed with `--zero-shot` alone).
+    #[arg(long, required_unless_present = "zero_shot")]
+    pub bundle: Option<PathBuf>,
+    /// Also score the zero-shot text baseline, which nothing trains: the cosine between the
+    /// utterance's MiniLM vector and each candidate's category name's (config `MiniLM_zero_shot`).
     #[arg(long)]
-    pub bundle: PathBuf,
+    pub zero_shot: bool,
     #[arg(long)]
     pub data: PathBuf,
     /// Configuration to evaluate (default: every one in the bundle).
@@ -85,8 +90,75 @@ fn mode_of(name: &str, kind: ModelKind, only: Option<Only>) -> anyhow::Result<Mo
     })
 }
 
+/// The name the zero-shot baseline's results and decisions carry.
+pub const ZERO_SHOT: &str = "MiniLM_zero_shot";
+
+/// The zero-shot baseline's summary entry and decisions.
+fn zero_shot_result(prep: &Prepared) -> (serde_json::Value, Vec<Line>) {
+    let scored = zero_shot(prep);
+    let n = scored.len().max(1) as f64;
+    let t = |k| {
+        scored
+            .iter()
+            .filter(|s| hit(&s.scores, prep.samples[s.sample].target, k))
+            .count() as f64
+            / n
+    };
+    let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);
+    let result = serde_json::json!({
+        "config": ZERO_SHOT,
+        "mode": Mode::TextOnly.name(),
+        "n": scored.len(),
+        "top1": percent(t(1)),
+        "top5": percent(t(5)),
+        "model": "none",
+        "model_reason": "zero-shot: cosine of the utterance's MiniLM vector and each category name's, nothing trained",
+    });
+    let lines = scored
+        .iter()
+        .map(|s| Line {
+            decision: decision(prep, s, ZERO_SHOT, Mode::TextOnly),
+            unseen_fallback: None,
+        })
+        .collect();
+    (result, lines)
+}
+
+fn write_decisions(path: &std::path::Path, mut decisions: Vec<Line>) -> anyhow::Result<()> {
+    decisions.sort_by(|a, b| {
+        let (a, b) = (&a.decision, &b.decision);
+        a.reference_id
+            .cmp(&b.reference_id)
+            .then(a.config.cmp(&b.config))
+    });
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    for d in &decisions {
+        serde_json::to_writer(&mut w, d)?;
+        w.write_all(b"\n")?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let manifest = Manifest::read(&args.bundle)?;
+    let Some(bundle) = args.bundle.clone() else {
+        // The zero-shot baseline alone: no bundle, any data with text.
+        let loaded =
+            super::common::load_with(&args.data, args.model_dir.clone(), MotionNeed::Optional)?;
+        let (result, lines) = zero_shot_result(&loaded.prep);
+        eprintln!("{ZERO_SHOT}: scored with nothing trained");
+        println!(
+            "{}",
+            serde_json::json!({"bundle_id": null, "unseen_categories": [], "results": [result]})
+        );
+        if let Some(path) = &args.decisions_out {
+            write_decisions(path, lines)?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    };
+    let manifest = Manifest::read(&bundle)?;
     let names: Vec<String> = match &args.config {
         Some(c) => vec![c.clone()],
         None => manifest.configs.keys().cloned().collect(),
@@ -151,7 +223,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             model: choice.clone(),
             unseen_fallback: args.unseen_fallback.is_some(),
         };
-        let scored = match evaluate_with(&args.bundle, &manifest, prep, name, *mode, &scoring) {
+        let scored = match evaluate_with(&bundle, &manifest, prep, name, *mode, &scoring) {
             Err(e @ RunError::UnseenCategories { .. }) => anyhow::bail!(
                 "{e}; configurations whose text-side category is frozen MiniLM (T_minilm, PT_minilm --only text) take any category, or pass --unseen-fallback mean to score them with {FALLBACK_RULE}"
             ),
@@ -224,25 +296,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
     }
+    if args.zero_shot {
+        let (result, lines) = zero_shot_result(prep);
+        eprintln!("{ZERO_SHOT}: scored with nothing trained");
+        summary.push(result);
+        decisions.extend(lines);
+    }
     println!(
         "{}",
         serde_json::json!({"bundle_id": manifest.bundle_id, "unseen_categories": unseen, "results": summary})
     );
     if let Some(path) = &args.decisions_out {
-        decisions.sort_by(|a, b| {
-            let (a, b) = (&a.decision, &b.decision);
-            a.reference_id
-                .cmp(&b.reference_id)
-                .then(a.config.cmp(&b.config))
-        });
-        let mut w = std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        for d in &decisions {
-            serde_json::to_writer(&mut w, d)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()?;
+        write_decisions(path, decisions)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use poserefer_method::model::config::SHIPPED_CONFIGS;
+use poserefer_method::model::findings;
 use poserefer_method::model::runner::{TrainRequest, evaluate, train_bundle};
 use poserefer_method::model::tables::{self, SeedScores};
 use poserefer_method::model::{Mode, ModelConfig, ModelKind, TrainingConfig};
@@ -30,6 +31,10 @@ pub struct Args {
     pub configs: Vec<String>,
     #[arg(long)]
     pub model_dir: Option<PathBuf>,
+    /// Make the Markdown (tables, findings) again from the JSON files a run wrote in this
+    /// directory, and nothing else.
+    #[arg(long, value_name = "DIR")]
+    pub markdown_of: Option<PathBuf>,
     /// Instead of the tables: top-1 of P and PT_minilm with Gaussian noise of 0, 2, 5 and 10 cm
     /// added to every joint (estimated rather than captured pose). Writes noise_sweep.json/.md.
     #[arg(long)]
@@ -39,7 +44,68 @@ pub struct Args {
 /// The noise levels of the sweep, metres.
 const NOISE_LEVELS_M: [f32; 4] = [0.0, 0.02, 0.05, 0.10];
 
+/// Reads a JSON file a run wrote.
+fn read_json(dir: &std::path::Path, name: &str) -> anyhow::Result<serde_json::Value> {
+    let p = dir.join(name);
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not the JSON a run writes", p.display()))
+}
+
+/// Writes the Markdown of a run's tables and findings from its JSON files in `dir`.
+pub fn write_markdown(dir: &std::path::Path) -> anyhow::Result<()> {
+    let t1 = read_json(dir, "table1.json")?;
+    let t2 = read_json(dir, "table2.json")?;
+    let t3 = read_json(dir, "table3.json")?;
+    let oracle = read_json(dir, "oracle.json")?;
+    let tt = read_json(dir, "ttests.json")?;
+    let f = findings::findings(&t1, &t2, &t3, &oracle, &tt);
+    let write = |name: &str, text: String| -> anyhow::Result<()> {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
+    };
+    write("findings.json", serde_json::to_string_pretty(&f)? + "\n")?;
+    write("findings.md", findings::findings_md(&f))?;
+    write("table1.md", tables::table1_md(&t1))?;
+    write("table2.md", tables::grouped_md(&t2, "tiers"))?;
+    write("table3.md", tables::grouped_md(&t3, "types"))?;
+    write("oracle.md", oracle_md(&oracle, &tt))?;
+    Ok(())
+}
+
+/// The oracle and the t-tests, as the sentence under the tables.
+fn oracle_md(oracle: &serde_json::Value, tt: &serde_json::Value) -> String {
+    let o = &oracle["top1"];
+    let mut s = format!(
+        "Singleton oracle (P on pointing tiers T1, T2, T5; T_minilm on the others): {:.1} ± {:.1}.\nPaired t-tests over the {} seeds:\n\n",
+        o["mean"].as_f64().unwrap_or(f64::NAN),
+        o["std"].as_f64().unwrap_or(f64::NAN),
+        oracle["per_seed"].as_array().map_or(0, Vec::len)
+    );
+    for t in tt["tests"].as_array().into_iter().flatten() {
+        s += &format!(
+            "- {} vs {}: t({:.0}) = {:.2}, p = {:.4}\n",
+            t["a"].as_str().unwrap_or(""),
+            t["b"].as_str().unwrap_or(""),
+            t["df"].as_f64().unwrap_or(f64::NAN),
+            t["t"].as_f64().unwrap_or(f64::NAN),
+            t["p"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    s
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if let Some(dir) = &args.markdown_of {
+        write_markdown(dir)?;
+        eprintln!(
+            "wrote the tables' and findings' Markdown in {} from its JSON",
+            dir.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    // The whole command's wall time, loading and preparing the data included.
+    let started = std::time::Instant::now();
     if !args
         .data
         .join(poserefer_method::dataset::METADATA_FILE)
@@ -72,14 +138,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let prep = &loaded.prep;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let started = std::time::Instant::now();
     if args.noise_sweep {
         return noise_sweep(&args, &loaded, &tc, n_seeds);
     }
+    // The zero-shot baseline needs no training: the same scores for every seed.
+    let zero_shot = poserefer_method::model::eval::zero_shot(prep);
     let mut seeds = Vec::new();
     for seed in 0..n_seeds as u64 {
         let dir = args.out.join(format!("bundles/seed-{seed}"));
-        seeds.push(seed_scores(
+        let mut s = seed_scores(
             prep,
             &loaded,
             &configs,
@@ -87,12 +154,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             seed,
             &dir,
             &format!("seed {}/{}", seed + 1, n_seeds),
-        )?);
+        )?;
+        s.by_config
+            .insert(super::eval::ZERO_SHOT.to_string(), zero_shot.clone());
+        seeds.push(s);
     }
-    let names: Vec<String> = configs.iter().map(|c| c.name.clone()).collect();
+    let mut names: Vec<String> = configs.iter().map(|c| c.name.clone()).collect();
+    let at = names
+        .iter()
+        .position(|n| n == "T_minilm")
+        .map_or(names.len(), |i| i + 1);
+    names.insert(at, super::eval::ZERO_SHOT.to_string());
     let dataset = json!({"name": loaded.info.dataset, "root": loaded.info.root, "hash": loaded.info.hash, "rooms": loaded.info.rooms,
                          "note": "numbers from this dataset; the default is the stand-in generated by `poserefer synth`, not MM-Conv"});
-    let t1 = tables::table1(prep, &seeds, &names, tc.epochs, dataset);
+    let mut t1 = tables::table1(prep, &seeds, &names, tc.epochs, dataset);
+    t1["recipe"] = json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "seeds": n_seeds,
+        "epochs": tc.epochs,
+        "dataset_hash": loaded.info.hash,
+        "code_version": poserefer_method::CODE_VERSION,
+        "generator": loaded.data.metadata.generator.as_ref().and_then(|g| g.get("version")).cloned(),
+        "minilm_sha256": loaded.minilm_sha256,
+        "wall_s": started.elapsed().as_secs_f64(),
+        "threads": std::thread::available_parallelism().map_or(1, usize::from),
+        "zero_shot": format!("{} is the zero-shot text baseline (nothing trained), the same for every seed", super::eval::ZERO_SHOT),
+    });
     let t2 = tables::table2(prep, &seeds, &names);
     let t3 = tables::table3(prep, &seeds, &names);
     let oracle = tables::oracle(prep, &seeds);
@@ -101,14 +188,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let p = args.out.join(name);
         std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
     };
-    write("table1.json", serde_json::to_string_pretty(&t1)?)?;
-    write("table1.md", tables::table1_md(&t1))?;
-    write("table2.json", serde_json::to_string_pretty(&t2)?)?;
-    write("table2.md", tables::grouped_md(&t2, "tiers"))?;
-    write("table3.json", serde_json::to_string_pretty(&t3)?)?;
-    write("table3.md", tables::grouped_md(&t3, "types"))?;
-    write("oracle.json", serde_json::to_string_pretty(&oracle)?)?;
-    write("ttests.json", serde_json::to_string_pretty(&tt)?)?;
+    write("table1.json", serde_json::to_string_pretty(&t1)? + "\n")?;
+    write("table2.json", serde_json::to_string_pretty(&t2)? + "\n")?;
+    write("table3.json", serde_json::to_string_pretty(&t3)? + "\n")?;
+    write("oracle.json", serde_json::to_string_pretty(&oracle)? + "\n")?;
+    write("ttests.json", serde_json::to_string_pretty(&tt)? + "\n")?;
+    write_markdown(&args.out)?;
     poserefer_method::model::plots::write_all(&args.out, &t1, &t2, &t3)
         .context("writing the plots")?;
     eprintln!("{}", tables::table1_md(&t1));

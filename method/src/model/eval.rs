@@ -59,6 +59,45 @@ pub fn decision(prep: &Prepared, s: &Scored, config: &str, mode: Mode) -> Decisi
     }
 }
 
+/// The zero-shot text baseline, with nothing trained: each candidate scores the cosine between
+/// the utterance's MiniLM vector and the MiniLM vector of its category's name. What a text
+/// pathway trained on the stand-in must beat to have learned anything MiniLM did not know.
+pub fn zero_shot(prep: &Prepared) -> Vec<Scored> {
+    const DIM: usize = super::net::TEXT_DIM;
+    let unit = |v: &[f32]| -> Vec<f32> {
+        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.iter()
+            .map(|x| if n > 0.0 { x / n } else { 0.0 })
+            .collect()
+    };
+    let categories: Vec<Vec<f32>> = prep
+        .category_vectors
+        .chunks_exact(DIM)
+        .map(&unit)
+        .collect();
+    prep.samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let u = unit(&s.utterance);
+            let scores = prep.rooms[s.room]
+                .candidate_categories
+                .iter()
+                .map(|&c| {
+                    categories.get(c as usize).map_or(f32::NEG_INFINITY, |v| {
+                        v.iter().zip(&u).map(|(a, b)| a * b).sum()
+                    })
+                })
+                .collect();
+            Scored {
+                sample: i,
+                scores,
+                alpha: None,
+            }
+        })
+        .collect()
+}
+
 /// Whether the target is among the first `k` of the ranking.
 pub fn hit(scores: &[f32], target: usize, k: usize) -> bool {
     ranking(scores).iter().take(k).any(|&i| i == target)

@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod config;
 pub mod embed;
 pub mod eval;
+pub mod findings;
 pub mod net;
 pub mod plots;
 pub mod prepare;

@@ -187,10 +187,10 @@ pub fn table3(prep: &Prepared, seeds: &[SeedScores], configs: &[String]) -> Valu
     grouped(prep, seeds, configs, &groups, "types")
 }
 
-/// The singleton oracle: the pose model (`P`) on pointing references (T1, T2, T5), the text
-/// model (`T_minilm`) on the others.
-pub fn oracle(prep: &Prepared, seeds: &[SeedScores]) -> Value {
-    let per_seed: Vec<f64> = seeds
+/// The singleton oracle's top-1 (%) per seed: the pose model (`P`) on pointing references
+/// (T1, T2, T5), the text model (`T_minilm`) on the others.
+fn oracle_per_seed(prep: &Prepared, seeds: &[SeedScores]) -> Vec<f64> {
+    seeds
         .iter()
         .filter_map(|s| Some((s.by_config.get("P")?, s.by_config.get("T_minilm")?)))
         .map(|(p, t)| {
@@ -210,11 +210,21 @@ pub fn oracle(prep: &Prepared, seeds: &[SeedScores]) -> Value {
                 .collect();
             pct(&v)
         })
-        .collect();
-    json!({"pose_model": "P", "text_model": "T_minilm", "pointing_tiers": ["T1", "T2", "T5"], "top1": ms(mean_std(&per_seed))})
+        .collect()
 }
 
-/// The paired t-tests of the paper over seeds, on top-1.
+/// The singleton oracle: the pose model (`P`) on pointing references (T1, T2, T5), the text
+/// model (`T_minilm`) on the others.
+pub fn oracle(prep: &Prepared, seeds: &[SeedScores]) -> Value {
+    let per_seed = oracle_per_seed(prep, seeds);
+    json!({"pose_model": "P", "text_model": "T_minilm", "pointing_tiers": ["T1", "T2", "T5"], "top1": ms(mean_std(&per_seed)), "per_seed": per_seed})
+}
+
+/// The name the singleton oracle takes in the t-tests.
+pub const ORACLE: &str = "oracle";
+
+/// The paired t-tests over seeds, on top-1: the paper's, and those its findings need
+/// (PT_minilm_both against PT_minilm, PT_minilm against the singleton oracle).
 pub fn ttests(prep: &Prepared, seeds: &[SeedScores]) -> Value {
     let all = |_: usize| true;
     let pairs = [
@@ -222,16 +232,25 @@ pub fn ttests(prep: &Prepared, seeds: &[SeedScores]) -> Value {
         ("PT_minilm", "T_minilm"),
         ("PT", "PT_minilm"),
         ("T", "T_minilm"),
+        ("PT_minilm_both", "PT_minilm"),
+        ("PT_minilm", ORACLE),
     ];
+    let per_seed = |c: &str| {
+        if c == ORACLE {
+            oracle_per_seed(prep, seeds)
+        } else {
+            top1_per_seed(prep, seeds, c, &all)
+        }
+    };
     let tests: Vec<Value> = pairs
         .iter()
+        .filter(|(a, b)| {
+            [a, b]
+                .iter()
+                .all(|c| **c == ORACLE || seeds.iter().any(|s| s.by_config.contains_key(**c)))
+        })
         .map(|(a, b)| {
-            let t = paired_t(
-                a,
-                &top1_per_seed(prep, seeds, a, &all),
-                b,
-                &top1_per_seed(prep, seeds, b, &all),
-            );
+            let t = paired_t(a, &per_seed(a), b, &per_seed(b));
             serde_json::to_value(t).unwrap_or(Value::Null)
         })
         .collect();

@@ -108,3 +108,98 @@ fn the_soak_table_is_what_the_soak_summary_says() {
     }
     assert!(summary["shm_end"].as_u64() <= summary["shm_after_warmup"].as_u64());
 }
+
+/// The reproduction the README's tables come from (issue 14: the paper's recipe, whole).
+const REPRODUCTION: &str = "docs/results/standin-seed3-epochs50";
+
+#[test]
+fn the_readme_publishes_the_reproductions_tables_and_findings() {
+    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
+    let published: Vec<String> = blocks(&readme).into_iter().map(|(name, _)| name).collect();
+    for file in [
+        "recipe.md",
+        "table1.md",
+        "table2.md",
+        "table3.md",
+        "oracle.md",
+        "findings.md",
+        "realism.md",
+    ] {
+        let name = format!("{REPRODUCTION}/{file}");
+        assert!(
+            published.contains(&name),
+            "README.md does not publish {name}: its tables must be the reproduction's files"
+        );
+    }
+}
+
+#[test]
+fn the_reproductions_markdown_is_what_its_json_says() {
+    let dir = repo().join(REPRODUCTION);
+    let tmp = tempfile::tempdir().unwrap();
+    for file in [
+        "table1.json",
+        "table2.json",
+        "table3.json",
+        "oracle.json",
+        "ttests.json",
+    ] {
+        std::fs::copy(dir.join(file), tmp.path().join(file))
+            .unwrap_or_else(|e| panic!("{REPRODUCTION}/{file}: {e}"));
+    }
+    let mut c = poserefer();
+    c.arg("reproduce").arg("--markdown-of").arg(tmp.path());
+    let o = run(c, Duration::from_secs(60));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for file in [
+        "recipe.md",
+        "table1.md",
+        "table2.md",
+        "table3.md",
+        "oracle.md",
+        "findings.md",
+        "findings.json",
+    ] {
+        let made = std::fs::read_to_string(tmp.path().join(file)).unwrap();
+        let stored = std::fs::read_to_string(dir.join(file))
+            .unwrap_or_else(|e| panic!("{REPRODUCTION}/{file}: {e}"));
+        assert_eq!(
+            made, stored,
+            "{REPRODUCTION}/{file} is not what its JSON makes"
+        );
+    }
+    // The recipe says what the issue asks: the paper's, whole.
+    let t1: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("table1.json")).unwrap()).unwrap();
+    let r = &t1["recipe"];
+    assert_eq!(r["seeds"], 3, "{r}");
+    assert_eq!(r["epochs"], 50, "{r}");
+    for key in ["dataset_hash", "code_version", "generator", "command"] {
+        assert!(r[key].as_str().is_some_and(|s| !s.is_empty()), "{key}: {r}");
+    }
+    assert!(r["wall_s"].as_f64().is_some_and(|w| w > 0.0), "{r}");
+}
+
+#[test]
+fn the_reproduction_is_of_the_default_standin_as_it_is_generated_now() {
+    let t1: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo().join(REPRODUCTION).join("table1.json")).unwrap(),
+    )
+    .unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("standin");
+    let mut c = poserefer();
+    c.args(["synth", "--seed", "0", "--out"]).arg(&data);
+    let o = run(c, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut c = poserefer();
+    c.args(["data", "check"]).arg(&data);
+    let o = run(c, Duration::from_secs(300));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let check: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        check["dataset_hash"], t1["recipe"]["dataset_hash"],
+        "the default stand-in changed since {REPRODUCTION} was made: run the recipe again \
+         (`poserefer reproduce --seeds 3 --epochs 50`) and publish it"
+    );
+}

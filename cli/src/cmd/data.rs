@@ -23,21 +23,20 @@ pub struct CheckArgs {
 pub fn run(cmd: DataCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         DataCommand::Check(args) => {
-            let report = check(&args.dir)?;
-            println!("{}", serde_json::to_string(&report)?);
+            let data = Dataset::load(&args.dir)
+                .with_context(|| format!("reading the dataset at {}", args.dir.display()))?;
+            let report = check_loaded(&args.dir, &data)?;
+            let mut v = serde_json::to_value(&report)?;
+            // What bundles and reproductions record of the data they were made from.
+            v["dataset_hash"] = super::common::data_info(&args.dir, &data)?.hash.into();
+            println!("{}", serde_json::to_string(&v)?);
             Ok(ExitCode::SUCCESS)
         }
     }
 }
 
-/// Loads, validates and summarises a dataset, computing (or reading the cached) gesture tiers.
-pub fn check(dir: &Path) -> anyhow::Result<CheckReport> {
-    let data =
-        Dataset::load(dir).with_context(|| format!("reading the dataset at {}", dir.display()))?;
-    check_loaded(dir, &data)
-}
-
-/// [`check`] of a dataset already loaded from `dir`.
+/// Validates and summarises a dataset loaded from `dir`, computing (or reading the cached)
+/// gesture tiers.
 pub fn check_loaded(dir: &Path, data: &Dataset) -> anyhow::Result<CheckReport> {
     let filtered = data.filter();
     let tiers = gesture::tiers_cached(data, &filtered, &gesture::TierConfig::shipped()?)

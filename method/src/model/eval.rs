@@ -70,11 +70,7 @@ pub fn zero_shot(prep: &Prepared) -> Vec<Scored> {
             .map(|x| if n > 0.0 { x / n } else { 0.0 })
             .collect()
     };
-    let categories: Vec<Vec<f32>> = prep
-        .category_vectors
-        .chunks_exact(DIM)
-        .map(&unit)
-        .collect();
+    let categories: Vec<Vec<f32>> = prep.category_vectors.chunks_exact(DIM).map(&unit).collect();
     prep.samples
         .iter()
         .enumerate()

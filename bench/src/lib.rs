@@ -7,6 +7,8 @@
 //! itself (`std::env::current_exe()`), so nothing beyond the one `poserefer` binary is needed.
 
 pub mod drivers;
+pub mod flood;
+pub mod intruder;
 pub mod peer;
 pub mod plots;
 pub mod report;

@@ -14,7 +14,9 @@
 //! `poserefer` calls before it starts any thread) unless `ZENOH_RUNTIME` says otherwise. With `--callback` a Zenoh echo answers from inside a
 //! callback subscription, on Zenoh's receive thread (`bench::zenoh_callback_echo`), instead
 //! of a thread of its own.
-//! It prints `ready` on stdout once its ports exist.
+//! It prints `ready` on stdout once its ports exist. `poserefer bus-peer intrude` is another
+//! tool: a peer that is not a stage, for the security tests (`crate::intruder`); `flood` and
+//! `sink` are the two ends of a reliable topic for the back-pressure test (`crate::flood`).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -248,6 +250,11 @@ fn run(a: Args) -> Result<(), BusError> {
 /// The peer's entry point: `args` are what follows `bus-peer` on the command line. Exit code 2
 /// for bad flags, 1 for a failure, each with one line on stderr.
 pub fn main(args: Vec<String>) -> ExitCode {
+    match args.first().map(String::as_str) {
+        Some("intrude") => return crate::intruder::main(args[1..].to_vec()),
+        Some(m @ ("flood" | "sink")) => return crate::flood::main(m, args[1..].to_vec()),
+        _ => {}
+    }
     let args = match parse(args) {
         Ok(a) => a,
         Err(e) => {

@@ -434,25 +434,7 @@ impl TwoHosts {
         );
         let (ip_a, ip_b) = (hosts.ip_a.clone(), hosts.ip_b.clone());
         let id = format!("{tag}-{}", std::process::id());
-        // The lab's certificates, as the launch file's comment says to make them.
         let certs = f.root.join(format!("certs-{id}"));
-        let mut c = poserefer();
-        c.args(["certs", "--out"]).arg(&certs);
-        for n in [
-            "robot",
-            "workstation",
-            "pose-replay",
-            "speech-replay",
-            "affordance",
-            "text-encoder",
-            "fusion",
-            "scorer",
-            "visitor",
-        ] {
-            c.args(["--name", n]);
-        }
-        c.args(["--san", &ip_a, "--san", &ip_b]);
-        ok(&run(c, Duration::from_secs(60)), "certs");
         let shipped =
             std::fs::read_to_string(poserefer_test_support::repo().join("launch/two-hosts.toml"))
                 .unwrap();
@@ -468,6 +450,16 @@ impl TwoHosts {
                 ),
         )
         .unwrap();
+        // The lab's certificates, as the launch file's comment says to make them: from the
+        // launch file (each host's valid for its endpoint, each stage's by its name), and
+        // `visitor`, a valid lab certificate with no stage's name.
+        let mut c = poserefer();
+        c.args(["certs", "--out"])
+            .arg(&certs)
+            .arg("--launch")
+            .arg(&file)
+            .args(["--name", "visitor"]);
+        ok(&run(c, Duration::from_secs(60)), "certs");
         Self {
             hosts,
             file,
@@ -664,11 +656,12 @@ fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
     }
 }
 
-/// A foreign Zenoh peer (Python, with a valid lab certificate that is no stage's) writes junk
-/// on every topic key of the pipeline for as long as it runs across the two hosts. The stages
-/// that read those keys over Zenoh (the text-encoder its cues and scenes, fusion the text
-/// scores) count it and log it at a limited rate, and carry on: every reference is decided
-/// once, fused, as the offline evaluator decides it.
+/// A foreign Zenoh peer (Python) with a stolen stage certificate (speech-replay's) writes junk
+/// on every topic key of the pipeline for as long as it runs, through the robot's router.
+/// Access control lets through only what speech-replay may write: the text-encoder, which
+/// reads the cues over Zenoh, counts the junk and logs it at a limited rate and carries on;
+/// fusion, whose Zenoh input (the text scores) only the workstation may write, sees none of
+/// it. Every reference is decided once, fused, as the offline evaluator decides it.
 #[test]
 #[ignore = "needs root and iproute2 (network namespaces), and python3 with eclipse-zenoh from PyPI; the README's test command runs it"]
 fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_decision() {
@@ -679,17 +672,17 @@ fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_deci
     let f = fixture();
     let two = TwoHosts::new(f, "junk");
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
-    // The peer, on the workstation's host, dials its router as any client of the lab would.
-    let mut peer = HostPair::exec(&two.hosts.b, &py);
+    // The peer, on the robot's host, dials its router as speech-replay does.
+    let mut peer = HostPair::exec(&two.hosts.a, &py);
     peer.arg(repo().join("messages/python/junk_peer.py"))
-        .args(["--connect", &format!("tls/{}:7447", two.hosts.ip_b)])
+        .args(["--connect", &format!("tls/{}:7447", two.hosts.ip_a)])
         .args(["--space", &format!("poserefer/{}", two.pipeline)])
         .arg("--ca")
         .arg(two.certs.join("ca.pem"))
         .arg("--cert")
-        .arg(two.certs.join("visitor.pem"))
+        .arg(two.certs.join("speech-replay.pem"))
         .arg("--key")
-        .arg(two.certs.join("visitor.key"))
+        .arg(two.certs.join("speech-replay.key"))
         .args(["--seconds", "600", "--period-ms", "2"]);
     let mut peer = Stoppable::spawn(peer, &f.root, &format!("junk-peer-{}", two.id));
     let mut ws = two.launch(f, false, &f.short, "10", &[]);
@@ -731,26 +724,184 @@ fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_deci
             .map(|v| v["decode_errors"].as_u64().unwrap_or(0))
             .sum::<u64>()
     };
-    for (stage, host) in [("text-encoder", "workstation"), ("fusion", "robot")] {
-        let n = errors(stage);
-        assert!(
-            n >= 20,
-            "{stage} counted {n} invalid messages: {summaries:?}"
-        );
-        // Logged at a limited rate: a line per topic every 5 s at most, with the count.
-        let log = f
-            .root
-            .join(format!("two-hosts-{}-{host}.logs/{stage}.log", two.id));
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        let lines = text.matches("skipped an invalid message").count() as u64;
-        eprintln!("{stage}: {n} invalid messages counted, {lines} log lines");
-        assert!(
-            lines >= 1 && lines * 10 <= n,
-            "{stage}: {lines} log lines for {n} invalid messages ({})",
-            log.display()
-        );
-    }
+    assert_eq!(
+        errors("fusion"),
+        0,
+        "junk from speech-replay's certificate reached fusion's text scores: {summaries:?}"
+    );
+    let (stage, host) = ("text-encoder", "workstation");
+    let n = errors(stage);
+    assert!(
+        n >= 20,
+        "{stage} counted {n} invalid messages: {summaries:?}"
+    );
+    // Logged at a limited rate: a line per topic every 5 s at most, with the count.
+    let log = f
+        .root
+        .join(format!("two-hosts-{}-{host}.logs/{stage}.log", two.id));
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    let lines_logged = text.matches("skipped an invalid message").count() as u64;
+    eprintln!("{stage}: {n} invalid messages counted, {lines_logged} log lines");
+    assert!(
+        lines_logged >= 1 && lines_logged * 10 <= n,
+        "{stage}: {lines_logged} log lines for {n} invalid messages ({})",
+        log.display()
+    );
     // Changed nothing: one line per reference, all fused, equal to the offline evaluator.
+    let online = lines(&out);
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    assert_eq!(
+        online.keys().collect::<Vec<_>>(),
+        offline.keys().collect::<Vec<_>>()
+    );
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+}
+
+/// Everyone who is not a stage, or who writes what is not theirs, is refused by the hosts'
+/// routers while the two-hosts pipeline runs: intruders in each network namespace dial the
+/// routers for the whole run and put junk on the cues. A TLS client without a certificate, a
+/// client whose certificate another CA signed (with a stage's name), and a plain Zenoh peer
+/// get no session; a valid lab certificate with no stage's name (`visitor`), and a stage's
+/// certificate writing another stage's topic (affordance's, on the cues), get a session but
+/// nothing they put arrives: no stage counts a single invalid message, and every reference is
+/// decided once, fused, as the offline evaluator decides it.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn intruders_are_refused_and_change_no_decision() {
+    let f = fixture();
+    let two = TwoHosts::new(f, "acl");
+    // Another lab's CA, with a certificate named like one of ours.
+    let other = f.root.join(format!("certs-other-{}", two.id));
+    let mut c = poserefer();
+    c.args(["certs", "--out"])
+        .arg(&other)
+        .args(["--name", "fusion"]);
+    ok(&run(c, Duration::from_secs(60)), "certs of another CA");
+    let ca = two.certs.join("ca.pem").display().to_string();
+    let lab = |n: &str| {
+        format!(
+            "{ca},{},{}",
+            two.certs.join(format!("{n}.pem")).display(),
+            two.certs.join(format!("{n}.key")).display()
+        )
+    };
+    let foreign = format!(
+        "{ca},{},{}",
+        other.join("fusion.pem").display(),
+        other.join("fusion.key").display()
+    );
+    let (ep_a, ep_b) = (
+        format!("tls/{}:7447", two.hosts.ip_a),
+        format!("tls/{}:7447", two.hosts.ip_b),
+    );
+    // (what, namespace, endpoint, credentials, whether the router lets it in at all)
+    let cases: Vec<(&str, &str, String, Vec<String>, bool)> = vec![
+        (
+            "TLS without a certificate",
+            two.hosts.b.as_str(),
+            ep_b.clone(),
+            vec!["--tls-no-cert".into(), ca.clone()],
+            false,
+        ),
+        (
+            "a certificate of another CA",
+            two.hosts.b.as_str(),
+            ep_b.clone(),
+            vec!["--tls".into(), foreign.clone()],
+            false,
+        ),
+        (
+            "a plain Zenoh peer",
+            two.hosts.b.as_str(),
+            format!("tcp/{}:7447", two.hosts.ip_b),
+            vec![],
+            false,
+        ),
+        (
+            "a lab certificate with no stage's name",
+            two.hosts.a.as_str(),
+            ep_a.clone(),
+            vec!["--tls".into(), lab("visitor")],
+            true,
+        ),
+        (
+            "a stage's certificate on another stage's topic",
+            two.hosts.a.as_str(),
+            ep_a.clone(),
+            vec!["--tls".into(), lab("affordance")],
+            true,
+        ),
+        (
+            "a lab certificate at the other host",
+            two.hosts.b.as_str(),
+            ep_b.clone(),
+            vec!["--tls".into(), lab("visitor")],
+            true,
+        ),
+    ];
+    let mut intruders: Vec<(&str, bool, Stoppable)> = Vec::new();
+    for (i, (what, netns, ep, creds, admitted)) in cases.iter().enumerate() {
+        let mut c = HostPair::exec(netns, &bin_dir().join("poserefer"));
+        c.args(["bus-peer", "intrude", "--connect", ep])
+            .args(["--ns", &two.pipeline, "--topic", "cues"])
+            .args(["--seconds", "600", "--period-ms", "5"])
+            .args(creds);
+        intruders.push((
+            what,
+            *admitted,
+            Stoppable::spawn(c, &f.root, &format!("intruder-{}-{i}", two.id)),
+        ));
+    }
+    let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
+    let mut ws = two.launch(f, false, &f.short, "4", &[]);
+    let out_s = out.display().to_string();
+    let mut robot = two.launch(
+        f,
+        true,
+        &f.short,
+        "4",
+        &["--until-done", "--decisions-out", &out_s],
+    );
+    let status = robot.wait(Duration::from_secs(300));
+    ws.stop();
+    assert!(
+        status.success(),
+        "robot's launch failed:\n{}\nworkstation:\n{}",
+        robot.stderr_text(),
+        ws.stderr_text()
+    );
+    for (what, admitted, mut p) in intruders {
+        assert!(
+            p.running(),
+            "{what}: the intruder stopped early: {}",
+            p.stderr_text()
+        );
+        p.stop();
+        // Its last line: what it saw and did over the whole run.
+        let text = p.stdout_text();
+        let last = text.lines().last().unwrap_or_default().to_string();
+        let v: Value = serde_json::from_str(&last)
+            .unwrap_or_else(|e| panic!("{what}: {e}: {text}{}", p.stderr_text()));
+        assert_eq!(v["connected"], admitted, "{what}: {v}");
+        assert!(v["sent"].as_u64().unwrap() > 100, "{what}: {v}");
+    }
+    // Nothing got through: no stage read a single invalid message.
+    let summaries: Vec<Value> = [robot.stdout_text(), ws.stdout_text()]
+        .iter()
+        .flat_map(|t| t.lines().map(str::to_owned).collect::<Vec<_>>())
+        .filter_map(|l| serde_json::from_str::<Value>(&l).ok())
+        .filter(|v| v.get("decode_errors").is_some())
+        .collect();
+    assert!(
+        summaries.iter().any(|v| v["stage"] == "text-encoder"),
+        "no text-encoder summary: {summaries:?}"
+    );
+    for v in &summaries {
+        assert_eq!(v["decode_errors"], 0, "junk got through: {v}");
+    }
     let online = lines(&out);
     let offline = eval(f, &f.short, "PT_minilm", false);
     assert_eq!(
@@ -777,6 +928,27 @@ fn first_recordings(all: &BTreeMap<String, Value>, n: usize) -> Vec<String> {
 }
 
 /// `ctl status`'s pid of a stage (0 when it is not running).
+/// The shared-memory files a process maps (from /proc), with their permission bits.
+fn shared_memory_of(pid: u32) -> Vec<(String, u32)> {
+    use std::os::unix::fs::PermissionsExt;
+    let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).unwrap();
+    let mut files: Vec<String> = maps
+        .lines()
+        .filter_map(|l| l.split_whitespace().nth(5))
+        .filter(|p| p.starts_with("/dev/shm/"))
+        .map(str::to_owned)
+        .collect();
+    files.sort();
+    files.dedup();
+    files
+        .into_iter()
+        .filter_map(|p| {
+            let mode = std::fs::metadata(&p).ok()?.permissions().mode() & 0o777;
+            Some((p, mode))
+        })
+        .collect()
+}
+
 fn pid_of(status: &str, stage: &str) -> u32 {
     status
         .lines()
@@ -823,6 +995,21 @@ fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
     wait_for(&out, 5, fused, &l, "fused decisions before the kill");
     let before = pid_of(&ctl(&pipeline, &["status"]), "affordance");
     assert!(before > 0);
+    // The shared memory it maps (iceoryx2's segments of its topics) is the launching user's
+    // only: the launcher's file-creation mask is inherited by every stage.
+    let shared = shared_memory_of(before);
+    assert!(
+        shared.len() >= 3,
+        "affordance maps {} shared-memory files",
+        shared.len()
+    );
+    for (path, mode) in &shared {
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{path}: mode {mode:o} lets others than the launching user in"
+        );
+    }
     assert_eq!(
         placement_of(before).unwrap(),
         ("0".to_string(), 5),

@@ -13,7 +13,7 @@ use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, Namespace, Publish, Subscribe};
 use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::{
-    Reaped, bin_dir, eventually, free_port, poserefer, require, run, spawn_ready,
+    Reaped, Stoppable, bin_dir, eventually, free_port, poserefer, require, run, spawn_ready,
 };
 
 const T: Duration = Duration::from_secs(10);
@@ -174,6 +174,120 @@ fn frames_cross_network_namespaces_over_zenoh_tls() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// A reliable topic over Zenoh between hosts holds a slow reader's writer back and loses
+/// nothing: a writer in one network namespace floods pose frames to a reader in the other
+/// (mutual TLS, the shipped low-latency transport); while the reader is stopped (SIGSTOP) the
+/// writer stalls instead of dropping, and once it goes on, every frame arrives, in order.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn a_reliable_topic_over_zenoh_holds_a_stopped_readers_writer_back_and_loses_nothing() {
+    let hosts = require(
+        "root and iproute2 (network namespaces)",
+        HostPair::create("bp"),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let names = vec!["reader".to_string(), "writer".to_string()];
+    let files = write_lab(
+        dir.path(),
+        &names,
+        &[hosts.ip_a.clone(), hosts.ip_b.clone()],
+    )
+    .unwrap();
+    let tls = |i: usize| {
+        let f = &files[i].1;
+        format!(
+            "{},{},{}",
+            f.ca.display(),
+            f.cert.display(),
+            f.key.display()
+        )
+    };
+    let ns = Namespace::unique("bp");
+    let ep = format!("tls/{}:7447", hosts.ip_a);
+    // Far more than the sockets and Zenoh's queues hold (a frame is 700 bytes or so).
+    const N: u64 = 200_000;
+    let exe = bin_dir().join("poserefer");
+    let mut sink = HostPair::exec(&hosts.a, &exe);
+    sink.args(["bus-peer", "sink", "--ns", ns.as_str(), "--listen", &ep])
+        .args([
+            "--tls",
+            &tls(0),
+            "--count",
+            &N.to_string(),
+            "--idle-secs",
+            "30",
+        ]);
+    let mut sink = Stoppable::spawn(sink, dir.path(), "sink");
+    assert!(
+        eventually(Duration::from_secs(20), || sink
+            .stdout_text()
+            .contains("ready")),
+        "the reader did not start: {}",
+        sink.stderr_text()
+    );
+    let mut flood = HostPair::exec(&hosts.b, &exe);
+    flood
+        .args(["bus-peer", "flood", "--ns", ns.as_str(), "--connect", &ep])
+        .args(["--tls", &tls(1), "--count", &N.to_string()]);
+    let mut flood = Stoppable::spawn(flood, dir.path(), "flood");
+    let sent = |f: &Stoppable| -> u64 {
+        f.stdout_text()
+            .lines()
+            .rev()
+            .find_map(|l| l.strip_prefix("sent ").and_then(|n| n.parse().ok()))
+            .unwrap_or(0)
+    };
+    assert!(
+        eventually(Duration::from_secs(30), || sent(&flood) >= 5_000),
+        "the writer did not get going: {}{}",
+        flood.stdout_text(),
+        flood.stderr_text()
+    );
+    let pid = sink.child.id().to_string();
+    let signal = |s: &str| {
+        let ok = std::process::Command::new("kill")
+            .args([s, &pid])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "kill {s} {pid}");
+    };
+    signal("-STOP");
+    // Held back: the writer's count stops moving while the reader is stopped (well within
+    // Zenoh's 10 s link lease, so the link stays up).
+    let mut last = sent(&flood);
+    let mut still = 0;
+    let started = std::time::Instant::now();
+    while still < 10 && started.elapsed() < Duration::from_secs(8) {
+        std::thread::sleep(Duration::from_millis(100));
+        let now = sent(&flood);
+        if now == last {
+            still += 1;
+        } else {
+            still = 0;
+            last = now;
+        }
+    }
+    let stalled_at = sent(&flood);
+    signal("-CONT");
+    assert!(
+        still >= 10 && stalled_at < N,
+        "the writer was not held back by the stopped reader: it reached {stalled_at} of {N}"
+    );
+    let s = sink.wait(Duration::from_secs(120));
+    assert!(s.success(), "the reader failed: {}", sink.stderr_text());
+    let v: serde_json::Value =
+        serde_json::from_str(sink.stdout_text().lines().last().unwrap_or_default())
+            .unwrap_or_else(|e| panic!("{e}: {}", sink.stdout_text()));
+    assert_eq!(v["received"], N, "frames were lost: {v}");
+    assert_eq!(v["in_order"], true, "{v}");
+    assert!(
+        flood.stdout_text().contains(&format!("done {N}")),
+        "{}",
+        flood.stdout_text()
+    );
+    flood.stop();
 }
 
 /// The paced pattern (`poserefer bench`'s `paced` section): the echo, another process, sends

@@ -11,16 +11,64 @@ pub struct Args {
     #[arg(long)]
     out: PathBuf,
     /// A member (stage or host) name: its certificate's common name. Repeat for each.
-    #[arg(long = "name", required = true)]
+    #[arg(long = "name", required_unless_present = "launch")]
     names: Vec<String>,
+    /// Make the certificates a launch file needs: one per host, valid for its endpoint's
+    /// address (which the other routers check), and one per stage (which the routers' access
+    /// control matches by name). `--name` adds others.
+    #[arg(long)]
+    launch: Option<PathBuf>,
     /// A host name or IP address the certificates are valid for (besides localhost and
     /// 127.0.0.1). Repeat for each.
     #[arg(long = "san")]
     sans: Vec<String>,
 }
 
+/// The members a launch file needs, with the addresses each certificate must name.
+fn members_of(path: &std::path::Path) -> anyhow::Result<Vec<(String, Vec<String>)>> {
+    let file = super::launch::LaunchFile::read(path)?;
+    let mut out = Vec::new();
+    for (host, entry) in &file.hosts {
+        let address = endpoint_address(&entry.zenoh)
+            .with_context(|| format!("launch file {}: hosts.{host}.zenoh", path.display()))?;
+        out.push((host.clone(), vec![address]));
+    }
+    for s in &file.stages {
+        if !out.iter().any(|(n, _)| n == &s.name) {
+            out.push((s.name.clone(), Vec::new()));
+        }
+    }
+    Ok(out)
+}
+
+/// The address of an endpoint `proto/address:port` (`tls/10.0.0.2:7447` -> `10.0.0.2`).
+fn endpoint_address(endpoint: &str) -> anyhow::Result<String> {
+    let rest = endpoint
+        .split_once('/')
+        .map(|(_, r)| r)
+        .ok_or_else(|| anyhow::anyhow!("{endpoint:?} is not proto/address:port"))?;
+    let host = match rest.rsplit_once(':') {
+        Some((h, port)) if port.parse::<u16>().is_ok() => h,
+        _ => anyhow::bail!("{endpoint:?} has no port"),
+    };
+    Ok(host
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+        .to_string())
+}
+
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {
-    let files = poserefer_runtime::certs::write_lab(&a.out, &a.names, &a.sans)
+    let mut members = match &a.launch {
+        Some(p) => members_of(p)?,
+        None => Vec::new(),
+    };
+    for n in &a.names {
+        match members.iter_mut().find(|(m, _)| m == n) {
+            Some((_, sans)) => sans.extend(a.sans.iter().cloned()),
+            None => members.push((n.clone(), a.sans.clone())),
+        }
+    }
+    let files = poserefer_runtime::certs::write_lab_members(&a.out, &members)
         .with_context(|| format!("writing certificates to {}", a.out.display()))?;
     for (name, f) in files {
         println!("{name}: {} {}", f.cert.display(), f.key.display());

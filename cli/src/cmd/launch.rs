@@ -449,8 +449,15 @@ struct Seen {
     rate: f64,
 }
 
+/// The file-creation mask of a pipeline: everything its processes create (iceoryx2's shared
+/// memory and its directories, the state and log files) is the launching user's only.
+pub const PIPELINE_UMASK: libc::mode_t = 0o077;
+
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     shutdown::install().context("installing the signal handlers")?;
+    // SAFETY: umask only sets this process's file-creation mask (inherited by the stages); it
+    // cannot fail and touches no memory.
+    unsafe { libc::umask(PIPELINE_UMASK) };
     let file = LaunchFile::read(&a.file)?;
     let host = a.host.clone().unwrap_or_else(local_host);
     if !file.hosts.is_empty() && !file.hosts.contains_key(&host) {

@@ -86,26 +86,39 @@ fn write(path: &Path, text: &str) -> Result<(), BusError> {
     std::fs::write(path, text).map_err(|e| BusError::io(format!("write {}", path.display()), e))
 }
 
-/// Writes a lab's CA and one certificate per name into `dir`; returns each member's files.
+/// Writes a lab's CA and one certificate per name into `dir`, each valid for `sans`; returns
+/// each member's files.
 pub fn write_lab(
     dir: &Path,
     names: &[String],
     sans: &[String],
+) -> Result<Vec<(String, TlsFiles)>, BusError> {
+    let members: Vec<(String, Vec<String>)> =
+        names.iter().map(|n| (n.clone(), sans.to_vec())).collect();
+    write_lab_members(dir, &members)
+}
+
+/// Writes a lab's CA and one certificate per member into `dir`, each valid for its own names
+/// and addresses (a host's: its endpoint; a stage's: none, since it only dials its router).
+/// The private keys are written readable by their owner only.
+pub fn write_lab_members(
+    dir: &Path,
+    members: &[(String, Vec<String>)],
 ) -> Result<Vec<(String, TlsFiles)>, BusError> {
     std::fs::create_dir_all(dir)
         .map_err(|e| BusError::io(format!("create {}", dir.display()), e))?;
     let ca = LabCa::new("poserefer lab CA")?;
     let ca_path = dir.join("ca.pem");
     write(&ca_path, &ca.pem)?;
-    write(&dir.join("ca.key"), &ca.key_pem)?;
+    write_private(&dir.join("ca.key"), &ca.key_pem)?;
     let mut out = Vec::new();
-    for n in names {
+    for (n, sans) in members {
         crate::names::check_stage(n)?;
         let (cert, key) = ca.member(n, sans)?;
         let (c, k): (PathBuf, PathBuf) =
             (dir.join(format!("{n}.pem")), dir.join(format!("{n}.key")));
         write(&c, &cert)?;
-        write(&k, &key)?;
+        write_private(&k, &key)?;
         out.push((
             n.clone(),
             TlsFiles {
@@ -117,4 +130,49 @@ pub fn write_lab(
         ));
     }
     Ok(out)
+}
+
+/// Writes a private key with mode 0600 from its creation on (never readable by others).
+fn write_private(path: &Path, text: &str) -> Result<(), BusError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let err = |e| BusError::io(format!("write {}", path.display()), e);
+    let _ = std::fs::remove_file(path);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(err)?;
+    f.write_all(text.as_bytes()).map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn certs_keys_are_private() {
+        let dir = tempfile::tempdir().unwrap();
+        let members = vec![
+            ("robot".to_string(), vec!["10.0.0.1".to_string()]),
+            ("fusion".to_string(), Vec::new()),
+        ];
+        let files = write_lab_members(dir.path(), &members).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&dir.path().join("ca.key")), 0o600);
+        for (name, f) in &files {
+            assert_eq!(mode(&f.key), 0o600, "{name}");
+            assert!(
+                std::fs::read_to_string(&f.cert)
+                    .unwrap()
+                    .contains("BEGIN CERTIFICATE")
+            );
+        }
+        // Written again over the old ones (a rotation into the same directory).
+        write_lab_members(dir.path(), &members).unwrap();
+        assert_eq!(mode(&dir.path().join("fusion.key")), 0o600);
+    }
 }

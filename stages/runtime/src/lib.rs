@@ -6,7 +6,7 @@
 //!   stage uses no CPU.
 //! - [`zen`]: Zenoh between hosts, carrying the same bytes. Multicast scouting is always off;
 //!   peers connect by explicit endpoints, optionally with mutual TLS ([`certs`]) and access
-//!   control ([`zen::Acl`]).
+//!   control derived from the pipeline's graph ([`acl`]).
 //! - [`placement`]: which of the two an edge uses, from where its ends run.
 //! - [`names`]: every service name and key expression, under a per-pipeline namespace.
 //!
@@ -14,6 +14,7 @@
 //! on iceoryx2 0.10, so the runtime puts a cross-host edge on Zenoh itself (the same bytes as
 //! iceoryx2 carries, so no translation is needed).
 
+pub mod acl;
 pub mod certs;
 mod error;
 pub mod inbox;

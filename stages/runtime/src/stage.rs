@@ -178,7 +178,8 @@ impl Endpoints {
                 ca: d.join("ca.pem"),
                 cert: d.join(format!("{stage}.pem")),
                 key: d.join(format!("{stage}.key")),
-                verify_name: false,
+                // The router's certificate must name the address dialled (its host's endpoint).
+                verify_name: true,
             });
             let opts = ZenohOptions {
                 listen: args.zenoh_listen.clone(),

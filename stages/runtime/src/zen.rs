@@ -38,12 +38,11 @@ pub struct TlsFiles {
     pub verify_name: bool,
 }
 
-/// Access control: only peers whose certificate common name is listed may put into the
-/// pipeline's key space (or reply to its queries); everyone connected may subscribe.
-/// Needs TLS, which is what authenticates the names.
+/// Access control: what each certificate name may do on this session's links (see
+/// [`crate::acl`]; anything not allowed is denied). Needs TLS, which authenticates the names.
 #[derive(Debug, Clone)]
 pub struct Acl {
-    pub stage_common_names: Vec<String>,
+    pub members: Vec<crate::acl::Member>,
 }
 
 /// The largest message the low-latency transport is allowed to carry here. Zenoh's
@@ -185,38 +184,7 @@ impl ZenohOptions {
 }
 
 fn acl_json(ns: &Namespace, acl: &Acl) -> String {
-    let space = ns.zenoh_space();
-    serde_json::json!({
-        "enabled": true,
-        "default_permission": "deny",
-        "rules": [
-            {
-                "id": "everyone",
-                "messages": ["declare_subscriber", "query", "declare_queryable",
-                             "liveliness_token", "liveliness_query",
-                             "declare_liveliness_subscriber"],
-                "flows": ["egress", "ingress"],
-                "permission": "allow",
-                "key_exprs": ["**"],
-            },
-            {
-                "id": "stages-write",
-                "messages": ["put", "delete", "reply"],
-                "flows": ["egress", "ingress"],
-                "permission": "allow",
-                "key_exprs": [space],
-            },
-        ],
-        "subjects": [
-            { "id": "anyone" },
-            { "id": "stages", "cert_common_names": acl.stage_common_names },
-        ],
-        "policies": [
-            { "rules": ["everyone"], "subjects": ["anyone"] },
-            { "rules": ["stages-write"], "subjects": ["stages"] },
-        ],
-    })
-    .to_string()
+    crate::acl::config(ns, &acl.members).to_string()
 }
 
 /// One stage's Zenoh session in a namespace, with its liveliness token.

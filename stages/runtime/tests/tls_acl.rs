@@ -1,13 +1,17 @@
 #![allow(clippy::unwrap_used)]
-//! Zenoh with mutual TLS and access control: a stage with a lab certificate connects and
-//! publishes; a peer without a certificate cannot connect; a peer with a valid certificate
-//! whose name is not one of the stages connects but cannot publish into the pipeline.
+//! Zenoh with mutual TLS and the access control derived from the graph (`poserefer_runtime::acl`): a stage with
+//! its lab certificate connects and publishes its own topics; the same stage cannot publish
+//! another stage's topic; a plain TCP peer cannot connect; a peer with a valid certificate
+//! whose name is not one of the stages connects but cannot publish into the pipeline. (The
+//! refusals across hosts, with real processes and the launcher's routers, are in
+//! `tests/tests/pipeline.rs`.)
 
 mod common;
 
 use std::time::Duration;
 
 use common::free_port;
+use poserefer_runtime::acl::Member;
 use poserefer_runtime::certs::write_lab;
 use poserefer_runtime::messages::example as ex;
 use poserefer_runtime::zen::{Acl, TlsFiles, ZenohBus, ZenohOptions};
@@ -16,7 +20,7 @@ use poserefer_runtime::{Bus, Namespace, Publish, Subscribe, topics};
 #[test]
 fn only_certified_stages_connect_and_publish() {
     let dir = tempfile::tempdir().unwrap();
-    let names: Vec<String> = ["fusion", "affordance", "intruder"]
+    let names: Vec<String> = ["scorer", "fusion", "affordance", "intruder"]
         .iter()
         .map(|s| s.to_string())
         .collect();
@@ -25,21 +29,23 @@ fn only_certified_stages_connect_and_publish() {
     let ns = Namespace::unique("tls");
     let port = free_port();
     let ep = format!("tls/localhost:{port}");
+    // The listening side enforces the rules, as a host's router does.
     let acl = Acl {
-        stage_common_names: vec!["fusion".into(), "affordance".into()],
+        members: vec![Member::stage("fusion"), Member::stage("affordance")],
     };
     let opts = |n: &str, listen: bool| ZenohOptions {
         listen: if listen { vec![ep.clone()] } else { vec![] },
         connect: if listen { vec![] } else { vec![ep.clone()] },
         tls: Some(tls(n)),
-        acl: Some(acl.clone()),
+        acl: listen.then(|| acl.clone()),
         ..ZenohOptions::default()
     };
-    let fusion = ZenohBus::open(&ns, "fusion", &opts("fusion", true)).unwrap();
-    let mut sub = fusion.subscriber(topics::DECISIONS).unwrap();
+    let scorer = ZenohBus::open(&ns, "scorer", &opts("scorer", true)).unwrap();
+    let mut sub = scorer.subscriber(topics::DECISIONS).unwrap();
+    let mut pose_sub = scorer.subscriber(topics::POSE_SCORES).unwrap();
 
-    // A stage with its certificate: connects and publishes.
-    let stage = ZenohBus::open(&ns, "affordance", &opts("affordance", false)).unwrap();
+    // A stage with its certificate: connects and publishes its own topic.
+    let stage = ZenohBus::open(&ns, "fusion", &opts("fusion", false)).unwrap();
     assert!(
         stage.wait_for_peers(1, Duration::from_secs(10)),
         "the stage did not connect"
@@ -74,13 +80,40 @@ fn only_certified_stages_connect_and_publish() {
         "plain TCP connected"
     );
 
+    // Another stage's certificate: its own topic gets through, fusion's does not.
+    let affordance = ZenohBus::open(&ns, "affordance", &opts("affordance", false)).unwrap();
+    assert!(affordance.wait_for_peers(1, Duration::from_secs(10)));
+    let mut own = affordance.publisher(topics::POSE_SCORES).unwrap();
+    let mut not_own = affordance.publisher(topics::DECISIONS).unwrap();
+    let mut got = None;
+    for _ in 0..50 {
+        own.publish(&ex::pose_scores(1)).unwrap();
+        not_own.publish(&ex::decision(9)).unwrap();
+        got = pose_sub.recv(Duration::from_millis(100)).unwrap();
+        if got.is_some() {
+            break;
+        }
+    }
+    assert!(got.is_some(), "affordance's own pose scores did not arrive");
+    for _ in 0..20 {
+        not_own.publish(&ex::decision(9)).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        sub.recv(Duration::from_millis(500)).unwrap().is_none(),
+        "affordance's certificate published fusion's decisions"
+    );
+
     // A valid certificate, but not a stage: connects, its puts are dropped.
     let intruder = ZenohBus::open(
         &ns,
         "intruder",
         &ZenohOptions {
             connect: vec![ep.clone()],
-            tls: Some(tls("intruder")),
+            tls: Some(TlsFiles {
+                verify_name: false,
+                ..tls("intruder")
+            }),
             ..ZenohOptions::default()
         },
     )

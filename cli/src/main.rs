@@ -42,6 +42,9 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Train and evaluate every configuration over seeds; write the paper's tables and plots.
     Reproduce(cmd::reproduce::Args),
+    /// Draw the paper's Figure 1 for one reference: the room, the speaker, the rays, the target
+    /// and (with a bundle) the five best candidates with each pathway's scores.
+    Show(cmd::show::Args),
     /// Start the stages a launch file puts on this host, keep them up, stop them on Ctrl-C.
     Launch(cmd::launch::Args),
     /// Control a running pipeline through its launcher (restart, stop, start a stage).
@@ -90,6 +93,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Show(args) => cmd::show::run(args),
         Command::Launch(args) => cmd::launch::run(args),
         Command::Ctl(args) => cmd::ctl::run(args),
         Command::Observe(args) => cmd::observe::run(args),

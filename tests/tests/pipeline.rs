@@ -1310,3 +1310,131 @@ fn bench_quick_writes_every_section_and_its_report() {
         assert!(written.contains(heading), "{heading}: {written}");
     }
 }
+
+/// `poserefer show` draws the paper's Figure 1 for a reference: the room's boxes with their
+/// categories, the skeleton, both arms' rays and the head's, the utterance with its phrase
+/// marked, the target, and with a bundle the five best candidates with each pathway's scores.
+/// Bad input is refused with what was wrong.
+#[test]
+fn show_draws_figure_one_for_a_reference() {
+    let f = fixture();
+    let decided = eval(f, &f.standin, "PT_minilm", false);
+    let (id, decision) = decided.iter().next().unwrap();
+    let record: Value = std::fs::read_to_string(f.standin.join("annotations/references.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .find(|r| r["reference_id"] == id.as_str())
+        .unwrap();
+    let out = f.root.join("figure1.svg");
+    let mut c = poserefer();
+    c.args(["show", "--data"])
+        .arg(&f.standin)
+        .args(["--ref", id, "--config", "PT_minilm", "--bundle"])
+        .arg(&f.bundle)
+        .arg("--out")
+        .arg(&out);
+    ok(&run(c, Duration::from_secs(300)), "show");
+    let svg = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        svg.starts_with("<svg") || svg.contains("<svg"),
+        "not an SVG"
+    );
+    let target = record["object_id"].as_str().unwrap();
+    for needle in [
+        id.as_str(),
+        &format!("target: {target}"),
+        &format!("[{}]", record["phrase"].as_str().unwrap()),
+        "top-5 of PT_minilm",
+        "left arm",
+        "right arm",
+        "head",
+        "from above",
+        "in perspective",
+    ] {
+        assert!(
+            svg.contains(&xml_escaped(needle)),
+            "the picture lacks {needle:?}"
+        );
+    }
+    // The five it lists are the fused model's first five, as eval ranks them.
+    let ranked: Vec<&str> = decision["ranked"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .take(5)
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    for (i, cand) in ranked.iter().enumerate() {
+        assert!(
+            svg.contains(&xml_escaped(&format!("{}. ", i + 1)))
+                && svg.contains(&xml_escaped(&format!("({cand}):"))),
+            "rank {} ({cand}) missing",
+            i + 1
+        );
+    }
+    // Bones, rays and box edges are lines: many of them.
+    assert!(
+        svg.matches("<polyline").count() > 100,
+        "too few lines drawn"
+    );
+
+    // Without a bundle: the scene alone, saying how to get the scores.
+    let bare = f.root.join("figure1-bare.svg");
+    let mut c = poserefer();
+    c.args(["show", "--data"])
+        .arg(&f.standin)
+        .args(["--ref", id, "--out"])
+        .arg(&bare);
+    ok(&run(c, Duration::from_secs(120)), "show without a bundle");
+    assert!(
+        std::fs::read_to_string(&bare)
+            .unwrap()
+            .contains("pass --bundle")
+    );
+
+    // Bad input: named, never a panic.
+    for (args, needle) in [
+        (vec!["--ref", "no-such-reference"], "no record has this id"),
+        (
+            vec![
+                "--ref",
+                id.as_str(),
+                "--config",
+                "NoSuchConfig",
+                "--bundle",
+                f.bundle.to_str().unwrap(),
+            ],
+            "NoSuchConfig",
+        ),
+    ] {
+        let mut c = poserefer();
+        c.args(["show", "--data"])
+            .arg(&f.standin)
+            .args(&args)
+            .arg("--out")
+            .arg(f.root.join("bad.svg"));
+        let o = run(c, Duration::from_secs(120));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(needle) && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+    let mut c = poserefer();
+    c.args(["show", "--data"])
+        .arg(&f.standin)
+        .args(["--ref", id, "--out"])
+        .arg(f.root.join("figure1.png"));
+    let o = run(c, Duration::from_secs(120));
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("SVG"));
+}
+
+/// Text as an SVG file holds it.
+fn xml_escaped(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&#39;")
+}

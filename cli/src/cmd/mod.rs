@@ -13,6 +13,7 @@ pub mod observe;
 pub mod reproduce;
 pub mod router;
 pub mod run;
+pub mod show;
 pub mod stage;
 pub mod synth;
 pub mod train;

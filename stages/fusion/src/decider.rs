@@ -165,6 +165,8 @@ struct Pathway {
     gone_since: Option<Instant>,
     /// It was alive at some point (else it never announced itself: absent at once).
     seen_alive: bool,
+    /// Its health said "running" at some point (it announced itself on the health topic).
+    announced: bool,
     heard: Option<Instant>,
     /// The index of the latest cue it scored.
     progress: Option<u64>,
@@ -186,9 +188,10 @@ impl Pathway {
                 .heard
                 .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after);
         // Never announced and never heard from: absent at once (an ablated pathway). One
-        // whose scores came is there, whatever liveness says yet (a remote host's liveliness
-        // can trail its data): absent only once gone for the grace.
-        let known = self.seen_alive || !self.seq.is_empty();
+        // whose scores or whose "running" came is there, whatever liveness says yet (a remote
+        // host's liveliness can trail its data, and the replays start on that "running"):
+        // absent only once gone for the grace.
+        let known = self.seen_alive || self.announced || !self.seq.is_empty();
         let gone = !self.alive
             && (!known
                 || self
@@ -347,9 +350,11 @@ impl Decider {
         p.alive = alive;
     }
 
-    /// A heartbeat of a pathway came (real time).
+    /// A "running" health (a heartbeat) of a pathway came.
     pub fn heard(&mut self, w: Which, now: Instant) {
-        self.pathway(w).heard = Some(now);
+        let p = self.pathway(w);
+        p.heard = Some(now);
+        p.announced = true;
     }
 
     /// Whether a pathway counts as there now (alive, and in real time heard from lately).
@@ -465,9 +470,14 @@ impl Decider {
 
     /// Everything that can be decided now, in cue order, then the end marks that follow.
     pub fn decide(&mut self, now: Instant, gate: &dyn Gate) -> anyhow::Result<Vec<Output>> {
-        // A pathway that scored but that liveness has not shown: its grace runs from now.
+        // A pathway that scored or said "running" but that liveness has not shown: its grace
+        // runs from now.
         for p in [&mut self.pose, &mut self.text] {
-            if !p.alive && !p.seen_alive && !p.seq.is_empty() && p.gone_since.is_none() {
+            if !p.alive
+                && !p.seen_alive
+                && (p.announced || !p.seq.is_empty())
+                && p.gone_since.is_none()
+            {
                 p.gone_since = Some(now);
             }
         }

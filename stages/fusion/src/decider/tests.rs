@@ -596,3 +596,40 @@ fn a_pathway_whose_scores_come_before_its_liveliness_is_waited_for() {
         Some(Mode::PoseOnly)
     );
 }
+
+#[test]
+fn a_pathway_whose_running_comes_before_its_liveliness_is_waited_for() {
+    // The text-encoder on another host: its "running" health reached the replays (which then
+    // started) and fusion, but its liveliness token has not reached fusion yet.
+    let t0 = Instant::now();
+    let mut r = rules(false);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    d.set_alive(Which::Pose, true, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 3, 0));
+    assert!(
+        decisions(&d.decide(t0, &SumGate).unwrap()).is_empty(),
+        "decided without a pathway that said it runs"
+    );
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    assert_eq!(
+        decisions(&d.decide(t0 + Duration::from_millis(10), &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // It never shows alive nor scores again: absent once the grace is over, never waited for
+    // forever.
+    d.on_cue(cue(REC, "r2", 7, 1), t0);
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 3, 1));
+    assert!(decisions(&d.decide(t0 + Duration::from_millis(500), &SumGate).unwrap()).is_empty());
+    assert_eq!(
+        decisions(
+            &d.decide(t0 + Duration::from_millis(1100), &SumGate)
+                .unwrap()
+        )[0]
+        .mode,
+        Some(Mode::PoseOnly)
+    );
+}

@@ -72,6 +72,7 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
             "P_cat",
             "T",
             "T_minilm",
+            "MiniLM_zero_shot",
             "PT_nocat",
             "PT",
             "PT_minilm",
@@ -79,6 +80,22 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
             "PT_minilm_gated"
         ]
     );
+    // The recipe says what made the tables.
+    let recipe = &t1["recipe"];
+    assert_eq!(recipe["seeds"], 2);
+    assert_eq!(recipe["epochs"], 2);
+    assert!(
+        recipe["dataset_hash"]
+            .as_str()
+            .is_some_and(|h| h.len() == 64),
+        "{recipe}"
+    );
+    assert!(
+        recipe["wall_s"].as_f64().is_some_and(|w| w > 0.0),
+        "{recipe}"
+    );
+    // The zero-shot baseline is the same for every seed: its sd is 0.
+    assert_eq!(rows["MiniLM_zero_shot"]["top1"]["std"].as_f64(), Some(0.0));
     for (name, r) in rows {
         for k in ["top1", "top5"] {
             let m = r[k]["mean"].as_f64().unwrap();
@@ -141,7 +158,18 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
     assert_eq!(types, ["exact", "pronominal", "part"]);
     let tt = read_json(&a.join("ttests.json"));
     let tests = tt["tests"].as_array().unwrap();
-    assert_eq!(tests.len(), 4);
+    assert_eq!(
+        tests.len(),
+        6,
+        "the paper's four and the two the findings need"
+    );
+    let findings = read_json(&a.join("findings.json"));
+    assert_eq!(findings["findings"].as_array().unwrap().len(), 8);
+    assert!(
+        std::fs::read_to_string(a.join("findings.md"))
+            .unwrap()
+            .contains("| gate flip |")
+    );
     assert!(tests.iter().all(|t| t["df"].as_f64() == Some(1.0)));
     assert!(
         read_json(&a.join("oracle.json"))["top1"]["mean"]
@@ -156,14 +184,19 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
             "{plot}"
         );
     }
-    // Same seeds, same tables and the same bundles, bit for bit.
-    for f in [
-        "table1.json",
-        "table2.json",
-        "table3.json",
-        "oracle.json",
-        "ttests.json",
-    ] {
+    // Same seeds, same tables and the same bundles, bit for bit (table 1 but for its recipe,
+    // which has the run's wall time and output directory).
+    let without_recipe = |p: &Path| {
+        let mut t = read_json(&p.join("table1.json"));
+        t.as_object_mut().unwrap().remove("recipe");
+        t
+    };
+    assert_eq!(
+        without_recipe(&a),
+        without_recipe(&b),
+        "table1.json differs"
+    );
+    for f in ["table2.json", "table3.json", "oracle.json", "ttests.json"] {
         assert_eq!(
             std::fs::read(a.join(f)).unwrap(),
             std::fs::read(b.join(f)).unwrap(),

@@ -856,16 +856,23 @@ fn intruders_are_refused_and_change_no_decision() {
         ));
     }
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
-    let mut ws = two.launch(f, false, &f.short, "4", &[]);
+    // At full speed: decisions then depend on event time and liveness alone, not on how the
+    // intruders' load delays a heartbeat, so they must equal the offline evaluator's. The
+    // intruders dial (and retry) from before the routers exist, so they are connected before
+    // the replays start.
+    let mut ws = two.launch(f, false, &f.short, "0", &[]);
     let out_s = out.display().to_string();
     let mut robot = two.launch(
         f,
         true,
         &f.short,
-        "4",
+        "0",
         &["--until-done", "--decisions-out", &out_s],
     );
     let status = robot.wait(Duration::from_secs(300));
+    // What each intruder had seen by the time the run ended (a line a second): an admitted
+    // one had its session during the run, not only after it.
+    let by_the_end: Vec<String> = intruders.iter().map(|(_, _, p)| p.stdout_text()).collect();
     ws.stop();
     assert!(
         status.success(),
@@ -873,6 +880,13 @@ fn intruders_are_refused_and_change_no_decision() {
         robot.stderr_text(),
         ws.stderr_text()
     );
+    for ((what, admitted, _), seen) in intruders.iter().zip(&by_the_end) {
+        assert_eq!(
+            seen.contains("\"connected\":true"),
+            *admitted,
+            "{what}: by the end of the run it had said: {seen}"
+        );
+    }
     for (what, admitted, mut p) in intruders {
         assert!(
             p.running(),

@@ -13,7 +13,9 @@
 //! | iceoryx2 node of a stage | `poserefer/<ns>/<stage>` |
 //! | Zenoh key of a topic | `poserefer/<ns>/<topic>` |
 //! | Zenoh liveliness token of a stage | `poserefer/<ns>/alive/<stage>` |
-//! | the pipeline's whole Zenoh key space (access control) | `poserefer/<ns>/**` |
+//!
+//! Access control ([`crate::acl`]) names each topic's key and each stage's token exactly; no
+//! rule covers the whole key space.
 
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -129,11 +131,6 @@ impl Namespace {
     /// The prefix of liveliness keys, to recover a stage name from a token's key.
     pub fn zenoh_alive_prefix(&self) -> String {
         format!("{ROOT}/{}/alive/", self.0)
-    }
-
-    /// The namespace's whole key space.
-    pub fn zenoh_space(&self) -> String {
-        format!("{ROOT}/{}/**", self.0)
     }
 }
 
@@ -293,6 +290,5 @@ mod tests {
         assert_eq!(ns.zenoh_key("scene"), "poserefer/p1/scene");
         assert_eq!(ns.zenoh_alive("fusion"), "poserefer/p1/alive/fusion");
         assert!(ns.iox_node("fusion").starts_with(&ns.iox_node_prefix()));
-        assert_eq!(ns.zenoh_space(), "poserefer/p1/**");
     }
 }

@@ -711,12 +711,7 @@ fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_deci
         peer.stderr_text()
     );
     // Counted: each reading stage's summary (printed on exit) has its decode errors.
-    let summaries: Vec<Value> = [robot.stdout_text(), ws.stdout_text()]
-        .iter()
-        .flat_map(|t| t.lines().map(str::to_owned).collect::<Vec<_>>())
-        .filter_map(|l| serde_json::from_str::<Value>(&l).ok())
-        .filter(|v| v.get("decode_errors").is_some())
-        .collect();
+    let summaries = stage_summaries(&[&robot, &ws]);
     let errors = |stage: &str| {
         summaries
             .iter()
@@ -903,12 +898,7 @@ fn intruders_are_refused_and_change_no_decision() {
         assert!(v["sent"].as_u64().unwrap() > 100, "{what}: {v}");
     }
     // Nothing got through: no stage read a single invalid message.
-    let summaries: Vec<Value> = [robot.stdout_text(), ws.stdout_text()]
-        .iter()
-        .flat_map(|t| t.lines().map(str::to_owned).collect::<Vec<_>>())
-        .filter_map(|l| serde_json::from_str::<Value>(&l).ok())
-        .filter(|v| v.get("decode_errors").is_some())
-        .collect();
+    let summaries = stage_summaries(&[&robot, &ws]);
     assert!(
         summaries.iter().any(|v| v["stage"] == "text-encoder"),
         "no text-encoder summary: {summaries:?}"
@@ -926,6 +916,22 @@ fn intruders_are_refused_and_change_no_decision() {
         assert_eq!(d["mode"], "fused", "{id}");
         same(d, &offline[id]);
     }
+}
+
+/// The exit summaries (one JSON line each, with `decode_errors`) the launchers printed of
+/// their stages.
+fn stage_summaries(launchers: &[&Stoppable]) -> Vec<Value> {
+    launchers
+        .iter()
+        .flat_map(|l| {
+            l.stdout_text()
+                .lines()
+                .map(str::to_owned)
+                .collect::<Vec<_>>()
+        })
+        .filter_map(|l| serde_json::from_str::<Value>(&l).ok())
+        .filter(|v| v.get("decode_errors").is_some())
+        .collect()
 }
 
 /// The references of the first `n` recordings (in id order) of a dataset's offline decisions.

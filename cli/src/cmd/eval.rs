@@ -17,6 +17,7 @@ use poserefer_method::model::eval::{Decision, decision, hit, random_hit, zero_sh
 use poserefer_method::model::runner::{
     RunError, Scoring, align_categories, evaluate_with, fallback_pathways, needs_motion,
 };
+use poserefer_method::model::train::Scored;
 use poserefer_method::model::{Mode, ModelKind, Prepared};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -93,17 +94,19 @@ fn mode_of(name: &str, kind: ModelKind, only: Option<Only>) -> anyhow::Result<Mo
 /// The name the zero-shot baseline's results and decisions carry.
 pub const ZERO_SHOT: &str = "MiniLM_zero_shot";
 
+/// The share of `scored` whose target is among the first `k` (0 when nothing was scored).
+fn top_k(prep: &Prepared, scored: &[Scored], k: usize) -> f64 {
+    let hits = scored
+        .iter()
+        .filter(|s| hit(&s.scores, prep.samples[s.sample].target, k))
+        .count();
+    hits as f64 / scored.len().max(1) as f64
+}
+
 /// The zero-shot baseline's summary entry and decisions.
 fn zero_shot_result(prep: &Prepared) -> (serde_json::Value, Vec<Line>) {
     let scored = zero_shot(prep);
-    let n = scored.len().max(1) as f64;
-    let t = |k| {
-        scored
-            .iter()
-            .filter(|s| hit(&s.scores, prep.samples[s.sample].target, k))
-            .count() as f64
-            / n
-    };
+    let t = |k| top_k(prep, &scored, k);
     let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);
     let result = serde_json::json!({
         "config": ZERO_SHOT,
@@ -256,14 +259,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             let t5: f64 = scored.iter().map(|s| random_hit(s.scores.len(), 5)).sum();
             (t1 / n, t5 / n)
         } else {
-            let t = |k| {
-                scored
-                    .iter()
-                    .filter(|s| hit(&s.scores, prep.samples[s.sample].target, k))
-                    .count() as f64
-                    / n
-            };
-            (t(1), t(5))
+            (top_k(prep, &scored, 1), top_k(prep, &scored, 5))
         };
         // No reference scored: no accuracy (null), rather than a 0% that looks measured.
         let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);

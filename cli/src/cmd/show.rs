@@ -18,7 +18,7 @@ use poserefer_method::dataset::{Dataset, Reference};
 use poserefer_method::geometry::Vec3;
 use poserefer_method::model::bundle::{Manifest, ModelChoice};
 use poserefer_method::model::runner::{Scoring, evaluate_with};
-use poserefer_method::model::{Mode, ModelKind};
+use poserefer_method::model::{Mode, ModelKind, Prepared};
 use poserefer_method::skeleton::joint;
 
 #[derive(Debug, clap::Args)]
@@ -64,9 +64,22 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.out.display()
         );
     }
-    let data = Dataset::load(&a.data)
-        .with_context(|| format!("reading the dataset at {}", a.data.display()))?;
-    let filtered = data.filter();
+    // With a bundle the data is loaded (and prepared) once, for the picture and the scores.
+    let loaded = match &a.bundle {
+        Some(_) => Some(super::common::load(&a.data, a.model_dir.clone())?),
+        None => None,
+    };
+    let plain;
+    let (data, filtered) = match &loaded {
+        Some(l) => (&l.data, &l.filtered),
+        None => {
+            let d = Dataset::load(&a.data)
+                .with_context(|| format!("reading the dataset at {}", a.data.display()))?;
+            let f = d.filter();
+            plain = (d, f);
+            (&plain.0, &plain.1)
+        }
+    };
     let Some(r) = filtered
         .references
         .iter()
@@ -85,21 +98,19 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.data.display()
         );
     };
-    let scores = match &a.bundle {
-        Some(b) => Some(score(&a, b)?),
-        None => None,
+    let scores = match (&a.bundle, &loaded) {
+        (Some(b), Some(l)) => Some(score(&a, b, &l.prep)?),
+        _ => None,
     };
-    draw(&data, &r, scores.as_ref(), &a.out)?;
+    draw(data, &r, scores.as_ref(), &a.out)?;
     eprintln!("wrote {} ({})", a.out.display(), a.reference);
     Ok(ExitCode::SUCCESS)
 }
 
 /// The reference's candidates by the bundle's configuration: fused, then each pathway alone.
-fn score(a: &Args, bundle: &Path) -> anyhow::Result<Scores> {
+fn score(a: &Args, bundle: &Path, prep: &Prepared) -> anyhow::Result<Scores> {
     let manifest = Manifest::read(bundle)?;
     let entry = manifest.config_entry(&a.config)?;
-    let loaded = super::common::load(&a.data, a.model_dir.clone())?;
-    let prep = &loaded.prep;
     let Some(sample) = prep
         .samples
         .iter()
@@ -188,6 +199,9 @@ struct Scene<'a> {
     boxes: Vec<Drawn<'a>>,
     bones: Vec<(Vec3, Vec3)>,
     rays: Vec<(Vec3, Vec3, RGBColor, &'static str)>,
+    /// The speaker's pelvis and the way the perspective camera looks.
+    pelvis: Vec3,
+    look: Vec3,
 }
 
 fn scene<'a>(
@@ -241,7 +255,23 @@ fn scene<'a>(
             rays.push((o, o + d * RAY_M, colour, name));
         }
     }
-    Ok(Scene { boxes, bones, rays })
+    // The camera stands behind the speaker and looks past them at the target, so both are in
+    // view (the body's own facing is the listener's way, often far from the target).
+    let (pelvis, facing) =
+        body_ray(motion, t).unwrap_or((motion.joint(t, joint::PELVIS), Vec3::z()));
+    let toward = v3(target.center) - pelvis;
+    let look = if Vec3::new(toward.x, 0.0, toward.z).norm() > 0.3 {
+        toward
+    } else {
+        facing
+    };
+    Ok(Scene {
+        boxes,
+        bones,
+        rays,
+        pelvis,
+        look,
+    })
 }
 
 fn draw(data: &Dataset, r: &Reference, scores: Option<&Scores>, out: &Path) -> anyhow::Result<()> {
@@ -252,22 +282,7 @@ fn draw(data: &Dataset, r: &Reference, scores: Option<&Scores>, out: &Path) -> a
     let (views, caption) = root.split_vertically(720);
     let (top, side) = views.split_horizontally(760);
     top_down(&top, &s).map_err(|e| fail(&e))?;
-    let motion = data.recordings[r.recording]
-        .motion
-        .as_ref()
-        .ok_or_else(|| anyhow::anyhow!("no motion"))?;
-    let t = r.hold_frame.min(motion.frames.saturating_sub(1));
-    // The camera stands behind the speaker and looks past them at the target, so both are in
-    // view (the body's own facing is the listener's way, often far from the target).
-    let (pelvis, facing) =
-        body_ray(motion, t).unwrap_or((motion.joint(t, joint::PELVIS), Vec3::z()));
-    let toward = v3(data.rooms[r.room].objects[r.target].center) - pelvis;
-    let look = if Vec3::new(toward.x, 0.0, toward.z).norm() > 0.3 {
-        toward
-    } else {
-        facing
-    };
-    perspective(&side, &s, pelvis, look).map_err(|e| fail(&e))?;
+    perspective(&side, &s).map_err(|e| fail(&e))?;
     text(&caption, data, r, scores).map_err(|e| fail(&e))?;
     root.present().map_err(|e| fail(&e))?;
     Ok(())
@@ -399,13 +414,8 @@ impl Camera {
     }
 }
 
-fn perspective(
-    area: &DrawingArea<SVGBackend<'_>, Shift>,
-    s: &Scene<'_>,
-    pelvis: Vec3,
-    facing: Vec3,
-) -> DrawResult {
-    let cam = Camera::behind(pelvis, facing);
+fn perspective(area: &DrawingArea<SVGBackend<'_>, Shift>, s: &Scene<'_>) -> DrawResult {
+    let cam = Camera::behind(s.pelvis, s.look);
     let mut chart = ChartBuilder::on(area)
         .caption(
             "in perspective, from behind the speaker",

@@ -45,6 +45,9 @@ enum Command {
     /// Draw the paper's Figure 1 for one reference: the room, the speaker, the rays, the target
     /// and (with a bundle) the five best candidates with each pathway's scores.
     Show(cmd::show::Args),
+    /// Feed a recording (MCAP) back into the stages in place of the two replays; with
+    /// --launch, start the rest of the pipeline too.
+    Replay(cmd::replay::Args),
     /// Start the stages a launch file puts on this host, keep them up, stop them on Ctrl-C.
     Launch(cmd::launch::Args),
     /// Control a running pipeline through its launcher (restart, stop, start a stage).
@@ -74,7 +77,7 @@ fn main() -> std::process::ExitCode {
     // otherwise (see `stage::prepare_process`).
     unsafe {
         match cli.command {
-            Command::Stage(_) | Command::BusPeer { .. } => {
+            Command::Stage(_) | Command::BusPeer { .. } | Command::Replay(_) => {
                 poserefer_runtime::stage::prepare_process()
             }
             _ => one_candle_thread(),
@@ -94,6 +97,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
         Command::Show(args) => cmd::show::run(args),
+        Command::Replay(args) => cmd::replay::run(args),
         Command::Launch(args) => cmd::launch::run(args),
         Command::Ctl(args) => cmd::ctl::run(args),
         Command::Observe(args) => cmd::observe::run(args),

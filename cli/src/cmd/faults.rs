@@ -118,7 +118,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let stages: Vec<String> = if a.stages.is_empty() {
-        stage::ALL.iter().map(|s| s.to_string()).collect()
+        stage::CORE.iter().map(|s| s.to_string()).collect()
     } else {
         a.stages.clone()
     };

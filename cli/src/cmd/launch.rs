@@ -60,6 +60,14 @@ pub struct Args {
     /// resumes where this one stopped.
     #[arg(long)]
     pub state_dir: Option<PathBuf>,
+    /// Record every topic to this MCAP file (Foxglove opens it; `poserefer replay` replays
+    /// it): the recorder stage, added on this host when the file places none.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Serve the live view (Foxglove's WebSocket) on HOST:PORT, from the recorder stage
+    /// (added as for `--record`).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub live: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -458,7 +466,23 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     // SAFETY: umask only sets this process's file-creation mask (inherited by the stages); it
     // cannot fail and touches no memory.
     unsafe { libc::umask(PIPELINE_UMASK) };
-    let file = LaunchFile::read(&a.file)?;
+    let mut file = LaunchFile::read(&a.file)?;
+    if (a.record.is_some() || a.live.is_some())
+        && !file.stages.iter().any(|s| s.name == stage::RECORDER)
+    {
+        // First, as consumers go: the replays then wait for it too.
+        file.stages.insert(
+            0,
+            StageEntry {
+                name: stage::RECORDER.into(),
+                host: None,
+                args: Vec::new(),
+                restart: None,
+                cpus: Vec::new(),
+                nice: None,
+            },
+        );
+    }
     let host = a.host.clone().unwrap_or_else(local_host);
     if !file.hosts.is_empty() && !file.hosts.contains_key(&host) {
         anyhow::bail!(
@@ -533,7 +557,18 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         }
         inbox.wait(Duration::from_millis(50));
     };
-    stop_all(&mut l.stages, Duration::from_secs(5));
+    // The recorder last, so that it records the others' last words (their final metrics and
+    // "stopping" health) and then finishes its file.
+    l.stages.sort_by_key(|s| s.entry.name == stage::RECORDER);
+    let observers = l
+        .stages
+        .iter()
+        .filter(|s| s.entry.name == stage::RECORDER)
+        .count();
+    let split = l.stages.len() - observers;
+    let (stages, recorders) = l.stages.split_at_mut(split);
+    stop_all(stages, Duration::from_secs(5));
+    stop_all(recorders, Duration::from_secs(10));
     drop(router);
     eprintln!("launch: {}", status_line(&l.stages, &l.seen));
     Ok(outcome)
@@ -831,6 +866,14 @@ fn stage_flags(name: &str, a: &Args, state_dir: &Path) -> Vec<String> {
                 if a.speed.is_some_and(|s| s > 0.0) {
                     v.push("--realtime".into());
                 }
+            }
+        }
+        stage::RECORDER => {
+            if let Some(p) = &a.record {
+                put("--out", p.display().to_string());
+            }
+            if let Some(l) = &a.live {
+                put("--live", l.clone());
             }
         }
         stage::SCORER => {

@@ -190,6 +190,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         status_period: 2.0,
         set: Vec::new(),
         state_dir: None,
+        record: None,
+        live: None,
     })
     .context("launching the pipeline")?;
     if code != ExitCode::SUCCESS {

@@ -24,6 +24,8 @@ pub enum Stage {
     Fusion(poserefer_fusion::Args),
     /// Scores decisions against the ground truth; writes every decision.
     Scorer(poserefer_scorer::Args),
+    /// Writes every topic to an MCAP file and serves the live view (Foxglove).
+    Recorder(poserefer_recorder::Args),
 }
 
 /// Runs the stage; the caller prepared the process (`stage::prepare_process`).
@@ -35,6 +37,7 @@ pub fn run(stage: Stage) -> ExitCode {
         Stage::TextEncoder(a) => poserefer_text_encoder::run(a).map_err(Into::into),
         Stage::Fusion(a) => poserefer_fusion::run(a).map_err(Into::into),
         Stage::Scorer(a) => poserefer_scorer::run(a).map_err(Into::into),
+        Stage::Recorder(a) => poserefer_recorder::run(a).map_err(Into::into),
     })
 }
 

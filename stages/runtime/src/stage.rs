@@ -27,13 +27,26 @@ pub mod name {
     pub const TEXT_ENCODER: &str = "text-encoder";
     pub const FUSION: &str = "fusion";
     pub const SCORER: &str = "scorer";
-    pub const ALL: [&str; 6] = [
+    /// Writes every topic to an MCAP file and serves the live view (issue 17). An observer:
+    /// it runs only where a launch file places it, and no stage waits for it otherwise.
+    pub const RECORDER: &str = "recorder";
+    /// The stages every pipeline has (placed on this host unless said otherwise).
+    pub const CORE: [&str; 6] = [
         POSE_REPLAY,
         SPEECH_REPLAY,
         AFFORDANCE,
         TEXT_ENCODER,
         FUSION,
         SCORER,
+    ];
+    pub const ALL: [&str; 7] = [
+        POSE_REPLAY,
+        SPEECH_REPLAY,
+        AFFORDANCE,
+        TEXT_ENCODER,
+        FUSION,
+        SCORER,
+        RECORDER,
     ];
 }
 
@@ -42,30 +55,38 @@ pub mod name {
 pub const GRAPH: &[(&str, &[&str], &[&str])] = {
     use name::*;
     &[
-        ("pose-frames", &[POSE_REPLAY], &[AFFORDANCE]),
-        ("pose-end", &[POSE_REPLAY], &[AFFORDANCE]),
-        ("scene", &[POSE_REPLAY], &[AFFORDANCE, TEXT_ENCODER, FUSION]),
+        ("pose-frames", &[POSE_REPLAY], &[AFFORDANCE, RECORDER]),
+        ("pose-end", &[POSE_REPLAY], &[AFFORDANCE, RECORDER]),
+        (
+            "scene",
+            &[POSE_REPLAY],
+            &[AFFORDANCE, TEXT_ENCODER, FUSION, RECORDER],
+        ),
         (
             "cues",
             &[SPEECH_REPLAY],
-            &[AFFORDANCE, TEXT_ENCODER, FUSION],
+            &[AFFORDANCE, TEXT_ENCODER, FUSION, RECORDER],
         ),
         (
             "cues-end",
             &[SPEECH_REPLAY],
-            &[AFFORDANCE, TEXT_ENCODER, FUSION],
+            &[AFFORDANCE, TEXT_ENCODER, FUSION, RECORDER],
         ),
-        ("ground-truth", &[SPEECH_REPLAY], &[SCORER]),
-        ("pose-scores", &[AFFORDANCE], &[FUSION]),
-        ("pose-scores-end", &[AFFORDANCE], &[FUSION]),
-        ("text-scores", &[TEXT_ENCODER], &[FUSION]),
-        ("text-scores-end", &[TEXT_ENCODER], &[FUSION]),
-        ("decisions", &[FUSION], &[SCORER]),
-        ("decisions-end", &[FUSION], &[SCORER]),
+        ("ground-truth", &[SPEECH_REPLAY], &[SCORER, RECORDER]),
+        ("pose-scores", &[AFFORDANCE], &[FUSION, RECORDER]),
+        ("pose-scores-end", &[AFFORDANCE], &[FUSION, RECORDER]),
+        ("text-scores", &[TEXT_ENCODER], &[FUSION, RECORDER]),
+        ("text-scores-end", &[TEXT_ENCODER], &[FUSION, RECORDER]),
+        ("decisions", &[FUSION], &[SCORER, RECORDER]),
+        ("decisions-end", &[FUSION], &[SCORER, RECORDER]),
         // Readiness: the replays wait for their readers' first "running" (sent once a stage
         // has made its subscriptions), wherever those run; fusion hears the pathways'
         // heartbeats (a hung pathway keeps its node but stops them).
-        ("health", &ALL, &[POSE_REPLAY, SPEECH_REPLAY, FUSION]),
+        (
+            "health",
+            &ALL,
+            &[POSE_REPLAY, SPEECH_REPLAY, FUSION, RECORDER],
+        ),
     ]
 };
 
@@ -110,7 +131,7 @@ impl BusArgs {
     pub fn placement(&self, me: &str) -> Result<Placement, BusError> {
         let host = self.host_name();
         let mut p = Placement::new();
-        for s in name::ALL {
+        for s in name::CORE {
             p = p.with(s, &host);
         }
         for entry in &self.place {
@@ -203,13 +224,19 @@ impl Endpoints {
     /// A publisher of `topic`, on each transport one of its readers needs.
     pub fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<Out<M>, BusError> {
         let (_, readers) = edge(topic.name());
-        let remote = readers
+        // Readers that run somewhere (an observer the launch file does not place runs nowhere).
+        let placed: Vec<&str> = readers
+            .iter()
+            .copied()
+            .filter(|r| self.placement.host_of(r).is_some())
+            .collect();
+        let remote = placed
             .iter()
             .any(|r| self.placement.edge(self.stage, r) == Some(Transport::Zenoh));
-        let local = readers.is_empty()
-            || readers
+        let local = placed.is_empty()
+            || placed
                 .iter()
-                .any(|r| self.placement.edge(self.stage, r) != Some(Transport::Zenoh));
+                .any(|r| self.placement.edge(self.stage, r) == Some(Transport::Iceoryx2));
         let iox = if local {
             Some(self.iox.publisher(topic)?)
         } else {
@@ -302,6 +329,8 @@ impl Endpoints {
             .iter()
             .flat_map(|t| edge(t).1.iter().copied())
             .collect();
+        // An observer (the recorder) is waited for only where the launch file placed it.
+        want.retain(|s| self.placement.host_of(s).is_some());
         want.sort_unstable();
         want.dedup();
         let mut missing: Vec<String> = want.iter().map(|s| s.to_string()).collect();

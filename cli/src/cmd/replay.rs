@@ -1,0 +1,416 @@
+//! `poserefer replay FILE.mcap [--speed S] [--launch FILE ...]`: a recording fed back into the
+//! stages in place of the two replays, as `ros2 bag play` does.
+//!
+//! This process is pose-replay and speech-replay at once: two endpoints under those stage
+//! names (so readiness, access control and fusion's view of its writers are as in a live run),
+//! each in a thread of its own that sends its topics from the file: the scene, frames and
+//! their end marks; the cues, their end marks and the ground truth. Messages go in the order
+//! the recorder got them, paced by its clock (log time) `S` times as fast; `--speed 0` sends
+//! as fast as the stages take them, and fusion then decides by event time and end marks, so a
+//! recorded run replays to the same decisions.
+//!
+//! End marks are held until every item their writer had sent before them has gone out again
+//! (a mark may overtake its last items on the wire, and so in the file), and carry this
+//! process's sequences, as a mark must for its readers to know they have everything.
+//!
+//! With `--launch FILE` it also starts the rest of the pipeline (a launch file without the
+//! replays, such as `launch/replay.toml`) and ends with it: `--until-done` stops it once every
+//! reference has its decision.
+
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use poserefer_messages::{self as msg, Wire};
+use poserefer_recorder::file::WIRE_ENCODING;
+use poserefer_recorder::read::{Recorded, scan};
+use poserefer_runtime::stage::{BusArgs, Endpoints, Metrics, Out, name as stage, sleep_until};
+use poserefer_runtime::{Message, Topic, shutdown, topics};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The recording (`poserefer launch --record FILE` or the recorder stage made it).
+    pub file: PathBuf,
+    /// 1 = as recorded, 2 = twice as fast, 0 = as fast as the stages take it.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Wait this long (seconds) for the stages that read the replays to be up.
+    #[arg(long, default_value_t = 60.0)]
+    pub wait_for_readers_s: f64,
+    /// Also launch the rest of the pipeline from this file (one without the replays:
+    /// `launch/replay.toml`), with the flags below, and end when it ends.
+    #[arg(long)]
+    pub launch: Option<PathBuf>,
+    /// With --launch: the model bundle.
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
+    /// With --launch: the configuration to run.
+    #[arg(long)]
+    pub config: Option<String>,
+    /// With --launch: where the scorer writes every decision.
+    #[arg(long)]
+    pub decisions_out: Option<PathBuf>,
+    /// With --launch: stop once every reference has its decision.
+    #[arg(long)]
+    pub until_done: bool,
+    /// With --launch: each stage's log in DIR/<stage>.log.
+    #[arg(long)]
+    pub log_dir: Option<PathBuf>,
+    /// With --launch: a stage's setting, STAGE.KEY=VALUE (repeatable).
+    #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
+    pub set: Vec<String>,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// The topics a replay stage sends, and the data topic each end-mark topic closes.
+struct Role {
+    stage: &'static str,
+    /// (end-mark topic, the data topic it closes)
+    marks: &'static [(&'static str, &'static str)],
+}
+
+const POSE: Role = Role {
+    stage: stage::POSE_REPLAY,
+    marks: &[("pose-end", "pose-frames")],
+};
+const SPEECH: Role = Role {
+    stage: stage::SPEECH_REPLAY,
+    marks: &[("cues-end", "cues")],
+};
+
+/// A publisher that sends recorded bytes of one wire type.
+trait Resend {
+    fn topic(&self) -> &'static str;
+    fn type_name(&self) -> &'static str;
+    /// Decodes `data` and sends it; returns its recorded (source, sequence).
+    fn send(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)>;
+    fn next_sequence(&self) -> u64;
+}
+
+struct Resender<M: Message> {
+    topic: Topic<M>,
+    out: Out<M>,
+}
+
+impl<M: Message> Resend for Resender<M> {
+    fn topic(&self) -> &'static str {
+        self.topic.name()
+    }
+    fn type_name(&self) -> &'static str {
+        M::TYPE_NAME
+    }
+    fn send(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)> {
+        let m = msg::decode_box::<M>(data)?;
+        let (src, seq) = (m.header().source, m.header().sequence);
+        self.out.send(&m)?;
+        Ok((src, seq))
+    }
+    fn next_sequence(&self) -> u64 {
+        self.out.next_sequence()
+    }
+}
+
+fn resender<M: Message>(ends: &Endpoints, topic: Topic<M>) -> anyhow::Result<Box<dyn Resend>> {
+    Ok(Box::new(Resender {
+        topic,
+        out: ends.publisher(topic)?,
+    }))
+}
+
+/// An end mark waiting for the items its writer sent before it.
+struct Held {
+    mark: Box<msg::EndOfRecording>,
+    data_topic: &'static str,
+}
+
+/// One replay's thread: sends its topics of the file, paced from `origin`.
+fn replay_role(
+    role: &Role,
+    file: &Path,
+    bus: &BusArgs,
+    speed: f64,
+    wait: Duration,
+    origin: Instant,
+) -> anyhow::Result<serde_json::Value> {
+    let ends = Endpoints::open(role.stage, bus)?;
+    let mut senders: Vec<Box<dyn Resend>> = if role.stage == stage::POSE_REPLAY {
+        vec![
+            resender(&ends, topics::SCENE)?,
+            resender(&ends, topics::POSE_FRAMES)?,
+        ]
+    } else {
+        vec![
+            resender(&ends, topics::CUES)?,
+            resender(&ends, topics::GROUND_TRUTH)?,
+        ]
+    };
+    let mut mark_outs: Vec<(&'static str, &'static str, Out<msg::EndOfRecording>)> = Vec::new();
+    for &(mark, data) in role.marks {
+        let t = if mark == "pose-end" {
+            topics::POSE_END
+        } else {
+            topics::CUES_END
+        };
+        mark_outs.push((mark, data, ends.publisher(t)?));
+    }
+    let mut topic_names: Vec<&str> = senders.iter().map(|s| s.topic()).collect();
+    topic_names.extend(role.marks.iter().map(|m| m.0));
+    ends.wait_for_readers(&topic_names, wait);
+    let mut metrics = Metrics::new(role.stage, &ends);
+    // The highest recorded sequence sent again, per (data topic, recorded writer).
+    let mut sent_upto: HashMap<(&'static str, u32), u64> = HashMap::new();
+    let mut held: Vec<Held> = Vec::new();
+    let mut first_log: Option<u64> = None;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut sent = 0u64;
+    let release = |held: &mut Vec<Held>,
+                   sent_upto: &HashMap<(&'static str, u32), u64>,
+                   senders: &[Box<dyn Resend>],
+                   mark_outs: &mut Vec<(&'static str, &'static str, Out<msg::EndOfRecording>)>,
+                   all: bool|
+     -> anyhow::Result<u64> {
+        let mut n = 0;
+        let mut keep = Vec::new();
+        for h in held.drain(..) {
+            let need = h.mark.next_sequence;
+            let have = sent_upto
+                .get(&(h.data_topic, h.mark.header.source))
+                .copied();
+            if all || poserefer_runtime::marks::all_in(have, need) {
+                let next = senders
+                    .iter()
+                    .find(|s| s.topic() == h.data_topic)
+                    .map_or(0, |s| s.next_sequence());
+                let mut m = *h.mark;
+                m.next_sequence = next;
+                if let Some((_, _, out)) = mark_outs.iter_mut().find(|(_, d, _)| *d == h.data_topic)
+                {
+                    out.send(&m)?;
+                    n += 1;
+                }
+            } else {
+                keep.push(h);
+            }
+        }
+        *held = keep;
+        Ok(n)
+    };
+    let scanned = scan(file, |r: &Recorded<'_>| {
+        if shutdown::requested() {
+            return ControlFlow::Break(());
+        }
+        let step = (|| -> anyhow::Result<()> {
+            let is_mark = role.marks.iter().find(|(m, _)| *m == r.topic);
+            let sender = senders.iter().position(|s| s.topic() == r.topic);
+            if is_mark.is_none() && sender.is_none() {
+                return Ok(());
+            }
+            if r.encoding != WIRE_ENCODING {
+                bail!(
+                    "{}: topic {:?} has message encoding {:?}, not {WIRE_ENCODING:?}",
+                    file.display(),
+                    r.topic,
+                    r.encoding
+                );
+            }
+            // Paced by the recorder's clock.
+            let first = *first_log.get_or_insert(r.log_time);
+            if speed > 0.0 {
+                let at = Duration::from_secs_f64(
+                    (r.log_time.saturating_sub(first)) as f64 / 1e9 / speed,
+                );
+                if !sleep_until(origin + at, &mut metrics) {
+                    return Ok(());
+                }
+            } else {
+                metrics.tick();
+            }
+            if let Some(&(_, data_topic)) = is_mark {
+                if r.schema != msg::EndOfRecording::TYPE_NAME {
+                    bail!(
+                        "{}: topic {:?} has schema {:?}, this build replays {:?}",
+                        file.display(),
+                        r.topic,
+                        r.schema,
+                        msg::EndOfRecording::TYPE_NAME
+                    );
+                }
+                let mark = msg::decode_box::<msg::EndOfRecording>(r.data)
+                    .with_context(|| format!("{}: a message on {:?}", file.display(), r.topic))?;
+                held.push(Held { mark, data_topic });
+            } else if let Some(i) = sender {
+                let s = &mut senders[i];
+                if r.schema != s.type_name() {
+                    bail!(
+                        "{}: topic {:?} has schema {:?}, this build replays {:?}",
+                        file.display(),
+                        r.topic,
+                        r.schema,
+                        s.type_name()
+                    );
+                }
+                let (src, seq) = s
+                    .send(r.data)
+                    .with_context(|| format!("{}: a message on {:?}", file.display(), r.topic))?;
+                let e = sent_upto.entry((s.topic(), src)).or_insert(0);
+                *e = (*e).max(seq);
+                sent += 1;
+                metrics.messages_out += 1;
+            }
+            sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, false)?;
+            Ok(())
+        })();
+        match step {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                failure = Some(e);
+                ControlFlow::Break(())
+            }
+        }
+    })?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    // What the file ends on: the marks of a recording whose last items the recorder never got.
+    sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, true)?;
+    if let Some(t) = &scanned.tail {
+        tracing::warn!(file = %file.display(), tail = %t, "the recording ends in a partial chunk (its recorder was stopped hard): replayed up to it");
+    }
+    // Stay up, as the replays do, so that the readers do not see their writer go.
+    metrics.linger_then_finish(true);
+    Ok(serde_json::json!({
+        "stage": role.stage,
+        "sent": sent,
+        "file_messages": scanned.messages,
+        "complete_file": scanned.complete,
+    }))
+}
+
+fn launch_child(a: &Args, file: &Path) -> anyhow::Result<std::process::Child> {
+    let exe = std::env::current_exe().context("finding this program")?;
+    let mut c = std::process::Command::new(exe);
+    c.arg("launch")
+        .arg(file)
+        .args(["--pipeline", &a.bus.pipeline])
+        .args(["--speed", &a.speed.to_string()]);
+    if let Some(h) = &a.bus.host {
+        c.args(["--host", h]);
+    }
+    if let Some(b) = &a.bundle {
+        c.arg("--bundle").arg(b);
+    }
+    if let Some(cfg) = &a.config {
+        c.args(["--config", cfg]);
+    }
+    if let Some(d) = &a.decisions_out {
+        c.arg("--decisions-out").arg(d);
+    }
+    if let Some(d) = &a.log_dir {
+        c.arg("--log-dir").arg(d);
+    }
+    if a.until_done {
+        c.arg("--until-done");
+    }
+    for kv in &a.set {
+        c.args(["--set", kv]);
+    }
+    c.spawn().context("starting the launcher")
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if !(a.speed.is_finite() && a.speed >= 0.0) {
+        bail!(
+            "--speed {}: must be 0 (as fast as the stages take it) or more",
+            a.speed
+        );
+    }
+    if !(a.wait_for_readers_s.is_finite() && a.wait_for_readers_s >= 0.0) {
+        bail!(
+            "--wait-for-readers-s {}: must be 0 or more",
+            a.wait_for_readers_s
+        );
+    }
+    // Refuse a file that is not a recording before anything starts.
+    let mut wire_topics = 0u64;
+    scan(&a.file, |r| {
+        wire_topics += u64::from(r.encoding == WIRE_ENCODING);
+        ControlFlow::Break(())
+    })
+    .with_context(|| format!("replay {}", a.file.display()))?;
+    shutdown::install().context("installing the signal handlers")?;
+    let mut child = match &a.launch {
+        Some(f) => Some(launch_child(&a, f)?),
+        None => None,
+    };
+    let wait = Duration::from_secs_f64(a.wait_for_readers_s);
+    let origin = Instant::now();
+    let (speed, file) = (a.speed, a.file.clone());
+    let roles = [POSE, SPEECH];
+    let handles: Vec<_> = roles
+        .into_iter()
+        .map(|role| {
+            let (bus, file) = (a.bus.clone(), file.clone());
+            std::thread::Builder::new()
+                .name(format!("replay-{}", role.stage))
+                .spawn(move || replay_role(&role, &file, &bus, speed, wait, origin))
+        })
+        .collect::<Result<_, _>>()
+        .context("starting the replay threads")?;
+    // With a launch: end when it ends (the scorer done, or a failure), then stop the replays.
+    let mut code = ExitCode::SUCCESS;
+    if let Some(ch) = &mut child {
+        loop {
+            // A replay that ended before the launch did failed (a good one stays up): stop.
+            if handles.iter().any(|h| h.is_finished()) {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(ch.id() as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
+                let _ = ch.wait();
+                code = ExitCode::FAILURE;
+                break;
+            }
+            if let Some(st) = ch.try_wait().context("waiting for the launcher")? {
+                if !st.success() {
+                    eprintln!("replay: the launch ended with {st}");
+                    code = ExitCode::FAILURE;
+                }
+                break;
+            }
+            if shutdown::requested() {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(ch.id() as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
+                let _ = ch.wait();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        shutdown::request();
+    }
+    for h in handles {
+        match h.join() {
+            Ok(Ok(summary)) => println!("{summary}"),
+            Ok(Err(e)) => {
+                eprintln!("error: {e:#}");
+                code = ExitCode::FAILURE;
+            }
+            Err(_) => {
+                eprintln!("error: a replay thread panicked");
+                code = ExitCode::FAILURE;
+            }
+        }
+    }
+    if let Some(mut ch) = child.take()
+        && ch.try_wait().ok().flatten().is_none()
+    {
+        let _ = ch.kill();
+        let _ = ch.wait();
+    }
+    Ok(code)
+}

@@ -1,0 +1,101 @@
+//! Reading a recording back, whole or cut short: a recorder killed mid-chunk leaves a file
+//! without its summary and footer, ending in one partial chunk. Its messages up to the last
+//! finished chunk are read as from a whole file; the partial tail is reported, not an error.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+/// What went wrong reading a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("reading the recording {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not an MCAP file: {source}")]
+    NotMcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
+}
+
+/// One message as the file holds it.
+#[derive(Debug, Clone)]
+pub struct Recorded<'a> {
+    pub topic: &'a str,
+    /// The schema's name (a wire type's versioned name, or `foxglove.SceneUpdate`).
+    pub schema: &'a str,
+    pub encoding: &'a str,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub data: &'a [u8],
+}
+
+/// What a scan found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Scan {
+    /// Messages read.
+    pub messages: u64,
+    /// The file has its summary and footer (the recorder finished it).
+    pub complete: bool,
+    /// Why reading stopped before the end of the file, if it did (a partial last chunk).
+    pub tail: Option<String>,
+}
+
+/// Reads every message of the recording at `path` in file order, handing each to `each`
+/// until it says [`ControlFlow::Break`].
+pub fn scan(
+    path: &Path,
+    mut each: impl FnMut(&Recorded<'_>) -> ControlFlow<()>,
+) -> Result<Scan, ReadError> {
+    let file = std::fs::File::open(path).map_err(|source| ReadError::Io {
+        path: path.into(),
+        source,
+    })?;
+    // SAFETY: the map is read only; a recording is not changed while it is read (a recorder
+    // only ever appends to a file of its own, and a replay reads finished ones).
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| ReadError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let complete = matches!(mcap::Summary::read(&map), Ok(Some(_)));
+    let stream = mcap::MessageStream::new(&map).map_err(|source| ReadError::NotMcap {
+        path: path.into(),
+        source,
+    })?;
+    let mut out = Scan {
+        complete,
+        ..Scan::default()
+    };
+    for m in stream {
+        match m {
+            Ok(m) => {
+                let (schema, _) = m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .map_or(("", ""), |s| (s.name.as_str(), s.encoding.as_str()));
+                out.messages += 1;
+                let flow = each(&Recorded {
+                    topic: &m.channel.topic,
+                    schema,
+                    encoding: &m.channel.message_encoding,
+                    log_time: m.log_time,
+                    publish_time: m.publish_time,
+                    data: &m.data,
+                });
+                if flow.is_break() {
+                    break;
+                }
+            }
+            Err(e) => {
+                out.tail = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    Ok(out)
+}

@@ -85,6 +85,9 @@ pub fn markdown(doc: &Value) -> Result<String, ReportError> {
     if let Some(p) = doc.get("pipeline") {
         pipeline_section(p, &mut md)?;
     }
+    if let Some(o) = doc.get("observers") {
+        observers_section(o, &mut md)?;
+    }
     // Named, not embedded: the report is also published inside other documents, where a
     // relative image would not resolve.
     let plots = crate::plots::planned(doc);
@@ -317,6 +320,63 @@ fn pipeline_section(p: &Value, md: &mut String) -> Result<(), ReportError> {
     }
     if let Some(why) = loaded.get("not_measured").and_then(Value::as_str) {
         let _ = writeln!(md, "\nUnder load: not measured: {why}.");
+    }
+    Ok(())
+}
+
+/// What the recorder and the live view cost: every run, then each variant against the plain
+/// pipeline of its round.
+fn observers_section(o: &Value, md: &mut String) -> Result<(), ReportError> {
+    let _ = writeln!(
+        md,
+        "\n## The recorder and the live view\n\n\
+         Each variant in turn, {} round(s) in alternating order: one recording in real time for \
+         {} s (decision latency after the last frame each reference needs, as above) and the \
+         first {} recordings at `--speed 0` (wall time, start-up included). A live view has a \
+         viewer attached that reads every channel.\n\n\
+         | round | variant | speed 1 decisions | p50 | p99 | speed 0 wall | viewer messages | file |\n\
+         |---:|---|---:|---:|---:|---:|---:|---:|",
+        num(o, "observers", "rounds")?,
+        num(o, "observers", "window_s")?,
+        num(o, "observers", "recordings_at_speed0")?,
+    );
+    for (i, r) in rows(o, "observers", "runs")?.iter().enumerate() {
+        let at = format!("observers.runs[{i}]");
+        let s1 = field(r, &at, "speed1")?;
+        let s0 = field(r, &at, "speed0")?;
+        let viewer = r["speed1_viewer_messages"]
+            .as_u64()
+            .map_or("-".into(), |n| n.to_string());
+        let file = s0["file_bytes"]
+            .as_f64()
+            .map_or("-".into(), |b| format!("{:.1} MB", b / 1e6));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.2} ms | {:.2} ms | {:.2} s | {viewer} | {file} |",
+            num(r, &at, "round")?,
+            text(r, &at, "variant")?,
+            num(s1, &at, "decisions")?,
+            num(s1, &at, "p50_ms")?,
+            num(s1, &at, "p99_ms")?,
+            num(s0, &at, "wall_s")?,
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nAgainst the plain pipeline of the same round (mean of the rounds' ratios):\n\n\
+         | variant | p50 | p99 | speed 0 wall |\n|---|---:|---:|---:|"
+    );
+    let against = field(o, "observers", "against_none")?;
+    for name in ["live", "recorder", "recorder+live"] {
+        let v = field(against, "observers.against_none", name)?;
+        let x = |k: &str| v[k].as_f64().map_or("-".into(), |r| format!("{r:.2}x"));
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {} |",
+            x("p50_ratio"),
+            x("p99_ratio"),
+            x("speed0_wall_ratio")
+        );
     }
     Ok(())
 }

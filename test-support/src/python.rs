@@ -1,5 +1,6 @@
-//! Python with `eclipse-zenoh` 1.10 from PyPI, for the interoperability tests and the foreign
-//! peers (`messages/python/`): a venv in `target/py-venv`, made on first use and reused.
+//! Python with packages from PyPI (`eclipse-zenoh` 1.10, `mcap`), for the interoperability
+//! tests and the foreign peers (`messages/python/`): a venv per package under `target/`, made
+//! on first use and reused.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -29,10 +30,27 @@ fn run(cmd: &mut Command, timeout: Duration) -> Result<String, String> {
 
 /// The venv's python, with eclipse-zenoh 1.10 importable; or why it cannot be had here.
 pub fn python_with_zenoh() -> Result<PathBuf, String> {
-    let venv = target_dir().join("py-venv");
-    let py = venv.join("bin/python");
     let check = "import importlib.metadata as m, zenoh; v = m.version('eclipse-zenoh'); \
                  assert v.startswith('1.10.'), v; print(v)";
+    python_with("py-venv", ZENOH_REQUIREMENT, check)
+}
+
+/// The PyPI requirement of the recordings' interoperability check: the MCAP project's own
+/// Python reader.
+pub const MCAP_REQUIREMENT: &str = "mcap==1.*";
+
+/// A venv's python with the `mcap` reader importable (a venv of its own, so that it is made
+/// beside the Zenoh one without a race).
+pub fn python_with_mcap() -> Result<PathBuf, String> {
+    let check = "import importlib.metadata as m, mcap.reader; print(m.version('mcap'))";
+    python_with("py-venv-mcap", MCAP_REQUIREMENT, check)
+}
+
+/// `target/<venv>/bin/python` with `requirement` installed from PyPI, made on first use and
+/// reused while `check` passes.
+fn python_with(venv: &str, requirement: &str, check: &str) -> Result<PathBuf, String> {
+    let venv = target_dir().join(venv);
+    let py = venv.join("bin/python");
     if py.exists() && run(Command::new(&py).args(["-c", check]), SHORT).is_ok() {
         return Ok(py);
     }
@@ -52,12 +70,12 @@ pub fn python_with_zenoh() -> Result<PathBuf, String> {
             "install",
             "--disable-pip-version-check",
             "--quiet",
-            ZENOH_REQUIREMENT,
+            requirement,
         ]),
         Duration::from_secs(600),
     )
-    .map_err(|e| format!("`pip install {ZENOH_REQUIREMENT}` failed (PyPI unreachable?): {e}"))?;
+    .map_err(|e| format!("`pip install {requirement}` failed (PyPI unreachable?): {e}"))?;
     run(Command::new(&py).args(["-c", check]), SHORT)
-        .map_err(|e| format!("eclipse-zenoh 1.10 not importable after install: {e}"))?;
+        .map_err(|e| format!("{requirement} not importable after install: {e}"))?;
     Ok(py)
 }

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
-use poserefer_test_support::python::python_with_zenoh;
+use poserefer_test_support::python::{python_with_mcap, python_with_zenoh};
 use poserefer_test_support::{
     Stoppable, bin_dir, placement_of, poserefer, repo, require, run, small_synth_config,
     unique_pipeline,
@@ -1480,4 +1480,349 @@ fn xml_escaped(s: &str) -> String {
         .replace('>', "&gt;")
         .replace('"', "&quot;")
         .replace('\'', "&#39;")
+}
+
+/// What a recording holds, read with this project's reader: each topic's schema name,
+/// encoding and count; the decisions (decoded) and the Foxglove JSON messages.
+#[derive(Default)]
+struct Recording {
+    topics: BTreeMap<String, (String, String, usize)>,
+    decisions: Vec<String>,
+    foxglove: BTreeMap<String, Vec<Value>>,
+    last_log_time: u64,
+    scan: poserefer_recorder::read::Scan,
+}
+
+fn read_recording(path: &Path) -> Recording {
+    use poserefer_runtime::messages as msg;
+    let mut r = Recording::default();
+    let scan = poserefer_recorder::read::scan(path, |m| {
+        let e = r
+            .topics
+            .entry(m.topic.to_string())
+            .or_insert_with(|| (m.schema.to_string(), m.encoding.to_string(), 0));
+        e.2 += 1;
+        r.last_log_time = r.last_log_time.max(m.log_time);
+        if m.topic == "decisions" {
+            let d = msg::decode_box::<msg::Decision>(m.data)
+                .unwrap_or_else(|e| panic!("a recorded decision: {e}"));
+            r.decisions.push(d.reference_id.as_str().to_string());
+        }
+        if m.encoding == "json" {
+            let v: Value = serde_json::from_slice(m.data)
+                .unwrap_or_else(|e| panic!("{}: not JSON: {e}", m.topic));
+            r.foxglove.entry(m.topic.to_string()).or_default().push(v);
+        }
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    r.scan = scan;
+    r
+}
+
+fn replay(f: &Fixture, rec: &Path, speed: &str, out: &Path) -> std::process::Output {
+    let mut c = poserefer();
+    c.arg("replay")
+        .arg(rec)
+        .args(["--speed", speed, "--launch"])
+        .arg(repo().join("launch/replay.toml"))
+        .arg("--bundle")
+        .arg(&f.bundle)
+        .args(["--config", "PT_minilm", "--until-done", "--pipeline"])
+        .arg(unique_pipeline("e2e-replay"))
+        .arg("--decisions-out")
+        .arg(out)
+        .arg("--log-dir")
+        .arg(out.with_extension("logs"));
+    run(c, Duration::from_secs(600))
+}
+
+#[test]
+fn a_recorded_run_replays_to_the_same_decisions() {
+    use poserefer_runtime::messages::{self as msg, Wire};
+    let f = fixture();
+    let out = f.root.join("recorded.jsonl");
+    let rec = f.root.join("recorded.mcap");
+    let mut l = launch(
+        f,
+        &unique_pipeline("e2e-rec"),
+        &f.standin,
+        "0",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=3",
+            "--set",
+            "speech-replay.recordings=3",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    let status = l.wait(Duration::from_secs(600));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let recorded_run = lines(&out);
+    assert!(recorded_run.len() >= 20, "{} decisions", recorded_run.len());
+
+    // The file is whole, has every edge of the graph as a wire channel with its type's
+    // schema, and every decision of the run.
+    let r = read_recording(&rec);
+    assert!(
+        r.scan.complete && r.scan.tail.is_none(),
+        "the recording is not whole: {:?}",
+        r.scan
+    );
+    for (topic, _, _) in poserefer_runtime::stage::GRAPH {
+        let (schema, encoding, n) = r
+            .topics
+            .get(*topic)
+            .unwrap_or_else(|| panic!("no channel {topic} in the recording"));
+        assert_eq!(encoding, poserefer_recorder::file::WIRE_ENCODING, "{topic}");
+        assert!(schema.starts_with("poserefer/"), "{topic}: schema {schema}");
+        assert!(*n > 0, "{topic}: no message");
+    }
+    assert_eq!(r.topics["pose-frames"].0, msg::PoseFrame::TYPE_NAME);
+    assert_eq!(r.topics["decisions"].0, msg::Decision::TYPE_NAME);
+    let mut ids = r.decisions.clone();
+    ids.sort();
+    assert_eq!(
+        ids,
+        recorded_run.keys().cloned().collect::<Vec<_>>(),
+        "the recording's decisions are the run's, each once"
+    );
+    // The Foxglove rendition: a room per recording, the speaker, a log line per decision.
+    let fox = |t: &str| r.foxglove.get(t).map_or(&[][..], Vec::as_slice);
+    assert_eq!(fox("/foxglove/decisions").len(), recorded_run.len());
+    for log in fox("/foxglove/decisions") {
+        let m = log["message"].as_str().unwrap();
+        let id = m.split(' ').next().unwrap();
+        assert!(
+            recorded_run.contains_key(id),
+            "a log line of no decision: {m}"
+        );
+        let top = recorded_run[id]["ranked"][0].as_str().unwrap();
+        assert!(m.contains(top), "{m}: not its top choice {top}");
+    }
+    assert!(fox("/foxglove/scene").len() >= 3);
+    assert!(
+        fox("/foxglove/scene")
+            .iter()
+            .all(|s| s["entities"].as_array().is_some_and(|e| !e.is_empty()))
+    );
+    assert!(fox("/foxglove/skeleton").len() > 100);
+    assert!(fox("/foxglove/decision").len() == recorded_run.len());
+
+    // The MCAP project's own reader opens it too, with the same channels and counts.
+    let py = require("python3 with pip and PyPI (mcap)", python_with_mcap());
+    let mut c = std::process::Command::new(py);
+    c.arg(repo().join("stages/recorder/python/mcap_summary.py"))
+        .arg(&rec);
+    let o = run(c, Duration::from_secs(120));
+    ok(&o, "mcap_summary.py");
+    let theirs: Value = serde_json::from_slice(&o.stdout).unwrap();
+    for (topic, (schema, encoding, n)) in &r.topics {
+        let c = &theirs["channels"][topic];
+        assert_eq!(c["messages"].as_u64(), Some(*n as u64), "{topic}");
+        assert_eq!(c["schema_name"], schema.as_str(), "{topic}");
+        assert_eq!(c["message_encoding"], encoding.as_str(), "{topic}");
+    }
+    assert_eq!(
+        theirs["channels"]["/foxglove/scene"]["schema_encoding"],
+        "jsonschema"
+    );
+    assert_eq!(
+        theirs["statistics"]["messages"].as_u64(),
+        Some(r.scan.messages)
+    );
+
+    // Replayed in place of the two replays, as fast as the stages take it and at the
+    // recorded pace: the same decisions, reference by reference.
+    for speed in ["0", "1"] {
+        let rout = f.root.join(format!("replayed-{speed}.jsonl"));
+        let o = replay(f, &rec, speed, &rout);
+        ok(&o, &format!("replay --speed {speed}"));
+        let replayed = lines(&rout);
+        assert_eq!(
+            replayed.keys().collect::<Vec<_>>(),
+            recorded_run.keys().collect::<Vec<_>>(),
+            "--speed {speed}: the replayed references are not the recorded ones"
+        );
+        for (id, d) in &replayed {
+            assert_eq!(d["mode"], "fused", "--speed {speed}: {id}");
+            same(d, &recorded_run[id]);
+        }
+    }
+
+    // A file that is not a recording is refused by name, and nothing starts.
+    let bad = f.root.join("not-a-recording.mcap");
+    std::fs::write(&bad, b"PREF and then nothing of MCAP").unwrap();
+    let o = replay(f, &bad, "0", &f.root.join("never.jsonl"));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("not-a-recording.mcap") && err.contains("not an MCAP file"),
+        "{err}"
+    );
+    assert!(!f.root.join("never.jsonl").exists());
+}
+
+#[test]
+fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_rest() {
+    let f = fixture();
+    let pipeline = unique_pipeline("e2e-reckill");
+    let out = f.root.join("reckill.jsonl");
+    let rec = f.root.join("reckill.mcap");
+    // In real time, so that the run lasts well past the kill.
+    let mut l = launch(
+        f,
+        &pipeline,
+        &f.short,
+        "1",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=1",
+            "--set",
+            "speech-replay.recordings=1",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    wait_for(
+        &out,
+        2,
+        |_| true,
+        &l,
+        "decisions before the recorder's kill",
+    );
+    let before = pid_of(&ctl(&pipeline, &["status"]), "recorder");
+    assert!(before > 0);
+    let killed_at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    let killed = std::process::Command::new("kill")
+        .args(["-KILL", &before.to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = l.wait(Duration::from_secs(300));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let run_decisions = lines(&out);
+
+    // The killed recorder's file: no summary, read up to its partial last chunk, and what it
+    // holds reaches to within a chunk's time (flush_ms, 500 ms) of the kill (2 s allowed: the
+    // kill and the last flush race, and CI is loaded).
+    let first = read_recording(&rec);
+    assert!(
+        !first.scan.complete,
+        "a killed recorder cannot have finished"
+    );
+    assert!(first.topics.contains_key("pose-frames"));
+    let lost_ms = killed_at.saturating_sub(first.last_log_time) as f64 / 1e6;
+    assert!(
+        lost_ms < 2000.0,
+        "the killed file ends {lost_ms:.0} ms before the kill"
+    );
+    // The respawned recorder wrote a new file beside it, whole, which begins with the recent
+    // past its inputs keep: between the two, every decision of the run.
+    let second = read_recording(&f.root.join("reckill.1.mcap"));
+    assert!(second.scan.complete, "{:?}", second.scan);
+    let mut both: Vec<String> = first.decisions.clone();
+    both.extend(second.decisions.iter().cloned());
+    both.sort();
+    both.dedup();
+    assert_eq!(
+        both,
+        run_decisions.keys().cloned().collect::<Vec<_>>(),
+        "the two files hold every decision"
+    );
+}
+
+#[test]
+fn the_live_view_sends_the_room_the_speaker_and_every_decision() {
+    use poserefer_recorder::viewer::Viewer;
+    let f = fixture();
+    let pipeline = unique_pipeline("e2e-live");
+    let out = f.root.join("live.jsonl");
+    let port = poserefer_test_support::free_port();
+    let addr = format!("127.0.0.1:{port}");
+    // The recorder waits for a viewer before it says it is running, so the replays (which wait
+    // for their readers) start once the viewer watches: every decision is seen live.
+    let mut l = launch(
+        f,
+        &pipeline,
+        &f.short,
+        "0",
+        &out,
+        &[
+            "--until-done",
+            "--set",
+            "pose-replay.recordings=2",
+            "--set",
+            "speech-replay.recordings=2",
+            "--live",
+            &addr,
+            "--set",
+            "recorder.wait_for_viewer_s=120",
+        ],
+    );
+    let mut v = Viewer::connect(&format!("ws://{addr}"), Duration::from_secs(120))
+        .unwrap_or_else(|e| panic!("{e}\n{}", l.stderr_text()));
+    let mut got: BTreeMap<String, Vec<Value>> = BTreeMap::new();
+    let start = Instant::now();
+    loop {
+        match v.next(Duration::from_millis(200)) {
+            Ok(Some(m)) => got.entry(m.topic).or_default().push(m.json),
+            Ok(None) => {}
+            // The launch ended and the recorder with it.
+            Err(_) => break,
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "the live view did not end"
+        );
+    }
+    let status = l.wait(Duration::from_secs(60));
+    assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+    let decisions = lines(&out);
+    assert!(!decisions.is_empty());
+    let mut topics: Vec<&str> = v.topics();
+    topics.sort_unstable();
+    assert_eq!(
+        topics,
+        [
+            "/foxglove/decision",
+            "/foxglove/decisions",
+            "/foxglove/scene",
+            "/foxglove/skeleton"
+        ]
+    );
+    let seen = |t: &str| got.get(t).map_or(0, Vec::len);
+    // Every decision, as a log line naming its reference and a highlight of its choices.
+    let mut logged: Vec<String> = got
+        .get("/foxglove/decisions")
+        .into_iter()
+        .flatten()
+        .map(|v| {
+            let m = v["message"].as_str().unwrap_or_default();
+            m.split(' ').next().unwrap_or_default().to_string()
+        })
+        .collect();
+    logged.sort();
+    assert_eq!(logged, decisions.keys().cloned().collect::<Vec<_>>());
+    assert_eq!(seen("/foxglove/decision"), decisions.len());
+    // The rooms (the first is sent again when the viewer subscribes), and the speaker.
+    assert!(seen("/foxglove/scene") >= 2, "{}", seen("/foxglove/scene"));
+    for s in &got["/foxglove/scene"] {
+        assert!(s["entities"].as_array().is_some_and(|e| !e.is_empty()));
+    }
+    assert!(
+        seen("/foxglove/skeleton") > 10,
+        "{}",
+        seen("/foxglove/skeleton")
+    );
+    let lines_of_speaker = &got["/foxglove/skeleton"][0]["entities"][0]["lines"];
+    assert!(lines_of_speaker.as_array().is_some_and(|l| l.len() >= 3));
 }

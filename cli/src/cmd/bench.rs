@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use poserefer_method::dataset::Dataset;
 
+mod observers;
 mod stages;
 
 #[derive(Debug, clap::Args)]
@@ -23,6 +24,10 @@ pub struct Args {
     /// Measure only each stage alone, on recorded inputs (with `--pipeline`: both sections).
     #[arg(long)]
     pub stages: bool,
+    /// Measure only what the recorder and the live view cost the pipeline (with `--pipeline`
+    /// or `--stages`: those too). Not part of the default run.
+    #[arg(long)]
+    pub observers: bool,
     #[command(flatten)]
     pub inputs: super::common::PipelineInputs,
 }
@@ -32,7 +37,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         poserefer_bench::transport::print_markdown_of(path)?;
         return Ok(ExitCode::SUCCESS);
     }
-    let everything = !a.pipeline && !a.stages;
+    let everything = !a.pipeline && !a.stages && !a.observers;
     let mut doc = if everything {
         poserefer_bench::transport::measure_transport(&a.transport)?
     } else {
@@ -49,6 +54,9 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     if everything || a.pipeline {
         doc["pipeline"] = pipeline(&a).context("the pipeline section")?;
+    }
+    if a.observers {
+        doc["observers"] = observers::measure(&a).context("the observers section")?;
     }
     poserefer_bench::transport::write(&a.transport.out, &doc)?;
     Ok(ExitCode::SUCCESS)
@@ -117,7 +125,7 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
     // launched, then with a competing busy loop on one CPU and the stages placed on another,
     // and (the full run) with the load and the stages not placed, for what placement buys.
     let window = realtime_window(a.transport.quick);
-    let live = realtime(a, &dir, "speed1", &a.inputs.launch, None, window)?;
+    let live = realtime(a, &dir, "speed1", &a.inputs.launch, None, window, &[])?;
     let mut loaded = serde_json::Map::new();
     match load_placement()? {
         Some((load_cpu, stage_cpu)) => {
@@ -132,6 +140,7 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
                     observe_cpu: Some(stage_cpu),
                 }),
                 window,
+                &[],
             )?;
             loaded.insert("placed".into(), run);
             if !a.transport.quick {
@@ -145,6 +154,7 @@ fn pipeline(a: &Args) -> anyhow::Result<serde_json::Value> {
                         observe_cpu: None,
                     }),
                     window,
+                    &[],
                 )?;
                 loaded.insert("unplaced".into(), run);
             }
@@ -233,7 +243,8 @@ fn placed_launch_file(launch: &Path, cpu: usize, dir: &Path) -> anyhow::Result<P
 }
 
 /// One recording in real time through `launch`, watched by `poserefer observe` for `window`,
-/// under `load` if given: its decision latency after the last frame each reference needs.
+/// under `load` if given, with `extra` launch flags: its decision latency after the last frame
+/// each reference needs.
 fn realtime(
     a: &Args,
     dir: &Path,
@@ -241,15 +252,17 @@ fn realtime(
     launch: &Path,
     load: Option<Load>,
     window: Duration,
+    extra: &[&str],
 ) -> anyhow::Result<serde_json::Value> {
     let out = dir.join(format!("{name}.jsonl"));
     let _ = std::fs::remove_file(&out);
-    let sets = [
+    let mut sets = vec![
         "--set",
         "pose-replay.recordings=1",
         "--set",
         "speech-replay.recordings=1",
     ];
+    sets.extend_from_slice(extra);
     let busy = match load {
         Some(l) => Some(BusyLoop::start(l.cpu)?),
         None => None,

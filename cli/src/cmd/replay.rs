@@ -275,6 +275,14 @@ fn replay_role(
     if let Some(e) = failure {
         return Err(e);
     }
+    if sent == 0 && !shutdown::requested() {
+        bail!(
+            "{}: no message of {} ({}) in the recording",
+            file.display(),
+            role.stage,
+            topic_names.join(", ")
+        );
+    }
     // What the file ends on: the marks of a recording whose last items the recorder never got.
     sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, true)?;
     if let Some(t) = &scanned.tail {
@@ -317,6 +325,16 @@ fn launch_child(a: &Args, file: &Path) -> anyhow::Result<std::process::Child> {
     }
     for kv in &a.set {
         c.args(["--set", kv]);
+    }
+    // The launcher goes when this process does, however it ends (a replay killed by a
+    // timeout leaves no pipeline behind).
+    // SAFETY: prctl only sets the child's parent-death signal; no allocation, no lock.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        c.pre_exec(|| {
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+                .map_err(std::io::Error::from)
+        });
     }
     c.spawn().context("starting the launcher")
 }

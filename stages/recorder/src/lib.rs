@@ -25,6 +25,7 @@ pub mod foxglove;
 pub mod layout;
 pub mod live;
 pub mod read;
+pub mod viewer;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
@@ -66,6 +67,7 @@ pub struct Settings {
     pub foxglove: bool,
     pub skeleton_every: u64,
     pub drain_ms: f64,
+    pub wait_for_viewer_s: f64,
 }
 
 impl Settings {
@@ -83,6 +85,12 @@ impl Settings {
         }
         if !(self.drain_ms.is_finite() && self.drain_ms >= 0.0) {
             anyhow::bail!("recorder: drain_ms = {}: must be 0 or more", self.drain_ms);
+        }
+        if !(self.wait_for_viewer_s.is_finite() && self.wait_for_viewer_s >= 0.0) {
+            anyhow::bail!(
+                "recorder: wait_for_viewer_s = {}: must be 0 or more",
+                self.wait_for_viewer_s
+            );
         }
         if self.skeleton_every == 0 {
             anyhow::bail!("recorder: skeleton_every = 0: must be 1 or more");
@@ -151,7 +159,7 @@ impl Recordable for msg::SceneGraph {
 
 impl Recordable for msg::PoseFrame {
     fn draw(&self, sinks: &mut Sinks, ts: u64) -> anyhow::Result<()> {
-        if self.frame_index % sinks.skeleton_every == 0 && sinks.wants_foxglove() {
+        if self.frame_index.is_multiple_of(sinks.skeleton_every) && sinks.wants_foxglove() {
             sinks.foxglove(View::Skeleton, &foxglove::skeleton_update(self, ts, 0), ts)?;
         }
         Ok(())
@@ -312,14 +320,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             fox_ids.push(f.add_json(topic, name, schema)?);
         }
     }
-    let mut inbox = Inbox::new();
-    let mut taps = taps(&ends, &mut inbox, &mut file)?;
-    // The channels and schemas in a chunk of their own, ended at once: every later chunk is
-    // readable whatever happens to this process.
-    if let Some(f) = &mut file {
-        f.flush()?;
-        tracing::info!(path = %f.path().display(), "recording");
-    }
     let live = if s.live.is_empty() {
         None
     } else {
@@ -330,8 +330,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s.live.rsplit_once(':').map_or("", |(h, _)| h),
             l.port()
         );
+        if s.wait_for_viewer_s > 0.0 {
+            // Not "running" until then, so the replays (which wait for their readers) hold the
+            // run back until a viewer watches.
+            let limit = Duration::from_secs_f64(s.wait_for_viewer_s);
+            if !l.wait_for_viewer(limit) {
+                tracing::warn!(?limit, "no viewer came; going on without one");
+            }
+        }
         Some(l)
     };
+    // Subscribed only now: a recorder that waits for a viewer must not hold the pipeline back
+    // by queues it does not drain yet.
+    let mut inbox = Inbox::new();
+    let mut taps = taps(&ends, &mut inbox, &mut file)?;
+    // The channels and schemas in a chunk of their own, ended at once: every later chunk is
+    // readable whatever happens to this process.
+    if let Some(f) = &mut file {
+        f.flush()?;
+        tracing::info!(path = %f.path().display(), "recording");
+    }
     let mut sinks = Sinks {
         file,
         live,

@@ -6,7 +6,9 @@
 //! A viewer that connects late still gets the room: on every subscription to the scene
 //! channel the last scene is sent again (Foxglove's WebSocket has no latching of its own).
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{
@@ -38,12 +40,15 @@ pub enum View {
 }
 
 struct Latch {
+    /// Subscriptions made since the start (by any viewer, to any channel).
+    subscribed: AtomicUsize,
     scene: Mutex<Option<(Vec<u8>, u64)>>,
     channel: Mutex<Option<Arc<RawChannel>>>,
 }
 
 impl ServerListener for Latch {
     fn on_subscribe(&self, _client: Client, channel: ChannelView<'_>) {
+        self.subscribed.fetch_add(1, Ordering::SeqCst);
         if channel.topic() != fx::SCENE.0 {
             return;
         }
@@ -61,8 +66,14 @@ impl ServerListener for Latch {
     }
 }
 
+/// Messages a slow viewer may fall behind by before it loses the oldest.
+pub const BACKLOG: usize = 16_384;
+
 /// A running live view.
 pub struct LiveView {
+    /// Held for the server's life: the server keeps only a weak reference to its context, and
+    /// advertises nothing once it is gone.
+    _context: Arc<Context>,
     handle: Option<WebSocketServerHandle>,
     channels: Vec<Arc<RawChannel>>,
     latch: Arc<Latch>,
@@ -102,6 +113,7 @@ impl LiveView {
             channels.push(ch);
         }
         let latch = Arc::new(Latch {
+            subscribed: AtomicUsize::new(0),
             scene: Mutex::new(None),
             channel: Mutex::new(Some(channels[View::Scene as usize].clone())),
         });
@@ -110,12 +122,16 @@ impl LiveView {
             .bind(host, port)
             .context(&ctx)
             .listener(latch.clone())
+            // A viewer that falls behind loses its oldest messages past this many (the
+            // pipeline is never held back by a viewer); at 30 fps with every decision, minutes.
+            .message_backlog_size(BACKLOG)
             .start_blocking()
             .map_err(|source| LiveError::Start {
                 addr: addr.to_owned(),
                 source,
             })?;
         Ok(Self {
+            _context: ctx,
             handle: Some(handle),
             channels,
             latch,
@@ -126,6 +142,28 @@ impl LiveView {
     /// The port it serves on (the one chosen when asked for port 0).
     pub fn port(&self) -> u16 {
         self.handle.as_ref().map_or(0, WebSocketServerHandle::port)
+    }
+
+    /// Subscriptions viewers have made since the start.
+    pub fn subscriptions(&self) -> usize {
+        self.latch.subscribed.load(Ordering::SeqCst)
+    }
+
+    /// Waits until a viewer has subscribed (and has gone a moment without subscribing to
+    /// more), at most `limit`; whether one did.
+    pub fn wait_for_viewer(&self, limit: Duration) -> bool {
+        let start = Instant::now();
+        let mut last = (0, Instant::now());
+        while start.elapsed() < limit && !poserefer_runtime::shutdown::requested() {
+            let n = self.subscriptions();
+            if n != last.0 {
+                last = (n, Instant::now());
+            } else if n > 0 && last.1.elapsed() >= Duration::from_millis(200) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.subscriptions() > 0
     }
 
     /// Viewers connected now.

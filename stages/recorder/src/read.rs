@@ -14,12 +14,8 @@ pub enum ReadError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path} is not an MCAP file: {source}")]
-    NotMcap {
-        path: PathBuf,
-        #[source]
-        source: mcap::McapError,
-    },
+    #[error("{path} is not an MCAP file: {why}")]
+    NotMcap { path: PathBuf, why: String },
 }
 
 /// One message as the file holds it.
@@ -61,10 +57,19 @@ pub fn scan(
         path: path.into(),
         source,
     })?;
+    if !map.starts_with(mcap::MAGIC) {
+        return Err(ReadError::NotMcap {
+            path: path.into(),
+            why: format!(
+                "it does not begin with MCAP's magic bytes {:?}",
+                mcap::MAGIC
+            ),
+        });
+    }
     let complete = matches!(mcap::Summary::read(&map), Ok(Some(_)));
-    let stream = mcap::MessageStream::new(&map).map_err(|source| ReadError::NotMcap {
+    let stream = mcap::MessageStream::new(&map).map_err(|e| ReadError::NotMcap {
         path: path.into(),
-        source,
+        why: e.to_string(),
     })?;
     let mut out = Scan {
         complete,

@@ -434,7 +434,22 @@ mod tests {
                          "speed1_under_load": {"placed": {"recordings": 1, "window_s": 30.0,
                                     "decisions": 5, "p50_ms": 1.5, "p99_ms": 3.25, "max_ms": 3.25,
                                     "placement": "a busy loop on CPU 0; every stage and observe placed on CPU 1"}},
-                         "targets_ms": {"p99_quiet": 5.0, "p99_under_load": 20.0}}
+                         "targets_ms": {"p99_quiet": 5.0, "p99_under_load": 20.0}},
+            "observers": {"rounds": 1, "window_s": 15.0, "recordings_at_speed0": 2,
+                          "runs": [
+                              {"round": 0, "variant": "none",
+                               "speed0": {"wall_s": 1.48, "file_bytes": null},
+                               "speed1": {"decisions": 2, "p50_ms": 0.76, "p99_ms": 0.9},
+                               "speed1_viewer_messages": null},
+                              {"round": 0, "variant": "recorder+live",
+                               "speed0": {"wall_s": 2.69, "file_bytes": 24600000.0},
+                               "speed1": {"decisions": 2, "p50_ms": 1.07, "p99_ms": 1.2},
+                               "speed1_viewer_messages": 150}],
+                          "against_none": {
+                              "live": {"p50_ratio": null, "p99_ratio": null, "speed0_wall_ratio": null},
+                              "recorder": {"p50_ratio": null, "p99_ratio": null, "speed0_wall_ratio": null},
+                              "recorder+live": {"p50_ratio": 1.408, "p99_ratio": 1.333,
+                                                "speed0_wall_ratio": 1.818}}}
         })
     }
 
@@ -488,6 +503,19 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("201 references of 4 recordings"), "{md}");
+        assert!(
+            md.contains("| 0 | recorder+live | 2 | 1.07 ms | 1.20 ms | 2.69 s | 150 | 24.6 MB |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| 0 | none | 2 | 0.76 ms | 0.90 ms | 1.48 s | - | - |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| recorder+live | 1.41x | 1.33x | 1.82x |"),
+            "{md}"
+        );
+        assert!(md.contains("| live | - | - | - |"), "{md}");
     }
 
     #[test]

@@ -32,6 +32,16 @@ const VARIANTS: [(&str, bool, bool); 4] = [
     ("recorder+live", true, true),
 ];
 
+/// A variant's short tag in file and pipeline names (a pipeline's name has 32 characters).
+fn short(name: &str) -> &'static str {
+    match name {
+        "live" => "live",
+        "recorder" => "rec",
+        "recorder+live" => "rec-live",
+        _ => "none",
+    }
+}
+
 /// A viewer reading the live view in a thread of its own until stopped; how many messages it
 /// got.
 struct Watching {
@@ -48,7 +58,16 @@ impl Watching {
         );
         let (s, g, url) = (stop.clone(), got.clone(), format!("ws://{addr}"));
         let thread = std::thread::spawn(move || -> anyhow::Result<()> {
-            let mut v = Viewer::connect(&url, Duration::from_secs(120))?;
+            // Tried again each second until stopped (a launch that failed never serves).
+            let start = Instant::now();
+            let mut v = loop {
+                match Viewer::connect(&url, Duration::from_secs(1)) {
+                    Ok(v) => break v,
+                    Err(_) if s.load(Ordering::Relaxed) => return Ok(()),
+                    Err(e) if start.elapsed() > Duration::from_secs(120) => return Err(e.into()),
+                    Err(_) => {}
+                }
+            };
             while !s.load(Ordering::Relaxed) {
                 match v.next(Duration::from_millis(100)) {
                     Ok(Some(_)) => {
@@ -181,15 +200,15 @@ pub fn measure(a: &Args) -> anyhow::Result<Value> {
             VARIANTS.iter().rev().copied().collect()
         };
         for (name, record, live) in order {
-            let tag = format!("r{round}-{}", name.replace('+', "-"));
-            let fast = throughput(a, &dir, &format!("{tag}-speed0"), record, live, recordings)?;
-            let (extra, addr) = flags(record, live, &dir, &format!("{tag}-speed1"))?;
+            let tag = format!("r{round}-{}", short(name));
+            let fast = throughput(a, &dir, &format!("{tag}-s0"), record, live, recordings)?;
+            let (extra, addr) = flags(record, live, &dir, &format!("{tag}-s1"))?;
             let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
             let viewer = addr.as_deref().map(Watching::start);
             let slow = super::realtime(
                 a,
                 &dir,
-                &format!("{tag}-speed1"),
+                &format!("{tag}-s1"),
                 &a.inputs.launch,
                 None,
                 window,

@@ -1468,9 +1468,29 @@ fn show_draws_figure_one_for_a_reference() {
     c.args(["show", "--data"])
         .arg(&f.standin)
         .args(["--ref", id, "--out"])
-        .arg(f.root.join("figure1.png"));
+        .arg(f.root.join("figure1.gif"));
     let o = run(c, Duration::from_secs(120));
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("SVG"));
+    assert!(
+        !o.status.success()
+            && String::from_utf8_lossy(&o.stderr).contains("SVG (.svg) or PNG (.png)")
+    );
+
+    // The same picture as a PNG: 1600 x 940, and far from blank (a white PNG of that size
+    // compresses to a few kilobytes).
+    let png = f.root.join("figure1.png");
+    let mut c = poserefer();
+    c.args(["show", "--data"])
+        .arg(&f.standin)
+        .args(["--ref", id, "--bundle"])
+        .arg(&f.bundle)
+        .args(["--config", "PT_minilm", "--out"])
+        .arg(&png);
+    ok(&run(c, Duration::from_secs(300)), "show as PNG");
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    assert_eq!((be(16), be(20)), (1600, 940), "the PNG's size");
+    assert!(bytes.len() > 60_000, "{} bytes: nearly blank", bytes.len());
 }
 
 /// Text as an SVG file holds it.

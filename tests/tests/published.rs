@@ -68,16 +68,20 @@ fn the_fault_table_is_what_the_fault_report_says() {
 }
 
 #[test]
-fn the_bench_report_is_what_its_bench_json_says() {
-    let dir = repo().join("docs/results/bench-full");
-    let mut c = poserefer();
-    c.arg("bench")
-        .arg("--markdown-of")
-        .arg(dir.join("bench.json"));
-    let o = run(c, Duration::from_secs(60));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let md = std::fs::read_to_string(dir.join("bench.md")).unwrap();
-    assert_eq!(String::from_utf8_lossy(&o.stdout), md);
+fn the_bench_reports_are_what_their_bench_json_says() {
+    // The full benchmark, and the recorder's and live view's cost (`bench --observers`).
+    for dir in ["docs/results/bench-full", "docs/results/bench-observers"] {
+        let dir = repo().join(dir);
+        let mut c = poserefer();
+        c.arg("bench")
+            .arg("--markdown-of")
+            .arg(dir.join("bench.json"));
+        let o = run(c, Duration::from_secs(60));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let md = std::fs::read_to_string(dir.join("bench.md"))
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        assert_eq!(String::from_utf8_lossy(&o.stdout), md, "{}", dir.display());
+    }
 }
 
 #[test]

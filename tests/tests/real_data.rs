@@ -16,7 +16,7 @@
 //! `FertilityStatue` kinds, so that the real room has categories the bundle never saw, as
 //! real rooms have for any stand-in (1 epoch: the test needs a bundle, not a good one).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Duration;
@@ -649,7 +649,9 @@ fn the_text_only_pipeline_decides_every_real_reference_as_eval_does() {
         .arg("--decisions-out")
         .arg(&out)
         .arg("--log-dir")
-        .arg(f.root.join("text-only-logs"));
+        .arg(f.root.join("text-only-logs"))
+        .arg("--record")
+        .arg(f.root.join("text-only.mcap"));
     let mut l = poserefer_test_support::Stoppable::spawn(c, &f.root, &pipeline);
     let status = l.wait(Duration::from_secs(300));
     assert!(status.success(), "launch failed:\n{}", l.stderr_text());
@@ -674,6 +676,52 @@ fn the_text_only_pipeline_decides_every_real_reference_as_eval_does() {
         assert_eq!(
             d["ranked"], o["ranked"],
             "{id}: online ranks differ from eval's"
+        );
+    }
+    // The run was recorded (real ids and categories in every channel, the Foxglove rendition
+    // too); replayed into the text-only stages, it decides every reference the same.
+    let replayed = f.root.join("text-only-replayed.jsonl");
+    let mut c = poserefer();
+    c.arg("replay")
+        .arg(f.root.join("text-only.mcap"))
+        .args(["--speed", "0", "--launch"])
+        .arg(repo().join("launch/replay-text-only.toml"))
+        .args(["--config", "T_minilm", "--until-done", "--bundle"])
+        .arg(&f.bundle)
+        .args([
+            "--pipeline",
+            &poserefer_test_support::unique_pipeline("text-replay"),
+        ])
+        .arg("--decisions-out")
+        .arg(&replayed)
+        .arg("--log-dir")
+        .arg(f.root.join("text-only-replay-logs"));
+    let o = poserefer_test_support::run(c, Duration::from_secs(300));
+    assert!(
+        o.status.success(),
+        "replay failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let again: BTreeMap<String, Value> = std::fs::read_to_string(&replayed)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap();
+            (v["reference_id"].as_str().unwrap().to_string(), v)
+        })
+        .collect();
+    assert_eq!(again.len(), online.len(), "one replayed line per reference");
+    for d in &online {
+        let id = d["reference_id"].as_str().unwrap();
+        let r = &again[id];
+        assert_eq!(
+            r["ranked"], d["ranked"],
+            "{id}: the replay ranks differently"
+        );
+        assert_eq!(r["mode"], "text_only", "{id}");
+        assert_eq!(
+            r["scores"], d["scores"],
+            "{id}: the replay scores differently"
         );
     }
 }

@@ -35,7 +35,7 @@ pub struct Args {
     /// The bundle's configuration to score with.
     #[arg(long, default_value = "PT_minilm")]
     pub config: String,
-    /// The picture: `.svg`.
+    /// The picture: `.svg`, or `.png` (the same SVG rendered by resvg, at 1600 x 940).
     #[arg(long)]
     pub out: PathBuf,
     #[arg(long)]
@@ -58,12 +58,17 @@ struct Scores {
 }
 
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    if a.out.extension().and_then(|e| e.to_str()) != Some("svg") {
+    let Some(format) = a
+        .out
+        .extension()
+        .and_then(|e| e.to_str())
+        .and_then(Format::of)
+    else {
         anyhow::bail!(
-            "--out {}: the picture is written as SVG (.svg)",
+            "--out {}: the picture is written as SVG (.svg) or PNG (.png)",
             a.out.display()
         );
-    }
+    };
     // With a bundle the data is loaded (and prepared) once, for the picture and the scores.
     let loaded = match &a.bundle {
         Some(_) => Some(super::common::load(&a.data, a.model_dir.clone())?),
@@ -102,7 +107,13 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         (Some(b), Some(l)) => Some(score(&a, b, &l.prep)?),
         _ => None,
     };
-    draw(data, &r, scores.as_ref(), &a.out)?;
+    let svg = draw(data, &r, scores.as_ref())?;
+    match format {
+        Format::Svg => {
+            std::fs::write(&a.out, svg).with_context(|| format!("writing {}", a.out.display()))?
+        }
+        Format::Png => png(&svg, &a.out)?,
+    }
     eprintln!("wrote {} ({})", a.out.display(), a.reference);
     Ok(ExitCode::SUCCESS)
 }
@@ -274,18 +285,58 @@ fn scene<'a>(
     })
 }
 
-fn draw(data: &Dataset, r: &Reference, scores: Option<&Scores>, out: &Path) -> anyhow::Result<()> {
+/// What `--out` asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Svg,
+    Png,
+}
+
+impl Format {
+    fn of(ext: &str) -> Option<Self> {
+        match ext {
+            "svg" => Some(Self::Svg),
+            "png" => Some(Self::Png),
+            _ => None,
+        }
+    }
+}
+
+/// The picture as SVG text.
+fn draw(data: &Dataset, r: &Reference, scores: Option<&Scores>) -> anyhow::Result<String> {
     let s = scene(data, r, scores)?;
-    let root = SVGBackend::new(out, (1600, 940)).into_drawing_area();
-    let fail = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", out.display());
-    root.fill(&WHITE).map_err(|e| fail(&e))?;
-    let (views, caption) = root.split_vertically(720);
-    let (top, side) = views.split_horizontally(760);
-    top_down(&top, &s).map_err(|e| fail(&e))?;
-    perspective(&side, &s).map_err(|e| fail(&e))?;
-    text(&caption, data, r, scores).map_err(|e| fail(&e))?;
-    root.present().map_err(|e| fail(&e))?;
-    Ok(())
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1600, 940)).into_drawing_area();
+        let fail = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing the picture: {e}");
+        root.fill(&WHITE).map_err(|e| fail(&e))?;
+        let (views, caption) = root.split_vertically(720);
+        let (top, side) = views.split_horizontally(760);
+        top_down(&top, &s).map_err(|e| fail(&e))?;
+        perspective(&side, &s).map_err(|e| fail(&e))?;
+        text(&caption, data, r, scores).map_err(|e| fail(&e))?;
+        root.present().map_err(|e| fail(&e))?;
+    }
+    Ok(svg)
+}
+
+/// The SVG rendered to a PNG with resvg, its text in the system's fonts (a host without a
+/// sans-serif font gets the picture without its labels: said on stderr).
+fn png(svg: &str, out: &Path) -> anyhow::Result<()> {
+    use resvg::{tiny_skia, usvg};
+    let mut opt = usvg::Options::default();
+    opt.fontdb_mut().load_system_fonts();
+    if opt.fontdb.is_empty() {
+        eprintln!("warning: no system font found: the PNG has no text (the SVG has it)");
+    }
+    let tree = usvg::Tree::from_str(svg, &opt).context("reading back the drawn SVG")?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .context("allocating the PNG's pixels")?;
+    resvg::render(&tree, tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    pixmap
+        .save_png(out)
+        .with_context(|| format!("writing {}", out.display()))
 }
 
 type DrawResult = Result<(), DrawingAreaErrorKind<std::io::Error>>;

@@ -173,10 +173,90 @@ pub fn skeleton_update(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> Value {
         .flat_map(|i| [point(j(PARENTS[i])), point(j(i))])
         .collect();
     let mut lines = vec![line_list(bones, colour(0.1, 0.1, 0.1, 1.0), 0.03)];
+    for (a, b, [r, g, bl, al]) in rays(f, n) {
+        lines.push(line_list(
+            vec![point(a), point(b)],
+            colour(r, g, bl, al),
+            0.015,
+        ));
+    }
+    e["lines"] = Value::Array(lines);
+    update(vec![e])
+}
+
+/// [`skeleton_update`] written straight into JSON text, without building a `Value`: the
+/// recorder draws the speaker ten times a second of recording, which at `--speed 0` is the
+/// bulk of its work. The tests hold it equal to [`skeleton_update`].
+pub fn skeleton_json(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> String {
+    use std::fmt::Write;
+    let n = (f.joint_count as usize).min(f.joints.len());
+    let j = |i: usize| f.joints[i];
+    let mut s = String::with_capacity(4096);
+    let t = |s: &mut String, ns: u64| {
+        let _ = write!(
+            s,
+            "{{\"sec\":{},\"nsec\":{}}}",
+            ns / 1_000_000_000,
+            ns % 1_000_000_000
+        );
+    };
+    let p = |s: &mut String, q: [f32; 3]| {
+        let [x, y, z] = zup(q);
+        let _ = write!(s, "{{\"x\":{x:?},\"y\":{y:?},\"z\":{z:?}}}");
+    };
+    let line = |s: &mut String, pts: &[[f32; 3]], c: [f64; 4], thickness: f64| {
+        let _ = write!(
+            s,
+            "{{\"type\":2,\"pose\":{{\"position\":{{\"x\":0.0,\"y\":-0.0,\"z\":0.0}},\
+             \"orientation\":{{\"x\":0.0,\"y\":0.0,\"z\":0.0,\"w\":1.0}}}},\
+             \"thickness\":{thickness:?},\"scale_invariant\":false,\"points\":["
+        );
+        for (i, q) in pts.iter().enumerate() {
+            if i > 0 {
+                s.push(',');
+            }
+            p(s, *q);
+        }
+        let _ = write!(
+            s,
+            "],\"color\":{{\"r\":{:?},\"g\":{:?},\"b\":{:?},\"a\":{:?}}},\"colors\":[],\"indices\":[]}}",
+            c[0], c[1], c[2], c[3]
+        );
+    };
+    s.push_str("{\"deletions\":[],\"entities\":[{\"timestamp\":");
+    t(&mut s, ts);
+    let _ = write!(
+        s,
+        ",\"frame_id\":\"{FRAME}\",\"id\":\"speaker\",\"lifetime\":"
+    );
+    t(&mut s, lifetime_ns);
+    s.push_str(",\"frame_locked\":false,\"metadata\":[{\"key\":\"recording\",\"value\":");
+    s.push_str(&Value::from(f.recording_id.as_str()).to_string());
+    let _ = write!(
+        s,
+        "}},{{\"key\":\"frame\",\"value\":\"{}\"}}],\"arrows\":[],\"cubes\":[],\"spheres\":[],\
+         \"cylinders\":[],\"lines\":[",
+        f.frame_index
+    );
+    let bones: Vec<[f32; 3]> = (1..n.min(PARENTS.len()))
+        .flat_map(|i| [j(PARENTS[i]), j(i)])
+        .collect();
+    line(&mut s, &bones, [0.1, 0.1, 0.1, 1.0], 0.03);
+    for (a, b, c) in rays(f, n) {
+        s.push(',');
+        line(&mut s, &[a, b], c, 0.015);
+    }
+    s.push_str("],\"triangles\":[],\"texts\":[],\"models\":[]}]}");
+    s
+}
+
+/// The two arm rays and the head's (when the frame has eyes), with their colours.
+fn rays(f: &msg::PoseFrame, n: usize) -> Vec<([f32; 3], [f32; 3], [f64; 4])> {
+    let j = |i: usize| f.joints[i];
     let mut rays = Vec::new();
     for (elbow, wrist, c) in [
-        (ELBOW_L, WRIST_L, colour(0.12, 0.47, 0.71, 1.0)),
-        (ELBOW_R, WRIST_R, colour(1.0, 0.5, 0.05, 1.0)),
+        (ELBOW_L, WRIST_L, [0.12, 0.47, 0.71, 1.0]),
+        (ELBOW_R, WRIST_R, [1.0, 0.5, 0.05, 1.0]),
     ] {
         if wrist < n
             && let Some(end) = along(j(wrist), sub(j(wrist), j(elbow)), RAY_M)
@@ -185,23 +265,17 @@ pub fn skeleton_update(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> Value {
         }
     }
     if n > EYE_R {
-        let mid = {
-            let (l, r) = (j(EYE_L), j(EYE_R));
-            [
-                (l[0] + r[0]) / 2.0,
-                (l[1] + r[1]) / 2.0,
-                (l[2] + r[2]) / 2.0,
-            ]
-        };
+        let (l, r) = (j(EYE_L), j(EYE_R));
+        let mid = [
+            (l[0] + r[0]) / 2.0,
+            (l[1] + r[1]) / 2.0,
+            (l[2] + r[2]) / 2.0,
+        ];
         if let Some(end) = along(mid, sub(mid, j(HEAD)), RAY_M) {
-            rays.push((mid, end, colour(0.58, 0.4, 0.74, 1.0)));
+            rays.push((mid, end, [0.58, 0.4, 0.74, 1.0]));
         }
     }
-    for (a, b, c) in rays {
-        lines.push(line_list(vec![point(a), point(b)], c, 0.015));
-    }
-    e["lines"] = Value::Array(lines);
-    update(vec![e])
+    rays
 }
 
 /// A decision on the 3D panel: its top choice's box in green, the next four in fading blue,

@@ -125,14 +125,17 @@ impl Sinks {
     }
 
     fn foxglove(&mut self, view: View, json: &serde_json::Value, ts: u64) -> anyhow::Result<()> {
-        let bytes = json.to_string().into_bytes();
+        self.foxglove_text(view, json.to_string().as_bytes(), ts)
+    }
+
+    fn foxglove_text(&mut self, view: View, bytes: &[u8], ts: u64) -> anyhow::Result<()> {
         if let (Some(f), Some(&id)) = (&mut self.file, self.fox_ids.get(view as usize))
             && self.foxglove
         {
-            f.write(id, ts, ts, &bytes)?;
+            f.write(id, ts, ts, bytes)?;
         }
         if let Some(l) = &mut self.live {
-            l.send(view, &bytes, ts);
+            l.send(view, bytes, ts);
         }
         Ok(())
     }
@@ -160,7 +163,8 @@ impl Recordable for msg::SceneGraph {
 impl Recordable for msg::PoseFrame {
     fn draw(&self, sinks: &mut Sinks, ts: u64) -> anyhow::Result<()> {
         if self.frame_index.is_multiple_of(sinks.skeleton_every) && sinks.wants_foxglove() {
-            sinks.foxglove(View::Skeleton, &foxglove::skeleton_update(self, ts, 0), ts)?;
+            let json = foxglove::skeleton_json(self, ts, 0);
+            sinks.foxglove_text(View::Skeleton, json.as_bytes(), ts)?;
         }
         Ok(())
     }

@@ -179,3 +179,26 @@ fn a_decision_colours_its_top_five_and_logs_its_choice() {
     let u = decision_update(&d, None, 0, 0);
     assert_eq!(u["entities"][0]["cubes"].as_array().map(Vec::len), Some(0));
 }
+
+#[test]
+fn the_speaker_written_as_text_is_the_speaker_built_as_json() {
+    for seed in 0..6 {
+        let mut f = example::pose_frame(seed);
+        if seed % 2 == 1 {
+            // The 22 joints of SMPL (no eyes: no head ray).
+            f.joint_count = 22;
+            for j in &mut f.joints[22..] {
+                *j = [0.0; 3];
+            }
+        }
+        let text = skeleton_json(&f, 1_234_567_890_123, 5);
+        let parsed: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+        assert_eq!(
+            parsed,
+            skeleton_update(&f, 1_234_567_890_123, 5),
+            "seed {seed}"
+        );
+        conforms(&parsed, &schema(SCENE_UPDATE_SCHEMA), "skeleton")
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+}

@@ -127,14 +127,13 @@ struct Held {
     data_topic: &'static str,
 }
 
-/// One replay's thread: sends its topics of the file, paced from `origin`.
+/// One replay's thread: sends its topics of the file, paced from when its readers are up.
 fn replay_role(
     role: &Role,
     file: &Path,
     bus: &BusArgs,
     speed: f64,
     wait: Duration,
-    origin: Instant,
 ) -> anyhow::Result<serde_json::Value> {
     let ends = Endpoints::open(role.stage, bus)?;
     let mut senders: Vec<Box<dyn Resend>> = if role.stage == stage::POSE_REPLAY {
@@ -161,6 +160,8 @@ fn replay_role(
     topic_names.extend(role.marks.iter().map(|m| m.0));
     ends.wait_for_readers(&topic_names, wait);
     let mut metrics = Metrics::new(role.stage, &ends);
+    // The recording's clock starts once the readers are up (they may take seconds: MiniLM).
+    let origin = Instant::now();
     // The highest recorded sequence sent again, per (data topic, recorded writer).
     let mut sent_upto: HashMap<(&'static str, u32), u64> = HashMap::new();
     let mut held: Vec<Held> = Vec::new();
@@ -365,7 +366,6 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         None => None,
     };
     let wait = Duration::from_secs_f64(a.wait_for_readers_s);
-    let origin = Instant::now();
     let (speed, file) = (a.speed, a.file.clone());
     let roles = [POSE, SPEECH];
     let handles: Vec<_> = roles
@@ -374,7 +374,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             let (bus, file) = (a.bus.clone(), file.clone());
             std::thread::Builder::new()
                 .name(format!("replay-{}", role.stage))
-                .spawn(move || replay_role(&role, &file, &bus, speed, wait, origin))
+                .spawn(move || replay_role(&role, &file, &bus, speed, wait))
         })
         .collect::<Result<_, _>>()
         .context("starting the replay threads")?;

@@ -325,9 +325,32 @@ fn draw(data: &Dataset, r: &Reference, scores: Option<&Scores>) -> anyhow::Resul
 fn png(svg: &str, out: &Path) -> anyhow::Result<()> {
     use resvg::{tiny_skia, usvg};
     let mut opt = usvg::Options::default();
-    opt.fontdb_mut().load_system_fonts();
-    if opt.fontdb.is_empty() {
-        eprintln!("warning: no system font found: the PNG has no text (the SVG has it)");
+    let db = opt.fontdb_mut();
+    db.load_system_fonts();
+    // The picture asks for `sans-serif`, which fontdb maps to Arial: map it to a sans-serif
+    // face this host has (Debian's DejaVu, or whatever comes first).
+    let has = |name: &str| {
+        db.faces()
+            .any(|f| f.families.iter().any(|(n, _)| n == name))
+    };
+    let family = [
+        "DejaVu Sans",
+        "Liberation Sans",
+        "Noto Sans",
+        "FreeSans",
+        "Arial",
+    ]
+    .into_iter()
+    .find(|n| has(n))
+    .map(str::to_owned)
+    .or_else(|| {
+        db.faces()
+            .next()
+            .and_then(|f| f.families.first().map(|(n, _)| n.clone()))
+    });
+    match family {
+        Some(f) => db.set_sans_serif_family(f),
+        None => eprintln!("warning: no system font found: the PNG has no text (the SVG has it)"),
     }
     let tree = usvg::Tree::from_str(svg, &opt).context("reading back the drawn SVG")?;
     let size = tree.size().to_int_size();

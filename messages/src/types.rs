@@ -562,6 +562,17 @@ pub const MODE_TEXT_ONLY: u32 = 2;
 /// `Decision::mode`: nothing could score the reference; no ranking, `reason` says why.
 pub const MODE_NONE: u32 = 3;
 
+/// A decision's mode by the name the scorer's files and the logs use (`fused`, `pose_only`,
+/// `text_only`, `none`).
+pub fn mode_name(mode: u32) -> &'static str {
+    match mode {
+        MODE_FUSED => "fused",
+        MODE_POSE_ONLY => "pose_only",
+        MODE_TEXT_ONLY => "text_only",
+        _ => "none",
+    }
+}
+
 /// `Decision::reason`: why a reference has no ranking (mode [`MODE_NONE`]).
 pub mod reason {
     /// A ranked decision.

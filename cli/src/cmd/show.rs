@@ -5,7 +5,7 @@
 //! categories, the speaker's skeleton, both arms' rays (elbow to wrist, extended) and the head's
 //! direction, and the target. Under them: the utterance with its referring phrase marked, and,
 //! with a bundle, the five best candidates of the fused model coloured by their rank, with each
-//! pathway's score beside them.
+//! pathway's score beside them. Drawn as SVG (plotters), and for `.png` rendered by resvg.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -96,6 +96,7 @@ fn text(at: [f32; 3], s: &str, c: Value) -> Value {
            "scale_invariant": true, "color": c, "text": s})
 }
 
+#[cfg(test)]
 fn line_list(points: Vec<Value>, c: Value, thickness: f64) -> Value {
     // type 2: LINE_LIST, each pair of points one segment.
     json!({"type": 2, "pose": pose_at([0.0; 3]), "thickness": thickness,
@@ -154,9 +155,11 @@ fn along(o: [f32; 3], d: [f32; 3], len: f32) -> Option<[f32; 3]> {
     })
 }
 
-/// The speaker at one frame: the body's bones, and the two arm rays (elbow to wrist, drawn on
-/// from the wrist) and the head's (head to eye midpoint; no tilt, a drawing, not the method's
-/// ray). It lives for `lifetime_ns` (a few frames), so a stopped stream leaves no ghost.
+/// The speaker at one frame as a JSON value: the body's bones, and the two arm rays (elbow to
+/// wrist, drawn on from the wrist) and the head's (head to eye midpoint; no tilt, a drawing,
+/// not the method's ray), for `lifetime_ns` (0: until the next). The recorder writes the same
+/// as text ([`skeleton_json`]); this is the tests' reference for it.
+#[cfg(test)]
 pub fn skeleton_update(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> Value {
     let n = (f.joint_count as usize).min(f.joints.len());
     let j = |i: usize| f.joints[i];
@@ -184,9 +187,9 @@ pub fn skeleton_update(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> Value {
     update(vec![e])
 }
 
-/// [`skeleton_update`] written straight into JSON text, without building a `Value`: the
-/// recorder draws the speaker ten times a second of recording, which at `--speed 0` is the
-/// bulk of its work. The tests hold it equal to [`skeleton_update`].
+/// The speaker at one frame (see `skeleton_update`, the tests' reference), written straight
+/// into JSON text without building a `Value`: the recorder draws the speaker ten times a
+/// second of recording, which at `--speed 0` was the bulk of its work.
 pub fn skeleton_json(f: &msg::PoseFrame, ts: u64, lifetime_ns: u64) -> String {
     use std::fmt::Write;
     let n = (f.joint_count as usize).min(f.joints.len());
@@ -292,7 +295,7 @@ pub fn decision_update(
         lifetime_ns,
         &[
             ("reference", d.reference_id.as_str().to_owned()),
-            ("mode", mode_name(d.mode).to_owned()),
+            ("mode", msg::mode_name(d.mode).to_owned()),
         ],
     );
     let n = (d.ranked_count as usize).min(d.ranked_ids.len()).min(5);
@@ -332,16 +335,6 @@ pub fn decision_update(
     update(vec![e])
 }
 
-/// The name of a decision's mode, as the scorer writes it.
-pub fn mode_name(m: u32) -> &'static str {
-    match m {
-        msg::MODE_FUSED => "fused",
-        msg::MODE_POSE_ONLY => "pose_only",
-        msg::MODE_TEXT_ONLY => "text_only",
-        _ => "none",
-    }
-}
-
 /// A decision as a line of the Log panel: the reference, its mode, the top choices and their
 /// fused scores. Level 2 (INFO); a decision that ranks nothing is a WARNING (3).
 pub fn decision_log(d: &msg::Decision, ts: u64) -> Value {
@@ -362,7 +355,7 @@ pub fn decision_log(d: &msg::Decision, ts: u64) -> Value {
             "{} [{}, {}]: {}",
             d.reference_id.as_str(),
             d.config.as_str(),
-            mode_name(d.mode),
+            msg::mode_name(d.mode),
             top.join(", ")
         )
     };

@@ -119,9 +119,11 @@ struct Sinks {
 }
 
 impl Sinks {
+    /// Whether a Foxglove rendition has anywhere to go: the file (unless `foxglove = false`)
+    /// or a viewer of the live view, which gets it either way.
     fn wants_foxglove(&self) -> bool {
-        self.foxglove
-            && (self.file.is_some() || self.live.as_ref().is_some_and(|l| l.clients() > 0))
+        (self.foxglove && self.file.is_some())
+            || self.live.as_ref().is_some_and(|l| l.clients() > 0)
     }
 
     fn foxglove(&mut self, view: View, json: &serde_json::Value, ts: u64) -> anyhow::Result<()> {
@@ -438,4 +440,56 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     metrics.finish();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use poserefer_messages::example;
+
+    /// Messages on `topic` that a viewer gets within `within`.
+    fn receive(v: &mut viewer::Viewer, topic: &str, within: Duration) -> Vec<serde_json::Value> {
+        let (start, mut got) = (Instant::now(), Vec::new());
+        while start.elapsed() < within && got.is_empty() {
+            if let Some(m) = v.next(Duration::from_millis(100)).unwrap()
+                && m.topic == topic
+            {
+                got.push(m.json);
+            }
+        }
+        got
+    }
+
+    #[test]
+    fn a_viewer_is_sent_the_rendition_without_a_file_and_a_late_one_the_room() {
+        let live = LiveView::start("127.0.0.1:0").unwrap();
+        let port = live.port();
+        let mut sinks = Sinks {
+            file: None,
+            live: Some(live),
+            // No rendition for a file: a viewer still gets one.
+            foxglove: false,
+            fox_ids: Vec::new(),
+            skeleton_every: 1,
+            scenes: HashMap::new(),
+        };
+        assert!(!sinks.wants_foxglove(), "nobody watches yet");
+        // The room comes before anyone watches ...
+        example::scene_graph(1, 5).draw(&mut sinks, 1).unwrap();
+        let mut v =
+            viewer::Viewer::connect(&format!("ws://127.0.0.1:{port}"), Duration::from_secs(10))
+                .unwrap();
+        // ... and is sent again when the viewer subscribes.
+        let rooms = receive(&mut v, foxglove::SCENE.0, Duration::from_secs(10));
+        assert_eq!(rooms.len(), 1, "the late viewer was not sent the room");
+        assert_eq!(rooms[0]["entities"].as_array().map(Vec::len), Some(5));
+        assert!(sinks.wants_foxglove(), "a viewer watches");
+        let mut frame = example::pose_frame(2);
+        frame.frame_index = 0;
+        frame.draw(&mut sinks, 2).unwrap();
+        let speaker = receive(&mut v, foxglove::SKELETON.0, Duration::from_secs(10));
+        assert_eq!(speaker.len(), 1);
+        assert_eq!(speaker[0]["entities"][0]["id"], "speaker");
+    }
 }

@@ -60,14 +60,7 @@ pub struct Settings {
     pub motion: MotionNeed,
 }
 
-pub fn mode_name(m: u32) -> &'static str {
-    match m {
-        msg::MODE_FUSED => "fused",
-        msg::MODE_POSE_ONLY => "pose_only",
-        msg::MODE_TEXT_ONLY => "text_only",
-        _ => "none",
-    }
-}
+pub use msg::mode_name;
 
 /// A decision off the bus in the form `poserefer eval --decisions-out` writes, with the
 /// bundle id.

@@ -236,7 +236,7 @@ impl Endpoints {
         let local = placed.is_empty()
             || placed
                 .iter()
-                .any(|r| self.placement.edge(self.stage, r) == Some(Transport::Iceoryx2));
+                .any(|r| self.placement.edge(self.stage, r) != Some(Transport::Zenoh));
         let iox = if local {
             Some(self.iox.publisher(topic)?)
         } else {

@@ -1540,10 +1540,11 @@ fn read_recording(path: &Path) -> Recording {
     r
 }
 
-fn replay(f: &Fixture, rec: &Path, speed: &str, out: &Path) -> std::process::Output {
+/// `poserefer replay` of `recs` (one run's files, in order) with the rest of the pipeline.
+fn replay(f: &Fixture, recs: &[&Path], speed: &str, out: &Path) -> std::process::Output {
     let mut c = poserefer();
     c.arg("replay")
-        .arg(rec)
+        .args(recs)
         .args(["--speed", speed, "--launch"])
         .arg(repo().join("launch/replay.toml"))
         .arg("--bundle")
@@ -1659,7 +1660,7 @@ fn a_recorded_run_replays_to_the_same_decisions() {
     // recorded pace: the same decisions, reference by reference.
     for speed in ["0", "1"] {
         let rout = f.root.join(format!("replayed-{speed}.jsonl"));
-        let o = replay(f, &rec, speed, &rout);
+        let o = replay(f, &[&rec], speed, &rout);
         ok(&o, &format!("replay --speed {speed}"));
         let replayed = lines(&rout);
         assert_eq!(
@@ -1676,7 +1677,7 @@ fn a_recorded_run_replays_to_the_same_decisions() {
     // A file that is not a recording is refused by name, and nothing starts.
     let bad = f.root.join("not-a-recording.mcap");
     std::fs::write(&bad, b"PREF and then nothing of MCAP").unwrap();
-    let o = replay(f, &bad, "0", &f.root.join("never.jsonl"));
+    let o = replay(f, &[&bad], "0", &f.root.join("never.jsonl"));
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -1758,6 +1759,51 @@ fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_res
         run_decisions.keys().cloned().collect::<Vec<_>>(),
         "the two files hold every decision"
     );
+
+    // Given both files, in order, the replay sends each recorded message once (the second
+    // file begins with what the first holds) and the run replays to the same decisions.
+    let second_path = f.root.join("reckill.1.mcap");
+    let rout = f.root.join("reckill-replayed.jsonl");
+    let o = replay(f, &[&rec, &second_path], "0", &rout);
+    assert!(
+        o.status.success(),
+        "replay of both files failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let summaries: Vec<Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|s| s.get("files").is_some())
+        .collect();
+    assert_eq!(summaries.len(), 2, "one summary per replay: {summaries:?}");
+    for s in &summaries {
+        assert_eq!(s["files"].as_array().map(Vec::len), Some(2), "{s}");
+        assert!(
+            s["repeated"].as_u64() > Some(0),
+            "the second file repeats none of the first: {s}"
+        );
+        // An `--until-done` run stops once every reference is decided, mostly before the
+        // replays' end marks: what the files do not close, the replay closes (the recording
+        // and the stream), or `--until-done` would never end.
+        let mark = if s["stage"] == "pose-replay" {
+            "pose-end"
+        } else {
+            "cues-end"
+        };
+        let recorded = first.topics.contains_key(mark) || second.topics.contains_key(mark);
+        if !recorded {
+            assert_eq!(s["marks_added"].as_u64(), Some(2), "{s}");
+        }
+    }
+    let replayed = lines(&rout);
+    assert_eq!(
+        replayed.keys().collect::<Vec<_>>(),
+        run_decisions.keys().collect::<Vec<_>>(),
+        "the two files replay to every reference of the run"
+    );
+    for (id, d) in &replayed {
+        same(d, &run_decisions[id]);
+    }
 }
 
 #[test]

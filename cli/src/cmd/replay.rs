@@ -1,5 +1,5 @@
-//! `poserefer replay FILE.mcap [--speed S] [--launch FILE ...]`: a recording fed back into the
-//! stages in place of the two replays, as `ros2 bag play` does.
+//! `poserefer replay FILE.mcap [FILE.1.mcap ...] [--speed S] [--launch FILE ...]`: a recording
+//! fed back into the stages in place of the two replays, as `ros2 bag play` does.
 //!
 //! This process is pose-replay and speech-replay at once: two endpoints under those stage
 //! names (so readiness, access control and fusion's view of its writers are as in a live run),
@@ -9,6 +9,17 @@
 //! as fast as the stages take them, and fusion then decides by event time and end marks, so a
 //! recorded run replays to the same decisions.
 //!
+//! A run recorded across a recorder's respawn is two files (`NAME.mcap`, cut at its last
+//! whole chunk, then `NAME.1.mcap`, which begins with the history its inputs kept): given
+//! both, in order, the replay sends each recorded message once, known by its topic, writer
+//! and sequence, so the files together replay as the run.
+//!
+//! A recording can end before its replays' end marks: an `--until-done` run in real time
+//! stops once every reference is decided, while the replays still wait out their recordings'
+//! last seconds. What the files leave open, the replay closes as the replay stages would have:
+//! each recording that has items but no mark gets one (its items counted), and the stream its
+//! end, so that the stages and `--until-done` know that everything came.
+//!
 //! End marks are held until every item their writer had sent before them has gone out again
 //! (a mark may overtake its last items on the wire, and so in the file), and carry this
 //! process's sequences, as a mark must for its readers to know they have everything.
@@ -17,7 +28,7 @@
 //! replays, such as `launch/replay.toml`) and ends with it: `--until-done` stops it once every
 //! reference has its decision.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -27,13 +38,18 @@ use anyhow::{Context, bail};
 use poserefer_messages::{self as msg, Wire};
 use poserefer_recorder::file::WIRE_ENCODING;
 use poserefer_recorder::read::{Recorded, scan};
-use poserefer_runtime::stage::{BusArgs, Endpoints, Metrics, Out, name as stage, sleep_until};
+use poserefer_runtime::stage::{
+    BusArgs, Endpoints, Metrics, Out, id_text, name as stage, sleep_until,
+};
 use poserefer_runtime::{Message, Topic, shutdown, topics};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The recording (`poserefer launch --record FILE` or the recorder stage made it).
-    pub file: PathBuf,
+    /// The recording (`poserefer launch --record FILE` or the recorder stage made it), or the
+    /// files of one run in the order they were written (a respawned recorder's `NAME.1.mcap`
+    /// after `NAME.mcap`): a message a later file repeats is sent once.
+    #[arg(required = true, value_name = "FILE")]
+    pub files: Vec<PathBuf>,
     /// 1 = as recorded, 2 = twice as fast, 0 = as fast as the stages take it.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -86,14 +102,21 @@ const SPEECH: Role = Role {
 trait Resend {
     fn topic(&self) -> &'static str;
     fn type_name(&self) -> &'static str;
-    /// Decodes `data` and sends it; returns its recorded (source, sequence).
-    fn send(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)>;
+    /// Decodes `data` as the message to send next; returns its recorded (source, sequence).
+    fn load(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)>;
+    /// The loaded message's recording and event time, for a topic that end marks close.
+    fn loaded_recording(&self) -> Option<(String, u64)>;
+    /// Sends the message [`Resend::load`] decoded last.
+    fn send_loaded(&mut self) -> anyhow::Result<()>;
     fn next_sequence(&self) -> u64;
 }
 
 struct Resender<M: Message> {
     topic: Topic<M>,
     out: Out<M>,
+    loaded: Option<Box<M>>,
+    /// The recording a message belongs to, on a topic that end marks close.
+    recording_of: Option<fn(&M) -> &str>,
 }
 
 impl<M: Message> Resend for Resender<M> {
@@ -103,22 +126,67 @@ impl<M: Message> Resend for Resender<M> {
     fn type_name(&self) -> &'static str {
         M::TYPE_NAME
     }
-    fn send(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)> {
+    fn load(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)> {
         let m = msg::decode_box::<M>(data)?;
-        let (src, seq) = (m.header().source, m.header().sequence);
-        self.out.send(&m)?;
-        Ok((src, seq))
+        let key = (m.header().source, m.header().sequence);
+        self.loaded = Some(m);
+        Ok(key)
+    }
+    fn loaded_recording(&self) -> Option<(String, u64)> {
+        let (m, of) = (self.loaded.as_ref()?, self.recording_of?);
+        Some((of(m).to_string(), m.header().event_time_ns))
+    }
+    fn send_loaded(&mut self) -> anyhow::Result<()> {
+        if let Some(m) = self.loaded.take() {
+            self.out.send(&m)?;
+        }
+        Ok(())
     }
     fn next_sequence(&self) -> u64 {
         self.out.next_sequence()
     }
 }
 
-fn resender<M: Message>(ends: &Endpoints, topic: Topic<M>) -> anyhow::Result<Box<dyn Resend>> {
+fn resender<M: Message>(
+    ends: &Endpoints,
+    topic: Topic<M>,
+    recording_of: Option<fn(&M) -> &str>,
+) -> anyhow::Result<Box<dyn Resend>> {
     Ok(Box::new(Resender {
         topic,
         out: ends.publisher(topic)?,
+        loaded: None,
+        recording_of,
     }))
+}
+
+/// What one data topic's end marks have to close: its recordings in the order they came,
+/// each with its items sent and the last one's event time, and which of them have a mark.
+#[derive(Default)]
+struct Closing {
+    recordings: Vec<(String, u64, u64)>,
+    closed: HashSet<String>,
+    stream_closed: bool,
+}
+
+impl Closing {
+    fn item(&mut self, recording: String, event_ns: u64) {
+        match self.recordings.iter_mut().find(|r| r.0 == recording) {
+            Some(r) => {
+                r.1 += 1;
+                r.2 = r.2.max(event_ns);
+            }
+            None => self.recordings.push((recording, 1, event_ns)),
+        }
+    }
+
+    fn mark(&mut self, recording: &str) {
+        if recording == topics::END_OF_STREAM {
+            self.stream_closed = true;
+        } else {
+            self.closed.insert(recording.to_string());
+        }
+    }
 }
 
 /// An end mark waiting for the items its writer sent before it.
@@ -127,10 +195,10 @@ struct Held {
     data_topic: &'static str,
 }
 
-/// One replay's thread: sends its topics of the file, paced from when its readers are up.
+/// One replay's thread: sends its topics of the files, paced from when its readers are up.
 fn replay_role(
     role: &Role,
-    file: &Path,
+    files: &[PathBuf],
     bus: &BusArgs,
     speed: f64,
     wait: Duration,
@@ -138,13 +206,17 @@ fn replay_role(
     let ends = Endpoints::open(role.stage, bus)?;
     let mut senders: Vec<Box<dyn Resend>> = if role.stage == stage::POSE_REPLAY {
         vec![
-            resender(&ends, topics::SCENE)?,
-            resender(&ends, topics::POSE_FRAMES)?,
+            resender(&ends, topics::SCENE, None)?,
+            resender(
+                &ends,
+                topics::POSE_FRAMES,
+                Some(|f| f.recording_id.as_str()),
+            )?,
         ]
     } else {
         vec![
-            resender(&ends, topics::CUES)?,
-            resender(&ends, topics::GROUND_TRUTH)?,
+            resender(&ends, topics::CUES, Some(|c| c.recording_id.as_str()))?,
+            resender(&ends, topics::GROUND_TRUTH, None)?,
         ]
     };
     let mut mark_outs: Vec<(&'static str, &'static str, Out<msg::EndOfRecording>)> = Vec::new();
@@ -168,6 +240,12 @@ fn replay_role(
     let mut first_log: Option<u64> = None;
     let mut failure: Option<anyhow::Error> = None;
     let mut sent = 0u64;
+    // Each recorded message once: (topic, recorded writer, its sequence).
+    let mut seen: HashSet<(&'static str, u32, u64)> = HashSet::new();
+    let mut repeated = 0u64;
+    let mut closing: HashMap<&'static str, Closing> = HashMap::new();
+    let mut closed_by_replay = 0u64;
+    let mut scans = Vec::new();
     let release = |held: &mut Vec<Held>,
                    sent_upto: &HashMap<(&'static str, u32), u64>,
                    senders: &[Box<dyn Resend>],
@@ -200,102 +278,176 @@ fn replay_role(
         *held = keep;
         Ok(n)
     };
-    let scanned = scan(file, |r: &Recorded<'_>| {
-        if shutdown::requested() {
-            return ControlFlow::Break(());
-        }
-        let step = (|| -> anyhow::Result<()> {
-            let is_mark = role.marks.iter().find(|(m, _)| *m == r.topic);
-            let sender = senders.iter().position(|s| s.topic() == r.topic);
-            if is_mark.is_none() && sender.is_none() {
-                return Ok(());
+    for file in files {
+        let file = file.as_path();
+        let scanned = scan(file, |r: &Recorded<'_>| {
+            if shutdown::requested() {
+                return ControlFlow::Break(());
             }
-            if r.encoding != WIRE_ENCODING {
-                bail!(
-                    "{}: topic {:?} has message encoding {:?}, not {WIRE_ENCODING:?}",
-                    file.display(),
-                    r.topic,
-                    r.encoding
-                );
-            }
-            // Paced by the recorder's clock.
-            let first = *first_log.get_or_insert(r.log_time);
-            if speed > 0.0 {
-                let at = Duration::from_secs_f64(
-                    (r.log_time.saturating_sub(first)) as f64 / 1e9 / speed,
-                );
-                if !sleep_until(origin + at, &mut metrics) {
+            let step = (|| -> anyhow::Result<()> {
+                let is_mark = role.marks.iter().find(|(m, _)| *m == r.topic);
+                let sender = senders.iter().position(|s| s.topic() == r.topic);
+                if is_mark.is_none() && sender.is_none() {
                     return Ok(());
                 }
-            } else {
-                metrics.tick();
-            }
-            if let Some(&(_, data_topic)) = is_mark {
-                if r.schema != msg::EndOfRecording::TYPE_NAME {
+                if r.encoding != WIRE_ENCODING {
                     bail!(
-                        "{}: topic {:?} has schema {:?}, this build replays {:?}",
+                        "{}: topic {:?} has message encoding {:?}, not {WIRE_ENCODING:?}",
                         file.display(),
                         r.topic,
-                        r.schema,
-                        msg::EndOfRecording::TYPE_NAME
+                        r.encoding
                     );
                 }
-                let mark = msg::decode_box::<msg::EndOfRecording>(r.data)
-                    .with_context(|| format!("{}: a message on {:?}", file.display(), r.topic))?;
-                held.push(Held { mark, data_topic });
-            } else if let Some(i) = sender {
-                let s = &mut senders[i];
-                if r.schema != s.type_name() {
-                    bail!(
-                        "{}: topic {:?} has schema {:?}, this build replays {:?}",
-                        file.display(),
-                        r.topic,
-                        r.schema,
-                        s.type_name()
-                    );
+                // Paced by the recorder's clock; false when a stop was asked for meanwhile.
+                let mut pace = || {
+                    let first = *first_log.get_or_insert(r.log_time);
+                    if speed > 0.0 {
+                        let at = Duration::from_secs_f64(
+                            (r.log_time.saturating_sub(first)) as f64 / 1e9 / speed,
+                        );
+                        sleep_until(origin + at, &mut metrics)
+                    } else {
+                        metrics.tick();
+                        true
+                    }
+                };
+                if let Some(&(mark_topic, data_topic)) = is_mark {
+                    if r.schema != msg::EndOfRecording::TYPE_NAME {
+                        bail!(
+                            "{}: topic {:?} has schema {:?}, this build replays {:?}",
+                            file.display(),
+                            r.topic,
+                            r.schema,
+                            msg::EndOfRecording::TYPE_NAME
+                        );
+                    }
+                    let mark =
+                        msg::decode_box::<msg::EndOfRecording>(r.data).with_context(|| {
+                            format!("{}: a message on {:?}", file.display(), r.topic)
+                        })?;
+                    if !seen.insert((mark_topic, mark.header.source, mark.header.sequence)) {
+                        repeated += 1;
+                        return Ok(());
+                    }
+                    if !pace() {
+                        return Ok(());
+                    }
+                    closing
+                        .entry(data_topic)
+                        .or_default()
+                        .mark(mark.recording_id.as_str());
+                    held.push(Held { mark, data_topic });
+                } else if let Some(i) = sender {
+                    let s = &mut senders[i];
+                    if r.schema != s.type_name() {
+                        bail!(
+                            "{}: topic {:?} has schema {:?}, this build replays {:?}",
+                            file.display(),
+                            r.topic,
+                            r.schema,
+                            s.type_name()
+                        );
+                    }
+                    let (src, seq) = s.load(r.data).with_context(|| {
+                        format!("{}: a message on {:?}", file.display(), r.topic)
+                    })?;
+                    if !seen.insert((s.topic(), src, seq)) {
+                        repeated += 1;
+                        return Ok(());
+                    }
+                    if !pace() {
+                        return Ok(());
+                    }
+                    if let Some((rec, event_ns)) = s.loaded_recording() {
+                        closing.entry(s.topic()).or_default().item(rec, event_ns);
+                    }
+                    s.send_loaded()?;
+                    let e = sent_upto.entry((s.topic(), src)).or_insert(0);
+                    *e = (*e).max(seq);
+                    sent += 1;
+                    metrics.messages_out += 1;
                 }
-                let (src, seq) = s
-                    .send(r.data)
-                    .with_context(|| format!("{}: a message on {:?}", file.display(), r.topic))?;
-                let e = sent_upto.entry((s.topic(), src)).or_insert(0);
-                *e = (*e).max(seq);
-                sent += 1;
-                metrics.messages_out += 1;
+                sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, false)?;
+                Ok(())
+            })();
+            match step {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(e) => {
+                    failure = Some(e);
+                    ControlFlow::Break(())
+                }
             }
-            sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, false)?;
-            Ok(())
-        })();
-        match step {
-            Ok(()) => ControlFlow::Continue(()),
-            Err(e) => {
-                failure = Some(e);
-                ControlFlow::Break(())
-            }
+        })?;
+        if let Some(e) = failure {
+            return Err(e);
         }
-    })?;
-    if let Some(e) = failure {
-        return Err(e);
+        if let Some(t) = &scanned.tail {
+            tracing::warn!(file = %file.display(), tail = %t, "the recording ends in a partial chunk (its recorder was stopped hard): replayed up to it");
+        }
+        scans.push(serde_json::json!({
+            "file": file.display().to_string(),
+            "messages": scanned.messages,
+            "complete": scanned.complete,
+        }));
+        if shutdown::requested() {
+            break;
+        }
     }
     if sent == 0 && !shutdown::requested() {
+        let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
         bail!(
             "{}: no message of {} ({}) in the recording",
-            file.display(),
+            names.join(", "),
             role.stage,
             topic_names.join(", ")
         );
     }
     // What the file ends on: the marks of a recording whose last items the recorder never got.
     sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, true)?;
-    if let Some(t) = &scanned.tail {
-        tracing::warn!(file = %file.display(), tail = %t, "the recording ends in a partial chunk (its recorder was stopped hard): replayed up to it");
+    if !shutdown::requested() {
+        for (_, data_topic, out) in &mut mark_outs {
+            let Some(c) = closing.get(data_topic) else {
+                continue;
+            };
+            let next = senders
+                .iter()
+                .find(|s| s.topic() == *data_topic)
+                .map_or(0, |s| s.next_sequence());
+            for (rec, n, end_ns) in c.recordings.iter().filter(|r| !c.closed.contains(&r.0)) {
+                out.send_with(|m| {
+                    m.header.event_time_ns = *end_ns;
+                    m.recording_id = id_text(rec);
+                    m.frame_count = *n;
+                    m.next_sequence = next;
+                })?;
+                closed_by_replay += 1;
+            }
+            if !c.stream_closed {
+                let total: u64 = c.recordings.iter().map(|r| r.1).sum();
+                out.send_with(|m| {
+                    m.recording_id = id_text(topics::END_OF_STREAM);
+                    m.frame_count = total;
+                    m.next_sequence = next;
+                })?;
+                closed_by_replay += 1;
+            }
+        }
+        if closed_by_replay > 0 {
+            tracing::info!(
+                stage = role.stage,
+                marks = closed_by_replay,
+                "the recording ends before its end marks: closed by the replay"
+            );
+        }
     }
     // Stay up, as the replays do, so that the readers do not see their writer go.
     metrics.linger_then_finish(true);
     Ok(serde_json::json!({
         "stage": role.stage,
         "sent": sent,
-        "file_messages": scanned.messages,
-        "complete_file": scanned.complete,
+        "repeated": repeated,
+        "marks_added": closed_by_replay,
+        "files": scans,
     }))
 }
 
@@ -354,27 +506,24 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         );
     }
     // Refuse a file that is not a recording before anything starts.
-    let mut wire_topics = 0u64;
-    scan(&a.file, |r| {
-        wire_topics += u64::from(r.encoding == WIRE_ENCODING);
-        ControlFlow::Break(())
-    })
-    .with_context(|| format!("replay {}", a.file.display()))?;
+    for f in &a.files {
+        scan(f, |_| ControlFlow::Break(())).with_context(|| format!("replay {}", f.display()))?;
+    }
     shutdown::install().context("installing the signal handlers")?;
     let mut child = match &a.launch {
         Some(f) => Some(launch_child(&a, f)?),
         None => None,
     };
     let wait = Duration::from_secs_f64(a.wait_for_readers_s);
-    let (speed, file) = (a.speed, a.file.clone());
+    let (speed, files) = (a.speed, a.files.clone());
     let roles = [POSE, SPEECH];
     let handles: Vec<_> = roles
         .into_iter()
         .map(|role| {
-            let (bus, file) = (a.bus.clone(), file.clone());
+            let (bus, files) = (a.bus.clone(), files.clone());
             std::thread::Builder::new()
                 .name(format!("replay-{}", role.stage))
-                .spawn(move || replay_role(&role, &file, &bus, speed, wait))
+                .spawn(move || replay_role(&role, &files, &bus, speed, wait))
         })
         .collect::<Result<_, _>>()
         .context("starting the replay threads")?;

@@ -39,15 +39,16 @@ pub mod name {
         FUSION,
         SCORER,
     ];
-    pub const ALL: [&str; 7] = [
-        POSE_REPLAY,
-        SPEECH_REPLAY,
-        AFFORDANCE,
-        TEXT_ENCODER,
-        FUSION,
-        SCORER,
-        RECORDER,
-    ];
+    /// Every stage: the core ones, then the observers.
+    pub const ALL: [&str; CORE.len() + 1] = {
+        let mut all = [RECORDER; CORE.len() + 1];
+        let mut i = 0;
+        while i < CORE.len() {
+            all[i] = CORE[i];
+            i += 1;
+        }
+        all
+    };
 }
 
 /// The pipeline's graph: for each topic, the stages that write it and those that read it.

@@ -506,6 +506,27 @@ impl TwoHosts {
             .args(extra);
         Stoppable::spawn(c, &f.root, &format!("{}-{host}", self.pipeline))
     }
+
+    /// What the stages of both hosts logged of gaps in their Zenoh subscriptions (a writer's
+    /// sequence that skipped): the evidence, when a reference lost a pathway, that a message
+    /// was lost between the hosts rather than never sent.
+    fn zenoh_gaps(&self, f: &Fixture) -> String {
+        let mut out = Vec::new();
+        for host in ["robot", "workstation"] {
+            let dir = f.root.join(format!("two-hosts-{}-{host}.logs", self.id));
+            for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+                let text = std::fs::read_to_string(e.path()).unwrap_or_default();
+                for l in text.lines().filter(|l| l.contains("messages missing")) {
+                    out.push(format!("{host}/{}: {l}", e.file_name().to_string_lossy()));
+                }
+            }
+        }
+        if out.is_empty() {
+            "no stage logged a gap in a Zenoh subscription".into()
+        } else {
+            out.join("\n")
+        }
+    }
 }
 
 #[test]
@@ -541,6 +562,19 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
         ws.stderr_text()
     );
     ws.stop();
+    // The routers make one link, dialled by one side: when both dialled, the second link was
+    // refused and redialled twice a second for the whole run, an ERROR line each time.
+    for (host, text) in [
+        ("robot", robot.stderr_text()),
+        ("workstation", ws.stderr_text()),
+    ] {
+        let errors: Vec<&str> = text.lines().filter(|l| l.contains("ERROR")).collect();
+        assert!(
+            errors.is_empty(),
+            "{host}'s launcher logged errors:\n{}",
+            errors.join("\n")
+        );
+    }
     let offline = eval(f, &f.short, "PT_minilm", false);
     let online = lines(&out);
     assert_eq!(
@@ -549,8 +583,10 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     );
     for (id, d) in &online {
         assert_eq!(
-            d["mode"], "fused",
-            "{id}: the text pathway on the other host was not used"
+            d["mode"],
+            "fused",
+            "{id}: the text pathway on the other host was not used; {}",
+            two.zenoh_gaps(f)
         );
         same(d, &offline[id]);
     }

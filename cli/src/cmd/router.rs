@@ -39,13 +39,22 @@ pub fn acl(host: &str, file: &LaunchFile) -> Acl {
     Acl { members }
 }
 
-pub fn open(ns: &Namespace, host: &str, listen: &str, file: &LaunchFile) -> anyhow::Result<Router> {
-    let connect: Vec<String> = file
-        .hosts
+/// The routers this host's router dials: those of the hosts whose names sort after its own,
+/// so that each pair of routers is one link, dialled by one side. Zenoh's low-latency
+/// transport takes one link per pair: when both sides dialled, the second link was refused and
+/// redialled every 500 ms for as long as the pipeline ran, an ERROR line each time on the
+/// other host. The dialling side redials when the link drops (Zenoh does so for configured
+/// endpoints), so either host may restart.
+pub fn dials<'a>(host: &str, file: &'a LaunchFile) -> Vec<&'a str> {
+    file.hosts
         .iter()
-        .filter(|(h, _)| h.as_str() != host)
-        .map(|(_, e)| e.zenoh.clone())
-        .collect();
+        .filter(|(h, _)| h.as_str() > host)
+        .map(|(_, e)| e.zenoh.as_str())
+        .collect()
+}
+
+pub fn open(ns: &Namespace, host: &str, listen: &str, file: &LaunchFile) -> anyhow::Result<Router> {
+    let connect: Vec<String> = dials(host, file).into_iter().map(String::from).collect();
     let opts = ZenohOptions {
         listen: vec![listen.to_string()],
         connect,
@@ -67,4 +76,47 @@ pub fn open(ns: &Namespace, host: &str, listen: &str, file: &LaunchFile) -> anyh
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("opening the Zenoh router of host {host} on {listen}"))?;
     Ok(Router { _session: session })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_pair_of_routers_is_dialled_by_one_side_only() {
+        let file: LaunchFile = toml::from_str(
+            r#"
+            pipeline = "lab"
+            [hosts.robot]
+            zenoh = "tls/10.0.0.1:7447"
+            [hosts.workstation]
+            zenoh = "tls/10.0.0.2:7447"
+            [hosts.arm]
+            zenoh = "tls/10.0.0.3:7447"
+            [[stages]]
+            name = "fusion"
+            host = "robot"
+            "#,
+        )
+        .unwrap();
+        assert_eq!(
+            dials("arm", &file),
+            vec!["tls/10.0.0.1:7447", "tls/10.0.0.2:7447"]
+        );
+        assert_eq!(dials("robot", &file), vec!["tls/10.0.0.2:7447"]);
+        assert!(dials("workstation", &file).is_empty());
+        // Every pair once, in one direction.
+        let mut pairs = Vec::new();
+        for h in file.hosts.keys() {
+            for e in dials(h, &file) {
+                let other = file.hosts.iter().find(|(_, x)| x.zenoh == e).unwrap().0;
+                assert_ne!(h, other);
+                pairs.push((h.min(other).clone(), h.max(other).clone()));
+            }
+        }
+        pairs.sort();
+        let before = pairs.len();
+        pairs.dedup();
+        assert_eq!((before, pairs.len()), (3, 3));
+    }
 }

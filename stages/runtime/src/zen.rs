@@ -466,6 +466,8 @@ impl Bus for ZenohBus {
         Ok(ZenohSubscriber {
             sub,
             pending,
+            last: std::collections::HashMap::new(),
+            missed: 0,
             _m: std::marker::PhantomData,
         })
     }
@@ -535,10 +537,52 @@ impl<M: Message> Publish<M> for ZenohPublisher<M> {
 }
 
 /// Receives messages of one topic (one copy: out of Zenoh's buffer into an aligned box).
+///
+/// It watches each writer's sequence (a Zenoh publisher numbers its messages 0, 1, 2, ...):
+/// a message that skips some is logged, with the gap, and the gap counted ([`Self::missed`]).
+/// A reliable edge should never have one; between two hosts, through their routers, the
+/// two-host tests have seen one now and then (docs/PERFORMANCE.md), and a loss must not pass
+/// silently.
 pub struct ZenohSubscriber<M: Message> {
     sub: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     pending: VecDeque<Vec<u8>>,
+    /// The last sequence seen from each writer (its header's source).
+    last: std::collections::HashMap<u32, u64>,
+    missed: u64,
     _m: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M: Message> ZenohSubscriber<M> {
+    /// Messages that writers sent and this subscription never got (gaps in their sequences).
+    pub fn missed(&self) -> u64 {
+        self.missed
+    }
+
+    fn watch(&mut self, m: &M) {
+        let h = m.header();
+        let (source, seq) = (h.source, h.sequence);
+        match self.last.get_mut(&source) {
+            Some(last) if seq > *last => {
+                let gap = seq - *last - 1;
+                if gap > 0 {
+                    self.missed += gap;
+                    tracing::warn!(
+                        topic = M::TYPE_NAME,
+                        source,
+                        from = *last + 1,
+                        to = seq - 1,
+                        missed_in_all = self.missed,
+                        "messages missing on a reliable Zenoh subscription"
+                    );
+                }
+                *last = seq;
+            }
+            Some(_) => {}
+            None => {
+                self.last.insert(source, seq);
+            }
+        }
+    }
 }
 
 impl<M: Message> std::fmt::Debug for ZenohSubscriber<M> {
@@ -557,6 +601,7 @@ impl<M: Message> Subscribe<M> for ZenohSubscriber<M> {
     ) -> Result<Option<R>, BusError> {
         if let Some(b) = self.pending.pop_front() {
             let m = decode_box::<M>(&b)?;
+            self.watch(&m);
             return Ok(Some(read(&m)));
         }
         let Some(s) = self
@@ -567,6 +612,7 @@ impl<M: Message> Subscribe<M> for ZenohSubscriber<M> {
             return Ok(None);
         };
         let m = decode_box::<M>(&s.payload().to_bytes())?;
+        self.watch(&m);
         Ok(Some(read(&m)))
     }
 }

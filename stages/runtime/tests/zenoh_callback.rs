@@ -3,6 +3,7 @@
 //! receive thread, in order; an invalid payload is an error and the next message still comes;
 //! a latched topic's last sample reaches a late callback subscriber; the closure may publish
 //! (an echo answering from inside it, as the benchmark does); dropping the handle ends it.
+//! And the stages' own Zenoh subscriber counts a gap in a writer's sequence as missed.
 
 mod common;
 
@@ -180,4 +181,60 @@ fn the_closure_may_publish_an_echo_and_dropping_it_ends_the_subscription() {
         replies.recv(Duration::from_millis(500)).unwrap().is_none(),
         "an echo after its subscription was dropped"
     );
+}
+
+#[test]
+fn a_gap_in_a_writers_sequence_is_counted_as_missed() {
+    use poserefer_runtime::messages::{Header, Wire};
+    let ns = Namespace::unique("zgap");
+    let (a, b) = pair(&ns);
+    let mut sub = b.subscriber(topics::POSE_FRAMES).unwrap();
+    let mut publ = a.publisher(topics::POSE_FRAMES).unwrap();
+    // Until the subscription reaches the publisher's side.
+    let mut first = None;
+    for _ in 0..100 {
+        publ.publish(&ex::pose_frame(0)).unwrap();
+        if let Some(h) = sub
+            .recv_with(Duration::from_millis(100), |m: &PoseFrame| *m.header())
+            .unwrap()
+        {
+            first = Some(h);
+            break;
+        }
+    }
+    let first = first.expect("the subscriber never saw a frame");
+    let mut last = first.sequence;
+    while let Some(h) = sub
+        .recv_with(Duration::from_millis(200), |m: &PoseFrame| *m.header())
+        .unwrap()
+    {
+        last = h.sequence;
+    }
+    assert_eq!(sub.missed(), 0, "nothing was skipped yet");
+    // A frame of writer `source` with sequence `seq`, put as raw bytes.
+    let put = |seq: u64, source: u32| {
+        let mut m = ex::pose_frame(seq);
+        *m.header_mut() = Header::new::<PoseFrame>(seq, 0, source);
+        a.session()
+            .put(
+                ns.zenoh_key(topics::POSE_FRAMES.name()),
+                encode(&m).to_vec(),
+            )
+            .wait()
+            .unwrap();
+    };
+    let next_sequence = |sub: &mut poserefer_runtime::zen::ZenohSubscriber<PoseFrame>| {
+        sub.recv_with(T, |m: &PoseFrame| m.header().sequence)
+            .unwrap()
+    };
+    // The same writer, three sequences on: two never came.
+    put(last + 3, first.source);
+    assert_eq!(next_sequence(&mut sub), Some(last + 3));
+    assert_eq!(sub.missed(), 2);
+    // An older sequence again (a latched reply, say) is no gap; another writer counts apart.
+    put(last + 1, first.source);
+    assert_eq!(next_sequence(&mut sub), Some(last + 1));
+    put(7, first.source ^ 1);
+    assert_eq!(next_sequence(&mut sub), Some(7));
+    assert_eq!(sub.missed(), 2);
 }

@@ -1576,6 +1576,24 @@ fn read_recording(path: &Path) -> Recording {
     r
 }
 
+/// The decisions in `out` are `expected`'s, reference by reference (`same`), each once.
+fn same_decisions(
+    out: &Path,
+    expected: &BTreeMap<String, Value>,
+    what: &str,
+) -> BTreeMap<String, Value> {
+    let got = lines(out);
+    assert_eq!(
+        got.keys().collect::<Vec<_>>(),
+        expected.keys().collect::<Vec<_>>(),
+        "{what}: not the expected references"
+    );
+    for (id, d) in &got {
+        same(d, &expected[id]);
+    }
+    got
+}
+
 /// `poserefer replay` of `recs` (one run's files, in order) with the rest of the pipeline.
 fn replay(f: &Fixture, recs: &[&Path], speed: &str, out: &Path) -> std::process::Output {
     let mut c = poserefer();
@@ -1698,15 +1716,9 @@ fn a_recorded_run_replays_to_the_same_decisions() {
         let rout = f.root.join(format!("replayed-{speed}.jsonl"));
         let o = replay(f, &[&rec], speed, &rout);
         ok(&o, &format!("replay --speed {speed}"));
-        let replayed = lines(&rout);
-        assert_eq!(
-            replayed.keys().collect::<Vec<_>>(),
-            recorded_run.keys().collect::<Vec<_>>(),
-            "--speed {speed}: the replayed references are not the recorded ones"
-        );
+        let replayed = same_decisions(&rout, &recorded_run, &format!("--speed {speed}"));
         for (id, d) in &replayed {
             assert_eq!(d["mode"], "fused", "--speed {speed}: {id}");
-            same(d, &recorded_run[id]);
         }
     }
 
@@ -1801,11 +1813,7 @@ fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_res
     let second_path = f.root.join("reckill.1.mcap");
     let rout = f.root.join("reckill-replayed.jsonl");
     let o = replay(f, &[&rec, &second_path], "0", &rout);
-    assert!(
-        o.status.success(),
-        "replay of both files failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    ok(&o, "replay of both files");
     let summaries: Vec<Value> = String::from_utf8_lossy(&o.stdout)
         .lines()
         .filter_map(|l| serde_json::from_str::<Value>(l).ok())
@@ -1831,15 +1839,7 @@ fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_res
             assert_eq!(s["marks_added"].as_u64(), Some(2), "{s}");
         }
     }
-    let replayed = lines(&rout);
-    assert_eq!(
-        replayed.keys().collect::<Vec<_>>(),
-        run_decisions.keys().collect::<Vec<_>>(),
-        "the two files replay to every reference of the run"
-    );
-    for (id, d) in &replayed {
-        same(d, &run_decisions[id]);
-    }
+    same_decisions(&rout, &run_decisions, "the two files replayed");
 }
 
 #[test]

@@ -25,4 +25,6 @@ pub mod provision;
 pub use bert::Config;
 pub use cache::{CacheError, EmbeddingCache, write_atomic};
 pub use model::{EMBEDDING_DIM, Embedding, Error, MAX_TOKENS, MiniLm, cosine};
-pub use provision::{Fetch, MODEL_SHA256, ModelFiles, ProvisionError, ProvisionOptions, Source};
+pub use provision::{
+    Fetch, MODEL_SHA256, ModelFiles, ProvisionError, ProvisionOptions, Source, Verified,
+};

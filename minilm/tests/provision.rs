@@ -320,3 +320,54 @@ fn fetch_never_with_nothing_found_fails() {
     };
     assert!(matches!(**source, ProvisionError::FetchDisabled));
 }
+
+/// A model that hashed right is stamped and trusted on the next start without hashing its
+/// 90 MB again (a respawned text-encoder pays no 0.4-0.7 s for it); a file written just
+/// before is not stamped yet (its times are coarse), and any change to it is hashed again.
+#[test]
+fn a_hashed_model_is_stamped_and_hashed_again_once_it_changes() {
+    use poserefer_minilm::Verified;
+    use poserefer_minilm::provision::STAMP_AFTER;
+    let tmp = tempfile::tempdir().unwrap();
+    let cached = tmp.path().join("mine");
+    write_model(&cached, FAKE_WEIGHTS);
+    let o = opts(tmp.path()).with_model_dir_flag(Some(cached.clone()));
+    let verified = || ModelFiles::provision(&o).map(|f| f.verified);
+    // Just written: hashed, and not stamped (so hashed again).
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    std::thread::sleep(STAMP_AFTER + std::time::Duration::from_millis(100));
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    assert_eq!(verified().unwrap(), Verified::Stamped);
+    assert_eq!(verified().unwrap(), Verified::Stamped);
+    // Other bytes of the same length, in the same inode: the stamp no longer matches.
+    let mut other = FAKE_WEIGHTS.to_vec();
+    *other.last_mut().unwrap() ^= 1;
+    fs::write(cached.join("model.safetensors"), &other).unwrap();
+    let e = ModelFiles::provision(&o).unwrap_err();
+    assert!(matches!(e, ProvisionError::ShaMismatch { .. }), "{e}");
+    // Put back, the file is hashed again (its change time moved), then stamped anew.
+    fs::write(cached.join("model.safetensors"), FAKE_WEIGHTS).unwrap();
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    // A stamp that does not parse is no stamp.
+    std::thread::sleep(STAMP_AFTER + std::time::Duration::from_millis(100));
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    let stamps = tmp.path().join("cache").join("verified");
+    for f in fs::read_dir(&stamps).unwrap() {
+        fs::write(f.unwrap().path(), "{ not json").unwrap();
+    }
+    assert_eq!(verified().unwrap(), Verified::Hashed);
+    assert_eq!(verified().unwrap(), Verified::Stamped);
+    // A stamp is only trusted for the sha it recorded.
+    let mut o2 = o.clone();
+    o2.expected_sha256 = hex::encode(Sha256::digest(b"another model"));
+    let e = ModelFiles::provision(&o2).unwrap_err();
+    assert!(matches!(e, ProvisionError::ShaMismatch { .. }), "{e}");
+    // Without a cache root there is nowhere to stamp: always hashed.
+    let mut o3 = o.clone();
+    o3.cache_root = None;
+    assert_eq!(
+        ModelFiles::provision(&o3).unwrap().verified,
+        Verified::Hashed
+    );
+}

@@ -1220,15 +1220,28 @@ fn a_non_finite_setting_is_refused_with_its_key() {
 /// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
 /// processes): nothing lost, nothing twice, no fused decision that differs from the offline
 /// evaluator's, every fault noticed and recovered from, and a kill costs no fused decision (the
-/// stage is respawned within fusion's rejoin grace and scores what came meanwhile). (The time targets are measured by
-/// the benchmark, `poserefer faults --trials 3`, not asserted here.)
+/// stage is respawned, rejoins, and scores what came meanwhile).
+///
+/// Fusion's rejoin grace is 10 s here, not the shipped 1 s: how long a respawned stage takes
+/// to start is the machine's (on two cores shared with the other tests, a text-encoder's
+/// start took up to 1.4 s), and that time is the benchmark's to measure against its target
+/// (`poserefer faults --trials 3`, in docs/PERFORMANCE.md), never a test's.
 #[test]
 fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     let f = fixture();
     let out = f.root.join("faults");
     let mut c = poserefer();
     c.args([
-        "faults", "--trials", "1", "--seed", "7", "--json", "--speed", "20",
+        "faults",
+        "--trials",
+        "1",
+        "--seed",
+        "7",
+        "--json",
+        "--speed",
+        "20",
+        "--set",
+        "fusion.rejoin_grace_ms=10000",
     ])
     .arg("--data")
     .arg(&f.standin)
@@ -1242,6 +1255,10 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     let report: Value = serde_json::from_str(stdout.trim())
         .unwrap_or_else(|e| panic!("{e}: {stdout}\n{}", String::from_utf8_lossy(&o.stderr)));
+    assert_eq!(
+        report["set"],
+        serde_json::json!(["fusion.rejoin_grace_ms=10000"])
+    );
     for st in [
         "pose-replay",
         "speech-replay",

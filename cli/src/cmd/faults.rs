@@ -59,6 +59,11 @@ pub struct Args {
     /// that `docs/PERFORMANCE.md` publishes).
     #[arg(long, default_value = "runs/faults")]
     pub out: PathBuf,
+    /// A stage's setting for every trial's pipeline, STAGE.KEY=VALUE (repeatable), as
+    /// `poserefer launch --set` takes it: e.g. `fusion.rejoin_grace_ms=10000` to test that a
+    /// respawned stage rejoins, whatever the time its start takes on a loaded machine.
+    #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
+    pub set: Vec<String>,
     /// Run nothing: print the Markdown table of a report written before (`faults.json`), as
     /// `faults.md` has it (how the published table is checked against its source).
     #[arg(long, value_name = "FAULTS_JSON")]
@@ -97,6 +102,9 @@ pub struct FaultReport {
 #[derive(Debug, Serialize, Deserialize)]
 pub struct Report {
     pub stages: BTreeMap<String, StageReport>,
+    /// The `--set`s the trials ran with (none: the shipped settings).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub set: Vec<String>,
 }
 
 /// What the harness heard, with the time it heard it.
@@ -152,6 +160,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
     let mut report = Report {
         stages: BTreeMap::new(),
+        set: a.set.clone(),
     };
     for st in &stages {
         let r = report.stages.entry(st.clone()).or_default();
@@ -317,6 +326,7 @@ fn one_trial(
         .arg("--until-done")
         .args(["--set", &format!("pose-replay.recordings={recs}")])
         .args(["--set", &format!("speech-replay.recordings={recs}")])
+        .args(a.set.iter().flat_map(|kv| ["--set", kv.as_str()]))
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
@@ -614,6 +624,9 @@ pub fn markdown(r: &Report) -> String {
             degraded(x, "hang"),
             x.decisions_differing
         ));
+    }
+    if !r.set.is_empty() {
+        out.push_str(&format!("\nSettings changed: `{}`.\n", r.set.join("`, `")));
     }
     out
 }

@@ -265,8 +265,14 @@ pub struct Decider {
     cue_seq: HashMap<u32, u64>,
     /// The latest recording a cue came from: earlier recordings' cues no longer come.
     latest: Option<String>,
+    /// When fusion last looked ([`Decider::looking`]).
+    last_look: Option<Instant>,
     pub counts: Counts,
 }
+
+/// A turn of fusion's loop is at most a heartbeat period (50 ms) of waiting plus its work; a
+/// gap between two looks longer than this means fusion itself was held up.
+pub const HELD_UP: Duration = Duration::from_millis(100);
 
 /// How many decided references are remembered (see `Decider::decided`).
 pub const DECIDED_KEPT: usize = 16_384;
@@ -298,8 +304,31 @@ impl Decider {
             stream_end: None,
             cue_seq: HashMap::new(),
             latest: None,
+            last_look: None,
             counts: Counts::default(),
         }
+    }
+
+    /// Fusion looks at its inputs at `now` (call it first in each turn of the loop). Silence
+    /// is what fusion did not hear while it was listening: when its own loop was held up
+    /// since the last look (a starved core, a slow iceoryx2 cleanup), the heartbeats that
+    /// came meanwhile are still queued, but a pathway that was as starved has not sent them
+    /// yet. So the time fusion was away does not count toward any pathway's silence: a hung
+    /// one is still found silent after `absent_after` of listening. Returns how long fusion
+    /// was away, when it was held up.
+    pub fn looking(&mut self, now: Instant) -> Option<Duration> {
+        let away = self
+            .last_look
+            .map(|t| now.saturating_duration_since(t))
+            .filter(|&d| d > HELD_UP);
+        self.last_look = Some(now);
+        let away = away?;
+        for p in [&mut self.pose, &mut self.text] {
+            if let Some(t) = p.heard.as_mut() {
+                *t = (*t + away).min(now);
+            }
+        }
+        Some(away)
     }
 
     /// References a predecessor decided (its log): they are not decided again.

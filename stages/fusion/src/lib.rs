@@ -169,7 +169,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let (gate, manifest, names) = load_gate(&s)?;
     let (mut log, before) = DecidedLog::open(&s.state_dir)?;
-    let mut rule = decider::Decider::new(rules(&s, &manifest));
+    let rules = rules(&s, &manifest);
+    let absent_after = rules.absent_after;
+    let mut rule = decider::Decider::new(rules);
     if !before.is_empty() {
         tracing::info!(
             decided = before.len(),
@@ -186,6 +188,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     tracing::info!(configs = ?names, config = %s.config, bundle = %bundle_id, realtime = s.realtime, "fusing");
     while !shutdown::requested() {
         let now = Instant::now();
+        if let Some(away) = rule.looking(now)
+            && away > absent_after
+        {
+            tracing::warn!(
+                away_ms = away.as_millis() as u64,
+                "fusion's loop was held up; the time does not count toward a pathway's silence"
+            );
+        }
         wiring.watch_pathways(&ends, &mut rule, &mut metrics, now);
         let mut progressed = wiring.feed(&mut rule, now);
         let started = Instant::now();

@@ -101,6 +101,29 @@ fn service_name(s: &str) -> Result<ServiceName, BusError> {
     ServiceName::new(s).map_err(|e| BusError::iox(format!("service name {s}"), e))
 }
 
+/// How long a stage waits for a service that another process is still creating.
+const CREATION_PATIENCE: Duration = Duration::from_secs(10);
+
+/// Whether opening a service failed only because another process has not finished creating
+/// it (or is creating and removing it): worth trying again.
+fn in_creation(
+    e: &iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> bool {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+        PublishSubscribeOpenOrCreateError as E,
+    };
+    matches!(
+        e,
+        E::PublishSubscribeOpenError(O::HangsInCreation)
+            | E::PublishSubscribeCreateError(C::HangsInCreation)
+            | E::SystemInFlux
+    )
+}
+
+/// A look at the nodes slower than this is logged (it holds up the stage's loop).
+const SLOW_NODE_LIST: Duration = Duration::from_millis(100);
+
 /// The nodes whose names start with `prefix` (stage name after it, alive or not); dead ones
 /// are cleaned up on the way, which disconnects their ports from every peer.
 fn nodes_of(
@@ -109,6 +132,7 @@ fn nodes_of(
 ) -> Result<Vec<(String, bool)>, BusError> {
     let mut out = Vec::new();
     let mut dead = Vec::new();
+    let started = Instant::now();
     Node::<Svc>::list(config, |state| {
         let (alive, details) = match &state {
             NodeState::Alive(v) => (true, v.details().clone()),
@@ -126,10 +150,21 @@ fn nodes_of(
         CallbackProgression::Continue
     })
     .map_err(|e| BusError::iox("list nodes", e))?;
+    let listed = started.elapsed();
+    let n_dead = dead.len();
     for v in dead {
         if let Err(e) = v.try_remove_stale_resources() {
             tracing::warn!(?e, "could not clean up a dead iceoryx2 node");
         }
+    }
+    let took = started.elapsed();
+    if took > SLOW_NODE_LIST {
+        tracing::warn!(
+            listed_ms = listed.as_millis() as u64,
+            cleaned_ms = (took - listed).as_millis() as u64,
+            dead = n_dead,
+            "looking at the iceoryx2 nodes was slow"
+        );
     }
     Ok(out)
 }
@@ -168,8 +203,22 @@ impl IoxBus {
             .subscriber_max_buffer_size(self.opts.buffer.max(topic.history()))
             .history_size(topic.history())
             .enable_safe_overflow(topic.is_lossy());
-        b.open_or_create()
-            .map_err(|e| BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e))
+        // Another process creating the service at the same moment, and slow to finish (a
+        // loaded machine), makes the open fail with `HangsInCreation` after iceoryx2's
+        // creation timeout: wait for it a while longer rather than fail the stage's start.
+        let started = Instant::now();
+        loop {
+            match b.clone().open_or_create() {
+                Err(e) if in_creation(&e) && started.elapsed() < CREATION_PATIENCE => {
+                    tracing::debug!(service = %name, ?e, "the service is still being created; waiting");
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                r => {
+                    return r
+                        .map_err(|e| BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e));
+                }
+            }
+        }
     }
 
     fn event(

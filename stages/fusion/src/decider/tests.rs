@@ -339,6 +339,57 @@ fn in_real_time_a_silent_pathway_is_absent_and_heard_again_it_is_back() {
     );
 }
 
+/// Fusion's own loop held up (a starved core) is no silence of the pathways: the time it was
+/// away does not count, and a pathway that stays silent while fusion listens is still absent
+/// after `absent_after` (250 ms here).
+#[test]
+fn in_real_time_the_time_fusion_was_held_up_does_not_count_as_a_pathways_silence() {
+    let t0 = Instant::now();
+    let mut d = Decider::new(rules(true));
+    both_alive(&mut d);
+    assert_eq!(d.looking(t0), None);
+    d.heard(Which::Pose, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    // Turns of 50 ms: listening. Then fusion is away for 3 s.
+    let t1 = t0 + Duration::from_millis(50);
+    assert_eq!(d.looking(t1), None);
+    let t2 = t1 + Duration::from_secs(3);
+    assert_eq!(d.looking(t2), Some(Duration::from_secs(3)));
+    d.heard(Which::Text, t2);
+    assert!(d.present(Which::Pose, t2), "heard 50 ms of listening ago");
+    assert!(d.decide(t2, &SumGate).unwrap().is_empty(), "waits for pose");
+    // The affordance speaks within the next turns: fused.
+    let t3 = t2 + Duration::from_millis(50);
+    assert_eq!(d.looking(t3), None);
+    d.heard(Which::Pose, t3);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 1, 0));
+    assert_eq!(
+        decisions(&d.decide(t3, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Then it hangs while fusion listens, turn after turn: absent after 250 ms of it.
+    d.on_cue(cue(REC, "r2", 7, 1), t3);
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    let mut t = t3;
+    for _ in 0..4 {
+        t += Duration::from_millis(50);
+        assert_eq!(d.looking(t), None);
+        d.heard(Which::Text, t);
+        assert!(d.decide(t, &SumGate).unwrap().is_empty(), "not silent yet");
+    }
+    t += Duration::from_millis(60);
+    d.looking(t);
+    d.heard(Which::Text, t);
+    assert!(!d.present(Which::Pose, t));
+    assert_eq!(
+        decisions(&d.decide(t, &SumGate).unwrap())[0].mode,
+        Some(Mode::TextOnly)
+    );
+}
+
 #[test]
 fn heartbeats_do_not_count_at_full_speed() {
     let t0 = Instant::now();

@@ -1291,6 +1291,23 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
             }
         }
     }
+    // Nothing a fault does to one stage is an error in another's log (a hang's SIGSTOP and
+    // SIGCONT cut the stages' waits short, and that was logged as a failed receive).
+    let mut scanned = 0;
+    for trial in std::fs::read_dir(&out).unwrap() {
+        let logs = trial.unwrap().path().join("logs");
+        for log in std::fs::read_dir(&logs).into_iter().flatten() {
+            let log = log.unwrap().path();
+            scanned += 1;
+            let text = std::fs::read_to_string(&log).unwrap();
+            let errors: Vec<&str> = text.lines().filter(|l| l.contains("ERROR")).collect();
+            assert!(errors.is_empty(), "{}: {errors:#?}", log.display());
+        }
+    }
+    assert!(
+        scanned >= 6 * 6,
+        "six trials of six stages' logs: {scanned}"
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

@@ -674,9 +674,17 @@ impl<M: Message> IoxSubscriber<M> {
                 return Ok(None);
             }
             let mut hello = false;
-            self.listener
+            match self
+                .listener
                 .timed_wait(|a| hello |= a.id == EVENT_HELLO, until - now)
-                .map_err(|e| BusError::iox("wait", e))?;
+            {
+                // A signal (SIGSTOP and SIGCONT of a hang, SIGCHLD) cut the wait short:
+                // nothing is wrong, wait again for what is left of it.
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => continue,
+                r => {
+                    r.map_err(|e| BusError::iox("wait", e))?;
+                }
+            }
             if hello && let Some((notifier, slot)) = &self.answer {
                 self.subscriber
                     .update_connections()

@@ -5,6 +5,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -571,8 +573,55 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     stop_all(recorders, Duration::from_secs(10));
     drop(router);
     eprintln!("launch: {}", status_line(&l.stages, &l.seen));
+    // Every stage is down; what is left is this process's own teardown (its ports, its
+    // reader threads, its node, the state directory). Once (in CI) a launch did not exit
+    // after this point; should it hang, the launch still ends, and says in which step.
+    let step = Arc::new(AtomicUsize::new(0));
+    teardown_watchdog(Arc::clone(&step), outcome == ExitCode::SUCCESS);
+    drop(l);
+    step.store(1, Ordering::SeqCst);
+    drop(inbox);
+    step.store(2, Ordering::SeqCst);
+    drop(bus);
+    step.store(3, Ordering::SeqCst);
+    drop(state);
+    step.store(4, Ordering::SeqCst);
     Ok(outcome)
 }
+
+/// How long the launcher's own teardown may take before [`teardown_watchdog`] ends it.
+const TEARDOWN_LIMIT: Duration = Duration::from_secs(20);
+
+/// Ends the process if its teardown (step `step` of [`TEARDOWN_STEPS`]) takes longer than
+/// [`TEARDOWN_LIMIT`], naming the step: every stage is already down, so nothing is lost, and a
+/// lab's script waiting on the launch is not held for ever.
+fn teardown_watchdog(step: Arc<AtomicUsize>, success: bool) {
+    let spawned = std::thread::Builder::new()
+        .name("teardown-watchdog".into())
+        .spawn(move || {
+            std::thread::sleep(TEARDOWN_LIMIT);
+            let at = TEARDOWN_STEPS
+                .get(step.load(Ordering::SeqCst))
+                .copied()
+                .unwrap_or("exiting");
+            eprintln!(
+                "launch: the launcher's own teardown hung for {} s while {at}; exiting (every stage was already down)",
+                TEARDOWN_LIMIT.as_secs()
+            );
+            std::process::exit(if success { 0 } else { 1 });
+        });
+    if let Err(e) = spawned {
+        eprintln!("launch: no teardown watchdog ({e})");
+    }
+}
+
+const TEARDOWN_STEPS: [&str; 5] = [
+    "dropping its ports",
+    "joining its reader threads",
+    "dropping its iceoryx2 node",
+    "removing the state directory",
+    "exiting",
+];
 
 /// The stages the launch file puts on this host, each with its arguments.
 fn supervised(

@@ -1217,6 +1217,17 @@ fn a_non_finite_setting_is_refused_with_its_key() {
     }
 }
 
+/// Held by the tests whose outcome depends on the machine's time: the fault test and the
+/// quick benchmark (which loads a core on purpose). Run together on two cores, each starved
+/// the other (0 decisions in the benchmark's loaded window; a respawned affordance silent
+/// for 200 ms in its start-up), so they take turns; the other tests still run beside them.
+fn timing_sensitive() -> std::sync::MutexGuard<'static, ()> {
+    static ALONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ALONE
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
 /// processes): nothing lost, nothing twice, no fused decision that differs from the offline
 /// evaluator's, every fault noticed and recovered from, and a kill costs no fused decision (the
@@ -1228,6 +1239,7 @@ fn a_non_finite_setting_is_refused_with_its_key() {
 /// (`poserefer faults --trials 3`, in docs/PERFORMANCE.md), never a test's.
 #[test]
 fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
+    let _alone = timing_sensitive();
     let f = fixture();
     let out = f.root.join("faults");
     let mut c = poserefer();
@@ -1316,6 +1328,7 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
 /// report.
 #[test]
 fn bench_quick_writes_every_section_and_its_report() {
+    let _alone = timing_sensitive();
     const STAGES: [&str; 5] = [
         "pose-replay",
         "speech-replay",

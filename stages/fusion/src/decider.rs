@@ -168,6 +168,10 @@ struct Pathway {
     /// Its health said "running" at some point (it announced itself on the health topic).
     announced: bool,
     heard: Option<Instant>,
+    /// Back (respawned) since then, and neither heard from nor scoring yet: its start-up
+    /// (reading its inputs' history) runs before its first heartbeat, so until that comes it
+    /// is judged by the rejoin grace, not by silence.
+    rejoining_since: Option<Instant>,
     /// The index of the latest cue it scored.
     progress: Option<u64>,
     /// Recordings it marked done, once every score before the mark came (the latest
@@ -184,9 +188,12 @@ impl Pathway {
         // Silence is the sign of a hang: a process that went away is judged by the grace.
         let silent = rules.realtime
             && self.alive
-            && self
-                .heard
-                .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after);
+            && match self.rejoining_since {
+                Some(t) => now.saturating_duration_since(t) >= rules.rejoin_grace,
+                None => self
+                    .heard
+                    .is_none_or(|t| now.saturating_duration_since(t) > rules.absent_after),
+            };
         // Never announced and never heard from: absent at once (an ablated pathway). One
         // whose scores or whose "running" came is there, whatever liveness says yet (a remote
         // host's liveliness can trail its data, and the replays start on that "running"):
@@ -204,6 +211,8 @@ impl Pathway {
 
     /// A score from `writer` with sequence `seq` came: apply the marks it completes.
     fn scored(&mut self, writer: u32, seq: u64) {
+        // Scoring, its loop runs: from now on silence judges it, as after a heartbeat.
+        self.rejoining_since = None;
         let s = self.seq.entry(writer).or_insert(seq);
         *s = (*s).max(seq);
         let highest = Some(*s);
@@ -369,8 +378,11 @@ impl Decider {
             p.gone_since = Some(now);
         }
         if alive && !p.alive {
-            // Back (respawned): its first heartbeat is due within `absent_after`, not at once.
+            // Back (respawned): judged by the grace until its first heartbeat.
             p.heard = Some(now);
+            if p.seen_alive {
+                p.rejoining_since = Some(now);
+            }
         }
         if alive {
             p.gone_since = None;
@@ -383,6 +395,7 @@ impl Decider {
     pub fn heard(&mut self, w: Which, now: Instant) {
         let p = self.pathway(w);
         p.heard = Some(now);
+        p.rejoining_since = None;
         p.announced = true;
     }
 
@@ -392,8 +405,12 @@ impl Decider {
             Which::Pose => &self.pose,
             Which::Text => &self.text,
         };
+        let rejoining = p
+            .rejoining_since
+            .is_some_and(|t| now.saturating_duration_since(t) < self.rules.rejoin_grace);
         p.alive
             && (!self.rules.realtime
+                || rejoining
                 || p.heard
                     .is_some_and(|t| now.saturating_duration_since(t) <= self.rules.absent_after))
     }

@@ -390,6 +390,46 @@ fn in_real_time_the_time_fusion_was_held_up_does_not_count_as_a_pathways_silence
     );
 }
 
+/// A respawned pathway's start-up comes before its first heartbeat: until that heartbeat it
+/// is judged by the rejoin grace, not by silence; after it, by silence again.
+#[test]
+fn in_real_time_a_respawned_pathway_is_not_silent_before_its_first_heartbeat() {
+    let t0 = Instant::now();
+    let mut r = rules(true);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    both_alive(&mut d);
+    d.heard(Which::Pose, t0);
+    d.heard(Which::Text, t0);
+    d.on_scene(scene(REC, 2));
+    // Killed and respawned: its node is back at t1, its loop (and heartbeats) later.
+    d.set_alive(Which::Pose, false, t0);
+    let t1 = t0 + Duration::from_millis(300);
+    d.set_alive(Which::Pose, true, t1);
+    d.on_cue(cue(REC, "r1", 7, 0), t1);
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    let t2 = t1 + Duration::from_millis(600);
+    d.heard(Which::Text, t2);
+    assert!(d.present(Which::Pose, t2), "starting up, within the grace");
+    assert!(d.decide(t2, &SumGate).unwrap().is_empty(), "waits for it");
+    d.heard(Which::Pose, t2);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 1, 0));
+    assert_eq!(
+        decisions(&d.decide(t2, &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Heard once, it is judged by silence again: absent after 250 ms without a heartbeat.
+    d.on_cue(cue(REC, "r2", 7, 1), t2);
+    d.on_text_scores(text("r2", &[0.0, 1.0], "A", 2, 1));
+    let t3 = t2 + Duration::from_millis(300);
+    d.heard(Which::Text, t3);
+    assert!(!d.present(Which::Pose, t3));
+    assert_eq!(
+        decisions(&d.decide(t3, &SumGate).unwrap())[0].mode,
+        Some(Mode::TextOnly)
+    );
+}
+
 #[test]
 fn heartbeats_do_not_count_at_full_speed() {
     let t0 = Instant::now();

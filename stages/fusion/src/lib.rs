@@ -188,7 +188,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     tracing::info!(configs = ?names, config = %s.config, bundle = %bundle_id, realtime = s.realtime, "fusing");
     while !shutdown::requested() {
         let now = Instant::now();
+        // At full speed a reliable reader holding fusion back is normal; say it in real time.
         if let Some(away) = rule.looking(now)
+            && s.realtime
             && away > absent_after
         {
             tracing::warn!(

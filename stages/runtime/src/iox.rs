@@ -491,10 +491,21 @@ fn wait_for_subscribers<M: Message>(
 
 /// A latched publisher's helper thread: on each latch request it updates the publisher's
 /// connections (which delivers the history) and wakes the subscribers.
+///
+/// It is stopped by a flag of its own, looked at every [`LATCH_LOOK`]: the latch event
+/// service is the topic's, shared by every publisher of the topic in every process, so a
+/// stop *event* would stop them all (a stage that dropped its health publisher stopped every
+/// other process's health latch, and their late subscribers got no history). The stop event
+/// is still rung, to end the wait at once; the others take it for a request, which costs them
+/// one spare update.
 struct Latch {
     stop: iceoryx2::port::notifier::Notifier<Svc>,
+    stopping: Arc<std::sync::atomic::AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
+
+/// How long a latch thread waits for a request before it looks at its stop flag.
+const LATCH_LOOK: Duration = Duration::from_millis(100);
 
 impl Latch {
     fn start<M: Message>(
@@ -511,15 +522,17 @@ impl Latch {
             .default_event_id(EVENT_LATCH_STOP)
             .create()
             .map_err(|e| BusError::iox("create latch stop notifier", e))?;
+        let stopping = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stopping.clone();
         let thread = std::thread::Builder::new()
             .name("iox-latch".into())
             .spawn(move || {
-                loop {
-                    let mut stop = false;
-                    match listener.blocking_wait(|a| stop |= a.id == EVENT_LATCH_STOP) {
+                while !flag.load(std::sync::atomic::Ordering::Acquire) {
+                    let mut requested = false;
+                    match listener.timed_wait(|_| requested = true, LATCH_LOOK) {
                         Ok(_) => {}
                         // A signal came (SIGTERM to stop, SIGCONT after a hang): the owner
-                        // stops this thread with its own event, so keep serving until then.
+                        // stops this thread with its flag, so keep serving until then.
                         Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {
                             continue;
                         }
@@ -528,8 +541,8 @@ impl Latch {
                             return;
                         }
                     }
-                    if stop {
-                        return;
+                    if !requested || flag.load(std::sync::atomic::Ordering::Acquire) {
+                        continue;
                     }
                     if let Err(e) = publisher.update_connections() {
                         tracing::warn!(?e, "latch: update connections");
@@ -540,6 +553,7 @@ impl Latch {
             .map_err(|e| BusError::io("spawn latch thread", e))?;
         Ok(Self {
             stop,
+            stopping,
             thread: Some(thread),
         })
     }
@@ -547,6 +561,8 @@ impl Latch {
 
 impl Drop for Latch {
     fn drop(&mut self) {
+        self.stopping
+            .store(true, std::sync::atomic::Ordering::Release);
         let _ = self.stop.notify();
         if let Some(t) = self.thread.take() {
             let _ = t.join();

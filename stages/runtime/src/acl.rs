@@ -9,8 +9,6 @@
 //!   the router forwards it only its inputs' data and only its outputs' subscriptions;
 //! - a **host** (the other host's router, certificate name = the host's name in the launch
 //!   file) may carry what the stages the launch file places on it may, and nothing else;
-//! - a topic's rules cover its key space of Zenoh's advanced publisher and subscriber too
-//!   (`<key>/@adv/**`: cache, heartbeats and recovery queries), with the same directions;
 //! - every member may declare only its own liveliness token (a host: its stages') and watch
 //!   the namespace's tokens;
 //! - anything else, and anyone else (a valid lab certificate with another name), is denied:
@@ -82,19 +80,8 @@ impl Member {
 
 /// The rules of the members (Zenoh's `access_control` configuration), in namespace `ns`.
 pub fn config(ns: &Namespace, members: &[Member]) -> Value {
-    // A topic's key, and the key space under it of Zenoh's advanced publisher and subscriber
-    // (`<key>/@adv/...`: the publisher's cache queryable and heartbeat, the subscriber's
-    // recovery queries; `crate::zen`). A verbatim chunk such as `@adv` is matched only by
-    // itself, so `<key>/**` would not cover it.
-    let keys = |topics: &[String]| -> Vec<String> {
-        topics
-            .iter()
-            .flat_map(|t| {
-                let k = ns.zenoh_key(t);
-                [format!("{k}/@adv/**"), k]
-            })
-            .collect()
-    };
+    let keys =
+        |topics: &[String]| -> Vec<String> { topics.iter().map(|t| ns.zenoh_key(t)).collect() };
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
@@ -256,74 +243,9 @@ mod tests {
         assert!(!allowed(&c, "visitor", "put", "ingress", &key("decisions")));
         assert_eq!(c["default_permission"], "deny");
         assert!(
-            !c.to_string().contains("\"control\""),
-            "no control topic: {c}"
+            !c.to_string().contains("\"control\"") && !c.to_string().contains("**\""),
+            "no control topic and no wildcard over the whole space: {c}"
         );
-        // The advanced publisher's and subscriber's key space of a topic goes with the topic.
-        let adv = |t: &str| format!("{}/@adv/**", key(t));
-        assert!(allowed(
-            &c,
-            "fusion",
-            "declare_queryable",
-            "ingress",
-            &adv("decisions")
-        ));
-        assert!(allowed(&c, "fusion", "put", "ingress", &adv("decisions")));
-        assert!(allowed(
-            &c,
-            "fusion",
-            "query",
-            "ingress",
-            &adv("pose-scores")
-        ));
-        assert!(allowed(
-            &c,
-            "fusion",
-            "declare_subscriber",
-            "ingress",
-            &adv("pose-scores")
-        ));
-        assert!(!allowed(
-            &c,
-            "fusion",
-            "put",
-            "ingress",
-            &adv("pose-scores")
-        ));
-        assert!(!allowed(
-            &c,
-            "fusion",
-            "declare_queryable",
-            "ingress",
-            &adv("pose-scores")
-        ));
-        assert!(!allowed(
-            &c,
-            "affordance",
-            "put",
-            "ingress",
-            &adv("decisions")
-        ));
-        // The only wildcards are those of a topic's advanced key space: none over the whole
-        // namespace, none over another topic.
-        for r in c["rules"].as_array().unwrap() {
-            for k in r["key_exprs"].as_array().unwrap() {
-                let k = k.as_str().unwrap();
-                if k.contains("**") {
-                    let topic = k.strip_suffix("/@adv/**").unwrap_or_else(|| panic!("{k}"));
-                    assert!(!topic.contains('*'), "{k}");
-                    assert!(
-                        r["key_exprs"]
-                            .as_array()
-                            .unwrap()
-                            .iter()
-                            .any(|x| x == topic),
-                        "{k} without its topic in rule {}",
-                        r["id"]
-                    );
-                }
-            }
-        }
     }
 
     #[test]

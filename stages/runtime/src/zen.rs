@@ -6,13 +6,6 @@
 //! A latched topic's publisher also answers queries on its key with its last sample, and a new
 //! subscriber queries once after subscribing. Each stage declares a liveliness token, which
 //! disappears when its session closes or its process dies (TCP reset, or the link lease).
-//! Publishers and subscribers are Zenoh's advanced ones ([`zenoh_ext`]): Zenoh's reliability
-//! is hop by hop, and between two hosts, through their routers, a message was lost now and
-//! then (docs/PERFORMANCE.md). Each publisher numbers its samples and keeps the last
-//! [`RECOVERY_CACHE`] of them; a subscriber that sees a gap asks the publisher's cache for
-//! what is missing, and every [`RECOVERY_PERIOD`] for anything newer than what it got (a lost
-//! last sample), and delivers in order. Peers that are not advanced (a Python peer) still interoperate: their
-//! samples carry no sequence and are delivered as they come.
 //! The shipped configuration uses Zenoh's low-latency unicast transport (every pipeline
 //! message fits one batch); see [`ZenohOptions::lowlatency`]. A process that opens sessions
 //! should call [`use_single_runtime`] at the start of `main` (one Zenoh runtime with one
@@ -29,10 +22,6 @@ use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
-use zenoh_ext::{
-    AdvancedPublisherBuilderExt, AdvancedSubscriberBuilderExt, CacheConfig, MissDetectionConfig,
-    RecoveryConfig,
-};
 
 use crate::names::{Namespace, check_stage};
 use crate::placement::Transport;
@@ -62,21 +51,6 @@ pub struct Acl {
 /// longer one closes the link. 60 KiB leaves room for the framing and the key; every
 /// pipeline message is at most 7,848 bytes (`SceneGraph`).
 pub const LOWLATENCY_MAX_MESSAGE: usize = 60 * 1024;
-
-/// How many of its last samples each publisher keeps for subscribers that missed some. A gap
-/// is asked for as soon as the next sample arrives (one round trip, about a millisecond here),
-/// so this covers a burst at full replay speed (thousands of samples a second) with room to
-/// spare, at most 256 x 7,848 bytes (2 MiB) per publisher of the largest type.
-pub const RECOVERY_CACHE: usize = 256;
-
-/// How often a subscriber asks each publisher it has heard from for samples newer than the
-/// last it got, so that the loss of a publisher's *last* sample (an end mark, the last cue),
-/// which no later sample reveals, costs at most this plus one round trip. Asking (Zenoh's
-/// periodic queries) rather than listening to the publishers' heartbeats keeps a late
-/// subscriber from being handed the publisher's cached past: a heartbeat from a publisher it
-/// has not heard from makes Zenoh's subscriber fetch the whole cache, and a stage that joins
-/// or rejoins would then get old messages, which it does not on iceoryx2.
-pub const RECOVERY_PERIOD: Duration = Duration::from_millis(100);
 
 /// The environment variable Zenoh reads its runtime layout from, once, on first use.
 pub const ZENOH_RUNTIME_ENV: &str = "ZENOH_RUNTIME";
@@ -310,7 +284,6 @@ impl ZenohBus {
         let sub = self
             .session
             .declare_subscriber(key.clone())
-            .recovery(RecoveryConfig::default().periodic_queries(RECOVERY_PERIOD))
             .callback(move |sample: Sample| {
                 let Ok(mut g) = s.lock() else { return };
                 g.live = true;
@@ -318,7 +291,6 @@ impl ZenohBus {
             })
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
-        report_unrecovered::<M, _>(&sub, &key)?;
         if topic.is_latched() {
             let replies = self
                 .session
@@ -367,7 +339,7 @@ impl<F> CallbackState<F> {
 
 /// A subscription made with [`ZenohBus::subscribe_callback`]; dropping it undeclares it.
 pub struct ZenohCallbackSubscriber {
-    _sub: zenoh_ext::AdvancedSubscriber<()>,
+    _sub: zenoh::pubsub::Subscriber<()>,
     type_name: &'static str,
 }
 
@@ -437,9 +409,6 @@ impl Bus for ZenohBus {
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
             .express(true)
-            .cache(CacheConfig::default().max_samples(RECOVERY_CACHE))
-            // Numbers the samples; no heartbeat (subscribers ask, see `RECOVERY_PERIOD`).
-            .sample_miss_detection(MissDetectionConfig::default())
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare publisher {key}"), e))?;
         let latch = if topic.is_latched() {
@@ -477,11 +446,9 @@ impl Bus for ZenohBus {
         let sub = self
             .session
             .declare_subscriber(key.clone())
-            .recovery(RecoveryConfig::default().periodic_queries(RECOVERY_PERIOD))
             .with(FifoChannel::new(256))
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
-        report_unrecovered::<M, _>(&sub, &key)?;
         let mut pending = VecDeque::new();
         if topic.is_latched() {
             let replies = self
@@ -528,33 +495,11 @@ impl Bus for ZenohBus {
     }
 }
 
-/// Logs what a subscription lost for good: samples a publisher no longer had in its cache
-/// when they were asked for (or whose publisher was gone), as Zenoh's advanced subscriber
-/// reports them. The subscriber's own sequence check ([`ZenohSubscriber::missed`]) counts them
-/// too.
-fn report_unrecovered<M: Message, H>(
-    sub: &zenoh_ext::AdvancedSubscriber<H>,
-    key: &str,
-) -> Result<(), BusError> {
-    sub.sample_miss_listener()
-        .callback(|miss| {
-            tracing::warn!(
-                topic = M::TYPE_NAME,
-                publisher = ?miss.source(),
-                missed = miss.nb(),
-                "messages lost on a Zenoh subscription: not recovered from the publisher's cache"
-            );
-        })
-        .background()
-        .wait()
-        .map_err(|e| BusError::zenoh(format!("declare sample miss listener {key}"), e))
-}
-
 type Latched = (zenoh::query::Queryable<()>, Arc<Mutex<Option<Vec<u8>>>>);
 
 /// Puts messages of one topic.
 pub struct ZenohPublisher<M: Message> {
-    publisher: zenoh_ext::AdvancedPublisher<'static>,
+    publisher: zenoh::pubsub::Publisher<'static>,
     buf: Box<M>,
     sequence: u64,
     latch: Option<Latched>,
@@ -595,11 +540,11 @@ impl<M: Message> Publish<M> for ZenohPublisher<M> {
 ///
 /// It watches each writer's sequence (a Zenoh publisher numbers its messages 0, 1, 2, ...):
 /// a message that skips some is logged, with the gap, and the gap counted ([`Self::missed`]).
-/// Zenoh's advanced subscriber below it repairs gaps from the publisher's cache and delivers
-/// in order, so a gap here is a loss that recovery could not mend, and it must not pass
+/// A reliable edge should never have one; between two hosts, through their routers, the
+/// two-host tests have seen one now and then (docs/PERFORMANCE.md), and a loss must not pass
 /// silently.
 pub struct ZenohSubscriber<M: Message> {
-    sub: zenoh_ext::AdvancedSubscriber<FifoChannelHandler<Sample>>,
+    sub: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     pending: VecDeque<Vec<u8>>,
     /// The last sequence seen from each writer (its header's source).
     last: std::collections::HashMap<u32, u64>,

@@ -390,10 +390,9 @@ fn in_real_time_the_time_fusion_was_held_up_does_not_count_as_a_pathways_silence
     );
 }
 
-/// A respawned pathway's start-up comes before its first heartbeat: until that heartbeat it
-/// is judged by the rejoin grace, not by silence; after it, by silence again.
-#[test]
-fn in_real_time_a_respawned_pathway_is_not_silent_before_its_first_heartbeat() {
+/// In real time with a 1 s rejoin grace, both pathways heard from at `t0`, and the pose
+/// pathway killed then: its heartbeats stop with it, and liveness sees it go.
+fn pose_killed_in_real_time() -> (Instant, Decider) {
     let t0 = Instant::now();
     let mut r = rules(true);
     r.rejoin_grace = Duration::from_secs(1);
@@ -402,8 +401,16 @@ fn in_real_time_a_respawned_pathway_is_not_silent_before_its_first_heartbeat() {
     d.heard(Which::Pose, t0);
     d.heard(Which::Text, t0);
     d.on_scene(scene(REC, 2));
-    // Killed and respawned: its node is back at t1, its loop (and heartbeats) later.
     d.set_alive(Which::Pose, false, t0);
+    (t0, d)
+}
+
+/// A respawned pathway's start-up comes before its first heartbeat: until that heartbeat it
+/// is judged by the rejoin grace, not by silence; after it, by silence again.
+#[test]
+fn in_real_time_a_respawned_pathway_is_not_silent_before_its_first_heartbeat() {
+    let (t0, mut d) = pose_killed_in_real_time();
+    // Respawned: its node is back at t1, its loop (and heartbeats) later.
     let t1 = t0 + Duration::from_millis(300);
     d.set_alive(Which::Pose, true, t1);
     d.on_cue(cue(REC, "r1", 7, 0), t1);
@@ -578,16 +585,7 @@ fn a_killed_pathway_respawned_within_the_grace_rejoins_and_its_references_are_fu
 
 #[test]
 fn in_real_time_a_killed_pathway_is_judged_by_the_grace_not_by_its_silence() {
-    let t0 = Instant::now();
-    let mut r = rules(true);
-    r.rejoin_grace = Duration::from_secs(1);
-    let mut d = Decider::new(r);
-    both_alive(&mut d);
-    d.heard(Which::Pose, t0);
-    d.heard(Which::Text, t0);
-    d.on_scene(scene(REC, 2));
-    // Killed: its heartbeats stop with it, and liveness sees it go.
-    d.set_alive(Which::Pose, false, t0);
+    let (t0, mut d) = pose_killed_in_real_time();
     d.on_cue(cue(REC, "r1", 7, 0), t0);
     d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
     let t1 = t0 + Duration::from_millis(600);

@@ -1782,6 +1782,101 @@ fn a_recorded_run_replays_to_the_same_decisions() {
     assert!(!f.root.join("never.jsonl").exists());
 }
 
+/// A recording this build cannot replay is refused with its path and what is wrong, before
+/// the launch starts anything: another version's schema on a replayed topic, and files that
+/// hold nothing for one of the two replays (its stages would wait for ever).
+#[test]
+fn a_recording_this_build_cannot_replay_is_refused_before_anything_starts() {
+    use poserefer_recorder::file::McapFile;
+    use poserefer_runtime::messages::{self as msg, example as ex};
+    let f = fixture();
+    let write = |name: &str, fill: &dyn Fn(&mut McapFile)| -> PathBuf {
+        let mut file = McapFile::create(&f.root.join(name), 1 << 16, &BTreeMap::new()).unwrap();
+        fill(&mut file);
+        file.finish().unwrap()
+    };
+    let scene = |file: &mut McapFile| {
+        let c = file.add_wire::<msg::SceneGraph>("scene").unwrap();
+        let m = ex::scene_graph(1, 4);
+        file.write(c, 1, 1, msg::encode(&m)).unwrap();
+    };
+    let cue = |file: &mut McapFile| {
+        let c = file.add_wire::<msg::ReferenceCue>("cues").unwrap();
+        file.write(c, 2, 2, msg::encode(&ex::reference_cue(2)))
+            .unwrap();
+    };
+    // Frames of another layout: a wire type that is not this build's PoseFrame on their topic.
+    let foreign = write("foreign-schema.mcap", &|file| {
+        scene(file);
+        cue(file);
+        let c = file.add_wire::<msg::Decision>("pose-frames").unwrap();
+        file.write(c, 3, 3, msg::encode(&ex::decision(3))).unwrap();
+    });
+    // The same, cut short as a killed recorder leaves a file: no summary, so read through.
+    let foreign_cut = f.root.join("foreign-schema-cut.mcap");
+    std::fs::copy(&foreign, &foreign_cut).unwrap();
+    let cut = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&foreign_cut)
+        .unwrap();
+    cut.set_len(cut.metadata().unwrap().len() - 100).unwrap();
+    // The replay judges the whole file by its summary and the cut one by reading it through.
+    use poserefer_recorder::read::channel_counts;
+    let frames = channel_counts(&foreign).unwrap().expect("a summary");
+    assert!(
+        frames
+            .iter()
+            .any(|c| c.topic == "pose-frames" && c.messages == 1)
+    );
+    assert_eq!(channel_counts(&foreign_cut).unwrap(), None);
+    // Nothing of speech-replay's topics: only a scene.
+    let speechless = write("speechless.mcap", &|file| scene(file));
+    // Both replays' messages, but the frames' end mark in Foxglove's JSON, not the wire.
+    let json = write("json-marks.mcap", &|file| {
+        scene(file);
+        cue(file);
+        let c = file
+            .add_json("pose-end", "poserefer/EndOfRecording/v1", "{}")
+            .unwrap();
+        file.write(c, 4, 4, b"{}").unwrap();
+    });
+    let wrong_frames = format!(
+        "topic \"pose-frames\" has schema {:?}, this build replays {:?}",
+        <msg::Decision as msg::Wire>::TYPE_NAME,
+        <msg::PoseFrame as msg::Wire>::TYPE_NAME
+    );
+    let cases = [
+        (&foreign, wrong_frames.clone()),
+        (&foreign_cut, wrong_frames),
+        (
+            &speechless,
+            "no message of speech-replay (cues, ground-truth, cues-end)".to_string(),
+        ),
+        (
+            &json,
+            "topic \"pose-end\" has message encoding \"json\"".to_string(),
+        ),
+    ];
+    for (file, why) in cases {
+        let out = f.root.join("refused.jsonl");
+        let o = replay(f, &[file], "0", &out);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success(),
+            "{} was replayed: {err}",
+            file.display()
+        );
+        assert!(
+            err.contains(&file.display().to_string()) && err.contains(&why),
+            "{}: wanted {why:?} in:\n{err}",
+            file.display()
+        );
+        // Refused before the launch: no stage wrote a log, no decision file was made.
+        assert!(!out.exists(), "{}", file.display());
+        assert!(!out.with_extension("logs").exists(), "{}", file.display());
+    }
+}
+
 #[test]
 fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_rest() {
     let f = fixture();

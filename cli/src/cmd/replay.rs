@@ -35,9 +35,9 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use poserefer_messages::{self as msg, Wire};
+use poserefer_messages as msg;
 use poserefer_recorder::file::WIRE_ENCODING;
-use poserefer_recorder::read::{Recorded, scan};
+use poserefer_recorder::read::{Recorded, channel_counts, scan};
 use poserefer_runtime::stage::{
     BusArgs, Endpoints, Metrics, Out, id_text, name as stage, sleep_until,
 };
@@ -98,10 +98,108 @@ const SPEECH: Role = Role {
     marks: &[("cues-end", "cues")],
 };
 
+impl Role {
+    /// The topics this replay sends, each with the schema (wire type) this build sends on it.
+    fn topics(&self) -> Vec<(&'static str, &'static str)> {
+        fn of<M: Message>(t: Topic<M>) -> (&'static str, &'static str) {
+            (t.name(), M::TYPE_NAME)
+        }
+        if self.stage == stage::POSE_REPLAY {
+            vec![
+                of(topics::SCENE),
+                of(topics::POSE_FRAMES),
+                of(topics::POSE_END),
+            ]
+        } else {
+            vec![
+                of(topics::CUES),
+                of(topics::GROUND_TRUTH),
+                of(topics::CUES_END),
+            ]
+        }
+    }
+}
+
+/// Refuses, before anything starts, what this build cannot replay: a file that is not MCAP, a
+/// replayed topic in another encoding or schema (another version's recording), and files
+/// that hold no message of one of the replays (nothing would feed its stages, and the
+/// pipeline would wait for ever). A finished file is judged by its summary; one without (its
+/// recorder was killed) is read through.
+fn check_recordings(files: &[PathBuf]) -> anyhow::Result<()> {
+    let roles = [POSE, SPEECH];
+    let expected: HashMap<&str, &str> = roles.iter().flat_map(Role::topics).collect();
+    let mut counts: HashMap<&str, u64> = HashMap::new();
+    let t0 = Instant::now();
+    for file in files {
+        // `messages` of `topic`, in `encoding` with `schema`: counted, or what is wrong.
+        let mut judge = |topic: &str, schema: &str, encoding: &str, messages: u64| {
+            let Some((&topic, &want)) = expected.get_key_value(topic) else {
+                return Ok(());
+            };
+            if messages == 0 {
+                return Ok(());
+            }
+            if encoding != WIRE_ENCODING {
+                bail!(
+                    "{}: topic {topic:?} has message encoding {encoding:?}, not {WIRE_ENCODING:?}",
+                    file.display()
+                );
+            }
+            if schema != want {
+                bail!(
+                    "{}: topic {topic:?} has schema {schema:?}, this build replays {want:?}",
+                    file.display()
+                );
+            }
+            *counts.entry(topic).or_default() += messages;
+            Ok(())
+        };
+        let context = || format!("replay {}", file.display());
+        if let Some(channels) = channel_counts(file).with_context(context)? {
+            for c in &channels {
+                judge(&c.topic, &c.schema, &c.encoding, c.messages)?;
+            }
+            continue;
+        }
+        let mut wrong = None;
+        scan(file, |r: &Recorded<'_>| {
+            match judge(r.topic, r.schema, r.encoding, 1) {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(e) => {
+                    wrong = Some(e);
+                    ControlFlow::Break(())
+                }
+            }
+        })
+        .with_context(context)?;
+        if let Some(e) = wrong {
+            return Err(e);
+        }
+    }
+    for role in &roles {
+        let names: Vec<&str> = role.topics().iter().map(|t| t.0).collect();
+        if names.iter().all(|t| !counts.contains_key(t)) {
+            let files: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+            bail!(
+                "{}: no message of {} ({}) in the recording",
+                files.join(", "),
+                role.stage,
+                names.join(", ")
+            );
+        }
+    }
+    tracing::info!(
+        files = files.len(),
+        replayed_messages = counts.values().sum::<u64>(),
+        took_s = t0.elapsed().as_secs_f64(),
+        "the recording is one this build replays"
+    );
+    Ok(())
+}
+
 /// A publisher that sends recorded bytes of one wire type.
 trait Resend {
     fn topic(&self) -> &'static str;
-    fn type_name(&self) -> &'static str;
     /// Decodes `data` as the message to send next; returns its recorded (source, sequence).
     fn load(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)>;
     /// The loaded message's recording and event time, for a topic that end marks close.
@@ -122,9 +220,6 @@ struct Resender<M: Message> {
 impl<M: Message> Resend for Resender<M> {
     fn topic(&self) -> &'static str {
         self.topic.name()
-    }
-    fn type_name(&self) -> &'static str {
-        M::TYPE_NAME
     }
     fn load(&mut self, data: &[u8]) -> anyhow::Result<(u32, u64)> {
         let m = msg::decode_box::<M>(data)?;
@@ -228,8 +323,7 @@ fn replay_role(
         };
         mark_outs.push((mark, data, ends.publisher(t)?));
     }
-    let mut topic_names: Vec<&str> = senders.iter().map(|s| s.topic()).collect();
-    topic_names.extend(role.marks.iter().map(|m| m.0));
+    let topic_names: Vec<&str> = role.topics().iter().map(|t| t.0).collect();
     ends.wait_for_readers(&topic_names, wait);
     let mut metrics = Metrics::new(role.stage, &ends);
     // The recording's clock starts once the readers are up (they may take seconds: MiniLM).
@@ -290,14 +384,7 @@ fn replay_role(
                 if is_mark.is_none() && sender.is_none() {
                     return Ok(());
                 }
-                if r.encoding != WIRE_ENCODING {
-                    bail!(
-                        "{}: topic {:?} has message encoding {:?}, not {WIRE_ENCODING:?}",
-                        file.display(),
-                        r.topic,
-                        r.encoding
-                    );
-                }
+                // Their encoding and schemas are this build's: `check_recordings` has read them.
                 // Paced by the recorder's clock; false when a stop was asked for meanwhile.
                 let mut pace = || {
                     let first = *first_log.get_or_insert(r.log_time);
@@ -312,15 +399,6 @@ fn replay_role(
                     }
                 };
                 if let Some(&(mark_topic, data_topic)) = is_mark {
-                    if r.schema != msg::EndOfRecording::TYPE_NAME {
-                        bail!(
-                            "{}: topic {:?} has schema {:?}, this build replays {:?}",
-                            file.display(),
-                            r.topic,
-                            r.schema,
-                            msg::EndOfRecording::TYPE_NAME
-                        );
-                    }
                     let mark =
                         msg::decode_box::<msg::EndOfRecording>(r.data).with_context(|| {
                             format!("{}: a message on {:?}", file.display(), r.topic)
@@ -339,15 +417,6 @@ fn replay_role(
                     held.push(Held { mark, data_topic });
                 } else if let Some(i) = sender {
                     let s = &mut senders[i];
-                    if r.schema != s.type_name() {
-                        bail!(
-                            "{}: topic {:?} has schema {:?}, this build replays {:?}",
-                            file.display(),
-                            r.topic,
-                            r.schema,
-                            s.type_name()
-                        );
-                    }
                     let (src, seq) = s.load(r.data).with_context(|| {
                         format!("{}: a message on {:?}", file.display(), r.topic)
                     })?;
@@ -392,15 +461,6 @@ fn replay_role(
         if shutdown::requested() {
             break;
         }
-    }
-    if sent == 0 && !shutdown::requested() {
-        let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
-        bail!(
-            "{}: no message of {} ({}) in the recording",
-            names.join(", "),
-            role.stage,
-            topic_names.join(", ")
-        );
     }
     // What the file ends on: the marks of a recording whose last items the recorder never got.
     sent += release(&mut held, &sent_upto, &senders, &mut mark_outs, true)?;
@@ -505,10 +565,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             a.wait_for_readers_s
         );
     }
-    // Refuse a file that is not a recording before anything starts.
-    for f in &a.files {
-        scan(f, |_| ControlFlow::Break(())).with_context(|| format!("replay {}", f.display()))?;
-    }
+    check_recordings(&a.files)?;
     shutdown::install().context("installing the signal handlers")?;
     let mut child = match &a.launch {
         Some(f) => Some(launch_child(&a, f)?),

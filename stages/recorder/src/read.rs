@@ -41,12 +41,52 @@ pub struct Scan {
     pub tail: Option<String>,
 }
 
-/// Reads every message of the recording at `path` in file order, handing each to `each`
-/// until it says [`ControlFlow::Break`].
-pub fn scan(
-    path: &Path,
-    mut each: impl FnMut(&Recorded<'_>) -> ControlFlow<()>,
-) -> Result<Scan, ReadError> {
+/// One channel of a finished recording, as its summary gives it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelCount {
+    pub topic: String,
+    /// The schema's name (empty for a channel without one).
+    pub schema: String,
+    pub encoding: String,
+    pub messages: u64,
+}
+
+/// The channels of the recording at `path` and how many messages each holds, from the
+/// summary at its end: milliseconds, where [`scan`] reads every chunk. `None` for a file
+/// without a summary or without message counts (a recorder killed mid-run leaves one);
+/// then only a scan can tell.
+pub fn channel_counts(path: &Path) -> Result<Option<Vec<ChannelCount>>, ReadError> {
+    let map = map(path)?;
+    let Ok(Some(summary)) = mcap::Summary::read(&map) else {
+        return Ok(None);
+    };
+    let Some(stats) = summary.stats else {
+        return Ok(None);
+    };
+    let mut out: Vec<ChannelCount> = summary
+        .channels
+        .values()
+        .map(|c| ChannelCount {
+            topic: c.topic.clone(),
+            schema: c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
+            encoding: c.message_encoding.clone(),
+            messages: stats
+                .channel_message_counts
+                .get(&c.id)
+                .copied()
+                .unwrap_or(0),
+        })
+        .collect();
+    out.sort_by(|a, b| a.topic.cmp(&b.topic));
+    Ok(Some(out))
+}
+
+/// The file mapped, once it is known to begin as an MCAP file does.
+fn map(path: &Path) -> Result<memmap2::Mmap, ReadError> {
     let file = std::fs::File::open(path).map_err(|source| ReadError::Io {
         path: path.into(),
         source,
@@ -66,6 +106,16 @@ pub fn scan(
             ),
         });
     }
+    Ok(map)
+}
+
+/// Reads every message of the recording at `path` in file order, handing each to `each`
+/// until it says [`ControlFlow::Break`].
+pub fn scan(
+    path: &Path,
+    mut each: impl FnMut(&Recorded<'_>) -> ControlFlow<()>,
+) -> Result<Scan, ReadError> {
+    let map = map(path)?;
     let complete = matches!(mcap::Summary::read(&map), Ok(Some(_)));
     let stream = mcap::MessageStream::new(&map).map_err(|e| ReadError::NotMcap {
         path: path.into(),

@@ -25,6 +25,27 @@ pub fn thread_cpu() -> Duration {
     Duration::from_millis(f.iter().sum::<u64>() * 10)
 }
 
+/// This process's threads of one name (their `comm`), as their /proc task directories.
+pub fn threads_named(name: &str) -> Vec<std::path::PathBuf> {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return Vec::new();
+    };
+    tasks
+        .filter_map(|t| t.ok().map(|t| t.path()))
+        .filter(|t| std::fs::read_to_string(t.join("comm")).is_ok_and(|c| c.trim_end() == name))
+        .collect()
+}
+
+/// Time a thread has run on a CPU, to the nanosecond, and how many times it was scheduled
+/// (its task directory's `schedstat`); `None` once the thread has gone.
+pub fn time_on_cpu(task: &std::path::Path) -> Option<(Duration, u64)> {
+    let s = std::fs::read_to_string(task.join("schedstat")).ok()?;
+    let mut f = s.split_whitespace();
+    let ns = f.next()?.parse().ok()?;
+    let runs = f.nth(1)?.parse().ok()?;
+    Some((Duration::from_nanos(ns), runs))
+}
+
 /// Makes the buses of one test: the first listens, the others connect to it.
 pub trait Fixture {
     type B: Bus;

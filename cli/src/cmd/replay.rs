@@ -24,6 +24,11 @@
 //! (a mark may overtake its last items on the wire, and so in the file), and carry this
 //! process's sequences, as a mark must for its readers to know they have everything.
 //!
+//! Before anything starts, the files are checked (`check_recordings`): a file that is not
+//! MCAP, a replayed topic of another schema or encoding, or files with nothing for one of the
+//! two replays are refused with the file and the topic, so a bad recording never leaves a
+//! launched pipeline waiting.
+//!
 //! With `--launch FILE` it also starts the rest of the pipeline (a launch file without the
 //! replays, such as `launch/replay.toml`) and ends with it: `--until-done` stops it once every
 //! reference has its decision.

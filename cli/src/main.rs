@@ -54,6 +54,8 @@ enum Command {
     Ctl(cmd::ctl::Args),
     /// Measure a running pipeline's decision latency after the last frame each one needs.
     Observe(cmd::observe::Args),
+    /// What flows on a running pipeline: its topics, each message as JSON, their rates.
+    Topic(cmd::topic::Args),
     /// Kill and hang every stage of a local pipeline; report what was lost and how fast it
     /// recovered.
     Faults(cmd::faults::Args),
@@ -102,6 +104,7 @@ fn main() -> std::process::ExitCode {
         Command::Ctl(args) => cmd::ctl::run(args),
         Command::Observe(args) => cmd::observe::run(args),
         Command::Faults(args) => cmd::faults::run(args),
+        Command::Topic(args) => cmd::topic::run(args),
         Command::Stage(stage) => return cmd::stage::run(stage),
         Command::BusPeer { args } => return poserefer_bench::peer::main(args),
     };

@@ -22,6 +22,7 @@ compile_error!(
 );
 
 pub mod example;
+pub mod json;
 mod text;
 mod types;
 

@@ -232,6 +232,7 @@ mod tests {
             fps: 30.0,
             joints,
             frames,
+            first: 0,
             data: data.into(),
         }
     }

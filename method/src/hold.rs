@@ -90,6 +90,7 @@ mod tests {
             fps: 30.0,
             joints,
             frames,
+            first: 0,
             data: data.into(),
         }
     }
@@ -118,6 +119,7 @@ mod tests {
             fps: 30.0,
             joints: 22,
             frames: 0,
+            first: 0,
             data: Vec::new().into(),
         };
         assert_eq!(hold_frame_rule(&empty, 0.0, 1.0), 0);

@@ -476,6 +476,7 @@ pub fn synthesize(plan: &RecordingPlan, cfg: &SynthConfig) -> Motion {
         fps: plan.fps,
         joints: 55,
         frames: plan.frames,
+        first: 0,
         data: data.into(),
     }
 }

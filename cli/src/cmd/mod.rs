@@ -17,5 +17,6 @@ pub mod run;
 pub mod show;
 pub mod stage;
 pub mod synth;
+pub mod topic;
 pub mod train;
 pub mod vocab;

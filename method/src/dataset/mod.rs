@@ -633,6 +633,7 @@ mod tests {
             fps: 30.0,
             joints: 55,
             frames: 300,
+            first: 0,
             data: vec![0.0; 300 * 55 * 3].into(),
         }
         .write_npy(&dir.join("motion/hsi_1_0101_209_001.npy"))

@@ -10,7 +10,12 @@ use crate::geometry::Vec3;
 pub struct Motion {
     pub fps: f64,
     pub joints: usize,
+    /// Frames of the recording so far: the valid frame indices are `first..frames`.
     pub frames: usize,
+    /// The first frame `data` holds: 0 for a whole recording. A live stage keeps a bounded
+    /// window of an open-ended session and drops the frames before it, while frame indices
+    /// (and so every window the features read) stay those of the session.
+    pub first: usize,
     pub data: Samples,
 }
 
@@ -162,9 +167,9 @@ impl std::fmt::Debug for Samples {
 }
 
 impl Motion {
-    /// Position of joint `j` at frame `t`. Callers index within `frames` and `joints`.
+    /// Position of joint `j` at frame `t`. Callers index within `first..frames` and `joints`.
     pub fn joint(&self, t: usize, j: usize) -> Vec3 {
-        let i = (t * self.joints + j) * 3;
+        let i = ((t - self.first) * self.joints + j) * 3;
         Vec3::new(self.data[i], self.data[i + 1], self.data[i + 2])
     }
 
@@ -246,12 +251,23 @@ impl Motion {
             fps,
             joints,
             frames,
+            first: 0,
             data,
         })
     }
 
     /// Writes the array as `.npy` (`<f4`, C order, `(T, J, 3)`).
     pub fn write_npy(&self, path: &Path) -> std::io::Result<()> {
+        if self.first != 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "{}: a motion window from frame {} is not a whole recording",
+                    path.display(),
+                    self.first
+                ),
+            ));
+        }
         let file = std::fs::File::create(path)?;
         use npyz::WriterBuilder;
         let mut writer = npyz::WriteOptions::<f32>::new()
@@ -337,6 +353,7 @@ mod tests {
             fps: 30.0,
             joints,
             frames,
+            first: 0,
             data,
         }
     }

@@ -13,6 +13,15 @@
 //! has, and a gap in the frames costs only the cues whose windows it touches. Frames that
 //! never came are stored as zeros (never read, by the rule above).
 //!
+//! A live session never ends, so the frames are kept in a window by time ([`Window`]): frames
+//! older than `window_s` before the newest are dropped, except those a waiting cue still
+//! reads. A replay is exact however long its recordings: its frames are not taken more than
+//! `window_s` ahead of the cue stream (they wait in the transport, holding the replay back),
+//! so no cue still to come can need a frame already dropped. A live source must never be
+//! held back: its frames are always taken, and what cannot be scored exactly is counted and
+//! skipped (a cue whose frames left the window, a cue whose window lies more than
+//! `max_cue_lead_s` past the newest frame, frames whose event time runs backwards).
+//!
 //! End marks carry the writer's own sequence numbers (`header.source` is the writer's
 //! instance id): a mark is complete once the message before its `next_sequence` has come from
 //! that writer, or once a later recording's data has.
@@ -23,6 +32,7 @@ use poserefer_messages as msg;
 use poserefer_method::affordance::needed_frames;
 use poserefer_method::dataset::Motion;
 use poserefer_method::skeleton::JointLayout;
+use poserefer_runtime::inbox::LogLimit;
 use poserefer_runtime::marks::all_in;
 use poserefer_runtime::topics::END_OF_STREAM;
 
@@ -58,6 +68,40 @@ pub struct Counts {
     pub stale: u64,
     /// Frames the recording never delivered (gaps, a late start).
     pub missing_frames: u64,
+    /// Live: new frames whose event time was before the newest frame's (the source's clock
+    /// ran backwards), skipped.
+    pub backwards: u64,
+    /// Live: cues whose window lay more than `max_cue_lead_s` past the newest frame, skipped.
+    pub future_cues: u64,
+    /// Frames older than the window that came late (after it had moved on), skipped.
+    pub behind_window: u64,
+}
+
+impl Counts {
+    /// Everything that came and was thrown away unused (a stage's `dropped` figure).
+    pub fn dropped(&self) -> u64 {
+        self.stale + self.backwards + self.future_cues + self.behind_window
+    }
+}
+
+/// How many frames the join keeps (see the module's doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// An open-ended session from a lab's own sources: frames are never held back.
+    pub live: bool,
+    /// Seconds of frames kept behind the newest (live) or behind the cue stream (a replay).
+    pub window_s: f64,
+    /// Live: how far past the newest frame a cue's window may reach and still be waited for.
+    pub max_cue_lead_s: f64,
+}
+
+impl Window {
+    /// No bound (the whole recording is kept, as the offline evaluator reads it).
+    pub const WHOLE: Window = Window {
+        live: false,
+        window_s: f64::INFINITY,
+        max_cue_lead_s: f64::INFINITY,
+    };
 }
 
 /// The recording being joined.
@@ -79,6 +123,10 @@ struct Current {
     scored: u64,
     /// A repeat was logged for this recording (one line per recording, not one per frame).
     told_repeat: bool,
+    /// The latest phrase end of the cues taken, seconds: how far the cue stream has come.
+    cue_watermark_s: f64,
+    /// The event time of the newest frame.
+    newest_event_ns: Option<u64>,
 }
 
 impl Current {
@@ -96,7 +144,18 @@ impl Current {
             unusable: None,
             scored: 0,
             told_repeat: false,
+            cue_watermark_s: 0.0,
+            newest_event_ns: None,
         }
+    }
+
+    /// Whether frame `t` came (and is still kept).
+    fn has(&self, t: usize) -> bool {
+        let first = self.motion.as_ref().map_or(0, |m| m.first);
+        t.checked_sub(first)
+            .and_then(|i| self.present.get(i))
+            .copied()
+            .unwrap_or(false)
     }
 }
 
@@ -104,6 +163,9 @@ impl Current {
 pub struct Join {
     fill_gaps: bool,
     max_pending: usize,
+    window: Window,
+    /// At most one line every few seconds for each kind of live input that is skipped.
+    told: [LogLimit; 3],
     current: Option<Current>,
     /// pose-replay's end-of-stream mark came.
     pose_ended: bool,
@@ -136,6 +198,8 @@ impl Join {
         Self {
             fill_gaps,
             max_pending: max_pending.max(1),
+            window: Window::WHOLE,
+            told: Default::default(),
             current: None,
             pose_ended: false,
             frame_seq: HashMap::new(),
@@ -143,6 +207,12 @@ impl Join {
             stream_done: false,
             counts: Counts::default(),
         }
+    }
+
+    /// The same join, keeping frames in `window` (by default the whole recording).
+    pub fn with_window(mut self, window: Window) -> Self {
+        self.window = window;
+        self
     }
 
     /// The recording being joined.
@@ -169,17 +239,44 @@ impl Join {
             c.frames_all_in = true;
             return Offer::Later;
         }
-        seen(&mut self.frame_seq, &f.header);
         if self.current.as_ref().is_some_and(|c| rec < c.id.as_str()) {
+            seen(&mut self.frame_seq, &f.header);
             self.counts.stale += 1;
+            return Offer::Dropped;
+        }
+        let window = self.window;
+        let c = self.current.get_or_insert_with(|| Current::new(rec));
+        let newest = c.motion.as_ref().map_or(0, |m| m.frames);
+        let is_new = f.frame_index >= newest as u64;
+        if is_new && !window.live && !cues_all_in(c, &self.cue_seq) {
+            // A replay: not more than the window ahead of the cue stream (it waits in the
+            // transport), so every cue still to come finds its frames kept.
+            let fps = f64::from(f.frame_rate_mhz) / 1000.0;
+            if f.frame_index as f64 / fps > c.cue_watermark_s + window.window_s {
+                return Offer::Later;
+            }
+        }
+        seen(&mut self.frame_seq, &f.header);
+        if is_new
+            && let Some(last) = c.newest_event_ns
+            && f.header.event_time_ns < last
+        {
+            // A new frame stamped before the newest one: the source's clock ran backwards.
+            self.counts.backwards += 1;
+            if let Some(n) = self.told[0].allow() {
+                tracing::warn!(recording = %c.id, frame = f.frame_index, event_time_ns = f.header.event_time_ns, newest_event_ns = last, skipped_since_last_line = n, total = self.counts.backwards, "a frame whose event time runs backwards: skipped");
+            }
             return Offer::Dropped;
         }
         let fill_gaps = self.fill_gaps;
         let counts = &mut self.counts;
-        let c = self.current.get_or_insert_with(|| Current::new(rec));
         match push(c, f, fill_gaps) {
             Pushed::Frame { missing } => {
                 counts.missing_frames += missing;
+                if is_new {
+                    c.newest_event_ns = Some(f.header.event_time_ns);
+                }
+                trim(c, &window);
                 Offer::Taken
             }
             Pushed::Repeat => {
@@ -188,6 +285,10 @@ impl Join {
                     c.told_repeat = true;
                     tracing::warn!(recording = %c.id, frame = f.frame_index, "repeated frames ignored (once per recording; counted in `repeated`)");
                 }
+                Offer::Dropped
+            }
+            Pushed::BehindWindow => {
+                counts.behind_window += 1;
                 Offer::Dropped
             }
             Pushed::Unusable => Offer::Dropped,
@@ -265,6 +366,27 @@ impl Join {
             self.counts.repeated += 1;
             return Offer::Dropped;
         }
+        if self.window.live
+            && let Some(m) = &c.motion
+        {
+            // Live: a cue whose window lies far past the newest frame (another clock, a bad
+            // timing) would wait for ever, holding a place among the pending cues.
+            let needed = needed_frames(
+                m.fps,
+                q.hold().map(|h| h as usize),
+                q.phrase_start_s,
+                q.phrase_end_s,
+            );
+            let lead = (self.window.max_cue_lead_s * m.fps).min(1e12) as usize;
+            if *needed.end() > m.frames.saturating_add(lead) {
+                self.counts.future_cues += 1;
+                if let Some(n) = self.told[1].allow() {
+                    tracing::warn!(reference = q.reference_id.as_str(), recording = %c.id, last_needed_frame = *needed.end(), newest_frame = m.frames, skipped_since_last_line = n, total = self.counts.future_cues, "a cue whose window lies far past the newest frame: skipped");
+                }
+                return Offer::Dropped;
+            }
+        }
+        c.cue_watermark_s = c.cue_watermark_s.max(q.phrase_end_s);
         c.cues.push_back(Box::new(*q));
         Offer::Taken
     }
@@ -316,10 +438,7 @@ impl Join {
         {
             c.frames_all_in = true;
         }
-        if let Some((w, next)) = c.cue_mark
-            && !c.cues_all_in
-            && all_in(cue_seq.get(&w).copied(), next)
-        {
+        if !c.cues_all_in && cues_all_in(c, cue_seq) {
             c.cues_all_in = true;
         }
         if let Some(q) = c.cues.front() {
@@ -348,18 +467,30 @@ impl Join {
                 return None;
             }
             let first = *needed.start();
-            let missing = (first..=last.min(m.frames.saturating_sub(1))).find(|&t| !c.present[t]);
+            let kept_from = m.first;
+            let missing = (first..=last.min(m.frames.saturating_sub(1))).find(|&t| !c.has(t));
             let q = c.cues.pop_front()?;
-            return Some(match missing {
+            let step = match missing {
                 None => {
                     c.scored += 1;
                     Step::Score(q)
                 }
+                Some(t) if t < kept_from => Step::Skip(
+                    q,
+                    format!(
+                        "the frames it needs ({first}..={last}) begin before the window kept \
+                         (frames from {kept_from})"
+                    ),
+                ),
                 Some(t) => Step::Skip(
                     q,
                     format!("frame {t} of the frames it needs ({first}..={last}) never came"),
                 ),
-            });
+            };
+            // The frames this cue held in the window may go now.
+            let window = self.window;
+            trim(c, &window);
+            return Some(step);
         }
         if c.frames_all_in && c.cues_all_in {
             let done = Step::RecordingDone {
@@ -379,7 +510,52 @@ enum Pushed {
         missing: u64,
     },
     Repeat,
+    /// A late frame from before the window kept.
+    BehindWindow,
     Unusable,
+}
+
+/// Whether every cue of the recording has come: its cue writer's mark is complete (or a later
+/// recording's cue said so before).
+fn cues_all_in(c: &Current, cue_seq: &HashMap<u32, u64>) -> bool {
+    c.cues_all_in
+        || c.cue_mark
+            .is_some_and(|(w, next)| all_in(cue_seq.get(&w).copied(), next))
+}
+
+/// Drops the frames the window no longer needs: those older than `window_s` before the newest
+/// frame (live) or before the cue stream (a replay), unless a waiting cue reads them. Frames
+/// go a second's worth at a time or more, so the copy this costs is amortised.
+fn trim(c: &mut Current, window: &Window) {
+    let Some(m) = c.motion.as_mut() else { return };
+    if !window.window_s.is_finite() || m.frames == 0 {
+        return;
+    }
+    let newest_s = m.frames as f64 / m.fps;
+    let reached_s = if window.live {
+        newest_s
+    } else {
+        newest_s.min(c.cue_watermark_s)
+    };
+    let mut keep_from = ((reached_s - window.window_s) * m.fps).floor().max(0.0) as usize;
+    for q in &c.cues {
+        let needed = needed_frames(
+            m.fps,
+            q.hold().map(|h| h as usize),
+            q.phrase_start_s,
+            q.phrase_end_s,
+        );
+        keep_from = keep_from.min(*needed.start());
+    }
+    let keep_from = keep_from.min(m.frames);
+    let drop = keep_from.saturating_sub(m.first);
+    if drop == 0 || (drop as f64) < m.fps.max(1.0) {
+        return;
+    }
+    let row = m.joints * 3;
+    m.data.to_mut().drain(..drop * row);
+    c.present.drain(..drop);
+    m.first += drop;
 }
 
 /// Adds a frame at its index: frames that never came before it are zeros (or, with
@@ -406,6 +582,7 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
                 fps: f64::from(f.frame_rate_mhz) / 1000.0,
                 joints,
                 frames: 0,
+                first: 0,
                 data: Vec::new().into(),
             })
         }
@@ -417,19 +594,23 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
     let Ok(at) = usize::try_from(f.frame_index) else {
         return Pushed::Unusable;
     };
+    if at < m.first {
+        return Pushed::BehindWindow;
+    }
     if at < m.frames {
-        if c.present[at] {
+        let i = at - m.first;
+        if c.present[i] {
             return Pushed::Repeat;
         }
         // A frame that was missing comes late (history after a gap): fill it in.
-        let row = at * joints * 3;
-        for (d, s) in m.data[row..row + joints * 3]
+        let row = i * joints * 3;
+        for (d, s) in m.data.to_mut()[row..row + joints * 3]
             .iter_mut()
             .zip(f.joints[..joints].iter().flatten())
         {
             *d = *s;
         }
-        c.present[at] = true;
+        c.present[i] = true;
         return Pushed::Frame { missing: 0 };
     }
     // Bounded: a frame index far ahead of the recording (a foreign writer's) is not a reason
@@ -441,13 +622,13 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
     }
     let missing = (at - m.frames) as u64;
     while m.frames < at {
-        let filler = if fill_gaps && m.frames > 0 {
+        let filler = if fill_gaps && m.frames > m.first {
             m.data[m.data.len() - joints * 3..].to_vec()
         } else {
             vec![0.0; joints * 3]
         };
         m.data.to_mut().extend_from_slice(&filler);
-        c.present.push(fill_gaps && m.frames > 0);
+        c.present.push(fill_gaps && m.frames > m.first);
         m.frames += 1;
     }
     m.data.to_mut().extend(f.joints[..joints].iter().flatten());

@@ -58,6 +58,9 @@ pub struct Settings {
     pub fold: String,
     pub max_pending_cues: usize,
     pub fill_gaps: bool,
+    pub live: bool,
+    pub window_s: f64,
+    pub max_cue_lead_s: f64,
 }
 
 impl Args {
@@ -271,7 +274,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         metrics: Metrics::new(stage::AFFORDANCE, &ends),
         scenes: Scenes::default(),
     };
-    let mut join = join::Join::new(s.fill_gaps, s.max_pending_cues);
+    if !(s.window_s > 0.0 && s.max_cue_lead_s > 0.0) {
+        anyhow::bail!(
+            "affordance: window_s ({}) and max_cue_lead_s ({}) must be above 0",
+            s.window_s,
+            s.max_cue_lead_s
+        );
+    }
+    let mut join = join::Join::new(s.fill_gaps, s.max_pending_cues).with_window(join::Window {
+        live: s.live,
+        window_s: s.window_s,
+        max_cue_lead_s: s.max_cue_lead_s,
+    });
     tracing::info!(configs = ?names, bundle = %st.manifest.bundle_id, "serving the pose pathway");
     while !shutdown::requested() {
         let mut progressed = false;
@@ -340,7 +354,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             frames_in.decode_errors() + cues_in.decode_errors() + scenes_in.decode_errors();
         st.metrics.messages_in = frames_in.received() + cues_in.received();
         st.metrics.repeated = join.counts.repeated;
-        st.metrics.dropped = join.counts.stale;
+        st.metrics.dropped = join.counts.dropped();
         st.metrics.tick();
         if !progressed {
             inbox.wait(Duration::from_millis(200).min(st.metrics.heartbeat_period()));

@@ -393,12 +393,39 @@ impl Bus for IoxBus {
     }
 
     fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<IoxSubscriber<M>, BusError> {
+        self.make_subscriber(topic, true)
+    }
+
+    fn alive_stages(&self) -> Result<Vec<String>, BusError> {
+        Ok(self
+            .stages()?
+            .into_iter()
+            .filter_map(|(s, alive)| alive.then_some(s))
+            .collect())
+    }
+}
+
+impl IoxBus {
+    /// A subscriber that takes only what is published from now on, without the topic's
+    /// history (an observer such as `poserefer topic hz`).
+    pub fn subscriber_from_now<M: Message>(
+        &self,
+        topic: Topic<M>,
+    ) -> Result<IoxSubscriber<M>, BusError> {
+        self.make_subscriber(topic, false)
+    }
+
+    fn make_subscriber<M: Message>(
+        &self,
+        topic: Topic<M>,
+        with_history: bool,
+    ) -> Result<IoxSubscriber<M>, BusError> {
         let service = self.pubsub(topic)?;
         let mut b = service
             .subscriber_builder()
             .buffer_size(self.opts.buffer.max(topic.history()));
         if topic.history() > 0 {
-            b = b.history_request(topic.history());
+            b = b.history_request(if with_history { topic.history() } else { 0 });
         }
         let subscriber = b
             .create()
@@ -423,7 +450,7 @@ impl Bus for IoxBus {
             .listener_builder()
             .create()
             .map_err(|e| BusError::iox("create listener", e))?;
-        if topic.history() > 0 {
+        if topic.history() > 0 && with_history {
             // Ring the latch: a running publisher hands over its history.
             let n = self
                 .event(&self.ns.iox_latch(topic.name()))?
@@ -443,12 +470,28 @@ impl Bus for IoxBus {
         })
     }
 
-    fn alive_stages(&self) -> Result<Vec<String>, BusError> {
-        Ok(self
-            .stages()?
-            .into_iter()
-            .filter_map(|(s, alive)| alive.then_some(s))
-            .collect())
+    /// The publishers and subscribers of `topic` now, if its service exists (it is not
+    /// created: an observer looking at a pipeline changes nothing).
+    pub fn port_counts<M: Message>(
+        &self,
+        topic: Topic<M>,
+    ) -> Result<Option<(usize, usize)>, BusError> {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
+        topic.check()?;
+        let name = self.ns.iox_service(topic.name());
+        match self
+            .node
+            .service_builder(&service_name(&name)?)
+            .publish_subscribe::<M>()
+            .open()
+        {
+            Ok(s) => Ok(Some((
+                s.dynamic_config().number_of_publishers(),
+                s.dynamic_config().number_of_subscribers(),
+            ))),
+            Err(O::DoesNotExist) => Ok(None),
+            Err(e) => Err(BusError::iox(format!("open {name} ({})", M::TYPE_NAME), e)),
+        }
     }
 }
 

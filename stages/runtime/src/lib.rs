@@ -28,6 +28,7 @@ pub mod scenes;
 pub mod settings;
 pub mod shutdown;
 pub mod stage;
+pub mod tap;
 pub mod zen;
 
 use std::time::Duration;

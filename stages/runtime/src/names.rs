@@ -179,12 +179,16 @@ impl<M> Topic<M> {
         self
     }
 
-    /// A latched topic (the scene graph): a late joiner gets the last message.
+    /// A latched topic (the scene graph): a late joiner gets the last message. It is
+    /// reliable, as the data topics are: a scene that a reader has not taken yet holds its
+    /// writer back instead of being overwritten, so every recording's scene reaches every
+    /// reader before that recording's cues are scored, however many come at once (a
+    /// text-only replay at full speed sends every motionless recording's scene together).
     pub const fn latched(name: &'static str) -> Self {
         Self {
             name,
             latched: true,
-            lossy: true,
+            lossy: false,
             history: 1,
             _m: PhantomData,
         }
@@ -216,7 +220,7 @@ impl<M> Topic<M> {
         self.history
     }
 
-    /// Whether a full queue drops the oldest message (latched and lossy topics).
+    /// Whether a full queue drops the oldest message (the lossy topics: health, metrics).
     pub fn is_lossy(&self) -> bool {
         self.lossy
     }

@@ -391,6 +391,7 @@ mod tests {
                         fps: 30.0,
                         joints: 55,
                         frames: 90,
+                        first: 0,
                         data: vec![0.0; 90 * 55 * 3].into(),
                     }),
                 },

@@ -79,6 +79,7 @@ fn offline(frames: u64) -> Motion {
         fps: 30.0,
         joints: JOINTS,
         frames: frames as usize,
+        first: 0,
         data: data.into(),
     }
 }
@@ -296,4 +297,126 @@ fn the_stream_ends_after_the_last_recording() {
     assert!(matches!(&s[..], [Step::RecordingDone { .. }]), "{s:?}");
     assert_eq!(j.offer_cue_end(&mark(END_OF_STREAM, 5, 0, 0)), Offer::Taken);
     assert!(matches!(j.next(|_| true), Some(Step::StreamDone)));
+}
+
+fn live(window_s: f64) -> Window {
+    Window {
+        live: true,
+        window_s,
+        max_cue_lead_s: 30.0,
+    }
+}
+
+#[test]
+fn a_live_session_keeps_a_bounded_window_and_scores_a_cue_in_it_as_offline() {
+    let mut j = Join::new(false, 16).with_window(live(10.0));
+    // An hour at 30 fps, its frames stamped on the source's clock.
+    let hour = 30 * 3600;
+    let q = cue(
+        REC,
+        "late",
+        Some(hour - 60),
+        (hour - 70) as f64 / 30.0,
+        (hour - 50) as f64 / 30.0,
+        0,
+    );
+    let mut most = 0;
+    for t in 0..hour as u64 {
+        let mut f = frame(REC, t, 1, t);
+        f.header.event_time_ns = 1_700_000_000_000_000_000 + t * 33_333_333;
+        assert_eq!(j.offer_frame(&f), Offer::Taken, "frame {t}");
+        most = most.max(j.motion().unwrap().0.data.len());
+        if t == hour as u64 - 30 {
+            assert_eq!(j.offer_cue(&q), Offer::Taken);
+        }
+    }
+    // At most the window and the second's worth that is dropped at once.
+    assert!(most <= (11 * 30 + 1) * JOINTS * 3, "{most} floats kept");
+    let s = steps(&mut j);
+    let [Step::Score(got)] = &s[..] else {
+        panic!("{s:?}")
+    };
+    let (m, _) = j.motion().unwrap();
+    assert!(m.first > 0);
+    assert_eq!(features_of(m, got), features_of(&offline(hour as u64), &q));
+}
+
+#[test]
+fn a_live_cue_whose_frames_left_the_window_is_skipped_and_says_so() {
+    let mut j = Join::new(false, 16).with_window(live(5.0));
+    for t in 0..900 {
+        j.offer_frame(&frame(REC, t, 1, t));
+    }
+    // Its frames (around 2 s) are 25 s behind the newest.
+    assert_eq!(
+        j.offer_cue(&cue(REC, "old", Some(60), 1.9, 2.1, 0)),
+        Offer::Taken
+    );
+    let s = steps(&mut j);
+    assert!(
+        matches!(&s[..], [Step::Skip(_, why)] if why.contains("window")),
+        "{s:?}"
+    );
+    // A late frame from before the window is dropped, and counted.
+    assert_eq!(j.offer_frame(&frame(REC, 10, 1, 900)), Offer::Dropped);
+    assert_eq!(j.counts.behind_window, 1);
+}
+
+#[test]
+fn live_frames_whose_time_runs_backwards_and_cues_far_ahead_are_counted_and_skipped() {
+    let mut j = Join::new(false, 16).with_window(live(60.0));
+    let stamped = |t: u64, ns: u64| {
+        let mut f = frame(REC, t, 1, t);
+        f.header.event_time_ns = ns;
+        f
+    };
+    assert_eq!(j.offer_frame(&stamped(0, 5_000)), Offer::Taken);
+    assert_eq!(j.offer_frame(&stamped(1, 6_000)), Offer::Taken);
+    // The clock stepped back.
+    assert_eq!(j.offer_frame(&stamped(2, 4_000)), Offer::Dropped);
+    assert_eq!(j.counts.backwards, 1);
+    assert_eq!(j.offer_frame(&stamped(3, 7_000)), Offer::Taken);
+    // A cue an hour ahead of the frames: not waited for.
+    assert_eq!(
+        j.offer_cue(&cue(REC, "ahead", Some(108_000), 3600.0, 3601.0, 0)),
+        Offer::Dropped
+    );
+    assert_eq!(j.counts.future_cues, 1);
+    assert_eq!(j.counts.dropped(), 2);
+    // One within the lead is kept.
+    assert_eq!(
+        j.offer_cue(&cue(REC, "soon", Some(60), 1.9, 2.1, 1)),
+        Offer::Taken
+    );
+}
+
+#[test]
+fn a_replay_is_held_back_by_its_cues_and_scores_exactly_with_a_small_window() {
+    let w = Window {
+        live: false,
+        window_s: 2.0,
+        max_cue_lead_s: 30.0,
+    };
+    let mut j = Join::new(false, 16).with_window(w);
+    // No cue yet: frames up to 2 s (60) are taken, the next waits in the transport.
+    let mut t = 0;
+    while j.offer_frame(&frame(REC, t, 1, t)) == Offer::Taken {
+        t += 1;
+    }
+    assert_eq!(t, 61);
+    // A cue at 8 s moves the cue stream on: frames to 10 s are taken.
+    let q = cue(REC, "r1", Some(240), 7.8, 8.0, 0);
+    assert_eq!(j.offer_cue(&q), Offer::Taken);
+    while j.offer_frame(&frame(REC, t, 1, t)) == Offer::Taken {
+        t += 1;
+    }
+    assert_eq!(t, 301);
+    let s = steps(&mut j);
+    let [Step::Score(got)] = &s[..] else {
+        panic!("{s:?}")
+    };
+    let (m, _) = j.motion().unwrap();
+    assert_eq!(features_of(m, got), features_of(&offline(400), &q));
+    // Nothing was lost: a replay's frames are held back, never dropped.
+    assert_eq!(j.counts.dropped(), 0);
 }

@@ -4,7 +4,7 @@
 //!   rooms, at full speed, decides every reference from its scene, as `eval` does;
 //! - what flows on a running pipeline: `poserefer topic list | echo | hz`.
 //!
-//! One stand-in dataset (and a copy without its motion) and one text bundle (1 epoch: the
+//! One stand-in dataset of many short recordings (and a copy without its motion) and one text bundle (1 epoch: the
 //! comparisons do not need a good model) are made once for the file. Every process runs
 //! under a hard timeout and is reaped.
 
@@ -20,7 +20,7 @@ struct Fixture {
     _dir: tempfile::TempDir,
     root: PathBuf,
     standin: PathBuf,
-    /// The stand-in without its motion files: every recording motionless.
+    /// The same without its motion files: every recording motionless.
     motionless: PathBuf,
     bundle: PathBuf,
 }
@@ -56,9 +56,25 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
+        // Many short recordings (40 sessions x 5 rooms x 2 takes, five references each):
+        // a text-only replay at full speed sends hundreds of scenes at once.
+        let shipped = std::fs::read_to_string(repo().join("configs/synth.toml")).unwrap();
+        let mut cfg = shipped.clone();
+        for (from, to) in [
+            ("records = 4200", "records = 2000"),
+            ("sessions = 8", "sessions = 40"),
+        ] {
+            assert!(cfg.contains(from), "configs/synth.toml: no `{from}`");
+            cfg = cfg.replace(from, to);
+        }
+        let cfg_path = root.join("many.toml");
+        std::fs::write(&cfg_path, cfg).unwrap();
         let standin = root.join("standin");
         let mut c = poserefer();
-        c.args(["synth", "--out"]).arg(&standin);
+        c.args(["synth", "--out"])
+            .arg(&standin)
+            .arg("--config")
+            .arg(&cfg_path);
         ok(&run(c, Duration::from_secs(300)), "synth (stand-in)");
         let motionless = root.join("motionless");
         copy_dir(&standin, &motionless, "motion");
@@ -91,20 +107,25 @@ fn decision_lines(path: &Path) -> Vec<Value> {
 #[test]
 fn every_scene_arrives_for_many_motionless_recordings_over_several_rooms() {
     let f = fixture();
-    let meta: Value =
-        serde_json::from_str(&std::fs::read_to_string(f.motionless.join("metadata.json")).unwrap())
-            .unwrap();
-    let rooms: BTreeSet<&str> = meta["recording_rooms"]
-        .as_object()
+    // The recordings are the stand-in's motion files (`hsi_S_DATE_ROOM_TAKE.npy`).
+    let ids: Vec<String> = std::fs::read_dir(f.standin.join("motion"))
         .unwrap()
-        .values()
-        .map(|r| r.as_str().unwrap())
+        .map(|e| {
+            e.unwrap()
+                .path()
+                .file_stem()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
         .collect();
-    let recordings = meta["recording_rooms"].as_object().unwrap().len();
-    // What lost scenes before: more recordings than a reader kept (32) and than its queue
-    // held (16), all sent at once, over several rooms.
+    let rooms: BTreeSet<&str> = ids.iter().filter_map(|id| id.split('_').nth(3)).collect();
+    let recordings = ids.len();
+    // What lost scenes before: far more recordings than a reader kept (32) and than its
+    // queues held (16 in the stage, 64 in iceoryx2, overwritten when full), all sent at once,
+    // over several rooms.
     assert!(
-        recordings > 32 && rooms.len() >= 3,
+        recordings >= 200 && rooms.len() >= 3,
         "{recordings} recordings, {rooms:?}"
     );
     assert!(!f.motionless.join("motion").exists());

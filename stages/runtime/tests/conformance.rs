@@ -94,6 +94,47 @@ pub fn a_late_joiner_gets_the_latched_scene<F: Fixture>(f: F) {
     assert_eq!(got.object_count, 3);
 }
 
+/// Scenes are reliable: a writer that sends hundreds of recordings' scenes at once (a
+/// text-only replay at full speed) is held back by a slow reader, which gets every one, in
+/// order (a latched topic that overwrote a full queue lost the oldest scenes).
+pub fn a_slow_reader_gets_every_scene<F: Fixture>(f: F)
+where
+    <F::B as Bus>::Publisher<msg::SceneGraph>: Send,
+{
+    let ns = Namespace::unique("conf");
+    let (a, b) = (f.bus(&ns, "a", 0), f.bus(&ns, "b", 1));
+    let mut s = b.subscriber(topics::SCENE).unwrap();
+    let mut p = a.publisher(topics::SCENE).unwrap();
+    sync(&a, &b);
+    // The reader attaches (a stage's reader thread is always receiving): from then on a full
+    // queue holds the writer back.
+    assert!(s.recv(Duration::from_millis(50)).unwrap().is_none());
+    let n = 300u64;
+    let (done, finished) = std::sync::mpsc::channel::<()>();
+    std::thread::scope(|scope| {
+        scope.spawn(move || {
+            for i in 0..n {
+                p.publish(&ex::scene_graph(i, 4)).unwrap();
+            }
+            // The writer stays until the reader is through (a publisher that goes away takes
+            // what it sent with it, on iceoryx2).
+            let _ = finished.recv_timeout(Duration::from_secs(60));
+        });
+        for i in 0..n {
+            if i % 16 == 0 {
+                // A reader busy elsewhere (scoring a cue) while the scenes pile up.
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let got = s
+                .recv_with(T, |m| m.header.sequence)
+                .unwrap()
+                .unwrap_or_else(|| panic!("scene {i} never came"));
+            assert_eq!(got, i, "scenes lost or out of order");
+        }
+        let _ = done.send(());
+    });
+}
+
 pub fn namespaces_never_meet<F: Fixture>(f: F) {
     let (ns1, ns2) = (Namespace::unique("conf"), Namespace::unique("conf"));
     let a = f.bus(&ns1, "a", 0);
@@ -180,6 +221,10 @@ macro_rules! suite {
             #[test]
             fn a_late_joiner_gets_the_latched_scene() {
                 super::a_late_joiner_gets_the_latched_scene($fixture);
+            }
+            #[test]
+            fn a_slow_reader_gets_every_scene() {
+                super::a_slow_reader_gets_every_scene($fixture);
             }
             #[test]
             fn namespaces_never_meet() {

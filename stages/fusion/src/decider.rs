@@ -4,10 +4,12 @@
 //!
 //! A reference is decided, in cue order, once each pathway has either scored it or is absent
 //! for it:
-//! - not alive: it never announced itself, or its node or liveliness token has been gone for
-//!   `rejoin_grace` (a killed pathway that the launcher respawns is back well within it, with
-//!   the recent past of its inputs, and scores the references that came meanwhile: they are
-//!   fused, late, instead of degraded);
+//! - not there: it never announced itself, or it has been neither alive (its node or
+//!   liveliness token) nor heard from (its heartbeats) for `rejoin_grace` (a killed pathway
+//!   that the launcher respawns is back well within it, with the recent past of its inputs,
+//!   and scores the references that came meanwhile: they are fused, late, instead of
+//!   degraded). Heartbeats count as presence as liveness does: across hosts, liveliness can
+//!   trail the data under load;
 //! - silent: in real time only, no heartbeat for `absent_after` (a hung process keeps its
 //!   node, so liveness alone does not see it);
 //! - past it: it scored a later cue (a pathway scores cues in order), or it marked the cue's
@@ -184,6 +186,17 @@ struct Pathway {
 }
 
 impl Pathway {
+    /// Alive by liveness (its node or liveliness token), or heard from (a heartbeat) within
+    /// `grace`: heartbeats count as presence as much as liveness does, because across hosts,
+    /// under a loaded router, liveliness can trail the data and the heartbeats by more than
+    /// the grace.
+    fn there(&self, now: Instant, grace: Duration) -> bool {
+        self.alive
+            || self
+                .heard
+                .is_some_and(|t| now.saturating_duration_since(t) < grace)
+    }
+
     fn absent_for(&self, p: &Pending, now: Instant, rules: &Rules) -> bool {
         // Silence is the sign of a hang: a process that went away is judged by the grace.
         let silent = rules.realtime
@@ -198,12 +211,14 @@ impl Pathway {
         // whose scores or whose "running" came is there, whatever liveness says yet (a remote
         // host's liveliness can trail its data, and the replays start on that "running"):
         // absent only once gone for the grace.
+        // Gone: neither alive nor heard from within the grace, and known to have gone for the
+        // grace (or never known at all).
         let known = self.seen_alive || self.announced || !self.seq.is_empty();
-        let gone = !self.alive
+        let over = |t: Instant| now.saturating_duration_since(t) >= rules.rejoin_grace;
+        let gone = !self.there(now, rules.rejoin_grace)
             && (!known
-                || self
-                    .gone_since
-                    .is_some_and(|t| now.saturating_duration_since(t) >= rules.rejoin_grace));
+                || self.gone_since.is_some_and(over)
+                || (self.gone_since.is_none() && !self.alive && self.heard.is_some_and(over)));
         gone || silent
             || self.progress.is_some_and(|i| i > p.index)
             || self.done.contains(p.cue.recording_id.as_str())
@@ -408,7 +423,7 @@ impl Decider {
         let rejoining = p
             .rejoining_since
             .is_some_and(|t| now.saturating_duration_since(t) < self.rules.rejoin_grace);
-        p.alive
+        p.there(now, self.rules.rejoin_grace)
             && (!self.rules.realtime
                 || rejoining
                 || p.heard

@@ -9,6 +9,9 @@
 //!   the router forwards it only its inputs' data and only its outputs' subscriptions;
 //! - a **host** (the other host's router, certificate name = the host's name in the launch
 //!   file) may carry what the stages the launch file places on it may, and nothing else;
+//! - a topic's rules cover its key space of Zenoh's advanced publisher and subscriber too
+//!   (`<key>/@adv/**`: the publisher's cache, liveliness token and heartbeat, the
+//!   subscriber's recovery queries), with the same directions;
 //! - every member may declare only its own liveliness token (a host: its stages') and watch
 //!   the namespace's tokens;
 //! - anything else, and anyone else (a valid lab certificate with another name), is denied:
@@ -80,8 +83,25 @@ impl Member {
 
 /// The rules of the members (Zenoh's `access_control` configuration), in namespace `ns`.
 pub fn config(ns: &Namespace, members: &[Member]) -> Value {
-    let keys =
-        |topics: &[String]| -> Vec<String> { topics.iter().map(|t| ns.zenoh_key(t)).collect() };
+    // A topic's key, and the key space under it of Zenoh's advanced publisher and subscriber
+    // (`<key>/@adv/...`; `crate::zen`). A verbatim chunk such as `@adv` is matched only by
+    // itself, so `<key>/**` would not cover it.
+    let keys = |topics: &[String]| -> Vec<String> {
+        topics
+            .iter()
+            .flat_map(|t| {
+                let k = ns.zenoh_key(t);
+                [format!("{k}/@adv/**"), k]
+            })
+            .collect()
+    };
+    // The advanced key spaces alone, for the liveliness rules (a publisher's token).
+    let adv = |topics: &[String]| -> Vec<String> {
+        topics
+            .iter()
+            .map(|t| format!("{}/@adv/**", ns.zenoh_key(t)))
+            .collect()
+    };
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
@@ -126,6 +146,32 @@ pub fn config(ns: &Namespace, members: &[Member]) -> Value {
             &["put", "delete", "declare_queryable", "reply"],
             "egress",
             keys(&m.inputs),
+        );
+        // Its outputs' publishers say they are there (advanced publishers' tokens), and its
+        // inputs' subscribers look for them.
+        rule(
+            "announce",
+            &["liveliness_token"],
+            "ingress",
+            adv(&m.outputs),
+        );
+        rule(
+            "be-found",
+            &["liveliness_query", "declare_liveliness_subscriber"],
+            "egress",
+            adv(&m.outputs),
+        );
+        rule(
+            "find",
+            &["liveliness_query", "declare_liveliness_subscriber"],
+            "ingress",
+            adv(&m.inputs),
+        );
+        rule(
+            "see-writers",
+            &["liveliness_token"],
+            "egress",
+            adv(&m.inputs),
         );
         rule(
             "alive",
@@ -243,9 +289,67 @@ mod tests {
         assert!(!allowed(&c, "visitor", "put", "ingress", &key("decisions")));
         assert_eq!(c["default_permission"], "deny");
         assert!(
-            !c.to_string().contains("\"control\"") && !c.to_string().contains("**\""),
-            "no control topic and no wildcard over the whole space: {c}"
+            !c.to_string().contains("\"control\""),
+            "no control topic: {c}"
         );
+        // The advanced publisher's and subscriber's key space of a topic goes with the topic.
+        let adv = |t: &str| format!("{}/@adv/**", key(t));
+        for (who, msg, flow, topic, want) in [
+            ("fusion", "declare_queryable", "ingress", "decisions", true),
+            ("fusion", "put", "ingress", "decisions", true),
+            ("fusion", "liveliness_token", "ingress", "decisions", true),
+            ("fusion", "query", "ingress", "pose-scores", true),
+            (
+                "fusion",
+                "declare_subscriber",
+                "ingress",
+                "pose-scores",
+                true,
+            ),
+            (
+                "fusion",
+                "declare_liveliness_subscriber",
+                "ingress",
+                "pose-scores",
+                true,
+            ),
+            ("fusion", "put", "ingress", "pose-scores", false),
+            (
+                "fusion",
+                "declare_queryable",
+                "ingress",
+                "pose-scores",
+                false,
+            ),
+            (
+                "fusion",
+                "liveliness_token",
+                "ingress",
+                "pose-scores",
+                false,
+            ),
+            ("affordance", "put", "ingress", "decisions", false),
+        ] {
+            assert_eq!(
+                allowed(&c, who, msg, flow, &adv(topic)),
+                want,
+                "{who} {msg} {flow} {topic}/@adv/**"
+            );
+        }
+        // The only wildcards are those of a topic's advanced key space (and the namespace's
+        // liveliness tokens): none over the whole namespace, none over another topic.
+        for r in c["rules"].as_array().unwrap() {
+            for k in r["key_exprs"].as_array().unwrap() {
+                let k = k.as_str().unwrap();
+                if k == ns.zenoh_alive_all() {
+                    continue;
+                }
+                if k.contains('*') {
+                    let topic = k.strip_suffix("/@adv/**").unwrap_or_else(|| panic!("{k}"));
+                    assert!(!topic.contains('*'), "{k}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -172,8 +172,8 @@ impl<M> Topic<M> {
 
     /// The same topic, with its publishers keeping their last `n` messages for subscribers
     /// that come later: a respawned stage gets the recent past of its inputs (iceoryx2's
-    /// publish-subscribe history, on a host). Between hosts only latched topics have it (a
-    /// queryable answers with the last message); Zenoh's advanced publisher cache is not used.
+    /// publish-subscribe history on a host, Zenoh's advanced publisher cache between hosts,
+    /// which also mends what a link that was down lost).
     pub const fn with_history(mut self, n: usize) -> Self {
         self.history = n;
         self

@@ -6,6 +6,19 @@
 //! A latched topic's publisher also answers queries on its key with its last sample, and a new
 //! subscriber queries once after subscribing. Each stage declares a liveliness token, which
 //! disappears when its session closes or its process dies (TCP reset, or the link lease).
+//!
+//! Zenoh's reliability is hop by hop: a reader that was away (killed, respawned) or a link
+//! that was down misses what was published meanwhile. So a reliable topic's publisher is
+//! Zenoh's advanced one ([`zenoh_ext`]): it numbers its samples, keeps the last
+//! `topic.history()` of them (as iceoryx2 keeps its history), says it is there (a liveliness
+//! token under its key's `@adv` space) and sends a heartbeat with its last sequence number
+//! every [`RECOVERY_HEARTBEAT`], droppable, so that a saturated link is never held up by it.
+//! Its subscribers are advanced ones: a subscriber asks a publisher's cache for what it
+//! missed only when the next sample or a heartbeat shows a gap (never periodically: periodic
+//! queries broke a saturated link, docs/PERFORMANCE.md), and on subscribing, or when a
+//! publisher comes later, for that publisher's cached past, as an iceoryx2 subscriber gets
+//! its history. Peers that are not advanced (a lab's Python source on plain `eclipse-zenoh`)
+//! still interoperate: their samples carry no sequence and are delivered as they come.
 //! The shipped configuration uses Zenoh's low-latency unicast transport (every pipeline
 //! message fits one batch); see [`ZenohOptions::lowlatency`]. A process that opens sessions
 //! should call [`use_single_runtime`] at the start of `main` (one Zenoh runtime with one
@@ -22,6 +35,10 @@ use zenoh::Wait;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Sample, SampleKind};
+use zenoh_ext::{
+    AdvancedPublisherBuilderExt, AdvancedSubscriberBuilderExt, CacheConfig, HistoryConfig,
+    MissDetectionConfig, RecoveryConfig,
+};
 
 use crate::names::{Namespace, check_stage};
 use crate::placement::Transport;
@@ -51,6 +68,16 @@ pub struct Acl {
 /// longer one closes the link. 60 KiB leaves room for the framing and the key; every
 /// pipeline message is at most 7,848 bytes (`SceneGraph`).
 pub const LOWLATENCY_MAX_MESSAGE: usize = 60 * 1024;
+
+/// How many of the latest (writer, sequence) pairs a subscriber remembers, to drop a message
+/// that comes twice (more than a publisher's cache holds of any topic).
+const SEEN_KEPT: usize = 4096;
+
+/// How often a reliable topic's publisher tells its subscribers its last sequence number: a
+/// subscriber that missed the publisher's last samples (a link that came back, with nothing
+/// published since) notices within this. One small droppable message per publisher per
+/// period.
+pub const RECOVERY_HEARTBEAT: Duration = Duration::from_millis(250);
 
 /// The environment variable Zenoh reads its runtime layout from, once, on first use.
 pub const ZENOH_RUNTIME_ENV: &str = "ZENOH_RUNTIME";
@@ -281,9 +308,7 @@ impl ZenohBus {
         let key = self.ns.zenoh_key(topic.name());
         let state = Arc::new(Mutex::new(CallbackState { f, live: false }));
         let s = state.clone();
-        let sub = self
-            .session
-            .declare_subscriber(key.clone())
+        let sub = recovering(self.session.declare_subscriber(key.clone()), topic)
             .callback(move |sample: Sample| {
                 let Ok(mut g) = s.lock() else { return };
                 g.live = true;
@@ -291,6 +316,7 @@ impl ZenohBus {
             })
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        report_unrecovered::<M, _>(&sub, &key)?;
         if topic.is_latched() {
             let replies = self
                 .session
@@ -339,7 +365,7 @@ impl<F> CallbackState<F> {
 
 /// A subscription made with [`ZenohBus::subscribe_callback`]; dropping it undeclares it.
 pub struct ZenohCallbackSubscriber {
-    _sub: zenoh::pubsub::Subscriber<()>,
+    _sub: zenoh_ext::AdvancedSubscriber<()>,
     type_name: &'static str,
 }
 
@@ -404,11 +430,21 @@ impl Bus for ZenohBus {
                 LOWLATENCY_MAX_MESSAGE
             )));
         }
-        let publisher = self
+        let builder = self
             .session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
             .express(true)
+            .advanced();
+        let builder = if topic.is_lossy() {
+            builder
+        } else {
+            builder
+                .cache(CacheConfig::default().max_samples(topic.history().max(1)))
+                .sample_miss_detection(MissDetectionConfig::default().heartbeat(RECOVERY_HEARTBEAT))
+                .publisher_detection()
+        };
+        let publisher = builder
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare publisher {key}"), e))?;
         let latch = if topic.is_latched() {
@@ -443,12 +479,11 @@ impl Bus for ZenohBus {
     fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<ZenohSubscriber<M>, BusError> {
         topic.check()?;
         let key = self.ns.zenoh_key(topic.name());
-        let sub = self
-            .session
-            .declare_subscriber(key.clone())
+        let sub = recovering(self.session.declare_subscriber(key.clone()), topic)
             .with(FifoChannel::new(256))
             .wait()
             .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        report_unrecovered::<M, _>(&sub, &key)?;
         let mut pending = VecDeque::new();
         if topic.is_latched() {
             let replies = self
@@ -467,6 +502,7 @@ impl Bus for ZenohBus {
             sub,
             pending,
             last: std::collections::HashMap::new(),
+            seen: crate::recent::Recent::new(SEEN_KEPT),
             missed: 0,
             _m: std::marker::PhantomData,
         })
@@ -495,11 +531,56 @@ impl Bus for ZenohBus {
     }
 }
 
+/// A subscriber of `topic` made advanced: on a reliable topic it gets each publisher's cached
+/// past (on subscribing, and when a publisher comes later) and asks for what a heartbeat or
+/// the next sample shows it missed.
+fn recovering<'a, 'b, M: Message>(
+    b: zenoh::pubsub::SubscriberBuilder<'a, 'b, zenoh::handlers::DefaultHandler>,
+    topic: Topic<M>,
+) -> zenoh_ext::AdvancedSubscriberBuilder<'a, 'b, 'static, zenoh::handlers::DefaultHandler> {
+    let b = b.advanced();
+    if topic.is_lossy() {
+        return b;
+    }
+    let b = b.recovery(RecoveryConfig::default().heartbeat());
+    if topic.history() > 0 {
+        b.history(
+            HistoryConfig::default()
+                .detect_late_publishers()
+                .max_samples(topic.history()),
+        )
+    } else {
+        b
+    }
+}
+
+/// Logs what a subscription lost for good: samples a publisher no longer had in its cache
+/// when they were asked for (or whose publisher was gone), as Zenoh's advanced subscriber
+/// reports them. The subscriber's own sequence check ([`ZenohSubscriber::missed`]) counts them
+/// too.
+fn report_unrecovered<M: Message, H>(
+    sub: &zenoh_ext::AdvancedSubscriber<H>,
+    key: &str,
+) -> Result<(), BusError> {
+    sub.sample_miss_listener()
+        .callback(|miss| {
+            tracing::warn!(
+                topic = M::TYPE_NAME,
+                publisher = ?miss.source(),
+                missed = miss.nb(),
+                "messages lost on a Zenoh subscription: not recovered from the publisher's cache"
+            );
+        })
+        .background()
+        .wait()
+        .map_err(|e| BusError::zenoh(format!("declare sample miss listener {key}"), e))
+}
+
 type Latched = (zenoh::query::Queryable<()>, Arc<Mutex<Option<Vec<u8>>>>);
 
 /// Puts messages of one topic.
 pub struct ZenohPublisher<M: Message> {
-    publisher: zenoh::pubsub::Publisher<'static>,
+    publisher: zenoh_ext::AdvancedPublisher<'static>,
     buf: Box<M>,
     sequence: u64,
     latch: Option<Latched>,
@@ -540,14 +621,16 @@ impl<M: Message> Publish<M> for ZenohPublisher<M> {
 ///
 /// It watches each writer's sequence (a Zenoh publisher numbers its messages 0, 1, 2, ...):
 /// a message that skips some is logged, with the gap, and the gap counted ([`Self::missed`]).
-/// A reliable edge should never have one; between two hosts, through their routers, the
-/// two-host tests have seen one now and then (docs/PERFORMANCE.md), and a loss must not pass
-/// silently.
+/// Zenoh's advanced subscriber below it repairs gaps from the publisher's cache and delivers
+/// in order, so a gap here is a loss that recovery could not mend (more was missed than the
+/// publisher keeps), and it must not pass silently.
 pub struct ZenohSubscriber<M: Message> {
-    sub: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    sub: zenoh_ext::AdvancedSubscriber<FifoChannelHandler<Sample>>,
     pending: VecDeque<Vec<u8>>,
     /// The last sequence seen from each writer (its header's source).
     last: std::collections::HashMap<u32, u64>,
+    /// The (writer, sequence) of the latest messages, to drop one that comes twice.
+    seen: crate::recent::Recent<(u32, u64)>,
     missed: u64,
     _m: std::marker::PhantomData<fn() -> M>,
 }
@@ -593,26 +676,46 @@ impl<M: Message> std::fmt::Debug for ZenohSubscriber<M> {
     }
 }
 
+impl<M: Message> ZenohSubscriber<M> {
+    /// Whether `m` came before (the same writer and sequence): a latched sample can come
+    /// twice to a late joiner, once from the publisher's queryable and once from its advanced
+    /// cache.
+    fn again(&mut self, m: &M) -> bool {
+        let key = (m.header().source, m.header().sequence);
+        if self.seen.contains(&key) {
+            return true;
+        }
+        self.seen.put(key);
+        false
+    }
+}
+
 impl<M: Message> Subscribe<M> for ZenohSubscriber<M> {
     fn recv_with<R>(
         &mut self,
         timeout: Duration,
         read: impl FnOnce(&M) -> R,
     ) -> Result<Option<R>, BusError> {
-        if let Some(b) = self.pending.pop_front() {
-            let m = decode_box::<M>(&b)?;
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let m = if let Some(b) = self.pending.pop_front() {
+                decode_box::<M>(&b)?
+            } else {
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                let Some(s) = self
+                    .sub
+                    .recv_timeout(left)
+                    .map_err(|e| BusError::zenoh("receive", e))?
+                else {
+                    return Ok(None);
+                };
+                decode_box::<M>(&s.payload().to_bytes())?
+            };
+            if self.again(&m) {
+                continue;
+            }
             self.watch(&m);
             return Ok(Some(read(&m)));
         }
-        let Some(s) = self
-            .sub
-            .recv_timeout(timeout)
-            .map_err(|e| BusError::zenoh("receive", e))?
-        else {
-            return Ok(None);
-        };
-        let m = decode_box::<M>(&s.payload().to_bytes())?;
-        self.watch(&m);
-        Ok(Some(read(&m)))
     }
 }

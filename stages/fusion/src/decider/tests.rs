@@ -722,3 +722,68 @@ fn a_pathway_whose_running_comes_before_its_liveliness_is_waited_for() {
         Some(Mode::PoseOnly)
     );
 }
+
+#[test]
+fn a_remote_pathway_whose_liveliness_trails_its_heartbeats_is_there_until_they_stop() {
+    // The text-encoder on another host, under a loaded router: its heartbeats come every
+    // 50 ms, its liveliness token does not reach fusion for seconds, longer than the grace.
+    let t0 = Instant::now();
+    let mut r = rules(false);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    d.set_alive(Which::Pose, true, t0);
+    d.on_scene(scene(REC, 2));
+    d.on_cue(cue(REC, "r1", 7, 0), t0);
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 3, 0));
+    let ms = |n: u64| t0 + Duration::from_millis(n);
+    for k in 0..60 {
+        d.heard(Which::Text, ms(50 * k));
+        assert!(
+            decisions(&d.decide(ms(50 * k), &SumGate).unwrap()).is_empty(),
+            "decided at {} ms without a pathway whose heartbeats come",
+            50 * k
+        );
+        assert!(d.present(Which::Text, ms(50 * k)));
+    }
+    d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+    assert_eq!(
+        decisions(&d.decide(ms(3000), &SumGate).unwrap())[0].mode,
+        Some(Mode::Fused)
+    );
+    // Its heartbeats stop (killed) and liveliness never showed: absent within the grace of
+    // the last one.
+    d.on_cue(cue(REC, "r2", 7, 1), ms(3000));
+    d.on_pose_scores(pose("r2", &[1.0, 0.0], 3, 1));
+    assert!(decisions(&d.decide(ms(3900), &SumGate).unwrap()).is_empty());
+    assert!(!d.present(Which::Text, ms(3960)));
+    assert_eq!(
+        decisions(&d.decide(ms(3951), &SumGate).unwrap())[0].mode,
+        Some(Mode::PoseOnly)
+    );
+}
+
+#[test]
+fn liveliness_that_goes_while_heartbeats_come_does_not_make_a_pathway_absent() {
+    // A glitch of the liveliness token across hosts (it went and the heartbeats still come):
+    // the pathway is there; once the heartbeats stop too, it is absent within the grace.
+    let t0 = Instant::now();
+    let mut r = rules(false);
+    r.rejoin_grace = Duration::from_secs(1);
+    let mut d = Decider::new(r);
+    both_alive(&mut d);
+    d.on_scene(scene(REC, 2));
+    let ms = |n: u64| t0 + Duration::from_millis(n);
+    d.set_alive(Which::Text, false, ms(0));
+    d.on_cue(cue(REC, "r1", 7, 0), ms(0));
+    d.on_pose_scores(pose("r1", &[1.0, 0.0], 3, 0));
+    for k in 0..40 {
+        d.heard(Which::Text, ms(50 * k));
+        assert!(decisions(&d.decide(ms(50 * k), &SumGate).unwrap()).is_empty());
+    }
+    // The last heartbeat at 1950 ms: absent from 2950 ms.
+    assert!(decisions(&d.decide(ms(2900), &SumGate).unwrap()).is_empty());
+    assert_eq!(
+        decisions(&d.decide(ms(2951), &SumGate).unwrap())[0].mode,
+        Some(Mode::PoseOnly)
+    );
+}

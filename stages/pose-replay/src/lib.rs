@@ -12,67 +12,28 @@
 //! repeat), and in real time it keeps the recording's original schedule: the frames that fell
 //! due while it was down go at once, the rest on time, in step with speech-replay again.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, MotionNeed, Recording, id_in_pass};
+use poserefer_method::dataset::{Dataset, Recording, id_in_pass};
+use poserefer_replay_args::{ReplayArgs, ReplaySettings};
 use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
-use poserefer_runtime::settings::Flags;
-use poserefer_runtime::stage::{
-    CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
-};
+use poserefer_runtime::stage::{Endpoints, Metrics, Out, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/pose-replay.toml");
 
-/// The stage's flags (`poserefer stage pose-replay --help`).
+/// The stage's flags (`poserefer stage pose-replay --help`): the replays' own, shared with
+/// speech-replay.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
-    pub common: CommonArgs,
-    /// The dataset directory.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// 1 = real time, 0 = as fast as the readers take it.
-    #[arg(long)]
-    pub speed: Option<f64>,
-    /// Start at this recording.
-    #[arg(long)]
-    pub start_recording: Option<String>,
-    /// Keep the replay's position here, and resume from it when started again.
-    #[arg(long)]
-    pub state_dir: Option<PathBuf>,
+    pub replay: ReplayArgs,
 }
 
-#[derive(Debug, Clone, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Settings {
-    pub data: PathBuf,
-    pub speed: f64,
-    pub start_recording: String,
-    pub recordings: usize,
-    /// `required`: only recordings with motion. `optional`: also those without (a text-only
-    /// pipeline): their scene graph and end mark, no frames.
-    pub motion: MotionNeed,
-    /// Times through the selection (0: until stopped).
-    pub passes: usize,
-    pub linger: bool,
-    pub wait_for_readers_s: f64,
-    pub state_dir: String,
-}
-
-impl Args {
-    fn flags(&self) -> Vec<(String, toml::Value)> {
-        Flags::default()
-            .text("data", self.data.as_ref().map(|d| d.display()))
-            .float("speed", self.speed)
-            .text("start_recording", self.start_recording.as_ref())
-            .text("state_dir", self.state_dir.as_ref().map(|d| d.display()))
-            .into_vec()
-    }
-}
+/// Its settings: the replays' (`configs/stages/pose-replay.toml`), none of its own.
+pub type Settings = ReplaySettings;
 
 /// The scene graph of a recording: the room's candidate objects, in the room's order.
 pub fn scene_graph(data: &Dataset, rec: &Recording) -> anyhow::Result<Box<msg::SceneGraph>> {
@@ -209,10 +170,8 @@ impl Replay<'_> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let Some(s) = args
-        .common
-        .settings::<Settings>(stage::POSE_REPLAY, SHIPPED, args.flags())?
-    else {
+    let a = &args.replay;
+    let Some(s) = a.settings(stage::POSE_REPLAY, SHIPPED, a.flags())? else {
         return Ok(());
     };
     let data = Dataset::load(&s.data)
@@ -222,7 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .into_iter()
         .map(|i| &data.recordings[i])
         .collect();
-    let ends = Endpoints::open(stage::POSE_REPLAY, &args.common.bus)?;
+    let ends = Endpoints::open(stage::POSE_REPLAY, &a.common.bus)?;
     let scene = ends.publisher(topics::SCENE)?;
     let frames = ends.publisher(topics::POSE_FRAMES)?;
     let end = ends.publisher(topics::POSE_END)?;

@@ -17,66 +17,60 @@
 //! filter keeps (`Dataset::filter_for`), as `poserefer eval` scores a configuration without a
 //! pose pathway. The default, `"required"`, replays what pose-replay replays.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{
-    Dataset, HoldSource, MotionNeed, Reference, Selection, id_in_pass,
-};
+use poserefer_method::dataset::{Dataset, HoldSource, Reference, Selection, id_in_pass};
+use poserefer_replay_args::{ReplayArgs, ReplaySettings};
 use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
-use poserefer_runtime::settings::Flags;
-use poserefer_runtime::stage::{CommonArgs, Endpoints, Metrics, Out, id_text, name as stage};
+use poserefer_runtime::stage::{Endpoints, Metrics, Out, id_text, name as stage};
 use poserefer_runtime::{shutdown, topics};
 
 pub const SHIPPED: &str = include_str!("../../../configs/stages/speech-replay.toml");
 
-/// The stage's flags (`poserefer stage speech-replay --help`).
+/// The stage's flags (`poserefer stage speech-replay --help`): the replays' own, shared with
+/// pose-replay, and where to start in the first recording.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     #[command(flatten)]
-    pub common: CommonArgs,
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// 1 = real time, 0 = as fast as the readers take it.
-    #[arg(long)]
-    pub speed: Option<f64>,
-    #[arg(long)]
-    pub start_recording: Option<String>,
+    pub replay: ReplayArgs,
+    /// Start at this reference of the start recording.
     #[arg(long)]
     pub start_reference: Option<String>,
-    /// Keep the replay's position here, and resume from it when started again.
-    #[arg(long)]
-    pub state_dir: Option<PathBuf>,
 }
 
+/// Its settings: the replays' (`configs/stages/speech-replay.toml`), and its own.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub replay: ReplaySettings,
+    pub start_reference: String,
+}
+
+/// The settings speech-replay has beside the replays' shared ones.
 #[derive(Debug, Clone, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Settings {
-    pub data: PathBuf,
-    pub speed: f64,
-    pub start_recording: String,
-    pub start_reference: String,
-    pub recordings: usize,
-    /// Whether a recording needs motion to be replayed (`required`, `optional`).
-    pub motion: MotionNeed,
-    /// Times through the selection (0: until stopped).
-    pub passes: usize,
-    pub linger: bool,
-    pub wait_for_readers_s: f64,
-    pub state_dir: String,
+struct Own {
+    start_reference: String,
 }
 
+/// The keys of [`Own`].
+const OWN_KEYS: [&str; 1] = ["start_reference"];
+
 impl Args {
-    fn flags(&self) -> Vec<(String, toml::Value)> {
-        Flags::default()
-            .text("data", self.data.as_ref().map(|d| d.display()))
-            .text("start_recording", self.start_recording.as_ref())
-            .text("start_reference", self.start_reference.as_ref())
-            .float("speed", self.speed)
-            .text("state_dir", self.state_dir.as_ref().map(|d| d.display()))
-            .into_vec()
+    /// The resolved settings, or `None` after `--print-settings`.
+    fn settings(&self) -> Result<Option<Settings>, poserefer_runtime::settings::SettingsError> {
+        let flags = self
+            .replay
+            .flags()
+            .text("start_reference", self.start_reference.as_ref());
+        Ok(self
+            .replay
+            .settings_with::<Own>(stage::SPEECH_REPLAY, SHIPPED, flags, &OWN_KEYS)?
+            .map(|(replay, own)| Settings {
+                replay,
+                start_reference: own.start_reference,
+            }))
     }
 }
 
@@ -84,10 +78,10 @@ impl Settings {
     /// What it replays.
     pub fn selection(&self) -> Selection {
         Selection {
-            start_recording: self.start_recording.clone(),
+            start_recording: self.replay.start_recording.clone(),
             start_reference: self.start_reference.clone(),
-            recordings: self.recordings,
-            motion: self.motion,
+            recordings: self.replay.recordings,
+            motion: self.replay.motion,
         }
     }
 }
@@ -182,17 +176,16 @@ impl Replay<'_> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let Some(s) = args
-        .common
-        .settings::<Settings>(stage::SPEECH_REPLAY, SHIPPED, args.flags())?
-    else {
+    let Some(settings) = args.settings()? else {
         return Ok(());
     };
+    let selection = settings.selection();
+    let s = settings.replay;
     let data = Dataset::load(&s.data)
         .with_context(|| format!("reading the dataset at {}", s.data.display()))?;
     let filtered = data.filter_for(s.motion);
-    let plan = data.replay_plan(&filtered.references, &s.selection())?;
-    let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.common.bus)?;
+    let plan = data.replay_plan(&filtered.references, &selection)?;
+    let ends = Endpoints::open(stage::SPEECH_REPLAY, &args.replay.common.bus)?;
     let truth = ends.publisher(topics::GROUND_TRUTH)?;
     let cues = ends.publisher(topics::CUES)?;
     let end = ends.publisher(topics::CUES_END)?;
@@ -331,10 +324,12 @@ fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_metho
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use poserefer_method::dataset::MotionNeed;
     use poserefer_method::dataset::{
         Metadata, Motion, Record, Recording, RefType, Room, SceneFrame, SceneObject, Timing,
     };
     use poserefer_method::skeleton::JointLayout;
+    use std::path::PathBuf;
 
     /// One room, two recordings (only the first has motion), a reference to the sofa in each.
     fn dataset() -> Dataset {
@@ -410,9 +405,13 @@ mod tests {
     }
 
     fn settings(motion: MotionNeed) -> Settings {
-        toml::from_str::<Settings>(SHIPPED)
-            .map(|s| Settings { motion, ..s })
-            .unwrap()
+        let shipped: toml::Table = toml::from_str(SHIPPED).unwrap();
+        let (replay, own): (ReplaySettings, Own) =
+            poserefer_replay_args::split(stage::SPEECH_REPLAY, shipped, &OWN_KEYS).unwrap();
+        Settings {
+            replay: ReplaySettings { motion, ..replay },
+            start_reference: own.start_reference,
+        }
     }
 
     fn replayed(data: &Dataset, motion: MotionNeed) -> Vec<String> {
@@ -429,10 +428,10 @@ mod tests {
 
     #[test]
     fn the_shipped_setting_replays_only_recordings_with_motion() {
-        assert_eq!(
-            toml::from_str::<Settings>(SHIPPED).unwrap().motion,
-            MotionNeed::Required
-        );
+        let shipped: toml::Table = toml::from_str(SHIPPED).unwrap();
+        let (replay, _): (ReplaySettings, Own) =
+            poserefer_replay_args::split(stage::SPEECH_REPLAY, shipped, &OWN_KEYS).unwrap();
+        assert_eq!(replay.motion, MotionNeed::Required);
         assert_eq!(replayed(&dataset(), MotionNeed::Required), ["r0"]);
     }
 

@@ -7,6 +7,7 @@
 
 use std::process::ExitCode;
 
+use poserefer_runtime::settings::SettingsError;
 use poserefer_runtime::stage::exit_code_of;
 
 /// The stages, by the names the launch files and `ctl` use.
@@ -28,17 +29,30 @@ pub enum Stage {
     Recorder(poserefer_recorder::Args),
 }
 
-/// Runs the stage; the caller prepared the process (`stage::prepare_process`).
+/// Runs the stage; the caller prepared the process (`stage::prepare_process`). Settings the
+/// stage refuses end it with `EXIT_CONFIG` (78), which the launcher never restarts.
 pub fn run(stage: Stage) -> ExitCode {
-    exit_code_of(|| match stage {
-        Stage::PoseReplay(a) => poserefer_pose_replay::run(a).map_err(Into::into),
-        Stage::SpeechReplay(a) => poserefer_speech_replay::run(a).map_err(Into::into),
-        Stage::Affordance(a) => poserefer_affordance::run(a).map_err(Into::into),
-        Stage::TextEncoder(a) => poserefer_text_encoder::run(a).map_err(Into::into),
-        Stage::Fusion(a) => poserefer_fusion::run(a).map_err(Into::into),
-        Stage::Scorer(a) => poserefer_scorer::run(a).map_err(Into::into),
-        Stage::Recorder(a) => poserefer_recorder::run(a).map_err(Into::into),
+    exit_code_of(|| {
+        let ran = match stage {
+            Stage::PoseReplay(a) => poserefer_pose_replay::run(a),
+            Stage::SpeechReplay(a) => poserefer_speech_replay::run(a),
+            Stage::Affordance(a) => poserefer_affordance::run(a),
+            Stage::TextEncoder(a) => poserefer_text_encoder::run(a),
+            Stage::Fusion(a) => poserefer_fusion::run(a),
+            Stage::Scorer(a) => poserefer_scorer::run(a),
+            Stage::Recorder(a) => poserefer_recorder::run(a),
+        };
+        ran.map_err(boxed)
     })
+}
+
+/// A stage's error as the runtime's runner takes it: a refusal of its settings stays one (so
+/// the runner exits with `EXIT_CONFIG`), any other keeps its chain of causes.
+fn boxed(e: anyhow::Error) -> Box<dyn std::error::Error + Send + Sync> {
+    match e.downcast::<SettingsError>() {
+        Ok(refused) => Box::new(refused),
+        Err(e) => e.into(),
+    }
 }
 
 #[cfg(test)]

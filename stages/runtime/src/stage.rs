@@ -735,9 +735,15 @@ pub unsafe fn prepare_process() {
     unsafe { crate::zen::use_single_runtime() };
 }
 
+/// The exit code of a stage whose settings were refused (a key it does not have, a value it
+/// cannot take: a [`crate::settings::SettingsError`]), sysexits' `EX_CONFIG`. Starting it
+/// again with the same settings cannot help, so the launcher never does.
+pub const EXIT_CONFIG: u8 = 78;
+
 /// Runs a stage as this process (`poserefer stage NAME`): the stop flag on SIGINT/SIGTERM,
-/// then `run`; an error is printed with its causes and the exit code is 1. The caller has
-/// called [`prepare_process`] and set up logging.
+/// then `run`; an error is printed with its causes and the exit code is 1, or
+/// [`EXIT_CONFIG`] when the error (or one of its causes) is a refusal of the settings. The
+/// caller has called [`prepare_process`] and set up logging.
 pub fn exit_code_of(
     run: impl FnOnce() -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
 ) -> std::process::ExitCode {
@@ -749,13 +755,19 @@ pub fn exit_code_of(
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             let mut msg = format!("error: {e}");
+            let mut config = e.is::<crate::settings::SettingsError>();
             let mut src = e.source();
             while let Some(s) = src {
                 msg.push_str(&format!(": {s}"));
+                config |= s.is::<crate::settings::SettingsError>();
                 src = s.source();
             }
             eprintln!("{msg}");
-            std::process::ExitCode::FAILURE
+            if config {
+                std::process::ExitCode::from(EXIT_CONFIG)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }

@@ -26,10 +26,16 @@ pub struct Args {
 
 /// The members a launch file needs, with the addresses each certificate must name.
 fn members_of(path: &std::path::Path) -> anyhow::Result<Vec<(String, Vec<String>)>> {
-    let file = super::launch::LaunchFile::read(path)?;
+    let file = poserefer_launcher::LaunchFile::read(path)?;
     let mut out = Vec::new();
-    for (host, entry) in &file.hosts {
-        let address = endpoint_address(&entry.zenoh)
+    // A host reached `via` another's router runs none: it needs no certificate of its own
+    // (its stages have theirs).
+    for (host, endpoint) in file
+        .hosts
+        .iter()
+        .filter_map(|(h, e)| Some((h, e.zenoh.as_deref()?)))
+    {
+        let address = endpoint_address(endpoint)
             .with_context(|| format!("launch file {}: hosts.{host}.zenoh", path.display()))?;
         out.push((host.clone(), vec![address]));
     }

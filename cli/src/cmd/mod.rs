@@ -12,7 +12,6 @@ pub mod launch;
 pub mod observe;
 pub mod replay;
 pub mod reproduce;
-pub mod router;
 pub mod run;
 pub mod show;
 pub mod stage;

@@ -10,6 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
+use poserefer_launcher::inputs::count_lines;
+use poserefer_launcher::{Program, launch};
+use poserefer_method::dataset::check::CheckReport;
 use poserefer_method::dataset::{Dataset, METADATA_FILE};
 use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::{ModelConfig, TrainingConfig};
@@ -57,6 +60,45 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             args.train_configs.join(",")
         );
     }
+    let (data, report) = ensure_standin(&args)?;
+    let files =
+        poserefer_minilm::ModelFiles::provision(&poserefer_minilm::ProvisionOptions::from_env())
+            .context("provisioning all-MiniLM-L6-v2")?;
+    eprintln!(
+        "all-MiniLM-L6-v2 ready in {} ({:?}, sha256 verified)",
+        files.dir.display(),
+        files.source
+    );
+    if args.check_only {
+        return Ok(ExitCode::SUCCESS);
+    }
+    ensure_bundle(&args, &data, &files.sha256)?;
+    let started = std::time::Instant::now();
+    let log_dir = launch_pipeline(&args)?;
+    let expected = report.references;
+    let written = count_lines(&args.decisions_out)?;
+    if written != expected {
+        bail!(
+            "the pipeline stopped with {written} decisions in {} for {expected} references (see \
+             the stage logs in {})",
+            args.decisions_out.display(),
+            log_dir.display()
+        );
+    }
+    eprint!("{}", results_table(&data, &args.decisions_out)?);
+    eprintln!(
+        "pipeline done in {:.1} s: {written} decisions, one per reference, in {} (stage logs in \
+         {}); the scorer's JSON line and each stage's figures are on stdout",
+        started.elapsed().as_secs_f64(),
+        args.decisions_out.display(),
+        log_dir.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Step 1: the stand-in dataset, generated when it is missing or stale, read and checked
+/// (its report printed).
+fn ensure_standin(args: &Args) -> anyhow::Result<(Dataset, CheckReport)> {
     let synth_cfg = super::synth::load_config(None, None)?;
     match standin_state(&args.data, args.seed, &synth_cfg)? {
         Standin::Matches => eprintln!(
@@ -92,19 +134,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let report = super::data::check_loaded(&args.data, &data)
         .with_context(|| format!("checking {}", args.data.display()))?;
     println!("{}", serde_json::to_string_pretty(&report)?);
-    let files =
-        poserefer_minilm::ModelFiles::provision(&poserefer_minilm::ProvisionOptions::from_env())
-            .context("provisioning all-MiniLM-L6-v2")?;
-    eprintln!(
-        "all-MiniLM-L6-v2 ready in {} ({:?}, sha256 verified)",
-        files.dir.display(),
-        files.source
-    );
-    if args.check_only {
-        return Ok(ExitCode::SUCCESS);
-    }
+    Ok((data, report))
+}
+
+/// Step 2: the bundle, trained when there is none that matches the data, the recipe, the
+/// configurations, the seed and the MiniLM weights (`minilm_sha256`).
+fn ensure_bundle(args: &Args, data: &Dataset, minilm_sha256: &str) -> anyhow::Result<()> {
     let want = WantedBundle {
-        data_hash: super::common::data_info(&args.data, &data)?.hash,
+        data_hash: super::common::data_info(&args.data, data)?.hash,
         training: training_config(args.epochs)?,
         configs: args
             .train_configs
@@ -112,7 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .map(|c| super::train::read_config(c))
             .collect::<anyhow::Result<_>>()?,
         seed: args.seed,
-        minilm_sha256: files.sha256.clone(),
+        minilm_sha256: minilm_sha256.to_string(),
     };
     let retrain = match Manifest::read(&args.bundle) {
         Ok(m) => match bundle_mismatch(&m, &want) {
@@ -139,28 +176,35 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ),
         Err(_) => true,
     };
-    if retrain {
-        eprintln!(
-            "training the bundle {} ({}, {} epochs) on {}: a few minutes on two cores ...",
-            args.bundle.display(),
-            args.train_configs.join(", "),
-            want.training.epochs,
-            args.data.display()
-        );
-        let code = super::train::run(super::train::Args {
-            configs: args.train_configs.clone(),
-            data: args.data.clone(),
-            out: args.bundle.clone(),
-            seed: args.seed,
-            folds: super::train::Folds::Loro,
-            epochs: args.epochs,
-            model_dir: None,
-        })
-        .context("training the bundle")?;
-        if code != ExitCode::SUCCESS {
-            bail!("training the bundle {} failed", args.bundle.display());
-        }
+    if !retrain {
+        return Ok(());
     }
+    eprintln!(
+        "training the bundle {} ({}, {} epochs) on {}: a few minutes on two cores ...",
+        args.bundle.display(),
+        args.train_configs.join(", "),
+        want.training.epochs,
+        args.data.display()
+    );
+    let code = super::train::run(super::train::Args {
+        configs: args.train_configs.clone(),
+        data: args.data.clone(),
+        out: args.bundle.clone(),
+        seed: args.seed,
+        folds: super::train::Folds::Loro,
+        epochs: args.epochs,
+        model_dir: None,
+    })
+    .context("training the bundle")?;
+    if code != ExitCode::SUCCESS {
+        bail!("training the bundle {} failed", args.bundle.display());
+    }
+    Ok(())
+}
+
+/// Step 3: the pipeline launched on this host over the whole stand-in until every reference
+/// has its decision; where the stages' logs are.
+fn launch_pipeline(args: &Args) -> anyhow::Result<PathBuf> {
     eprintln!(
         "launching the pipeline ({}) on this host: the whole stand-in at speed {} ...",
         args.launch.display(),
@@ -175,10 +219,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         std::fs::remove_file(&args.decisions_out)
             .with_context(|| format!("removing the old {}", args.decisions_out.display()))?;
     }
-    let started = std::time::Instant::now();
-    let code = super::launch::run(super::launch::Args {
-        file: args.launch.clone(),
-        host: None,
+    let launch = launch::Args {
         pipeline: Some(format!("run-{}", std::process::id())),
         data: Some(args.data.clone()),
         bundle: Some(args.bundle.clone()),
@@ -187,38 +228,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         until_done: true,
         decisions_out: Some(args.decisions_out.clone()),
         log_dir: Some(log_dir.clone()),
-        status_period: 2.0,
-        set: Vec::new(),
-        state_dir: None,
-        record: None,
-        live: None,
-    })
-    .context("launching the pipeline")?;
+        ..launch::Args::of(&args.launch)
+    };
+    let program = Program::this().context("finding the poserefer binary")?;
+    let code = launch::run(launch, &program).context("launching the pipeline")?;
     if code != ExitCode::SUCCESS {
         bail!(
             "the pipeline failed (see the launcher's lines above and the stage logs in {})",
             log_dir.display()
         );
     }
-    let expected = report.references;
-    let written = count_lines(&args.decisions_out)?;
-    if written != expected {
-        bail!(
-            "the pipeline stopped with {written} decisions in {} for {expected} references (see \
-             the stage logs in {})",
-            args.decisions_out.display(),
-            log_dir.display()
-        );
-    }
-    eprint!("{}", results_table(&data, &args.decisions_out)?);
-    eprintln!(
-        "pipeline done in {:.1} s: {written} decisions, one per reference, in {} (stage logs in \
-         {}); the scorer's JSON line and each stage's figures are on stdout",
-        started.elapsed().as_secs_f64(),
-        args.decisions_out.display(),
-        log_dir.display()
-    );
-    Ok(ExitCode::SUCCESS)
+    Ok(log_dir)
 }
 
 /// What the data directory holds, compared with what the generator would write now.
@@ -361,15 +381,6 @@ fn results_table(data: &Dataset, decisions: &Path) -> anyhow::Result<String> {
 
 fn is_empty_dir(dir: &Path) -> bool {
     std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none())
-}
-
-/// The non-empty lines of a file (0 when it does not exist): decisions written.
-pub(crate) fn count_lines(path: &Path) -> anyhow::Result<usize> {
-    match std::fs::read_to_string(path) {
-        Ok(t) => Ok(t.lines().filter(|l| !l.trim().is_empty()).count()),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(0),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
-    }
 }
 
 #[cfg(test)]

@@ -22,7 +22,11 @@ use anyhow::{Context, bail};
 use poserefer_recorder::viewer::Viewer;
 use serde_json::{Value, json};
 
-use super::{Args, Launched};
+use poserefer_launcher::Program;
+use poserefer_launcher::inputs::count_lines;
+
+use crate::pipeline::Launched;
+use crate::sections::Args;
 
 /// The variants, by name, with whether they record a file and serve the live view.
 const VARIANTS: [(&str, bool, bool); 4] = [
@@ -135,6 +139,7 @@ fn flags(
 /// `recordings` recordings at `--speed 0`: wall time, start-up included.
 fn throughput(
     a: &Args,
+    program: &Program,
     dir: &Path,
     tag: &str,
     record: bool,
@@ -153,7 +158,15 @@ fn throughput(
     let _ = std::fs::remove_file(&out);
     let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
     let started = Instant::now();
-    let mut l = Launched::start(a, &a.inputs.launch, "0", &out, &extra, &dir.join(tag))?;
+    let mut l = Launched::start(
+        a,
+        program,
+        &a.inputs.launch,
+        "0",
+        &out,
+        &extra,
+        &dir.join(tag),
+    )?;
     let viewer = addr.as_deref().map(Watching::start);
     let status = l.wait_sampling(Duration::from_secs(900), Duration::from_secs(1), || {})?;
     let wall_s = started.elapsed().as_secs_f64();
@@ -164,7 +177,7 @@ fn throughput(
             l.log.display()
         );
     }
-    let decisions = super::super::run::count_lines(&out)?;
+    let decisions = count_lines(&out)?;
     let file_bytes = record
         .then(|| {
             std::fs::metadata(dir.join(format!("{tag}.mcap")))
@@ -181,7 +194,8 @@ fn throughput(
     }))
 }
 
-pub fn measure(a: &Args) -> anyhow::Result<Value> {
+/// The observers section of `bench.json`.
+pub fn measure(a: &Args, program: &Program) -> anyhow::Result<Value> {
     let quick = a.transport.quick;
     let dir = a.transport.out.join("observers");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -201,12 +215,21 @@ pub fn measure(a: &Args) -> anyhow::Result<Value> {
         };
         for (name, record, live) in order {
             let tag = format!("r{round}-{}", short(name));
-            let fast = throughput(a, &dir, &format!("{tag}-s0"), record, live, recordings)?;
+            let fast = throughput(
+                a,
+                program,
+                &dir,
+                &format!("{tag}-s0"),
+                record,
+                live,
+                recordings,
+            )?;
             let (extra, addr) = flags(record, live, &dir, &format!("{tag}-s1"))?;
             let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
             let viewer = addr.as_deref().map(Watching::start);
-            let slow = super::realtime(
+            let slow = crate::pipeline::realtime(
                 a,
+                program,
                 &dir,
                 &format!("{tag}-s1"),
                 &a.inputs.launch,

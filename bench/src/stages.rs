@@ -14,19 +14,20 @@
 //! own figures (their exit summary): per message, their work is building it and handing it to
 //! iceoryx2, which needs the process and its ports.
 
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use hdrhistogram::Histogram;
+use poserefer_launcher::Program;
+use poserefer_launcher::inputs::PipelineInputs;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Selection};
 use poserefer_method::model::serve::StageCategories;
 use poserefer_runtime::stage::QUANTILES;
 use serde_json::{Value, json};
 
-use super::wait_child;
-use crate::cmd::common::PipelineInputs;
+use crate::pipeline::wait_child;
 
 /// One recording's inputs as the replays send them: its scene graph, its motion and its cues.
 struct Recorded<'a> {
@@ -75,7 +76,8 @@ impl Timed {
 /// How many recordings `--quick` takes (all of them otherwise).
 const QUICK_RECORDINGS: usize = 4;
 
-pub fn measure(inputs: &PipelineInputs, quick: bool) -> anyhow::Result<Value> {
+/// The stages section of `bench.json`: each stage's figures alone.
+pub fn measure(inputs: &PipelineInputs, quick: bool, program: &Program) -> anyhow::Result<Value> {
     let data = Dataset::load(&inputs.data).with_context(|| {
         format!(
             "reading {} (the stages are fed the data `poserefer run` makes)",
@@ -140,7 +142,7 @@ pub fn measure(inputs: &PipelineInputs, quick: bool) -> anyhow::Result<Value> {
     for (stage, topic_readers) in [("pose-replay", "frames"), ("speech-replay", "cues")] {
         out.insert(
             stage.into(),
-            replay_alone(inputs, stage, recordings)
+            replay_alone(inputs, stage, recordings, program)
                 .with_context(|| format!("{stage} alone (its {topic_readers} read by nobody)"))?,
         );
     }
@@ -312,11 +314,16 @@ fn fusion(
 }
 
 /// A replay run alone at `--speed 0` (nobody reads its topics), its own exit summary.
-fn replay_alone(inputs: &PipelineInputs, stage: &str, recordings: usize) -> anyhow::Result<Value> {
-    let exe = std::env::current_exe().context("finding the poserefer binary")?;
+fn replay_alone(
+    inputs: &PipelineInputs,
+    stage: &str,
+    recordings: usize,
+    program: &Program,
+) -> anyhow::Result<Value> {
     let pipeline = format!("bench-alone-{}", std::process::id());
-    let mut child = Command::new(exe)
-        .args(["stage", stage, "--pipeline", &pipeline, "--speed", "0"])
+    let mut child = program
+        .stage(stage)
+        .args(["--pipeline", &pipeline, "--speed", "0"])
         .arg("--data")
         .arg(&inputs.data)
         .args([

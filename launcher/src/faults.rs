@@ -1,0 +1,767 @@
+//! `poserefer faults`: fault injection on a real local pipeline. For each stage and trial it
+//! launches `launch/local.toml` over the first recordings of the data at a replay speed that
+//! keeps the run short, kills the stage (SIGKILL) at a seeded random moment, later hangs it
+//! (SIGSTOP, then SIGCONT after `--hang-ms`), lets the run finish, and measures from the
+//! pipeline's own topics and files:
+//!
+//! - `time_to_notice_ms`: fault to the first notice of it (fusion saying a pathway is absent,
+//!   the launcher reaping a killed stage or finding a hung one unresponsive), the worst trial;
+//! - `time_to_recover_ms`: the killed stage's restart to the first fused decision after it,
+//!   the worst trial (`time_to_recover_after_hang_ms`: the same from the hung one's SIGCONT);
+//! - `decisions_lost`, `decisions_duplicated`: references of the run with no line in the
+//!   decisions file, and lines beyond one per reference (counted as lines, never as a map);
+//! - `decisions_degraded`: lines not `fused` (per fault: those heard from it to the next);
+//! - `decisions_differing`: fused lines that differ from the offline evaluator's decision (the
+//!   fault-free run: online equals offline).
+//!
+//! Every child runs under a hard time limit and is reaped.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::process::{ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use poserefer_method::dataset::Dataset;
+use poserefer_method::model::eval::Decision;
+use poserefer_runtime::inbox::{Inbox, Queue};
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
+use poserefer_runtime::messages as msg;
+use poserefer_runtime::stage::name as stage;
+use poserefer_runtime::{Bus, Namespace, topics};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::inputs::{LaunchGuard, PipelineInputs};
+use crate::program::Program;
+
+/// `poserefer faults`'s flags.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Trials per stage (each a pipeline run with one kill and one hang of that stage).
+    #[arg(long, default_value_t = 3)]
+    pub trials: usize,
+    /// Seed of the fault moments.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub inputs: PipelineInputs,
+    /// Replay speed (real time is 1): fast enough to keep the run short, real time so the
+    /// pipeline's real-time rules (heartbeats, fusion's silence rule) apply.
+    #[arg(long, default_value_t = 20.0)]
+    pub speed: f64,
+    /// Only these stages (default: all six).
+    #[arg(long, value_delimiter = ',')]
+    pub stages: Vec<String>,
+    /// How long a hang lasts.
+    #[arg(long, default_value_t = 1000)]
+    pub hang_ms: u64,
+    /// Where the runs' files go (and the report: `faults.json`, and `faults.md`, the table
+    /// that `docs/PERFORMANCE.md` publishes).
+    #[arg(long, default_value = "runs/faults")]
+    pub out: PathBuf,
+    /// A stage's setting for every trial's pipeline, STAGE.KEY=VALUE (repeatable), as
+    /// `poserefer launch --set` takes it: e.g. `fusion.rejoin_grace_ms=10000` to test that a
+    /// respawned stage rejoins, whatever the time its start takes on a loaded machine.
+    #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Run nothing: print the Markdown table of a report written before (`faults.json`), as
+    /// `faults.md` has it (how the published table is checked against its source).
+    #[arg(long, value_name = "FAULTS_JSON")]
+    pub markdown_of: Option<PathBuf>,
+}
+
+/// One stage's figures over its trials.
+#[derive(Debug, Default, Clone, Serialize, Deserialize)]
+pub struct StageReport {
+    pub trials: usize,
+    pub time_to_notice_ms: f64,
+    pub time_to_recover_ms: f64,
+    #[serde(default)]
+    pub time_to_recover_after_hang_ms: f64,
+    pub decisions_lost: usize,
+    pub decisions_duplicated: usize,
+    pub decisions_degraded: usize,
+    pub decisions_differing: usize,
+    /// Per fault: what was injected, and its notice and recovery times (ms).
+    pub faults: Vec<FaultReport>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FaultReport {
+    pub trial: usize,
+    /// `kill` or `hang`.
+    pub kind: String,
+    pub at_s: f64,
+    pub notice_ms: Option<f64>,
+    pub recover_ms: Option<f64>,
+    /// Decisions heard from this fault to the next (or the end) that were not fused: what
+    /// the fault cost while it lasted and after.
+    pub degraded: usize,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Report {
+    pub stages: BTreeMap<String, StageReport>,
+    /// The `--set`s the trials ran with (none: the shipped settings).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub set: Vec<String>,
+}
+
+/// What the harness heard, with the time it heard it.
+#[derive(Debug, Default)]
+struct Heard {
+    /// (time, speaker stage, status text) of health messages that are not plain heartbeats.
+    events: Vec<(Instant, String, String)>,
+    /// (time, mode) of every decision on the topic.
+    decisions: Vec<(Instant, u32)>,
+}
+
+/// Runs the trials (or, with `--markdown-of`, prints a report's table): the exit code says
+/// whether every fault was noticed and recovered from with nothing lost, duplicated or
+/// differing. `program` is `poserefer` (the launcher and the evaluator it runs).
+pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
+    if let Some(path) = &a.markdown_of {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the fault report {}", path.display()))?;
+        let report: Report = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a fault report", path.display()))?;
+        print!("{}", markdown(&report));
+        return Ok(ExitCode::SUCCESS);
+    }
+    let stages = stages_to_fault(&a)?;
+    if !(a.speed > 0.0 && a.speed.is_finite()) {
+        bail!(
+            "--speed {}: faults are injected in real time (a speed above 0)",
+            a.speed
+        );
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let data = Dataset::load(&a.inputs.data).with_context(|| {
+        format!(
+            "reading the dataset at {} (make it with `poserefer run --check-only`)",
+            a.inputs.data.display()
+        )
+    })?;
+    // The fault-free decisions: the offline evaluator's (online equals offline).
+    let offline = offline_decisions(program, &a)?;
+    // Long enough for a kill, a recovery, a hang and a recovery, with room around them.
+    let wall_s = 16.0 + a.hang_ms as f64 / 1000.0;
+    let recordings = recordings_for(&data, wall_s * a.speed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
+    let mut report = Report {
+        stages: BTreeMap::new(),
+        set: a.set.clone(),
+    };
+    for st in &stages {
+        let r = report.stages.entry(st.clone()).or_default();
+        for trial in 0..a.trials {
+            let kill_at = rng.random_range(3.0..5.0);
+            let hang_at = kill_at + rng.random_range(4.0..5.5);
+            eprintln!(
+                "faults: {st}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
+                trial + 1,
+                a.trials,
+                a.hang_ms,
+                a.speed
+            );
+            let t = Trial {
+                stage: st,
+                trial,
+                kill_at,
+                hang_at,
+                recordings,
+            };
+            r.add(one_trial(&a, &t, &offline, program)?);
+        }
+    }
+    write_report(&a, &report)?;
+    Ok(if report.clean() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// The stages `--stages` names (default: the six core ones), each checked.
+fn stages_to_fault(a: &Args) -> anyhow::Result<Vec<String>> {
+    let stages: Vec<String> = if a.stages.is_empty() {
+        stage::CORE.iter().map(|s| s.to_string()).collect()
+    } else {
+        a.stages.clone()
+    };
+    if let Some(s) = stages.iter().find(|s| !stage::ALL.contains(&s.as_str())) {
+        bail!(
+            "--stages: no stage {s:?} (stages: {})",
+            stage::ALL.join(", ")
+        );
+    }
+    Ok(stages)
+}
+
+impl StageReport {
+    /// Adds one trial's figures: the worst notice and recovery times, the sums of the rest.
+    fn add(&mut self, t: TrialResult) {
+        self.trials += 1;
+        self.decisions_lost += t.lost;
+        self.decisions_duplicated += t.duplicated;
+        self.decisions_degraded += t.degraded;
+        self.decisions_differing += t.differing;
+        for f in t.faults {
+            self.time_to_notice_ms = self.time_to_notice_ms.max(f.notice_ms.unwrap_or(f64::NAN));
+            let recover = f.recover_ms.unwrap_or(f64::NAN);
+            if f.kind == "kill" {
+                self.time_to_recover_ms = self.time_to_recover_ms.max(recover);
+            } else {
+                self.time_to_recover_after_hang_ms =
+                    self.time_to_recover_after_hang_ms.max(recover);
+            }
+            self.faults.push(f);
+        }
+    }
+}
+
+impl Report {
+    /// Nothing lost, duplicated or differing, and every fault noticed and recovered from.
+    fn clean(&self) -> bool {
+        !self.stages.values().any(|r| {
+            r.decisions_lost + r.decisions_duplicated + r.decisions_differing > 0
+                || r.faults
+                    .iter()
+                    .any(|f| f.notice_ms.is_none() || f.recover_ms.is_none())
+        })
+    }
+}
+
+/// `faults.json` and `faults.md` in `--out`, and the report on stdout (JSON or a table).
+fn write_report(a: &Args, report: &Report) -> anyhow::Result<()> {
+    let path = a.out.join("faults.json");
+    std::fs::write(&path, serde_json::to_string_pretty(report)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    let md = a.out.join("faults.md");
+    std::fs::write(&md, markdown(report)).with_context(|| format!("writing {}", md.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string(report)?);
+    } else {
+        print!("{}", table(report));
+    }
+    eprintln!("faults: the report is in {}", path.display());
+    Ok(())
+}
+
+/// The smallest number of recordings (in replay order) that last `recording_s` seconds.
+fn recordings_for(data: &Dataset, recording_s: f64) -> usize {
+    let mut total = 0.0;
+    let order = data.replay_order("", 0).unwrap_or_default();
+    for (k, &i) in order.iter().enumerate() {
+        total += data.recordings[i]
+            .motion
+            .as_ref()
+            .map_or(0.0, |m| m.duration());
+        if total >= recording_s {
+            return k + 1;
+        }
+    }
+    order.len().max(1)
+}
+
+/// `poserefer eval --decisions-out` of the bundle on the data: reference id -> decision.
+fn offline_decisions(program: &Program, a: &Args) -> anyhow::Result<HashMap<String, Decision>> {
+    let path = a.out.join("offline.jsonl");
+    let mut c = program.subcommand("eval");
+    c.arg("--bundle")
+        .arg(&a.inputs.bundle)
+        .arg("--data")
+        .arg(&a.inputs.data)
+        .args(["--config", &a.inputs.config])
+        .arg("--decisions-out")
+        .arg(&path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    let st = c.status().context("running poserefer eval")?;
+    if !st.success() {
+        bail!("poserefer eval failed ({st}): the fault-free decisions are needed");
+    }
+    read_decisions(&path)?
+        .into_iter()
+        .map(|d| Ok((d.reference_id.clone(), d)))
+        .collect()
+}
+
+fn read_decisions(path: &Path) -> anyhow::Result<Vec<Decision>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .enumerate()
+        .map(|(i, l)| {
+            serde_json::from_str(l).with_context(|| format!("{}:{}", path.display(), i + 1))
+        })
+        .collect()
+}
+
+struct Trial<'a> {
+    stage: &'a str,
+    trial: usize,
+    kill_at: f64,
+    hang_at: f64,
+    recordings: usize,
+}
+
+struct TrialResult {
+    lost: usize,
+    duplicated: usize,
+    degraded: usize,
+    differing: usize,
+    faults: Vec<FaultReport>,
+}
+
+/// One trial: a pipeline launched, its stage killed and hung at their moments, what it cost.
+fn one_trial(
+    a: &Args,
+    t: &Trial<'_>,
+    offline: &HashMap<String, Decision>,
+    program: &Program,
+) -> anyhow::Result<TrialResult> {
+    let mut run = TrialRun::start(a, t, program)?;
+    let (heard, at) = run.inject(a, t)?;
+    if at.cont.is_none() {
+        bail!(
+            "{}: the run ended before the faults were all injected (more recordings needed)",
+            t.stage
+        );
+    }
+    let TrialRun {
+        dir,
+        decisions_path,
+        launcher,
+        ..
+    } = run;
+    drop(launcher);
+    write_timeline(
+        &dir,
+        &heard,
+        at.up,
+        [("kill", at.kill), ("stop", at.stop), ("cont", at.cont)],
+    )?;
+    let counted = count_decisions(a, t, offline, &decisions_path)?;
+    Ok(TrialResult {
+        faults: fault_reports(t, &heard, &at),
+        ..counted
+    })
+}
+
+/// A trial's pipeline as it runs: the launcher, and what this process hears of it.
+struct TrialRun {
+    dir: PathBuf,
+    decisions_path: PathBuf,
+    launcher: LaunchGuard,
+    health: Queue<msg::StageHealth>,
+    decisions: Queue<msg::Decision>,
+    inbox: Inbox,
+    _bus: IoxBus,
+}
+
+/// When the trial's faults were injected, from its first decision (the pipeline is up).
+#[derive(Debug, Default, Clone, Copy)]
+struct Moments {
+    up: Option<Instant>,
+    kill: Option<Instant>,
+    stop: Option<Instant>,
+    cont: Option<Instant>,
+}
+
+impl TrialRun {
+    /// Listens (before the pipeline starts: every event and decision is heard), then
+    /// launches the pipeline of the trial.
+    fn start(a: &Args, t: &Trial<'_>, program: &Program) -> anyhow::Result<Self> {
+        let name = format!("faults-{}-{}-{}", std::process::id(), t.stage, t.trial);
+        let dir = a.out.join(&name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let decisions_path = dir.join("decisions.jsonl");
+        let ns = Namespace::new(&name)?;
+        let bus = IoxBus::new(&ns, "faults", IoxOptions::default())?;
+        let mut inbox = Inbox::new();
+        let health = inbox.add("health", bus.subscriber(topics::HEALTH)?, 1024)?;
+        let decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 1024)?;
+        let recs = t.recordings.to_string();
+        let log = std::fs::File::create(dir.join("launch.log"))?;
+        let child = a
+            .inputs
+            .launch_command(
+                program,
+                &a.inputs.launch,
+                &name,
+                &a.speed.to_string(),
+                &decisions_path,
+                &dir.join("logs"),
+            )
+            .arg("--until-done")
+            .args(["--set", &format!("pose-replay.recordings={recs}")])
+            .args(["--set", &format!("speech-replay.recordings={recs}")])
+            .args(a.set.iter().flat_map(|kv| ["--set", kv.as_str()]))
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .context("starting poserefer launch")?;
+        Ok(Self {
+            dir,
+            decisions_path,
+            launcher: LaunchGuard::new(child, Duration::from_secs(10)),
+            health,
+            decisions,
+            inbox,
+            _bus: bus,
+        })
+    }
+
+    /// Hears the pipeline until its launch ends, killing the stage, then stopping and
+    /// continuing it, at the trial's moments (counted from the first decision).
+    fn inject(&mut self, a: &Args, t: &Trial<'_>) -> anyhow::Result<(Heard, Moments)> {
+        let mut heard = Heard::default();
+        let mut pids: HashMap<String, u32> = HashMap::new();
+        let mut at = Moments::default();
+        let start = Instant::now();
+        let limit = Duration::from_secs_f64(180.0 + t.recordings as f64 * 600.0 / a.speed);
+        let hang = Duration::from_millis(a.hang_ms);
+        loop {
+            let now = Instant::now();
+            self.hear(now, &mut heard, &mut pids, &mut at);
+            if let Some(u) = at.up {
+                use nix::sys::signal::Signal;
+                let since = now.duration_since(u).as_secs_f64();
+                if at.kill.is_none() && since >= t.kill_at {
+                    signal(&pids, t.stage, Signal::SIGKILL)?;
+                    at.kill = Some(now);
+                }
+                if at.stop.is_none() && since >= t.hang_at {
+                    signal(&pids, t.stage, Signal::SIGSTOP)?;
+                    at.stop = Some(now);
+                }
+                if let Some(s) = at.stop
+                    && at.cont.is_none()
+                    && now.duration_since(s) >= hang
+                {
+                    signal(&pids, t.stage, Signal::SIGCONT)?;
+                    at.cont = Some(now);
+                }
+            }
+            if let Some(Ok(Some(st))) = self.launcher.child().map(|c| c.try_wait()) {
+                if !st.success() {
+                    bail!(
+                        "{}: the launch failed ({st}); see {}",
+                        t.stage,
+                        self.dir.join("launch.log").display()
+                    );
+                }
+                return Ok((heard, at));
+            }
+            if start.elapsed() > limit {
+                bail!(
+                    "{}: the run did not end within {limit:?}; see {}",
+                    t.stage,
+                    self.dir.join("launch.log").display()
+                );
+            }
+            self.inbox.wait(Duration::from_millis(5));
+        }
+    }
+
+    /// Takes what came: the launcher's events (the pids it started), the stages' events, the
+    /// decisions (the first one is when the pipeline is up).
+    fn hear(
+        &mut self,
+        now: Instant,
+        heard: &mut Heard,
+        pids: &mut HashMap<String, u32>,
+        at: &mut Moments,
+    ) {
+        while let Some(h) = self.health.pop() {
+            let (who, text) = (h.stage.as_str().to_string(), h.status.as_str().to_string());
+            if who == "launcher"
+                && let Some(rest) = text.strip_prefix("started ")
+                && let Some((st, pid)) = rest.split_once(" pid ")
+            {
+                pids.insert(st.to_string(), pid.trim().parse().unwrap_or(0));
+            }
+            if text != "running" {
+                heard.events.push((now, who, text));
+            }
+        }
+        while let Some(d) = self.decisions.pop() {
+            heard.decisions.push((now, d.mode));
+            at.up.get_or_insert(now);
+        }
+    }
+}
+
+/// What the trial's decisions file says against the references of the run and the offline
+/// decisions: lost, duplicated, degraded and differing decisions.
+fn count_decisions(
+    a: &Args,
+    t: &Trial<'_>,
+    offline: &HashMap<String, Decision>,
+    path: &Path,
+) -> anyhow::Result<TrialResult> {
+    let lines = read_decisions(path)?;
+    let expected = expected_references(a, t.recordings)?;
+    let mut count: HashMap<&str, usize> = HashMap::new();
+    for d in &lines {
+        *count.entry(d.reference_id.as_str()).or_default() += 1;
+    }
+    Ok(TrialResult {
+        lost: expected
+            .iter()
+            .filter(|r| !count.contains_key(r.as_str()))
+            .count(),
+        duplicated: count.values().map(|n| n.saturating_sub(1)).sum(),
+        degraded: lines.iter().filter(|d| d.mode != "fused").count(),
+        differing: lines
+            .iter()
+            .filter(|d| d.mode == "fused" && !same(d, offline.get(&d.reference_id)))
+            .count(),
+        faults: Vec::new(),
+    })
+}
+
+/// The kill's and the hang's figures: when each was noticed, when fused decisions came again,
+/// and what was not fused meanwhile.
+fn fault_reports(t: &Trial<'_>, heard: &Heard, at: &Moments) -> Vec<FaultReport> {
+    let st = t.stage;
+    let restarted = first_event(heard, at.kill, |who, text| {
+        who == "launcher"
+            && (text.starts_with(&format!("started {st} "))
+                || text == format!("{st} (external) came"))
+    });
+    vec![
+        FaultReport {
+            trial: t.trial,
+            kind: "kill".into(),
+            at_s: t.kill_at,
+            notice_ms: at.kill.and_then(|k| {
+                first_event(heard, Some(k), |who, text| noticed(st, who, text, true))
+                    .map(|e| ms(e - k))
+            }),
+            recover_ms: restarted.and_then(|r| first_fused(heard, r).map(|f| ms(f - r))),
+            degraded: not_fused(heard, at.kill, at.stop),
+        },
+        FaultReport {
+            trial: t.trial,
+            kind: "hang".into(),
+            at_s: t.hang_at,
+            notice_ms: at.stop.and_then(|s| {
+                first_event(heard, Some(s), |who, text| noticed(st, who, text, false))
+                    .map(|e| ms(e - s))
+            }),
+            recover_ms: at
+                .cont
+                .and_then(|c| first_fused(heard, c).map(|f| ms(f - c))),
+            degraded: not_fused(heard, at.stop, None),
+        },
+    ]
+}
+
+/// `timeline.jsonl` in the trial's directory: every event, fault and decision heard, in
+/// milliseconds from the first decision, for a person to see what happened when.
+fn write_timeline(
+    dir: &Path,
+    h: &Heard,
+    up: Option<Instant>,
+    faults: [(&str, Option<Instant>); 3],
+) -> anyhow::Result<()> {
+    let Some(up) = up else { return Ok(()) };
+    let at = |t: Instant| {
+        if t >= up { ms(t - up) } else { -ms(up - t) }
+    };
+    let mut rows: Vec<(f64, serde_json::Value)> = Vec::new();
+    for (t, who, text) in &h.events {
+        rows.push((at(*t), serde_json::json!({"event": text, "from": who})));
+    }
+    for (t, mode) in &h.decisions {
+        rows.push((at(*t), serde_json::json!({"decision": mode})));
+    }
+    for (what, t) in faults {
+        if let Some(t) = t {
+            rows.push((at(t), serde_json::json!({"fault": what})));
+        }
+    }
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut text = String::new();
+    for (t, mut v) in rows {
+        v["t_ms"] = serde_json::json!((t * 10.0).round() / 10.0);
+        text.push_str(&v.to_string());
+        text.push('\n');
+    }
+    let path = dir.join("timeline.jsonl");
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn signal(
+    pids: &HashMap<String, u32>,
+    stage: &str,
+    sig: nix::sys::signal::Signal,
+) -> anyhow::Result<()> {
+    let Some(&pid) = pids.get(stage).filter(|&&p| p > 0) else {
+        bail!("{stage}: the launcher never said its pid");
+    };
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig)
+        .with_context(|| format!("sending {sig} to {stage} (pid {pid})"))
+}
+
+/// Whether an event says that `stage`'s fault was noticed: fusion finding a pathway absent,
+/// the launcher reaping it or, for an external stage, seeing it go (a kill), or finding it
+/// unresponsive (a hang).
+fn noticed(stage: &str, who: &str, text: &str, killed: bool) -> bool {
+    (who == stage::FUSION && text == format!("{stage} absent"))
+        || (who == "launcher"
+            && if killed {
+                text.starts_with(&format!("{stage} exited"))
+                    || text == format!("{stage} (external) went")
+            } else {
+                text == format!("{stage} unresponsive")
+            })
+}
+
+fn first_event(
+    h: &Heard,
+    after: Option<Instant>,
+    f: impl Fn(&str, &str) -> bool,
+) -> Option<Instant> {
+    let after = after?;
+    h.events
+        .iter()
+        .find(|(t, who, text)| *t >= after && f(who, text))
+        .map(|(t, _, _)| *t)
+}
+
+fn first_fused(h: &Heard, after: Instant) -> Option<Instant> {
+    h.decisions
+        .iter()
+        .find(|(t, mode)| *t >= after && *mode == msg::MODE_FUSED)
+        .map(|(t, _)| *t)
+}
+
+/// Decisions heard in `[from, to)` (`to` = none: to the end) that were not fused.
+fn not_fused(h: &Heard, from: Option<Instant>, to: Option<Instant>) -> usize {
+    let Some(from) = from else { return 0 };
+    h.decisions
+        .iter()
+        .filter(|(t, mode)| *t >= from && to.is_none_or(|to| *t < to) && *mode != msg::MODE_FUSED)
+        .count()
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1000.0
+}
+
+/// Whether an online decision is the offline one: the same ranking, scores within 1e-5.
+fn same(online: &Decision, offline: Option<&Decision>) -> bool {
+    let Some(o) = offline else { return false };
+    online.ranked == o.ranked
+        && online.scores.len() == o.scores.len()
+        && online
+            .scores
+            .iter()
+            .zip(&o.scores)
+            .all(|(a, b)| (a - b).abs() <= 1e-5)
+}
+
+/// The references of the run: what speech-replay sends of the first `recordings`.
+fn expected_references(a: &Args, recordings: usize) -> anyhow::Result<Vec<String>> {
+    let data = Dataset::load(&a.inputs.data)?;
+    let filtered = data.filter();
+    let sel = poserefer_method::dataset::Selection {
+        recordings,
+        ..Default::default()
+    };
+    Ok(data
+        .replay_plan(&filtered.references, &sel)?
+        .into_iter()
+        .flat_map(|(_, refs)| {
+            refs.into_iter()
+                .map(|r| data.records[r.record].reference_id.clone())
+        })
+        .collect())
+}
+
+/// The report as a Markdown table: per stage the worst trial of each kind of fault, and what
+/// each kind cost. `docs/PERFORMANCE.md` publishes it as written (a test compares the two).
+pub fn markdown(r: &Report) -> String {
+    // The worst of the trials; "never" when a trial did not notice or did not recover.
+    let worst = |x: &StageReport, kind: &str, f: fn(&FaultReport) -> Option<f64>| {
+        let v: Vec<Option<f64>> = x.faults.iter().filter(|g| g.kind == kind).map(f).collect();
+        if v.is_empty() {
+            "-".to_string()
+        } else if v.iter().any(Option::is_none) {
+            "never".to_string()
+        } else {
+            let m = v.iter().flatten().copied().fold(f64::MIN, f64::max);
+            format!("{m:.0}")
+        }
+    };
+    let degraded = |x: &StageReport, kind: &str| -> usize {
+        x.faults
+            .iter()
+            .filter(|g| g.kind == kind)
+            .map(|g| g.degraded)
+            .sum()
+    };
+    let mut out = String::from(
+        "| stage | trials | kill noticed (ms) | hang noticed (ms) | fused again after the restart (ms) | after SIGCONT (ms) | lost | duplicated | degraded by the kills | by the hangs | differing |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for (s, x) in &r.stages {
+        out.push_str(&format!(
+            "| {s} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            x.trials,
+            worst(x, "kill", |g| g.notice_ms),
+            worst(x, "hang", |g| g.notice_ms),
+            worst(x, "kill", |g| g.recover_ms),
+            worst(x, "hang", |g| g.recover_ms),
+            x.decisions_lost,
+            x.decisions_duplicated,
+            degraded(x, "kill"),
+            degraded(x, "hang"),
+            x.decisions_differing
+        ));
+    }
+    if !r.set.is_empty() {
+        out.push_str(&format!("\nSettings changed: `{}`.\n", r.set.join("`, `")));
+    }
+    out
+}
+
+fn table(r: &Report) -> String {
+    let mut out = format!(
+        "{:<14} {:>6} {:>10} {:>11} {:>12} {:>5} {:>5} {:>9} {:>10}\n",
+        "stage",
+        "trials",
+        "notice ms",
+        "recover ms",
+        "(after hang)",
+        "lost",
+        "dup",
+        "degraded",
+        "differing"
+    );
+    for (s, x) in &r.stages {
+        out.push_str(&format!(
+            "{s:<14} {:>6} {:>10.0} {:>11.0} {:>12.0} {:>5} {:>5} {:>9} {:>10}\n",
+            x.trials,
+            x.time_to_notice_ms,
+            x.time_to_recover_ms,
+            x.time_to_recover_after_hang_ms,
+            x.decisions_lost,
+            x.decisions_duplicated,
+            x.decisions_degraded,
+            x.decisions_differing
+        ));
+    }
+    out
+}

@@ -120,6 +120,11 @@ pub struct BusArgs {
     /// `poserefer certs`): Zenoh then runs over mutual TLS.
     #[arg(long)]
     pub tls_dir: Option<PathBuf>,
+    /// Join Zenoh as a client of the router `--zenoh-connect` names, not as a peer: a stage on
+    /// a host that runs no launcher, reached through another host's router (a launch file's
+    /// `via`; see `ZenohOptions::client`).
+    #[arg(long)]
+    pub zenoh_client: bool,
 }
 
 impl BusArgs {
@@ -207,6 +212,7 @@ impl Endpoints {
                 listen: args.zenoh_listen.clone(),
                 connect: args.zenoh_connect.clone(),
                 tls,
+                client: args.zenoh_client,
                 ..ZenohOptions::default()
             };
             Some(ZenohBus::open(&ns, stage, &opts)?)

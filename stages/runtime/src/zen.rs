@@ -116,6 +116,12 @@ pub struct ZenohOptions {
     pub lowlatency: bool,
     /// Link lease: a peer that stops answering is dropped after this long.
     pub lease: Option<Duration>,
+    /// Join as a client of the router at `connect`, not as a peer: what a stage on a host
+    /// that runs no router of its own does (a launch file's `via`). Zenoh (1.10) routes
+    /// between a router's peers and its clients, and between routers, but not from one of its
+    /// peers to another (peers of one region are meant to reach each other directly), so such
+    /// a stage joined as a peer would reach none of the router's host's stages.
+    pub client: bool,
 }
 
 impl Default for ZenohOptions {
@@ -127,12 +133,13 @@ impl Default for ZenohOptions {
             acl: None,
             lowlatency: true,
             lease: None,
+            client: false,
         }
     }
 }
 
 impl ZenohOptions {
-    /// The Zenoh configuration: peer mode, scouting off, explicit endpoints.
+    /// The Zenoh configuration: peer mode (or client), scouting off, explicit endpoints.
     pub fn config(&self, ns: &Namespace) -> Result<zenoh::Config, BusError> {
         let mut c = zenoh::Config::default();
         let mut set = |k: &str, v: String| {
@@ -140,7 +147,15 @@ impl ZenohOptions {
                 .map_err(|e| BusError::zenoh(format!("config {k} = {v}"), e))
         };
         let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-        set("mode", "\"peer\"".into())?;
+        set(
+            "mode",
+            if self.client {
+                "\"client\""
+            } else {
+                "\"peer\""
+            }
+            .into(),
+        )?;
         set("scouting/multicast/enabled", "false".into())?;
         // Gossip stays on: it only travels over links already made (no multicast), and
         // without it Zenoh cannot de-duplicate data between peers.

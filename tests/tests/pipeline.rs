@@ -254,8 +254,11 @@ fn online_equals_offline_on_the_whole_standin_at_speed_0() {
     );
 }
 
+/// In real time a starved stage can be decided without (fusion's silence rule): the test
+/// takes its turn with the other timing-sensitive ones.
 #[test]
 fn online_equals_offline_in_real_time_on_a_short_recording() {
+    let _alone = timing_sensitive();
     let f = fixture();
     let offline = eval(f, &f.short, "PT_minilm", false);
     let out = f.root.join("speed1.jsonl");
@@ -318,6 +321,9 @@ fn wait_for(path: &Path, n: usize, pred: impl Fn(&Value) -> bool, l: &Stoppable,
 
 #[test]
 fn swap_and_ablate_by_restarting_the_text_encoder() {
+    // At 20 times real time: a pathway starved past fusion's silence rule would be decided
+    // without (a mode no offline table below has).
+    let _alone = timing_sensitive();
     let f = fixture();
     let pipeline = unique_pipeline("e2e-swap");
     let out = f.root.join("swap.jsonl");
@@ -599,6 +605,8 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
 #[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
 fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
     use poserefer_runtime::Bus;
+    // Real time, and windows of wall-clock time around the cut.
+    let _alone = timing_sensitive();
     let f = fixture();
     let two = TwoHosts::new(f, "cut");
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
@@ -715,6 +723,8 @@ fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_deci
         "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10)",
         python_with_zenoh(),
     );
+    // At 10 times real time every decision must be fused: fusion's silence rule applies.
+    let _alone = timing_sensitive();
     let f = fixture();
     let two = TwoHosts::new(f, "junk");
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
@@ -1038,8 +1048,12 @@ fn pid_of(status: &str, stage: &str) -> u32 {
         .unwrap_or(0)
 }
 
+/// At 20 times real time fusion's silence rule applies, and a stage starved past it is
+/// decided without: the 90% fused bound holds on a loaded machine only when this test takes
+/// its turn with the other timing-sensitive ones.
 #[test]
 fn a_killed_stage_is_respawned_and_every_reference_still_gets_one_decision() {
+    let _alone = timing_sensitive();
     let f = fixture();
     let pipeline = unique_pipeline("e2e-kill");
     let out = f.root.join("kill.jsonl");
@@ -1196,6 +1210,229 @@ fn a_bad_launch_file_is_refused_with_what_is_wrong() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("nosuchstage"));
 }
 
+/// A setting a stage refuses (here a key fusion does not have) refuses the launch before any
+/// stage starts: one line names the stage, the key and the reason; no stage wrote a log, no
+/// decision file was made, and nothing was restarted (before, the stage was restarted five
+/// times before the launch gave up). The bound is the run's hard timeout.
+#[test]
+fn a_refused_setting_refuses_the_launch_before_any_stage_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("refused.jsonl");
+    let mut c = poserefer();
+    c.arg("launch")
+        .arg(repo().join("launch/local.toml"))
+        .args([
+            "--pipeline",
+            &unique_pipeline("e2e-refused"),
+            "--until-done",
+        ])
+        .args(["--set", "fusion.report_period_s=2"])
+        .arg("--decisions-out")
+        .arg(&out)
+        .arg("--log-dir")
+        .arg(out.with_extension("logs"));
+    let o = run(c, Duration::from_secs(120));
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    let errors: Vec<&str> = e.lines().filter(|l| l.starts_with("error: ")).collect();
+    assert_eq!(errors.len(), 1, "{e}");
+    assert!(
+        errors[0].contains("fusion refuses its settings")
+            && errors[0].contains("\"report_period_s\"")
+            && errors[0].contains("no such setting")
+            && errors[0].contains("nothing was started"),
+        "{e}"
+    );
+    for never in ["launch: pipeline", "restarting", "exited"] {
+        assert!(!e.contains(never), "{never:?}: {e}");
+    }
+    assert!(!out.exists(), "a decision file was made");
+    assert!(!out.with_extension("logs").exists(), "a stage wrote a log");
+}
+
+/// A launch file's `pose-replay` marked external (a lab's own source stands in for it): the
+/// launcher does not start it but waits for it, showing it waiting, says when it comes, and
+/// the run it feeds equals the offline evaluator's. The source here is the real stage,
+/// started by the test outside the launcher with the same `--pipeline`.
+#[test]
+fn an_external_source_is_waited_for_and_the_run_it_feeds_equals_offline() {
+    let f = fixture();
+    let pipeline = unique_pipeline("e2e-ext");
+    let out = f.root.join("external.jsonl");
+    let local = std::fs::read_to_string(repo().join("launch/local.toml")).unwrap();
+    let external = local.replace(
+        "name = \"pose-replay\"\n",
+        "name = \"pose-replay\"\nexternal = true\n",
+    );
+    assert_ne!(external, local);
+    let file = f.root.join("external.toml");
+    std::fs::write(&file, external).unwrap();
+    let mut l = launch_file(
+        f,
+        &file,
+        &pipeline,
+        &f.short,
+        "0",
+        &out,
+        &[
+            "--until-done",
+            "--status-period",
+            "0.2",
+            "--set",
+            "speech-replay.recordings=1",
+        ],
+    );
+    let start = Instant::now();
+    while !l.stderr_text().contains("pose-replay external waiting") {
+        assert!(
+            l.running() && start.elapsed() < Duration::from_secs(120),
+            "no status line with the external stage waiting:\n{}",
+            l.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let status = ctl(&pipeline, &["status"]);
+    assert!(
+        status.contains("pose-replay external waiting (pid 0, came 0 times)"),
+        "{status}"
+    );
+    let mut c = poserefer();
+    c.args([
+        "stage",
+        "pose-replay",
+        "--pipeline",
+        &pipeline,
+        "--speed",
+        "0",
+    ])
+    .arg("--data")
+    .arg(&f.short)
+    .args(["--set", "recordings=1"]);
+    let mut source = Stoppable::spawn(c, &f.root, &format!("{pipeline}-source"));
+    let status = l.wait(Duration::from_secs(300));
+    source.stop();
+    let err = l.stderr_text();
+    assert!(status.success(), "launch failed:\n{err}");
+    assert!(err.contains("launch: pose-replay (external) came"), "{err}");
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    let online = lines(&out);
+    assert_eq!(
+        online.keys().cloned().collect::<Vec<_>>(),
+        first_recordings(&offline, 1)
+    );
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+}
+
+/// An external source on a host that runs no launcher (`[hosts.sensors] via = "robot"`): it
+/// connects to the robot's router as a Zenoh client with its own stage certificate, the
+/// router's access control admits it as that stage, the robot's stages take its topics over
+/// Zenoh (mutual TLS), and the robot's launcher sees it come (its liveliness token, its
+/// heartbeats over Zenoh). On loopback: "sensors" is this machine too, but every edge from it
+/// is Zenoh, as from another host.
+#[test]
+fn an_external_source_without_a_launcher_feeds_the_pipeline_through_a_router() {
+    let f = fixture();
+    let id = unique_pipeline("via");
+    let pipeline = unique_pipeline("e2e-via");
+    let endpoint = format!("tls/127.0.0.1:{}", poserefer_test_support::free_port());
+    let certs = f.root.join(format!("certs-{id}"));
+    let mut text = format!(
+        "pipeline = \"lab\"\ntls_dir = {:?}\n[hosts.robot]\nzenoh = \"{endpoint}\"\n\
+         [hosts.sensors]\nvia = \"robot\"\n",
+        certs.display().to_string()
+    );
+    for st in [
+        "scorer",
+        "fusion",
+        "affordance",
+        "text-encoder",
+        "speech-replay",
+    ] {
+        text.push_str(&format!("[[stages]]\nname = \"{st}\"\nhost = \"robot\"\n"));
+    }
+    text.push_str("[[stages]]\nname = \"pose-replay\"\nhost = \"sensors\"\nexternal = true\n");
+    let file = f.root.join(format!("{id}.toml"));
+    std::fs::write(&file, text).unwrap();
+    let mut c = poserefer();
+    c.args(["certs", "--out"])
+        .arg(&certs)
+        .arg("--launch")
+        .arg(&file);
+    ok(&run(c, Duration::from_secs(60)), "certs");
+    assert!(certs.join("pose-replay.pem").exists() && !certs.join("sensors.pem").exists());
+    let out = f.root.join(format!("{id}.jsonl"));
+    let mut l = launch_file(
+        f,
+        &file,
+        &pipeline,
+        &f.short,
+        "0",
+        &out,
+        &[
+            "--host",
+            "robot",
+            "--until-done",
+            "--status-period",
+            "0.2",
+            "--set",
+            "speech-replay.recordings=1",
+            "--set",
+            "fusion.rejoin_grace_ms=10000",
+        ],
+    );
+    let start = Instant::now();
+    while !l.stderr_text().contains("pose-replay external waiting") {
+        assert!(
+            l.running() && start.elapsed() < Duration::from_secs(120),
+            "no status line with the external stage waiting:\n{}",
+            l.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // A client of the robot's router, as a stage of a host without a router of its own is.
+    let mut c = poserefer();
+    c.args(["stage", "pose-replay", "--pipeline", &pipeline])
+        .args(["--host", "sensors", "--zenoh-client"]);
+    for st in [
+        "scorer",
+        "fusion",
+        "affordance",
+        "text-encoder",
+        "speech-replay",
+    ] {
+        c.args(["--place", &format!("{st}=robot")]);
+    }
+    c.args(["--zenoh-connect", &endpoint, "--speed", "0"])
+        .arg("--tls-dir")
+        .arg(&certs)
+        .arg("--data")
+        .arg(&f.short)
+        .args(["--set", "recordings=1"]);
+    let mut source = Stoppable::spawn(c, &f.root, &format!("{pipeline}-source"));
+    let status = l.wait(Duration::from_secs(300));
+    source.stop();
+    let err = l.stderr_text();
+    assert!(
+        status.success(),
+        "launch failed:\n{err}\nsource:\n{}",
+        source.stderr_text()
+    );
+    assert!(err.contains("launch: pose-replay (external) came"), "{err}");
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    let online = lines(&out);
+    assert_eq!(
+        online.keys().cloned().collect::<Vec<_>>(),
+        first_recordings(&offline, 1)
+    );
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+}
+
 /// A non-finite, negative or absurd duration in a stage's settings is refused before the stage
 /// starts, in one line naming the key, instead of panicking in `Duration::from_secs_f64`.
 #[test]
@@ -1212,15 +1449,20 @@ fn a_non_finite_setting_is_refused_with_its_key() {
         let e = String::from_utf8_lossy(&o.stderr);
         let key = set.split('=').next().unwrap();
         assert!(!o.status.success(), "{stage} --set {set}: started");
+        // A configuration error, which the launcher never restarts (sysexits' EX_CONFIG).
+        assert_eq!(o.status.code(), Some(78), "{stage} --set {set}: {e}");
         assert!(!e.contains("panicked"), "{stage} --set {set}: {e}");
         assert!(e.contains(key), "{stage} --set {set}: {e}");
     }
 }
 
-/// Held by the tests whose outcome depends on the machine's time: the fault test and the
-/// quick benchmark (which loads a core on purpose). Run together on two cores, each starved
-/// the other (0 decisions in the benchmark's loaded window; a respawned affordance silent
-/// for 200 ms in its start-up), so they take turns; the other tests still run beside them.
+/// Held by the tests whose outcome depends on the machine's time: the fault test, the quick
+/// benchmark (which loads a core on purpose), and every test that runs in real time (where
+/// fusion's silence rule decides a stage starved past 200 ms without it) or asserts a
+/// wall-clock bound. Run together on two cores, each starved the other (0 decisions in the
+/// benchmark's loaded window; a respawned affordance silent for 200 ms in its start-up), so
+/// they take turns; the tests at full speed, decided by event time alone, still run beside
+/// them.
 fn timing_sensitive() -> std::sync::MutexGuard<'static, ()> {
     static ALONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     ALONE
@@ -1761,6 +2003,8 @@ fn a_recorded_run_replays_to_the_same_decisions() {
     // recorded pace: the same decisions, reference by reference.
     for speed in ["0", "1"] {
         let rout = f.root.join(format!("replayed-{speed}.jsonl"));
+        // At the recorded pace fusion's silence rule applies, and every decision must be fused.
+        let _alone = (speed == "1").then(timing_sensitive);
         let o = replay(f, &[&rec], speed, &rout);
         ok(&o, &format!("replay --speed {speed}"));
         let replayed = same_decisions(&rout, &recorded_run, &format!("--speed {speed}"));
@@ -1879,6 +2123,8 @@ fn a_recording_this_build_cannot_replay_is_refused_before_anything_starts() {
 
 #[test]
 fn a_killed_recorder_loses_at_most_its_last_chunk_and_a_new_file_records_the_rest() {
+    // Real time, and the killed file's end within 2 s of the kill.
+    let _alone = timing_sensitive();
     let f = fixture();
     let pipeline = unique_pipeline("e2e-reckill");
     let out = f.root.join("reckill.jsonl");

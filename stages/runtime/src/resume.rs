@@ -479,7 +479,9 @@ mod tests {
         let saved = Checkpoint::open(dir.path(), "p").unwrap().1.unwrap();
         let back = saved.origin_instant().unwrap();
         let off = if back > due { back - due } else { due - back };
-        assert!(off < Duration::from_millis(50), "{off:?} off");
+        // What is off is the time between the two clocks' readings on each side (a loaded
+        // machine may preempt between them); a wrong conversion is seconds off.
+        assert!(off < Duration::from_millis(500), "{off:?} off");
         // Killed after recording 1 ended, before 2 began: 1's origin is not 2's.
         let (mut c, _) = Checkpoint::open(dir.path(), "p").unwrap();
         c.save(Position {

@@ -1250,6 +1250,52 @@ fn a_refused_setting_refuses_the_launch_before_any_stage_starts() {
     assert!(!out.with_extension("logs").exists(), "a stage wrote a log");
 }
 
+/// Waits until the launcher's status line shows an external stage waiting for its source.
+fn until_external_waits(l: &mut Stoppable, stage: &str) {
+    let start = Instant::now();
+    while !l
+        .stderr_text()
+        .contains(&format!("{stage} external waiting"))
+    {
+        assert!(
+            l.running() && start.elapsed() < Duration::from_secs(120),
+            "no status line with {stage} external waiting:\n{}",
+            l.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// `source` (an external pose-replay of the short data's first recording) started, the
+/// launch run to its end: it saw the source come, and its decisions equal the offline
+/// evaluator's, every one fused.
+fn run_with_source(f: &Fixture, l: &mut Stoppable, mut source: std::process::Command, out: &Path) {
+    source
+        .args(["--speed", "0", "--set", "recordings=1", "--data"])
+        .arg(&f.short);
+    let name = out.file_stem().unwrap().to_string_lossy();
+    let mut source = Stoppable::spawn(source, &f.root, &format!("{name}-source"));
+    let status = l.wait(Duration::from_secs(300));
+    source.stop();
+    let err = l.stderr_text();
+    assert!(
+        status.success(),
+        "launch failed:\n{err}\nsource:\n{}",
+        source.stderr_text()
+    );
+    assert!(err.contains("launch: pose-replay (external) came"), "{err}");
+    let offline = eval(f, &f.short, "PT_minilm", false);
+    let online = lines(out);
+    assert_eq!(
+        online.keys().cloned().collect::<Vec<_>>(),
+        first_recordings(&offline, 1)
+    );
+    for (id, d) in &online {
+        assert_eq!(d["mode"], "fused", "{id}");
+        same(d, &offline[id]);
+    }
+}
+
 /// A launch file's `pose-replay` marked external (a lab's own source stands in for it): the
 /// launcher does not start it but waits for it, showing it waiting, says when it comes, and
 /// the run it feeds equals the offline evaluator's. The source here is the real stage,
@@ -1282,48 +1328,15 @@ fn an_external_source_is_waited_for_and_the_run_it_feeds_equals_offline() {
             "speech-replay.recordings=1",
         ],
     );
-    let start = Instant::now();
-    while !l.stderr_text().contains("pose-replay external waiting") {
-        assert!(
-            l.running() && start.elapsed() < Duration::from_secs(120),
-            "no status line with the external stage waiting:\n{}",
-            l.stderr_text()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_external_waits(&mut l, "pose-replay");
     let status = ctl(&pipeline, &["status"]);
     assert!(
         status.contains("pose-replay external waiting (pid 0, came 0 times)"),
         "{status}"
     );
-    let mut c = poserefer();
-    c.args([
-        "stage",
-        "pose-replay",
-        "--pipeline",
-        &pipeline,
-        "--speed",
-        "0",
-    ])
-    .arg("--data")
-    .arg(&f.short)
-    .args(["--set", "recordings=1"]);
-    let mut source = Stoppable::spawn(c, &f.root, &format!("{pipeline}-source"));
-    let status = l.wait(Duration::from_secs(300));
-    source.stop();
-    let err = l.stderr_text();
-    assert!(status.success(), "launch failed:\n{err}");
-    assert!(err.contains("launch: pose-replay (external) came"), "{err}");
-    let offline = eval(f, &f.short, "PT_minilm", false);
-    let online = lines(&out);
-    assert_eq!(
-        online.keys().cloned().collect::<Vec<_>>(),
-        first_recordings(&offline, 1)
-    );
-    for (id, d) in &online {
-        assert_eq!(d["mode"], "fused", "{id}");
-        same(d, &offline[id]);
-    }
+    let mut source = poserefer();
+    source.args(["stage", "pose-replay", "--pipeline", &pipeline]);
+    run_with_source(f, &mut l, source, &out);
 }
 
 /// An external source on a host that runs no launcher (`[hosts.sensors] via = "robot"`): it
@@ -1334,6 +1347,13 @@ fn an_external_source_is_waited_for_and_the_run_it_feeds_equals_offline() {
 /// is Zenoh, as from another host.
 #[test]
 fn an_external_source_without_a_launcher_feeds_the_pipeline_through_a_router() {
+    const ON_ROBOT: [&str; 5] = [
+        "scorer",
+        "fusion",
+        "affordance",
+        "text-encoder",
+        "speech-replay",
+    ];
     let f = fixture();
     let id = unique_pipeline("via");
     let pipeline = unique_pipeline("e2e-via");
@@ -1344,13 +1364,7 @@ fn an_external_source_without_a_launcher_feeds_the_pipeline_through_a_router() {
          [hosts.sensors]\nvia = \"robot\"\n",
         certs.display().to_string()
     );
-    for st in [
-        "scorer",
-        "fusion",
-        "affordance",
-        "text-encoder",
-        "speech-replay",
-    ] {
+    for st in ON_ROBOT {
         text.push_str(&format!("[[stages]]\nname = \"{st}\"\nhost = \"robot\"\n"));
     }
     text.push_str("[[stages]]\nname = \"pose-replay\"\nhost = \"sensors\"\nexternal = true\n");
@@ -1383,54 +1397,18 @@ fn an_external_source_without_a_launcher_feeds_the_pipeline_through_a_router() {
             "fusion.rejoin_grace_ms=10000",
         ],
     );
-    let start = Instant::now();
-    while !l.stderr_text().contains("pose-replay external waiting") {
-        assert!(
-            l.running() && start.elapsed() < Duration::from_secs(120),
-            "no status line with the external stage waiting:\n{}",
-            l.stderr_text()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    until_external_waits(&mut l, "pose-replay");
     // A client of the robot's router, as a stage of a host without a router of its own is.
-    let mut c = poserefer();
-    c.args(["stage", "pose-replay", "--pipeline", &pipeline])
-        .args(["--host", "sensors", "--zenoh-client"]);
-    for st in [
-        "scorer",
-        "fusion",
-        "affordance",
-        "text-encoder",
-        "speech-replay",
-    ] {
-        c.args(["--place", &format!("{st}=robot")]);
+    let mut source = poserefer();
+    source
+        .args(["stage", "pose-replay", "--pipeline", &pipeline])
+        .args(["--host", "sensors", "--zenoh-client"])
+        .args(["--zenoh-connect", &endpoint, "--tls-dir"])
+        .arg(&certs);
+    for st in ON_ROBOT {
+        source.args(["--place", &format!("{st}=robot")]);
     }
-    c.args(["--zenoh-connect", &endpoint, "--speed", "0"])
-        .arg("--tls-dir")
-        .arg(&certs)
-        .arg("--data")
-        .arg(&f.short)
-        .args(["--set", "recordings=1"]);
-    let mut source = Stoppable::spawn(c, &f.root, &format!("{pipeline}-source"));
-    let status = l.wait(Duration::from_secs(300));
-    source.stop();
-    let err = l.stderr_text();
-    assert!(
-        status.success(),
-        "launch failed:\n{err}\nsource:\n{}",
-        source.stderr_text()
-    );
-    assert!(err.contains("launch: pose-replay (external) came"), "{err}");
-    let offline = eval(f, &f.short, "PT_minilm", false);
-    let online = lines(&out);
-    assert_eq!(
-        online.keys().cloned().collect::<Vec<_>>(),
-        first_recordings(&offline, 1)
-    );
-    for (id, d) in &online {
-        assert_eq!(d["mode"], "fused", "{id}");
-        same(d, &offline[id]);
-    }
+    run_with_source(f, &mut l, source, &out);
 }
 
 /// A non-finite, negative or absurd duration in a stage's settings is refused before the stage

@@ -54,6 +54,7 @@ pub fn reference_cue(seed: u64) -> ReferenceCue {
     m.phrase_end_s = 2.25;
     let text = "put the cup on that one";
     m.utterance = id(text);
+    m.phrase = id("that one");
     let mut at = 0u32;
     let mut t = 1.0f32;
     for (i, w) in text.split(' ').enumerate() {
@@ -124,7 +125,7 @@ pub fn decision(seed: u64) -> Decision {
     m.recording_id = id(&format!("rec-{seed}"));
     m.bundle_id = id("bundle-seed0-0123456789abcdef");
     m.config = id("PT");
-    m.mode = MODE_FUSED;
+    m.mode = Mode::Fused.as_u32();
     m.ranked_count = 3;
     m.confidence = 0.75;
     m.ranked_indices[..3].copy_from_slice(&[2, 0, 1]);

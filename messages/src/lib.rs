@@ -36,8 +36,9 @@ use zerocopy::{FromBytes, FromZeros, Immutable, IntoBytes, KnownLayout};
 /// First four bytes of every message: `"PREF"` read as a little-endian `u32`.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"PREF");
 /// The schema version this build writes and reads. A change of layout bumps it, and the
-/// versioned type names (`poserefer/<Type>/v<N>`) with it.
-pub const SCHEMA_VERSION: u16 = 2;
+/// versioned type names (`poserefer/<Type>/v<N>`) of the types it changes with it. Schema 3:
+/// the cue carries its phrase (`ReferenceCue/v2`).
+pub const SCHEMA_VERSION: u16 = 3;
 
 /// Why bytes are not a valid message. Every decoder returns this; none panics.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

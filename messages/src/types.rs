@@ -33,6 +33,8 @@ pub type ObjectIdText = Text<60>;
 pub type BundleText = Text<68>;
 /// The utterance: 2044 bytes of UTF-8 (2 KiB on the wire), all the text encoder keeps.
 pub type UtteranceText = Text<2044>;
+/// The referring expression of a cue (`that lamp`): up to 252 bytes (256 on the wire).
+pub type PhraseText = Text<252>;
 /// A free-form status line: up to 124 bytes (128 on the wire).
 pub type StatusText = Text<124>;
 
@@ -357,8 +359,8 @@ wire_struct! {
 }
 
 wire_struct! {
-    /// One reference to resolve (4288 bytes).
-    ReferenceCue, type_name = "poserefer/ReferenceCue/v1" {
+    /// One reference to resolve (4544 bytes).
+    ReferenceCue, type_name = "poserefer/ReferenceCue/v2" {
         header: Header,
         reference_id: IdText,
         recording_id: IdText,
@@ -372,13 +374,16 @@ wire_struct! {
         /// Must be zero.
         reserved: u32,
         utterance: UtteranceText,
+        /// The referring expression itself (`that lamp`), as annotated or as the words of the
+        /// utterance spoken within the phrase window; may be empty (schema 3).
+        phrase: PhraseText,
         words: [WordTiming; MAX_WORDS],
     }
 }
 wire_impl!(
     ReferenceCue,
     kind::REFERENCE_CUE,
-    "poserefer/ReferenceCue/v1"
+    "poserefer/ReferenceCue/v2"
 );
 
 impl ReferenceCue {
@@ -409,6 +414,7 @@ impl ReferenceCue {
         // A reference without words is not one the text pathway can take (the method's
         // filter drops them offline): refused here, so no stage meets one.
         self.utterance.validate_nonempty("utterance")?;
+        self.phrase.validate("phrase")?;
         let n = count("word_count", self.word_count, MAX_WORDS)?;
         let text = self.utterance.as_str();
         for (i, w) in self.words[..n].iter().enumerate() {
@@ -553,27 +559,94 @@ impl TextScores {
     }
 }
 
-/// `Decision::mode`: both pathways fused.
-pub const MODE_FUSED: u32 = 0;
-/// `Decision::mode`: the text pathway was absent.
-pub const MODE_POSE_ONLY: u32 = 1;
-/// `Decision::mode`: the pose pathway was absent.
-pub const MODE_TEXT_ONLY: u32 = 2;
-/// `Decision::mode`: nothing could score the reference; no ranking, `reason` says why.
-pub const MODE_NONE: u32 = 3;
+/// What a decision was decided from: `Decision::mode` on the wire, a validated `u32` (an enum
+/// in a wire type would let a foreign writer make a read undefined behaviour).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Mode {
+    /// Both pathways fused.
+    Fused,
+    /// The text pathway was absent.
+    PoseOnly,
+    /// The pose pathway was absent.
+    TextOnly,
+    /// Nothing could score the reference; no ranking, `reason` says why.
+    None,
+}
 
-/// A decision's mode by the name the scorer's files and the logs use (`fused`, `pose_only`,
-/// `text_only`, `none`).
-pub fn mode_name(mode: u32) -> &'static str {
-    match mode {
-        MODE_FUSED => "fused",
-        MODE_POSE_ONLY => "pose_only",
-        MODE_TEXT_ONLY => "text_only",
-        _ => "none",
+impl Mode {
+    /// Every mode, in the order of their wire values.
+    pub const ALL: [Mode; 4] = [Mode::Fused, Mode::PoseOnly, Mode::TextOnly, Mode::None];
+
+    /// The value on the wire.
+    pub const fn as_u32(self) -> u32 {
+        match self {
+            Mode::Fused => 0,
+            Mode::PoseOnly => 1,
+            Mode::TextOnly => 2,
+            Mode::None => 3,
+        }
+    }
+
+    /// The name the scorer's files and the logs use (`fused`, `pose_only`, `text_only`,
+    /// `none`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Mode::Fused => "fused",
+            Mode::PoseOnly => "pose_only",
+            Mode::TextOnly => "text_only",
+            Mode::None => "none",
+        }
+    }
+
+    /// Whether the decision ranks objects (every mode but [`Mode::None`]).
+    pub const fn is_ranked(self) -> bool {
+        !matches!(self, Mode::None)
     }
 }
 
-/// `Decision::reason`: why a reference has no ranking (mode [`MODE_NONE`]).
+impl TryFrom<u32> for Mode {
+    type Error = DecodeError;
+
+    /// The mode of a wire value; anything else is the decoder's `Range` error on `mode`.
+    fn try_from(v: u32) -> Result<Self, DecodeError> {
+        Mode::ALL
+            .into_iter()
+            .find(|m| m.as_u32() == v)
+            .ok_or(DecodeError::Range {
+                field: "mode",
+                value: i64::from(v),
+            })
+    }
+}
+
+impl From<Mode> for u32 {
+    fn from(m: Mode) -> u32 {
+        m.as_u32()
+    }
+}
+
+impl core::fmt::Display for Mode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `Decision::mode`'s wire value of [`Mode::Fused`].
+pub const MODE_FUSED: u32 = Mode::Fused.as_u32();
+/// `Decision::mode`'s wire value of [`Mode::PoseOnly`].
+pub const MODE_POSE_ONLY: u32 = Mode::PoseOnly.as_u32();
+/// `Decision::mode`'s wire value of [`Mode::TextOnly`].
+pub const MODE_TEXT_ONLY: u32 = Mode::TextOnly.as_u32();
+/// `Decision::mode`'s wire value of [`Mode::None`].
+pub const MODE_NONE: u32 = Mode::None.as_u32();
+
+/// A decision's mode (a wire value) by its [`Mode::name`]; a value no mode has (which the
+/// decoder refuses) reads `none`.
+pub fn mode_name(mode: u32) -> &'static str {
+    Mode::try_from(mode).map_or(Mode::None.name(), Mode::name)
+}
+
+/// `Decision::reason`: why a reference has no ranking ([`Mode::None`]).
 pub mod reason {
     /// A ranked decision.
     pub const NONE: u32 = 0;
@@ -612,13 +685,13 @@ wire_struct! {
         bundle_id: BundleText,
         /// The configuration that decided.
         config: ShortText,
-        /// [`MODE_FUSED`], [`MODE_POSE_ONLY`], [`MODE_TEXT_ONLY`] or [`MODE_NONE`].
+        /// A [`Mode`]'s wire value ([`Mode::as_u32`]); [`Decision::mode`] reads it.
         mode: u32,
         /// Entries used in the ranked arrays, 0..=64.
         ranked_count: u32,
         /// Softmax probability of the top object, in [0, 1].
         confidence: f32,
-        /// With [`MODE_NONE`], why ([`reason`]); 0 otherwise. (Was a reserved zero word: a
+        /// With [`Mode::None`], why ([`reason`]); 0 otherwise. (Was a reserved zero word: a
         /// ranked decision's bytes are unchanged.)
         reason: u32,
         /// Indices into the scene's objects, best first, unique.
@@ -631,21 +704,22 @@ wire_struct! {
 wire_impl!(Decision, kind::DECISION, "poserefer/Decision/v2");
 
 impl Decision {
+    /// The decision's [`Mode`] (the `mode` field is its wire value); `Range` on `mode` for a
+    /// value no mode has, which a decoded decision never holds.
+    pub fn mode(&self) -> Result<Mode, DecodeError> {
+        Mode::try_from(self.mode)
+    }
+
     fn check(&self) -> Result<(), DecodeError> {
         self.reference_id.validate_nonempty("reference_id")?;
         self.recording_id.validate_nonempty("recording_id")?;
         self.bundle_id.validate("bundle_id")?;
         self.config.validate("config")?;
-        if self.mode > MODE_NONE {
-            return Err(DecodeError::Range {
-                field: "mode",
-                value: i64::from(self.mode),
-            });
-        }
+        let mode = Mode::try_from(self.mode)?;
         let n = count("ranked_count", self.ranked_count, MAX_OBJECTS)?;
         in_range("confidence", self.confidence, 0.0, 1.0)?;
         // A ranked decision has no reason; an unranked one has one and ranks nothing.
-        let unranked = self.mode == MODE_NONE;
+        let unranked = !mode.is_ranked();
         if self.reason > reason::MAX || unranked != (self.reason != reason::NONE) {
             return Err(DecodeError::Range {
                 field: "reason",

@@ -19,7 +19,7 @@ fn all_decoders(bytes: &[u8]) {
 }
 
 fn valid_bytes(which: usize) -> Vec<u8> {
-    match which % 10 {
+    match which % 12 {
         0 => encode(&ex::pose_frame(1)).to_vec(),
         1 => encode(&ex::scene_graph(1, 7)).to_vec(),
         2 => encode(&ex::reference_cue(1)).to_vec(),
@@ -29,7 +29,9 @@ fn valid_bytes(which: usize) -> Vec<u8> {
         6 => encode(&ex::decision(1)).to_vec(),
         7 => encode(&ex::end_of_recording(1)).to_vec(),
         8 => encode(&ex::stage_health(1)).to_vec(),
-        _ => encode(&ex::stage_metrics(1)).to_vec(),
+        9 => encode(&ex::stage_metrics(1)).to_vec(),
+        10 => encode(&ex::control(1)).to_vec(),
+        _ => encode(&ex::control_reply(1)).to_vec(),
     }
 }
 
@@ -43,12 +45,12 @@ proptest! {
 
     #[test]
     fn arbitrary_bytes_behind_a_valid_header_never_panic(
-        kind in 1u16..=10,
-        body in proptest::collection::vec(any::<u8>(), 0..6000),
+        kind in 1u16..=12,
+        body in proptest::collection::vec(any::<u8>(), 0..8000),
     ) {
         let mut bytes = Vec::new();
         bytes.extend_from_slice(b"PREF");
-        bytes.extend_from_slice(&1u16.to_le_bytes());
+        bytes.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
         bytes.extend_from_slice(&kind.to_le_bytes());
         bytes.extend_from_slice(&[0; 24]);
         bytes.extend_from_slice(&body);
@@ -57,7 +59,7 @@ proptest! {
 
     #[test]
     fn mutated_valid_messages_decode_or_error(
-        which in 0usize..10,
+        which in 0usize..12,
         edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
         cut in proptest::option::of(any::<prop::sample::Index>()),
     ) {

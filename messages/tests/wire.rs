@@ -38,10 +38,11 @@ fn no_type_has_padding_and_sizes_are_pinned() {
     assert_eq!(size_of::<Header>(), 32);
     assert_eq!(size_of::<Text<28>>(), 32);
     assert_eq!(size_of::<UtteranceText>(), 2048);
+    assert_eq!(size_of::<PhraseText>(), 256);
     let sizes = [
         (size_of::<PoseFrame>(), 776),
         (size_of::<SceneGraph>(), 7848),
-        (size_of::<ReferenceCue>(), 4288),
+        (size_of::<ReferenceCue>(), 4544),
         (size_of::<GroundTruth>(), 224),
         (size_of::<PoseScores>(), 5168),
         (size_of::<TextScores>(), 3632),
@@ -62,7 +63,7 @@ fn golden_end_of_recording_bytes() {
     let m = ex::end_of_recording(7);
     let mut want = Vec::new();
     want.extend_from_slice(b"PREF"); // magic
-    want.extend_from_slice(&2u16.to_le_bytes()); // schema version
+    want.extend_from_slice(&3u16.to_le_bytes()); // schema version
     want.extend_from_slice(&8u16.to_le_bytes()); // kind
     want.extend_from_slice(&7u64.to_le_bytes()); // sequence
     want.extend_from_slice(&3_300_000_000u64.to_le_bytes()); // event time
@@ -121,18 +122,18 @@ fn golden_hashes_pin_every_type() {
 }
 
 const GOLDEN: [u64; 12] = [
-    7328723516764836362,
-    15331464468743602696,
-    1850477437346767662,
-    2002722753715078084,
-    12222260143068494707,
-    7597977956882090275,
-    715455759397081887,
-    1152506723218825956,
-    7175747425944332508,
-    5290305981506453752,
-    17559736143077422181,
-    17967365472392155017,
+    9974126486124607103,
+    88506744143597961,
+    11138098400158747078,
+    13169359305513187861,
+    17877917008816756754,
+    11889417187482615074,
+    17382506778397729598,
+    8821217726651403833,
+    4881394645355449493,
+    8501573037928223377,
+    11378709854480678028,
+    9379027691001300348,
 ];
 
 #[test]
@@ -212,8 +213,8 @@ fn bad_headers_are_rejected() {
         Err(DecodeError::Magic(_))
     ));
     assert!(matches!(
-        corrupt(&m, 4, &1u16.to_le_bytes()),
-        Err(DecodeError::Version { got: 1, want: 2 })
+        corrupt(&m, 4, &2u16.to_le_bytes()),
+        Err(DecodeError::Version { got: 2, want: 3 })
     ));
     assert!(matches!(
         corrupt(&m, 6, &2u16.to_le_bytes()),
@@ -278,10 +279,14 @@ fn bad_bodies_are_rejected() {
 
     let mut d = ex::decision(1);
     d.mode = 4;
-    assert!(matches!(
+    assert_eq!(
         d.validate(),
-        Err(DecodeError::Range { field: "mode", .. })
-    ));
+        Err(DecodeError::Range {
+            field: "mode",
+            value: 4
+        })
+    );
+    assert_eq!(d.mode(), Mode::try_from(4));
     let mut d = ex::decision(1);
     d.ranked_indices[1] = 2; // duplicate
     assert!(d.validate().is_err());
@@ -300,6 +305,36 @@ fn bad_bodies_are_rejected() {
     let mut c = ex::reference_cue(1);
     c.phrase_end_s = 0.0;
     assert!(c.validate().is_err());
+    // The phrase is text like any other: UTF-8, zeros past its length; it may be empty.
+    let at = ReferenceCue::LAYOUT
+        .iter()
+        .find(|l| l.name == "phrase")
+        .unwrap()
+        .offset;
+    let c = ex::reference_cue(1);
+    assert_eq!(c.phrase.as_str(), "that one");
+    assert!(matches!(
+        corrupt(&c, at + 4, &[0xc3]),
+        Err(DecodeError::Utf8 {
+            field: "phrase",
+            ..
+        })
+    ));
+    assert!(matches!(
+        corrupt(&c, at + 4 + 200, b"x"),
+        Err(DecodeError::NonZeroPadding { field: "phrase" })
+    ));
+    assert!(matches!(
+        corrupt(&c, at, &253u32.to_le_bytes()),
+        Err(DecodeError::Length {
+            field: "phrase",
+            len: 253,
+            cap: 252
+        })
+    ));
+    let mut c = ex::reference_cue(1);
+    c.phrase = Text::empty();
+    c.validate().unwrap();
 
     let mut s = ex::scene_graph(1, 3);
     s.objects[1].id = s.objects[0].id;
@@ -332,6 +367,40 @@ fn bad_bodies_are_rejected() {
     let mut r = ex::control_reply(1);
     r.status = 2;
     assert!(r.validate().is_err());
+}
+
+#[test]
+fn modes_are_their_wire_values_and_names() {
+    let names: Vec<(u32, &str)> = Mode::ALL.iter().map(|m| (m.as_u32(), m.name())).collect();
+    assert_eq!(
+        names,
+        [
+            (0, "fused"),
+            (1, "pose_only"),
+            (2, "text_only"),
+            (3, "none")
+        ]
+    );
+    for m in Mode::ALL {
+        assert_eq!(Mode::try_from(m.as_u32()), Ok(m));
+        assert_eq!(mode_name(m.as_u32()), m.name());
+        assert_eq!(u32::from(m), m.as_u32());
+        assert_eq!(m.to_string(), m.name());
+    }
+    assert_eq!(
+        Mode::try_from(4),
+        Err(DecodeError::Range {
+            field: "mode",
+            value: 4
+        })
+    );
+    assert_eq!(mode_name(u32::MAX), "none");
+    assert_eq!(
+        (MODE_FUSED, MODE_POSE_ONLY, MODE_TEXT_ONLY, MODE_NONE),
+        (0, 1, 2, 3)
+    );
+    assert_eq!(ex::decision(1).mode(), Ok(Mode::Fused));
+    assert!(!Mode::None.is_ranked() && Mode::TextOnly.is_ranked());
 }
 
 #[test]

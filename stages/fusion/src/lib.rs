@@ -454,12 +454,13 @@ pub fn fill_decision(
     m.recording_id = id_text(&d.recording_id);
     m.bundle_id.set_truncated(bundle_id);
     m.config = short(&d.config);
-    m.mode = match d.mode {
-        Some(Mode::Fused) => msg::MODE_FUSED,
-        Some(Mode::PoseOnly) => msg::MODE_POSE_ONLY,
-        Some(Mode::TextOnly) => msg::MODE_TEXT_ONLY,
-        None => msg::MODE_NONE,
+    let mode = match d.mode {
+        Some(Mode::Fused) => msg::Mode::Fused,
+        Some(Mode::PoseOnly) => msg::Mode::PoseOnly,
+        Some(Mode::TextOnly) => msg::Mode::TextOnly,
+        None => msg::Mode::None,
     };
+    m.mode = mode.as_u32();
     m.reason = d.reason.map_or(msg::reason::NONE, msg::reason::code);
     m.ranked_count = ids.len() as u32;
     m.confidence = if ids.is_empty() {

@@ -272,10 +272,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The word timings that fit: each word found in the utterance after the previous one.
 /// The ReferenceCue of reference `r` (what speech-replay sends; `poserefer bench --stages`
-/// feeds the stages the same): its phrase window, hold frame if the data gives one, utterance
-/// and word timings.
+/// feeds the stages the same): its phrase window, hold frame if the data gives one, utterance,
+/// phrase and word timings.
+///
+/// The phrase is the annotation's. A record without one (the validity filter refuses those, so
+/// a replay sends none; other callers may) gets the words of the utterance whose timings lie
+/// within the phrase window (the utterance's bytes from the first of them to the last), or
+/// stays empty. Either is cut to the field's 252 bytes on a character boundary.
 pub fn fill_cue(
     c: &mut msg::ReferenceCue,
     data: &Dataset,
@@ -296,35 +300,66 @@ pub fn fill_cue(
     c.phrase_start_s = record.timing.phrase_start;
     c.phrase_end_s = record.timing.phrase_end.max(record.timing.phrase_start);
     c.utterance.set_truncated(&record.utterance);
-    fill_words(c, &record.words);
+    let words = timed_words(c.utterance.as_str(), &record.words);
+    for (slot, w) in c.words.iter_mut().zip(&words) {
+        *slot = msg::WordTiming {
+            start_byte: w.bytes.0 as u32,
+            end_byte: w.bytes.1 as u32,
+            start_s: w.start as f32,
+            end_s: w.end as f32,
+        };
+    }
+    c.word_count = words.len().min(msg::MAX_WORDS) as u32;
+    let phrase = record.phrase.trim();
+    if phrase.is_empty() {
+        let text = c.utterance.as_str();
+        let window = c.phrase_start_s..=c.phrase_end_s;
+        let inside: Vec<&TimedWord> = words
+            .iter()
+            .filter(|w| window.contains(&w.start) && window.contains(&w.end))
+            .collect();
+        if let (Some(first), Some(last)) = (inside.first(), inside.last()) {
+            c.phrase.set_truncated(&text[first.bytes.0..last.bytes.1]);
+        }
+    } else {
+        c.phrase.set_truncated(phrase);
+    }
 }
 
-fn fill_words(c: &mut poserefer_messages::ReferenceCue, words: &[poserefer_method::dataset::Word]) {
-    let text = c.utterance.as_str().to_string();
+/// A word of the utterance with its byte range and its timing in seconds.
+#[derive(Debug, Clone, PartialEq)]
+struct TimedWord {
+    bytes: (usize, usize),
+    start: f64,
+    end: f64,
+}
+
+/// The word timings that fit, at most [`msg::MAX_WORDS`]: each word found in the utterance
+/// after the previous one, with finite times (an end before its start is taken as the start).
+fn timed_words(text: &str, words: &[poserefer_method::dataset::Word]) -> Vec<TimedWord> {
+    let mut out = Vec::new();
     let mut from = 0usize;
-    let mut n = 0usize;
     for w in words {
-        if n == poserefer_messages::MAX_WORDS {
+        if out.len() == msg::MAX_WORDS {
             break;
         }
         let Some(at) = text.get(from..).and_then(|t| t.find(w.word.as_str())) else {
             continue;
         };
         let (a, b) = (from + at, from + at + w.word.len());
-        let (start, end) = (w.start as f32, (w.end.max(w.start)) as f32);
-        if !(start.is_finite() && end.is_finite()) {
+        let (start, end) = (w.start, w.end.max(w.start));
+        // As they go on the wire (f32): finite there too.
+        if !((start as f32).is_finite() && (end as f32).is_finite()) {
             continue;
         }
-        c.words[n] = poserefer_messages::WordTiming {
-            start_byte: a as u32,
-            end_byte: b as u32,
-            start_s: start,
-            end_s: end,
-        };
-        n += 1;
+        out.push(TimedWord {
+            bytes: (a, b),
+            start,
+            end,
+        });
         from = b;
     }
-    c.word_count = n as u32;
+    out
 }
 
 #[cfg(test)]
@@ -425,6 +460,79 @@ mod tests {
                     .map(|r| data.records[r.record].reference_id.clone())
             })
             .collect()
+    }
+
+    /// The cue of the first record (the validity filter refuses a record without a phrase,
+    /// but a live source or another reader may have none).
+    fn cue_of(data: &Dataset) -> msg::ReferenceCue {
+        let r = Reference {
+            record: 0,
+            room: 0,
+            recording: 0,
+            target: 0,
+            hold_frame: 0,
+            hold_source: HoldSource::Rule,
+        };
+        let mut c = msg::zeroed::<msg::ReferenceCue>();
+        fill_cue(&mut c, data, &r, 1, id_text("r0"), id_text("rec"));
+        msg::decode::<msg::ReferenceCue>(msg::encode(&c)).unwrap()
+    }
+
+    fn word(word: &str, start: f64, end: f64) -> poserefer_method::dataset::Word {
+        poserefer_method::dataset::Word {
+            word: word.into(),
+            start,
+            end,
+        }
+    }
+
+    #[test]
+    fn a_cue_carries_the_annotated_phrase() {
+        let c = cue_of(&dataset());
+        assert_eq!(c.phrase.as_str(), "the sofa");
+        assert_eq!(c.utterance.as_str(), "look at the sofa");
+        assert_eq!(c.word_count, 0);
+    }
+
+    #[test]
+    fn without_an_annotated_phrase_the_cue_has_the_words_spoken_in_its_window() {
+        let mut data = dataset();
+        for r in &mut data.records {
+            r.phrase = String::new();
+            // The window is 1.0..=1.5 s: "the sofa" lies within it, "at" ends after its start
+            // but began before it.
+            r.words = vec![
+                word("look", 0.2, 0.5),
+                word("at", 0.8, 1.05),
+                word("the", 1.0, 1.2),
+                word("sofa", 1.2, 1.5),
+            ];
+        }
+        let c = cue_of(&data);
+        assert_eq!(c.phrase.as_str(), "the sofa");
+        assert_eq!(c.word_count, 4);
+        assert_eq!((c.words[2].start_byte, c.words[2].end_byte), (8, 11));
+        // No word timings, no annotated phrase: no phrase.
+        for r in &mut data.records {
+            r.words.clear();
+        }
+        assert_eq!(cue_of(&data).phrase.as_str(), "");
+        // Words, but none within the window.
+        for r in &mut data.records {
+            r.words = vec![word("look", 0.2, 0.5)];
+        }
+        assert_eq!(cue_of(&data).phrase.as_str(), "");
+    }
+
+    #[test]
+    fn a_long_phrase_is_cut_on_a_character_boundary() {
+        let mut data = dataset();
+        for r in &mut data.records {
+            r.phrase = "é".repeat(200); // 400 bytes
+        }
+        let c = cue_of(&data);
+        assert_eq!(c.phrase.len(), 252);
+        assert_eq!(c.phrase.as_str(), "é".repeat(126));
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! - [`paths`]: the repository, the target directory, the built `poserefer` program, and a
 //!   cache of the tests' own (under `target/`, never the user's `~/.cache/poserefer`);
 //! - [`process`]: child processes with hard timeouts that are always reaped;
-//! - [`python`]: a venv with eclipse-zenoh for the interoperability tests and foreign peers;
+//! - [`python`]: a venv with iceoryx2, eclipse-zenoh and the repository's Python package, for
+//!   the interoperability tests and foreign peers;
 //! - [`netns`]: two "hosts" as network namespaces joined by a veth pair, removed on drop;
 //! - [`require`]: a test whose environment is missing fails and says what is missing. Such
 //!   tests are also marked `#[ignore = "needs ..."]`, so a plain `cargo test` lists them as

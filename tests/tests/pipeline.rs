@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
-use poserefer_test_support::python::{python_with_mcap, python_with_zenoh};
+use poserefer_test_support::python::{python_with_mcap, python_with_poserefer};
 use poserefer_test_support::{
     Stoppable, bin_dir, placement_of, poserefer, repo, require, run, small_synth_config,
     unique_pipeline,
@@ -712,15 +712,15 @@ fn a_cut_link_degrades_while_it_is_down_and_loses_nothing() {
 #[ignore = "needs root and iproute2 (network namespaces), and python3 with eclipse-zenoh from PyPI; the README's test command runs it"]
 fn a_foreign_peer_writing_junk_into_the_key_space_is_counted_and_changes_no_decision() {
     let py = require(
-        "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10)",
-        python_with_zenoh(),
+        "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10 and the package from ./python)",
+        python_with_poserefer(),
     );
     let f = fixture();
     let two = TwoHosts::new(f, "junk");
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
     // The peer, on the robot's host, dials its router as speech-replay does.
     let mut peer = HostPair::exec(&two.hosts.a, &py);
-    peer.arg(repo().join("messages/python/junk_peer.py"))
+    peer.arg(repo().join("tests/peers/junk_peer.py"))
         .args(["--connect", &format!("tls/{}:7447", two.hosts.ip_a)])
         .args(["--space", &format!("poserefer/{}", two.pipeline)])
         .arg("--ca")

@@ -34,14 +34,28 @@ use crate::{Bus, BusError, Message, Publish, Subscribe, Topic};
 
 type Svc = ipc_threadsafe::Service;
 
-const EVENT_DATA: EventId = EventId::new(0);
-const EVENT_LATCH_REQUEST: EventId = EventId::new(1);
-const EVENT_LATCH_STOP: EventId = EventId::new(2);
+// The event ids and the attach slots are the protocol between a topic's ports, which a port
+// written outside this crate (the Python package, `python/poserefer`) must follow too: they
+// are public, and `crate::foreign` writes them out for it.
+
+/// On the wake service (`.../wake`): a publisher has sent a sample.
+pub const EVENT_DATA: EventId = EventId::new(0);
+/// On the latch service (`.../latch`): a new subscriber asks the publishers of a topic with
+/// history to hand it over (they update their connections, then ring the wake service).
+pub const EVENT_LATCH_REQUEST: EventId = EventId::new(1);
+/// On the latch service: a publisher's latch thread is asked to look at its stop flag (the
+/// other publishers' threads take it for a request).
+pub const EVENT_LATCH_STOP: EventId = EventId::new(2);
 /// On the wake service: a new publisher asks its subscribers to attach.
-const EVENT_HELLO: EventId = EventId::new(3);
-/// Event ids of the `attached` service: a subscriber answers a hello with the id of its slot
-/// (iceoryx2 merges notifications of one id, so each subscriber needs its own).
-const ATTACH_SLOTS: usize = 4096;
+pub const EVENT_HELLO: EventId = EventId::new(3);
+/// Event ids of the `attached` service (`0..ATTACH_SLOTS`, its `event_id_max_value` is one
+/// less): a subscriber answers a hello with the id of its slot, [`attach_slot`] of its port
+/// id (iceoryx2 merges notifications of one id, so each subscriber needs its own).
+pub const ATTACH_SLOTS: usize = 4096;
+/// [`attach_slot`]'s multiplier (Fibonacci hashing: 2^64 over the golden ratio).
+pub const ATTACH_SLOT_MULTIPLIER: u64 = 0x9E37_79B9_7F4A_7C15;
+/// [`attach_slot`]'s shift: the product's top 12 bits.
+pub const ATTACH_SLOT_SHIFT: u32 = 52;
 
 /// How often a publisher held back by a full queue looks for a dead reader to clean up.
 const DEAD_READER_CHECK: Duration = Duration::from_millis(50);
@@ -452,10 +466,13 @@ impl Bus for IoxBus {
     }
 }
 
-/// A subscriber's slot among the `attached` event ids.
-fn attach_slot(port_id: u128) -> usize {
+/// A subscriber's slot among the `attached` event ids, from its port id (iceoryx2's
+/// `UniqueSubscriberId` value): the two 64-bit halves xor-ed, multiplied by
+/// [`ATTACH_SLOT_MULTIPLIER`] modulo 2^64, shifted right by [`ATTACH_SLOT_SHIFT`], modulo
+/// [`ATTACH_SLOTS`].
+pub fn attach_slot(port_id: u128) -> usize {
     let x = (port_id as u64) ^ ((port_id >> 64) as u64);
-    (x.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 52) as usize % ATTACH_SLOTS
+    (x.wrapping_mul(ATTACH_SLOT_MULTIPLIER) >> ATTACH_SLOT_SHIFT) as usize % ATTACH_SLOTS
 }
 
 /// Waits until every subscriber of `service` has answered on `answers`, or `limit` passed;

@@ -9,6 +9,8 @@
 //!   control derived from the pipeline's graph ([`acl`]).
 //! - [`placement`]: which of the two an edge uses, from where its ends run.
 //! - [`names`]: every service name and key expression, under a per-pipeline namespace.
+//! - [`foreign`]: all of that written out for clients outside this runtime (the Python
+//!   package in `python/`).
 //!
 //! Why not `iceoryx2-tunnel-zenoh`: it is published for iceoryx2 0.8 only, and this project is
 //! on iceoryx2 0.10, so the runtime puts a cross-host edge on Zenoh itself (the same bytes as
@@ -17,6 +19,7 @@
 pub mod acl;
 pub mod certs;
 mod error;
+pub mod foreign;
 pub mod inbox;
 pub mod iox;
 pub mod marks;

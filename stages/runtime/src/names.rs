@@ -226,6 +226,37 @@ impl<M> Topic<M> {
     }
 }
 
+/// A topic's settings without its type parameter: for tables of every topic (the pipeline's
+/// description for foreign clients, [`crate::foreign`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicInfo {
+    pub name: &'static str,
+    /// The versioned type name of its messages (`poserefer/PoseFrame/v1`).
+    pub type_name: &'static str,
+    /// Their kind in the header.
+    pub kind: u16,
+    /// Their size in bytes.
+    pub size: usize,
+    pub latched: bool,
+    pub lossy: bool,
+    pub history: usize,
+}
+
+impl<M: msg::Wire> Topic<M> {
+    /// The topic's settings and message type, as plain data.
+    pub const fn info(&self) -> TopicInfo {
+        TopicInfo {
+            name: self.name,
+            type_name: M::TYPE_NAME,
+            kind: M::KIND,
+            size: core::mem::size_of::<M>(),
+            latched: self.latched,
+            lossy: self.lossy,
+            history: self.history,
+        }
+    }
+}
+
 /// The pipeline's topics.
 pub mod topics {
     use super::*;
@@ -266,6 +297,47 @@ pub mod topics {
 
     /// The recording id of the end-of-recording mark that ends a whole replay.
     pub const END_OF_STREAM: &str = "*";
+
+    /// Every topic above, in that order (a test checks that the graph's are all here).
+    pub const ALL: &[TopicInfo] = &[
+        POSE_FRAMES.info(),
+        SCENE.info(),
+        CUES.info(),
+        GROUND_TRUTH.info(),
+        POSE_SCORES.info(),
+        TEXT_SCORES.info(),
+        DECISIONS.info(),
+        END_OF_RECORDING.info(),
+        POSE_END.info(),
+        CUES_END.info(),
+        POSE_SCORES_END.info(),
+        TEXT_SCORES_END.info(),
+        DECISIONS_END.info(),
+        HEALTH.info(),
+        METRICS.info(),
+        CONTROL.info(),
+        CONTROL_REPLY.info(),
+    ];
+
+    /// Each end-mark topic with the data topic whose messages its marks count
+    /// (`EndOfRecording::next_sequence` is the data topic's next header sequence).
+    pub const MARKS: &[(&str, &str)] = &[
+        (POSE_END.name, POSE_FRAMES.name),
+        (CUES_END.name, CUES.name),
+        (POSE_SCORES_END.name, POSE_SCORES.name),
+        (TEXT_SCORES_END.name, TEXT_SCORES.name),
+        (DECISIONS_END.name, DECISIONS.name),
+    ];
+
+    /// The data topic whose messages the marks on `mark` count.
+    pub fn closes(mark: &str) -> Option<&'static str> {
+        MARKS.iter().find(|(m, _)| *m == mark).map(|(_, d)| *d)
+    }
+
+    /// A topic's settings by its name.
+    pub fn info(name: &str) -> Option<TopicInfo> {
+        ALL.iter().find(|t| t.name == name).copied()
+    }
 }
 
 #[cfg(test)]
@@ -282,6 +354,39 @@ mod tests {
         let b = Namespace::unique("Test!");
         assert_ne!(a, b);
         assert!(Namespace::new(a.as_str()).is_ok(), "{a:?}");
+    }
+
+    #[test]
+    fn every_topic_is_listed_once_and_the_graph_names_only_listed_topics() {
+        let mut names: Vec<&str> = topics::ALL.iter().map(|t| t.name).collect();
+        names.sort_unstable();
+        let n = names.len();
+        names.dedup();
+        assert_eq!(names.len(), n, "a topic is listed twice");
+        for t in topics::ALL {
+            assert!(check("topic", t.name).is_ok(), "{}", t.name);
+        }
+        for (t, _, _) in crate::stage::GRAPH {
+            assert!(
+                topics::info(t).is_some(),
+                "{t} is in the graph but not in topics::ALL"
+            );
+        }
+        for (mark, data) in topics::MARKS {
+            let (m, d) = (topics::info(mark), topics::info(data));
+            assert_eq!(
+                m.map(|m| m.type_name),
+                Some("poserefer/EndOfRecording/v2"),
+                "{mark}"
+            );
+            assert!(d.is_some(), "{data}");
+        }
+        assert_eq!(topics::closes("cues-end"), Some("cues"));
+        let scene = topics::info("scene").unwrap_or_else(|| panic!("no scene"));
+        assert_eq!(
+            (scene.type_name, scene.latched, scene.lossy, scene.history),
+            ("poserefer/SceneGraph/v2", true, true, 8)
+        );
     }
 
     #[test]

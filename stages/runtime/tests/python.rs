@@ -1,10 +1,13 @@
 #![allow(clippy::unwrap_used)]
 //! Python interoperability (issue 5): a Python program using `eclipse-zenoh` 1.10 from PyPI
-//! and `messages/python/poserefer_wire.py` (plain `struct`) reads the frames and a decision
-//! that this Rust process publishes, and publishes frames, malformed frames and decisions
-//! that this process receives through the runtime's Zenoh subscriber and the Rust decoder.
+//! directly and the package's wire (`python/poserefer/wire.py`, plain `struct`) reads the
+//! frames and a decision that this Rust process publishes, and publishes frames, malformed
+//! frames and decisions that this process receives through the runtime's Zenoh subscriber and
+//! the Rust decoder (`tests/peers/zenoh_interop.py`). The package's own ports are tested in
+//! `python_zenoh.rs` and `python_iox.rs`.
 //!
-//! The venv lives in `target/py-venv` (made on first use, reused afterwards). The test needs
+//! The venv lives in `target/py-venv` (made on first use, reused afterwards, the package
+//! reinstalled when its sources change; `poserefer_test_support::python`). The test needs
 //! python3 with venv and pip, and PyPI: it is marked ignored (a plain `cargo test` lists it
 //! with that reason; the README's test command runs it) and fails, saying what is missing,
 //! where they are not there. The Python process has a hard deadline of its own and is killed
@@ -18,7 +21,7 @@ use std::time::{Duration, Instant};
 use poserefer_runtime::messages::{DecodeError, MAGIC, SCHEMA_VERSION, example as ex, kind};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, BusError, Namespace, Publish, Subscribe, topics};
-use poserefer_test_support::python::python_with_zenoh;
+use poserefer_test_support::python::python_with_poserefer;
 use poserefer_test_support::{Reaped, eventually, free_port, repo, require};
 use serde_json::Value;
 use zenoh::Wait;
@@ -146,11 +149,11 @@ fn strings(v: &Value) -> Vec<String> {
 }
 
 #[test]
-#[ignore = "needs python3 with venv and pip, and PyPI (eclipse-zenoh); the README's test command runs it"]
+#[ignore = "needs python3 with venv and pip, and PyPI (the poserefer package's venv); the README's test command runs it"]
 fn python_reads_and_publishes_frames_over_zenoh() {
     let py = require(
-        "python3 with venv and pip, and PyPI (eclipse-zenoh 1.10)",
-        python_with_zenoh(),
+        "python3 with venv and pip, and PyPI (iceoryx2 0.10, eclipse-zenoh 1.10, the package from ./python)",
+        python_with_poserefer(),
     );
     let ns = Namespace::unique("python");
     let ep = format!("tcp/127.0.0.1:{}", free_port());
@@ -163,7 +166,7 @@ fn python_reads_and_publishes_frames_over_zenoh() {
     let decisions_key = ns.zenoh_key(topics::DECISIONS.name());
 
     let mut cmd = Command::new(&py);
-    cmd.arg(repo().join("messages/python/zenoh_interop.py"))
+    cmd.arg(repo().join("stages/runtime/tests/peers/zenoh_interop.py"))
         .args(["--connect", &ep])
         .args(["--frames-key", &frames_key])
         .args(["--decisions-key", &decisions_key])

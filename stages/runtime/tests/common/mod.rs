@@ -4,6 +4,8 @@
 
 use std::time::Duration;
 
+pub mod py;
+
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, Namespace};

@@ -1,5 +1,7 @@
-"""The Python end of the interoperability test (`stages/runtime/tests/python.rs`), and a worked
-example of a Python capture talking to the pipeline over Zenoh (`eclipse-zenoh` 1.10).
+"""The Python end of the interoperability test (`stages/runtime/tests/python.rs`): raw Zenoh
+(`eclipse-zenoh` 1.10) and the package's wire (`poserefer.wire`), byte for byte, with
+malformed payloads both ways. (The package's own ports, `Source` and `Listener`, are tested
+by `python_zenoh.rs`; this peer declares its Zenoh entities itself.)
 
 It connects as a Zenoh peer to one explicit endpoint (multicast scouting off, no listener),
 declares a liveliness token, and then
@@ -30,11 +32,14 @@ import sys
 import threading
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import zenoh
+from poserefer import wire as w
 
-import poserefer_wire as w  # noqa: E402
-
-import zenoh  # noqa: E402
+JOINTS_AT = next(f[1] for f in w.PoseFrame.LAYOUT if f[0] == "joints")
+CONFIDENCE_AT = next(f[1] for f in w.PoseFrame.LAYOUT if f[0] == "confidence")
+JOINT_COUNT_AT = next(f[1] for f in w.PoseFrame.LAYOUT if f[0] == "joint_count")
+RECORDING_ID_AT = next(f[1] for f in w.PoseFrame.LAYOUT if f[0] == "recording_id")
+MODE_AT = next(f[1] for f in w.Decision.LAYOUT if f[0] == "mode")
 
 
 def say(**kv) -> None:
@@ -86,9 +91,7 @@ def python_frame(i: int) -> w.PoseFrame:
     # The values as they travel (binary32), so the report matches the bytes exactly.
     joints = [tuple(struct.unpack("<3f", struct.pack("<3f", *j))) for j in joints]
     return w.PoseFrame(
-        sequence=i,
-        event_time_ns=1_000_000_000 + i * 33_333_333,
-        source=0x9000,
+        header=w.Header(sequence=i, event_time_ns=1_000_000_000 + i * 33_333_333, source=0x9000),
         frame_index=1000 + i,
         frame_rate_mhz=30000,
         recording_id="py-capture-ünïcode",
@@ -108,15 +111,15 @@ def malformed_frames(good: bytes):
     return [
         ("magic", b"XXXX" + good[4:], "Magic"),
         ("version", patched(good, 4, "<H", w.SCHEMA_VERSION + 1), "Version"),
-        ("kind", patched(good, 6, "<H", w.KIND_DECISION), "Kind"),
+        ("kind", patched(good, 6, "<H", w.MessageKind.DECISION), "Kind"),
         ("truncated", good[:-1], "Truncated"),
         ("trailing", good + b"\0", "TrailingBytes"),
-        ("joint_count", patched(good, 40, "<I", 56), "Length"),
+        ("joint_count", patched(good, JOINT_COUNT_AT, "<I", 56), "Length"),
         # joint 4, y: flattened index 13
-        ("nan_joint", patched(good, w.POSE_JOINTS_OFFSET + 13 * 4, "<f", float("nan")), "NonFinite"),
-        ("unused_joint", patched(good, w.POSE_JOINTS_OFFSET + 54 * 12, "<f", -0.0), "NonZeroPadding"),
-        ("recording_id_utf8", patched(good, 52, "<B", 0xFF), "Utf8"),
-        ("confidence", patched(good, w.POSE_CONFIDENCE_OFFSET, "<f", 1.5), "Range"),
+        ("nan_joint", patched(good, JOINTS_AT + 13 * 4, "<f", float("nan")), "NonFinite"),
+        ("unused_joint", patched(good, JOINTS_AT + 54 * 12, "<f", -0.0), "NonZeroPadding"),
+        ("recording_id_utf8", patched(good, RECORDING_ID_AT + 4, "<B", 0xFF), "Utf8"),
+        ("confidence", patched(good, CONFIDENCE_AT, "<f", 1.5), "Range"),
     ]
 
 
@@ -124,27 +127,30 @@ def selftest() -> None:
     """The module against itself: round trips are exact, every malformed case raises the
     expected error. Fails loudly (the Rust test sees the exit status and stderr)."""
     f = python_frame(3)
-    b = w.encode_pose_frame(f)
+    b = f.encode()
     assert len(b) == 776
-    g = w.decode_pose_frame(b)
+    g = w.PoseFrame.decode(b)
+    f.header.kind = w.MessageKind.POSE_FRAME  # stamped by encode
     assert g == f, (g, f)
-    assert w.peek_kind(b) == w.KIND_POSE_FRAME
+    assert w.peek_kind(b) == w.MessageKind.POSE_FRAME
     for case, bad, want in malformed_frames(b):
         try:
-            w.decode_pose_frame(bad)
+            w.PoseFrame.decode(bad)
         except w.WireError as e:
-            assert e.kind == want, (case, e.kind, want)
+            assert e.variant == want, (case, e.variant, want)
         else:
             raise AssertionError(f"{case}: accepted")
     d = python_decision()
-    assert w.decode_decision(w.encode_decision(d)) == d
+    again = w.Decision.decode(d.encode())
+    d.header.kind = w.MessageKind.DECISION
+    assert again == d, (again, d)
     for bad_d in (
         w.Decision(**{**d.__dict__, "ranked_indices": [1, 1, 2]}),
         w.Decision(**{**d.__dict__, "confidence": float("inf")}),
         w.Decision(**{**d.__dict__, "reference_id": ""}),
     ):
         try:
-            w.encode_decision(bad_d)
+            bad_d.encode()
         except w.WireError:
             pass
         else:
@@ -153,14 +159,12 @@ def selftest() -> None:
 
 def python_decision() -> w.Decision:
     return w.Decision(
-        sequence=0,
-        event_time_ns=5_000_000_000,
-        source=0x9000,
+        header=w.Header(sequence=0, event_time_ns=5_000_000_000, source=0x9000),
         reference_id="py-ref-1",
         recording_id="py-capture",
         bundle_id="bundle-from-python",
         config="PT",
-        mode=w.MODE_POSE_ONLY,
+        mode=w.Mode.POSE_ONLY,
         confidence=0.625,
         ranked_indices=[4, 0, 9],
         ranked_ids=["lamp", "cup", "vase"],
@@ -205,21 +209,22 @@ def main() -> None:
         except queue.Empty:
             die(f"phase 1: nothing for 30 s (frames {frames}, rejected {rejected}, decisions {decisions})")
         if what == "decision":
-            d = w.decode_decision(payload)
+            d = w.Decision.decode(payload)
             decisions += 1
-            say(event="decision", sequence=d.sequence, reference_id=d.reference_id,
+            say(event="decision", sequence=d.header.sequence, reference_id=d.reference_id,
                 recording_id=d.recording_id, bundle_id=d.bundle_id, config=d.config, mode=d.mode,
                 confidence=d.confidence, ranked_indices=d.ranked_indices,
                 ranked_ids=d.ranked_ids, score_bits=f32_bits(d.ranked_scores))
             continue
         try:
-            f = w.decode_pose_frame(payload)
+            f = w.PoseFrame.decode(payload)
         except w.WireError as e:
             rejected += 1
-            say(event="rejected", error=e.kind, field=e.field, bytes=len(payload))
+            say(event="rejected", error=e.variant, field=e.field, bytes=len(payload))
             continue
         frames += 1
-        say(event="frame", sequence=f.sequence, event_time_ns=f.event_time_ns, source=f.source,
+        say(event="frame", sequence=f.header.sequence, event_time_ns=f.header.event_time_ns,
+            source=f.header.source,
             frame_index=f.frame_index, joint_count=f.joint_count,
             frame_rate_mhz=f.frame_rate_mhz, recording_id=f.recording_id,
             joint_bits=f32_bits(flat(f.joints)), confidence_bits=f32_bits([f.confidence])[0])
@@ -248,26 +253,26 @@ def main() -> None:
 
     for i in range(a.count):
         f = python_frame(i)
-        pub_f.put(w.encode_pose_frame(f))
-        say(event="sent_frame", sequence=f.sequence, frame_index=f.frame_index,
-            event_time_ns=f.event_time_ns, recording_id=f.recording_id,
+        pub_f.put(f.encode())
+        say(event="sent_frame", sequence=f.header.sequence, frame_index=f.frame_index,
+            event_time_ns=f.header.event_time_ns, recording_id=f.recording_id,
             joint_bits=f32_bits(flat(f.joints)), confidence=f.confidence)
-    good = w.encode_pose_frame(python_frame(a.count))
+    good = python_frame(a.count).encode()
     for case, bad, want in malformed_frames(good):
         pub_f.put(bad)
         say(event="sent_bad", case=case, error=want, bytes=len(bad))
     last = python_frame(a.count)
-    pub_f.put(w.encode_pose_frame(last))
-    say(event="sent_frame", sequence=last.sequence, frame_index=last.frame_index,
-        event_time_ns=last.event_time_ns, recording_id=last.recording_id,
+    pub_f.put(last.encode())
+    say(event="sent_frame", sequence=last.header.sequence, frame_index=last.frame_index,
+        event_time_ns=last.header.event_time_ns, recording_id=last.recording_id,
         joint_bits=f32_bits(flat(last.joints)), confidence=last.confidence)
 
     d = python_decision()
-    pub_d.put(w.encode_decision(d))
+    pub_d.put(d.encode())
     say(event="sent_decision", reference_id=d.reference_id, mode=d.mode,
         confidence=d.confidence, ranked_indices=d.ranked_indices, ranked_ids=d.ranked_ids,
         score_bits=f32_bits(d.ranked_scores))
-    bad_mode = patched(w.encode_decision(d), 264, "<I", 4)
+    bad_mode = patched(d.encode(), MODE_AT, "<I", 4)
     pub_d.put(bad_mode)
     say(event="sent_bad", case="decision_mode", error="Range", bytes=len(bad_mode))
     say(event="sent_all")

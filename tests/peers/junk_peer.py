@@ -1,14 +1,14 @@
 """A foreign Zenoh peer that writes junk into a pipeline's key space: a fault injector.
 
-It is not a stage and shares no code with the pipeline but the wire description
-(`poserefer_wire.py`): it connects to one explicit endpoint (multicast scouting off), with the
-lab's TLS files when given, and for `--seconds` puts invalid payloads on every topic key of
-the pipeline, round-robin, one every `--period-ms`:
+It is not a stage and shares no code with the pipeline but the Python package (`poserefer`:
+the wire and the topic names, `pipeline.toml`): it connects to one explicit endpoint
+(multicast scouting off), with the lab's TLS files when given, and for `--seconds` puts
+invalid payloads on every topic key of the pipeline, round-robin, one every `--period-ms`:
 
 - empty and short random payloads;
 - a PoseFrame with the wrong magic, version or kind, truncated, with trailing bytes, a
-  non-finite joint, a bad count, bad UTF-8 or padding (`zenoh_interop.malformed_frames`),
-  which on any key but `pose-frames` is also of the wrong kind or size.
+  non-finite joint, a bad count, bad UTF-8 or padding, which on any key but `pose-frames` is
+  also of the wrong kind or size.
 
 No payload it sends is a valid message, so a pipeline that counts and skips them decides
 exactly as without it. At the end it prints one JSON line: `{"sent": N, "per_key": {...}}`.
@@ -20,35 +20,55 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
+import struct
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import zenoh
+from poserefer import pipeline, wire as w
 
-import poserefer_wire as w  # noqa: E402
-import zenoh_interop as interop  # noqa: E402
+# The pipeline's data topics (pipeline.toml, from the Rust runtime): the reliable ones and the
+# latched scene; not health, metrics or the control replies.
+TOPICS = [t.name for t in pipeline.TOPICS.values() if t.reliable or t.latched]
 
-import zenoh  # noqa: E402
 
-# The pipeline's topics (stages/runtime/src/names.rs, `topics`).
-TOPICS = [
-    "pose-frames", "scene", "cues", "ground-truth", "pose-scores", "text-scores",
-    "decisions", "end-of-recording", "pose-end", "cues-end", "pose-scores-end",
-    "text-scores-end", "decisions-end", "control",
-]
+def _at(name: str) -> int:
+    return next(f[1] for f in w.PoseFrame.LAYOUT if f[0] == name)
+
+
+def malformed_frames(good: bytes):
+    """(case, bytes): a valid frame with one thing wrong."""
+
+    def patched(offset: int, fmt: str, *values) -> bytes:
+        m = bytearray(good)
+        struct.pack_into(fmt, m, offset, *values)
+        return bytes(m)
+
+    return [
+        ("magic", b"XXXX" + good[4:]),
+        ("version", patched(4, "<H", w.SCHEMA_VERSION + 1)),
+        ("kind", patched(6, "<H", w.MessageKind.DECISION)),
+        ("truncated", good[:-1]),
+        ("trailing", good + b"\0"),
+        ("joint_count", patched(_at("joint_count"), "<I", 56)),
+        ("nan_joint", patched(_at("joints") + 13 * 4, "<f", float("nan"))),
+        ("unused_joint", patched(_at("joints") + 54 * 12, "<f", -0.0)),
+        ("recording_id_utf8", patched(_at("recording_id") + 4, "<B", 0xFF)),
+        ("confidence", patched(_at("confidence"), "<f", 1.5)),
+    ]
 
 
 def payloads() -> list[bytes]:
-    good = w.encode_pose_frame(interop.python_frame(0))
+    frame = w.PoseFrame(frame_index=0, recording_id="junk", joints=[(0.1 * j, 1.0, 2.0) for j in range(22)],
+                        confidence=0.5)
     out = [b"", os.urandom(3), os.urandom(40)]
-    for _case, bad, _variant in interop.malformed_frames(good):
-        # Each must fail this module's own decoder too: nothing valid leaves here.
+    for case, bad in malformed_frames(frame.encode()):
+        # Each must fail the package's decoder too: nothing valid leaves here.
         try:
-            w.decode_pose_frame(bad)
+            w.PoseFrame.decode(bad)
         except w.WireError:
             out.append(bad)
         else:
-            raise SystemExit(f"junk_peer: {_case} decodes as a valid frame")
+            raise SystemExit(f"junk_peer: {case} decodes as a valid frame")
     return out
 
 

@@ -476,7 +476,7 @@ fn cases() -> Vec<(String, &'static str, Vec<u8>)> {
         ("big", &[0xff, 0xff, 0xff, 0x7f]),
         ("len", &[0x41, 0x00, 0x00, 0x00]),
     ];
-    let mut rng = Rng(0x5EED_0F_C0FFEE);
+    let mut rng = Rng(0x5EED_0FC0_FFEE);
     // A word edit lands on the same place from several starting points: each case once.
     let mut seen = std::collections::HashSet::new();
     for (name, ty, bytes) in rust_examples() {
@@ -577,7 +577,11 @@ fn python_and_rust_read_and_write_the_same_bytes() {
     });
 
     // The package's layouts, topics and attach slots are pipeline.toml's (the Rust ones).
-    assert_eq!(report["spec"], json!([]), "the package and pipeline.toml differ");
+    assert_eq!(
+        report["spec"],
+        json!([]),
+        "the package and pipeline.toml differ"
+    );
 
     // Rust -> Python: same fields, same bytes back.
     let rust = report["rust"].as_object().unwrap();

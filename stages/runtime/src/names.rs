@@ -9,13 +9,15 @@
 //! |---|---|
 //! | iceoryx2 publish-subscribe service of a topic | `poserefer/<ns>/<topic>` |
 //! | iceoryx2 event service that wakes the topic's subscribers | `poserefer/<ns>/<topic>/wake` |
+//! | iceoryx2 event service on which subscribers answer a new publisher | `poserefer/<ns>/<topic>/attached` |
 //! | iceoryx2 event service a late joiner rings for the latched sample | `poserefer/<ns>/<topic>/latch` |
 //! | iceoryx2 node of a stage | `poserefer/<ns>/<stage>` |
 //! | Zenoh key of a topic | `poserefer/<ns>/<topic>` |
 //! | Zenoh liveliness token of a stage | `poserefer/<ns>/alive/<stage>` |
 //!
 //! Access control ([`crate::acl`]) names each topic's key and each stage's token exactly; no
-//! rule covers the whole key space.
+//! rule covers the whole key space. [`crate::foreign`] writes these patterns out (with the
+//! topics of [`topics::ALL`]) for the Python package.
 
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU32, Ordering};

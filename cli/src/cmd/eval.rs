@@ -13,7 +13,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 use poserefer_method::dataset::{FilterReason, MotionNeed};
 use poserefer_method::model::bundle::{Manifest, ModelChoice};
-use poserefer_method::model::eval::{Decision, decision, hit, random_hit, zero_shot};
+use poserefer_method::model::eval::{
+    Decision, ZeroShotText, decision, random_hit, top_k, zero_shot_of,
+};
 use poserefer_method::model::runner::{
     RunError, Scoring, align_categories, evaluate_with, fallback_pathways, needs_motion,
 };
@@ -50,8 +52,10 @@ pub struct Args {
     /// The bundle to evaluate (not needed with `--zero-shot` alone).
     #[arg(long, required_unless_present = "zero_shot")]
     pub bundle: Option<PathBuf>,
-    /// Also score the zero-shot text baseline, which nothing trains: the cosine between the
-    /// utterance's MiniLM vector and each candidate's category name's (config `MiniLM_zero_shot`).
+    /// Also score the zero-shot text baselines, which nothing trains: the cosine between the
+    /// utterance's MiniLM vector and each candidate's category name's (config
+    /// `MiniLM_zero_shot`), and the same of the phrase where the reference has one, else of
+    /// the utterance (`MiniLM_zero_shot_phrase`).
     #[arg(long)]
     pub zero_shot: bool,
     #[arg(long)]
@@ -93,34 +97,45 @@ fn mode_of(name: &str, kind: ModelKind, only: Option<Only>) -> anyhow::Result<Mo
 
 /// The name the zero-shot baseline's results and decisions carry.
 pub const ZERO_SHOT: &str = "MiniLM_zero_shot";
+/// The name the zero-shot baseline of the phrase carries.
+pub const ZERO_SHOT_PHRASE: &str = "MiniLM_zero_shot_phrase";
+/// Both zero-shot baselines, in the order tables list them.
+pub const ZERO_SHOTS: [ZeroShotText; 2] = [ZeroShotText::Utterance, ZeroShotText::Phrase];
 
-/// The share of `scored` whose target is among the first `k` (0 when nothing was scored).
-fn top_k(prep: &Prepared, scored: &[Scored], k: usize) -> f64 {
-    let hits = scored
+/// The share of `scored` whose target is among the first `k`, with fair ties (a target tied
+/// with others counts at its expected value under uniform tie-breaking; 0 when nothing was
+/// scored).
+fn share_top_k(prep: &Prepared, scored: &[Scored], k: usize) -> f64 {
+    let credit: f64 = scored
         .iter()
-        .filter(|s| hit(&s.scores, prep.samples[s.sample].target, k))
-        .count();
-    hits as f64 / scored.len().max(1) as f64
+        .map(|s| top_k(&s.scores, prep.samples[s.sample].target, k))
+        .sum();
+    credit / scored.len().max(1) as f64
 }
 
-/// The zero-shot baseline's summary entry and decisions.
-fn zero_shot_result(prep: &Prepared) -> (serde_json::Value, Vec<Line>) {
-    let scored = zero_shot(prep);
-    let t = |k| top_k(prep, &scored, k);
+/// A zero-shot baseline's summary entry and decisions.
+fn zero_shot_result(prep: &Prepared, text: ZeroShotText) -> (serde_json::Value, Vec<Line>) {
+    let scored = zero_shot_of(prep, text);
+    let name = text.config_name();
+    let what = match text {
+        ZeroShotText::Utterance => "the utterance's MiniLM vector",
+        ZeroShotText::Phrase => "the MiniLM vector of the phrase (else the utterance)",
+    };
+    let t = |k| share_top_k(prep, &scored, k);
     let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);
     let result = serde_json::json!({
-        "config": ZERO_SHOT,
+        "config": name,
         "mode": Mode::TextOnly.name(),
         "n": scored.len(),
         "top1": percent(t(1)),
         "top5": percent(t(5)),
         "model": "none",
-        "model_reason": "zero-shot: cosine of the utterance's MiniLM vector and each category name's, nothing trained",
+        "model_reason": format!("zero-shot: cosine of {what} and each category name's, nothing trained"),
     });
     let lines = scored
         .iter()
         .map(|s| Line {
-            decision: decision(prep, s, ZERO_SHOT, Mode::TextOnly),
+            decision: decision(prep, s, name, Mode::TextOnly),
             unseen_fallback: None,
         })
         .collect();
@@ -150,11 +165,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         // The zero-shot baseline alone: no bundle, any data with text.
         let loaded =
             super::common::load_with(&args.data, args.model_dir.clone(), MotionNeed::Optional)?;
-        let (result, lines) = zero_shot_result(&loaded.prep);
-        eprintln!("{ZERO_SHOT}: scored with nothing trained");
+        let mut results = Vec::new();
+        let mut lines = Vec::new();
+        for z in ZERO_SHOTS {
+            let (result, l) = zero_shot_result(&loaded.prep, z);
+            eprintln!("{}: scored with nothing trained", z.config_name());
+            results.push(result);
+            lines.extend(l);
+        }
         println!(
             "{}",
-            serde_json::json!({"bundle_id": null, "unseen_categories": [], "results": [result]})
+            serde_json::json!({"bundle_id": null, "unseen_categories": [], "results": results})
         );
         if let Some(path) = &args.decisions_out {
             write_decisions(path, lines)?;
@@ -259,7 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             let t5: f64 = scored.iter().map(|s| random_hit(s.scores.len(), 5)).sum();
             (t1 / n, t5 / n)
         } else {
-            (top_k(prep, &scored, 1), top_k(prep, &scored, 5))
+            (share_top_k(prep, &scored, 1), share_top_k(prep, &scored, 5))
         };
         // No reference scored: no accuracy (null), rather than a 0% that looks measured.
         let percent = |x: f64| (!scored.is_empty()).then_some(100.0 * x);
@@ -293,10 +314,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
     }
     if args.zero_shot {
-        let (result, lines) = zero_shot_result(prep);
-        eprintln!("{ZERO_SHOT}: scored with nothing trained");
-        summary.push(result);
-        decisions.extend(lines);
+        for z in ZERO_SHOTS {
+            let (result, lines) = zero_shot_result(prep, z);
+            eprintln!("{}: scored with nothing trained", z.config_name());
+            summary.push(result);
+            decisions.extend(lines);
+        }
     }
     println!(
         "{}",

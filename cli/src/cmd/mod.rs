@@ -10,6 +10,7 @@ pub mod eval;
 pub mod faults;
 pub mod launch;
 pub mod observe;
+pub mod realism;
 pub mod replay;
 pub mod reproduce;
 pub mod router;

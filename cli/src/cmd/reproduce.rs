@@ -7,8 +7,11 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use poserefer_method::model::config::SHIPPED_CONFIGS;
+use poserefer_method::model::eval::zero_shot_of;
 use poserefer_method::model::findings;
-use poserefer_method::model::runner::{TrainRequest, evaluate, train_bundle};
+use poserefer_method::model::runner::{
+    TrainRequest, evaluate, in_pool, train_bundle, train_bundles,
+};
 use poserefer_method::model::tables::{self, SeedScores};
 use poserefer_method::model::{Mode, ModelConfig, ModelKind, TrainingConfig};
 use serde_json::json;
@@ -35,6 +38,12 @@ pub struct Args {
     /// directory, and nothing else.
     #[arg(long, value_name = "DIR")]
     pub markdown_of: Option<PathBuf>,
+    /// The realism check: these published MM-Conv evaluation records (the repository's
+    /// `method/tests/fixtures/mmconv_eval_sample_209.json`) scored text only by the zero-shot
+    /// baselines and by T_minilm and T_anchored trained on every room of the data (one model
+    /// per seed, besides the folds): writes realism.json/.md. Nothing is fitted to them.
+    #[arg(long, value_name = "RECORDS.json")]
+    pub realism: Option<PathBuf>,
     /// Instead of the tables: top-1 of P and PT_minilm with Gaussian noise of 0, 2, 5 and 10 cm
     /// added to every joint (estimated rather than captured pose). Writes noise_sweep.json/.md.
     #[arg(long)]
@@ -71,6 +80,10 @@ pub fn write_markdown(dir: &std::path::Path) -> anyhow::Result<()> {
     write("table3.md", tables::grouped_md(&t3, "types"))?;
     write("oracle.md", oracle_md(&oracle, &tt))?;
     write("recipe.md", recipe_md(&t1))?;
+    if dir.join("realism.json").exists() {
+        let r = read_json(dir, "realism.json")?;
+        write("realism.md", super::realism::realism_md(&r))?;
+    }
     Ok(())
 }
 
@@ -81,7 +94,7 @@ fn recipe_md(t1: &serde_json::Value) -> String {
     let wall = r["wall_s"].as_f64().unwrap_or(f64::NAN);
     format!(
         "{} seeds x {} epochs on dataset `{}` ({}, {} references; generator {}), code {}, \
-         all-MiniLM-L6-v2 sha256 {}: `{}`, {:.1} min by the clock on {} threads.\n",
+         all-MiniLM-L6-v2 sha256 {}: `{}`, {:.1} min by the clock on {} threads{}.\n",
         r["seeds"],
         r["epochs"],
         t1["dataset"]["name"].as_str().unwrap_or("–"),
@@ -99,6 +112,15 @@ fn recipe_md(t1: &serde_json::Value) -> String {
         text(&r["command"]),
         wall / 60.0,
         r["threads"],
+        match (r["cpu_s"].as_f64(), r["load_at_start"].as_f64()) {
+            (Some(cpu), Some(load)) => format!(
+                " ({:.0} s of CPU, {:.2} cores busy on average; load average {load:.2} at the start)",
+                cpu,
+                cpu / wall
+            ),
+            (Some(cpu), None) => format!(" ({cpu:.0} s of CPU)"),
+            _ => String::new(),
+        },
     )
 }
 
@@ -135,6 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     // The whole command's wall time, loading and preparing the data included.
     let started = std::time::Instant::now();
+    let load_at_start = load_average();
     if !args
         .data
         .join(poserefer_method::dataset::METADATA_FILE)
@@ -170,30 +193,98 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.noise_sweep {
         return noise_sweep(&args, &loaded, &tc, n_seeds);
     }
-    // The zero-shot baseline needs no training: the same scores for every seed.
-    let zero_shot = poserefer_method::model::eval::zero_shot(prep);
-    let mut seeds = Vec::new();
-    for seed in 0..n_seeds as u64 {
-        let dir = args.out.join(format!("bundles/seed-{seed}"));
-        let mut s = seed_scores(
-            prep,
-            &loaded,
-            &configs,
-            &tc,
-            seed,
-            &dir,
-            &format!("seed {}/{}", seed + 1, n_seeds),
-        )?;
-        s.by_config
-            .insert(super::eval::ZERO_SHOT.to_string(), zero_shot.clone());
-        seeds.push(s);
+    // Every seed's every (configuration, fold) job in one pool, longest first, then every
+    // (seed, configuration) evaluated in one pool: both cores busy to the end.
+    let realism_for: Vec<String> = if args.realism.is_some() {
+        super::realism::CONFIGS
+            .iter()
+            .filter(|c| configs.iter().any(|x| x.name == **c))
+            .map(|c| c.to_string())
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let dirs: Vec<PathBuf> = (0..n_seeds)
+        .map(|seed| args.out.join(format!("bundles/seed-{seed}")))
+        .collect();
+    for d in &dirs {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
+    let reqs: Vec<TrainRequest<'_>> = dirs
+        .iter()
+        .enumerate()
+        .map(|(seed, dir)| TrainRequest {
+            prep,
+            configs: &configs,
+            training: &tc,
+            seed: seed as u64,
+            all_rooms: false,
+            all_rooms_for: &realism_for,
+            data: loaded.info.clone(),
+            minilm_sha256: &loaded.minilm_sha256,
+            out: dir,
+            progress: None,
+        })
+        .collect();
+    let bar = super::common::bar(0, &format!("training {n_seeds} seeds"));
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let trained = std::time::Instant::now();
+    let manifests = train_bundles(&reqs, Some(&progress))?;
+    bar.finish_and_clear();
+    let train_s = trained.elapsed().as_secs_f64();
+    let evaluated = std::time::Instant::now();
+    let work: Vec<(usize, &ModelConfig)> = (0..n_seeds)
+        .flat_map(|s| configs.iter().map(move |c| (s, c)))
+        .collect();
+    let scored = in_pool(&work, |&(s, c)| {
+        evaluate(&dirs[s], &manifests[s], prep, &c.name, mode_of(c), None)
+    });
+    let mut seeds: Vec<SeedScores> = (0..n_seeds as u64)
+        .map(|seed| SeedScores {
+            seed,
+            by_config: BTreeMap::new(),
+        })
+        .collect();
+    for ((s, c), r) in work.iter().zip(scored) {
+        seeds[*s].by_config.insert(c.name.clone(), r?);
+    }
+    // The zero-shot baselines need no training: the same scores for every seed.
+    for z in super::eval::ZERO_SHOTS {
+        let zs = zero_shot_of(prep, z);
+        for s in &mut seeds {
+            s.by_config.insert(z.config_name().to_string(), zs.clone());
+        }
+    }
+    let eval_s = evaluated.elapsed().as_secs_f64();
     let mut names: Vec<String> = configs.iter().map(|c| c.name.clone()).collect();
     let at = names
         .iter()
         .position(|n| n == "T_minilm")
         .map_or(names.len(), |i| i + 1);
-    names.insert(at, super::eval::ZERO_SHOT.to_string());
+    for (k, z) in super::eval::ZERO_SHOTS.iter().enumerate() {
+        names.insert(at + k, z.config_name().to_string());
+    }
+    let realism_md = match &args.realism {
+        Some(records) => {
+            let md = super::realism::check(
+                records,
+                &super::realism::Bundles {
+                    dirs: &dirs,
+                    manifests: &manifests,
+                    epochs: tc.epochs,
+                    trained_on: &args.data,
+                },
+                args.model_dir.clone(),
+                &args.out,
+            )
+            .context("the realism check on real records")?;
+            Some(md)
+        }
+        None => None,
+    };
     let dataset = json!({"name": loaded.info.dataset, "root": loaded.info.root, "hash": loaded.info.hash, "rooms": loaded.info.rooms,
                          "note": "numbers from this dataset; the default is the stand-in generated by `poserefer synth`, not MM-Conv"});
     let mut t1 = tables::table1(prep, &seeds, &names, tc.epochs, dataset);
@@ -209,8 +300,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "generator": loaded.data.metadata.generator.as_ref().and_then(|g| g.get("version")).cloned(),
         "minilm_sha256": loaded.minilm_sha256,
         "wall_s": started.elapsed().as_secs_f64(),
+        "train_s": train_s,
+        "eval_s": eval_s,
         "threads": std::thread::available_parallelism().map_or(1, usize::from),
-        "zero_shot": format!("{} is the zero-shot text baseline (nothing trained), the same for every seed", super::eval::ZERO_SHOT),
+        "cpu_s": cpu_seconds(),
+        "load_at_start": load_at_start,
+        "zero_shot": format!("{} and {} are the zero-shot text baselines of the utterance and of the phrase (nothing trained), the same for every seed", super::eval::ZERO_SHOT, super::eval::ZERO_SHOT_PHRASE),
+        "ties": "top-k with fair ties: a target tied with others counts at its expected value under uniform tie-breaking",
+        "realism": args.realism.as_ref().map(|p| p.display().to_string()),
     });
     let t2 = tables::table2(prep, &seeds, &names);
     let t3 = tables::table3(prep, &seeds, &names);
@@ -229,12 +326,43 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     poserefer_method::model::plots::write_all(&args.out, &t1, &t2, &t3)
         .context("writing the plots")?;
     eprintln!("{}", tables::table1_md(&t1));
+    if let Some(md) = realism_md {
+        eprintln!("{md}");
+    }
     eprintln!(
         "wrote tables and plots to {} in {:.0} s",
         args.out.display(),
         started.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The mode a configuration is evaluated in for the tables.
+fn mode_of(c: &ModelConfig) -> Mode {
+    match c.kind {
+        ModelKind::Pose => Mode::PoseOnly,
+        ModelKind::Text => Mode::TextOnly,
+        _ => Mode::Fused,
+    }
+}
+
+/// The CPU time this process has used, user and system, in seconds.
+fn cpu_seconds() -> Option<f64> {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let u = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    let s = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+    Some(s(u.user_time()) + s(u.system_time()))
+}
+
+/// The 1-minute load average (`/proc/loadavg`), for the recipe: at the start of the run, what
+/// else the machine was doing.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 /// Trains and evaluates one seed's bundle of `configs` on `prep`; returns each configuration's
@@ -260,6 +388,7 @@ fn seed_scores(
         training: tc,
         seed,
         all_rooms: false,
+        all_rooms_for: &[],
         data: loaded.info.clone(),
         minilm_sha256: &loaded.minilm_sha256,
         out: dir,
@@ -268,14 +397,9 @@ fn seed_scores(
     bar.finish_and_clear();
     let mut by_config = BTreeMap::new();
     for c in configs {
-        let mode = match c.kind {
-            ModelKind::Pose => Mode::PoseOnly,
-            ModelKind::Text => Mode::TextOnly,
-            _ => Mode::Fused,
-        };
         by_config.insert(
             c.name.clone(),
-            evaluate(dir, &manifest, prep, &c.name, mode, None)?,
+            evaluate(dir, &manifest, prep, &c.name, mode_of(c), None)?,
         );
     }
     Ok(SeedScores { seed, by_config })

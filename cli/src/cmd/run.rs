@@ -354,7 +354,7 @@ fn results_table(data: &Dataset, decisions: &Path) -> anyhow::Result<String> {
         let d: poserefer_method::model::eval::Decision = serde_json::from_str(line)
             .with_context(|| format!("{}:{}: not a decision", decisions.display(), i + 1))?;
         let t = target.get(d.reference_id.as_str()).copied().unwrap_or("");
-        tallies.add(&d.config, &d.mode, &d.ranked, t);
+        tallies.add(&d.config, &d.mode, &d.ranked, &d.scores, t);
     }
     Ok(tallies.table(true))
 }

@@ -154,7 +154,7 @@ fn score(a: &Args, bundle: &Path, prep: &Prepared) -> anyhow::Result<Scores> {
         (None, None)
     };
     let ids = &prep.rooms[prep.samples[sample].room].candidate_ids;
-    let order = poserefer_method::model::eval::ranking(&fused);
+    let order = poserefer_method::model::eval::ranking(&fused, &a.reference, ids);
     Ok(Scores {
         top: order
             .iter()

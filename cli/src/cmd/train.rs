@@ -77,6 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         training: &tc,
         seed: args.seed,
         all_rooms: args.folds == Folds::All,
+        all_rooms_for: &[],
         data: loaded.info.clone(),
         minilm_sha256: &loaded.minilm_sha256,
         out: &args.out,

@@ -6,8 +6,9 @@ use serde::{Deserialize, Serialize};
 /// The training recipe shipped with the project.
 pub const DEFAULT_TRAINING_TOML: &str = include_str!("../../../configs/training.toml");
 
-/// The configurations shipped with the project, in the order of the paper's Table 1.
-pub const SHIPPED_CONFIGS: [(&str, &str); 10] = [
+/// The configurations shipped with the project, in the order of the paper's Table 1, then
+/// those beyond the paper.
+pub const SHIPPED_CONFIGS: [(&str, &str); 12] = [
     (
         "Random",
         include_str!("../../../configs/models/Random.toml"),
@@ -35,6 +36,14 @@ pub const SHIPPED_CONFIGS: [(&str, &str); 10] = [
     (
         "PT_minilm_gated",
         include_str!("../../../configs/models/PT_minilm_gated.toml"),
+    ),
+    (
+        "T_anchored",
+        include_str!("../../../configs/models/T_anchored.toml"),
+    ),
+    (
+        "PT_anchored",
+        include_str!("../../../configs/models/PT_anchored.toml"),
     ),
 ];
 
@@ -76,12 +85,39 @@ pub enum GateKind {
     Scalar,
     /// `a = sigmoid(w0 + w1 * g)`, g the gesture classifier's out-of-fold score.
     Gesture,
+    /// `a = sigmoid(w0 + w . e)`, e what the two pathways' own scores say of their confidence
+    /// on this reference ([`super::net::EVIDENCE`]): computable by fusion from the scores it
+    /// receives, so the pipeline serves it.
+    Evidence,
+}
+
+/// Where a text pathway's score starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Anchor {
+    /// The paper's pathway: an MLP's score alone.
+    #[default]
+    None,
+    /// `s = b * cos(phrase, category name) + f(...)`: the zero-shot cosine of the phrase (else
+    /// the utterance) with each candidate's category name, times a learned scale `b`, plus a
+    /// learned correction `f` whose last layer starts at zero (see `configs/models/T_anchored.toml`).
+    ZeroShot,
+}
+
+impl Anchor {
+    fn is_none(&self) -> bool {
+        *self == Anchor::None
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PathwayConfig {
     pub category: CategoryEmbedding,
+    /// Text pathways only. Not written when `none`, so the paper's configurations (and their
+    /// bundles' ids) are as before.
+    #[serde(default, skip_serializing_if = "Anchor::is_none")]
+    pub anchor: Anchor,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -128,8 +164,19 @@ impl ModelConfig {
                 need(cfg.text.is_some(), "text")?;
             }
         }
-        if cfg.gate == GateKind::Gesture && cfg.kind != ModelKind::Fused {
-            return Err(err("a gesture gate needs a fused model".into()));
+        if cfg.gate != GateKind::Scalar && cfg.kind != ModelKind::Fused {
+            return Err(err(format!("a {:?} gate needs a fused model", cfg.gate)));
+        }
+        if cfg.pose.is_some_and(|p| p.anchor != Anchor::None) {
+            return Err(err("only a text pathway has an anchor".into()));
+        }
+        if cfg.text.is_some_and(|t| {
+            t.anchor == Anchor::ZeroShot && t.category != CategoryEmbedding::Minilm
+        }) {
+            return Err(err(
+                "a zero-shot anchor needs the frozen MiniLM category vectors (category = \"minilm\")"
+                    .into(),
+            ));
         }
         Ok(cfg)
     }
@@ -202,6 +249,31 @@ mod tests {
         let gated = ModelConfig::shipped("PT_minilm_gated").unwrap().unwrap();
         assert_eq!(gated.gate, GateKind::Gesture);
         assert!(TrainingConfig::shipped().unwrap().weight_decay == 1e-4);
+    }
+
+    #[test]
+    fn anchored_configurations_parse_and_an_anchor_needs_minilm_vectors_on_the_text_side() {
+        let t = ModelConfig::shipped("T_anchored").unwrap().unwrap();
+        assert_eq!(t.text.unwrap().anchor, Anchor::ZeroShot);
+        let pt = ModelConfig::shipped("PT_anchored").unwrap().unwrap();
+        assert_eq!(pt.text.unwrap().anchor, Anchor::ZeroShot);
+        assert_eq!(pt.pose.unwrap().anchor, Anchor::None);
+        // The paper's configurations serialise as before (no anchor key).
+        let m = ModelConfig::shipped("PT_minilm").unwrap().unwrap();
+        assert!(!serde_json::to_string(&m).unwrap().contains("anchor"));
+        let bad = |text: &str| ModelConfig::from_toml("x", text).unwrap_err().to_string();
+        assert!(
+            bad("name = \"x\"\nkind = \"text\"\n[text]\ncategory = \"learned16\"\nanchor = \"zero_shot\"\n")
+                .contains("minilm")
+        );
+        assert!(
+            bad("name = \"x\"\nkind = \"pose\"\n[pose]\ncategory = \"none\"\nanchor = \"zero_shot\"\n")
+                .contains("only a text pathway")
+        );
+        assert!(
+            bad("name = \"x\"\nkind = \"text\"\ngate = \"evidence\"\n[text]\ncategory = \"minilm\"\n")
+                .contains("fused")
+        );
     }
 
     #[test]

@@ -26,10 +26,54 @@ pub struct Decision {
     pub reason: Option<String>,
 }
 
-/// Candidate order by score, best first; ties keep the candidates' order.
-pub fn ranking(scores: &[f32]) -> Vec<usize> {
+/// The seed of the order in which tied candidates are listed ([`ranking`]).
+pub const TIE_SEED: u64 = 0x7469_6573_2d76_3031;
+
+/// Where a candidate goes among those tied with it: the 64-bit FNV-1a hash of [`TIE_SEED`]'s
+/// eight little-endian bytes, the reference id, a zero byte and the candidate's id. It depends
+/// on nothing else (not the scene file's order, not the process), so the offline evaluator and
+/// the fusion stage list ties alike, and which tied candidate comes first is as good as drawn
+/// at random for each reference.
+pub fn tie_key(reference_id: &str, candidate_id: &str) -> u64 {
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let bytes = TIE_SEED
+        .to_le_bytes()
+        .into_iter()
+        .chain(reference_id.bytes())
+        .chain([0u8])
+        .chain(candidate_id.bytes());
+    for b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(PRIME);
+    }
+    h
+}
+
+/// A score as ranks compare it: `-0.0` is `0.0` (equal scores tie, whatever their sign bit).
+fn canonical(s: f32) -> f32 {
+    s + 0.0
+}
+
+/// Candidate order by score, best first; tied candidates (equal scores) in the order of their
+/// [`tie_key`] for this reference, a stated, seeded order. `ids` are the candidates' ids, in
+/// the order of `scores`.
+pub fn ranking(scores: &[f32], reference_id: &str, ids: &[String]) -> Vec<usize> {
+    ranking_by(scores, |i| {
+        ids.get(i).map_or(i as u64, |id| tie_key(reference_id, id))
+    })
+}
+
+/// [`ranking`] with the tie key of each candidate index given by `key`.
+pub fn ranking_by(scores: &[f32], key: impl Fn(usize) -> u64) -> Vec<usize> {
+    let keys: Vec<u64> = (0..scores.len()).map(key).collect();
     let mut idx: Vec<usize> = (0..scores.len()).collect();
-    idx.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    idx.sort_by(|&a, &b| {
+        canonical(scores[b])
+            .total_cmp(&canonical(scores[a]))
+            .then(keys[a].cmp(&keys[b]))
+            .then(a.cmp(&b))
+    });
     idx
 }
 
@@ -46,7 +90,7 @@ pub fn confidence(scores: &[f32]) -> f64 {
 pub fn decision(prep: &Prepared, s: &Scored, config: &str, mode: Mode) -> Decision {
     let sample = &prep.samples[s.sample];
     let ids = &prep.rooms[sample.room].candidate_ids;
-    let order = ranking(&s.scores);
+    let order = ranking(&s.scores, &sample.reference_id, ids);
     Decision {
         reference_id: sample.reference_id.clone(),
         config: config.to_string(),
@@ -59,30 +103,68 @@ pub fn decision(prep: &Prepared, s: &Scored, config: &str, mode: Mode) -> Decisi
     }
 }
 
+/// What a zero-shot baseline compares with each category name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZeroShotText {
+    /// The whole utterance (`MiniLM_zero_shot`).
+    Utterance,
+    /// The referring phrase where the reference has one, else the utterance
+    /// (`MiniLM_zero_shot_phrase`; [`super::prepare::anchor_text`]).
+    Phrase,
+}
+
+impl ZeroShotText {
+    /// The name its results and decisions carry.
+    pub fn config_name(self) -> &'static str {
+        match self {
+            ZeroShotText::Utterance => "MiniLM_zero_shot",
+            ZeroShotText::Phrase => "MiniLM_zero_shot_phrase",
+        }
+    }
+}
+
+/// The cosine of two vectors (0 where either is zero).
+pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    let (mut ab, mut aa, mut bb) = (0f32, 0f32, 0f32);
+    for (x, y) in a.iter().zip(b) {
+        ab += x * y;
+        aa += x * x;
+        bb += y * y;
+    }
+    if aa > 0.0 && bb > 0.0 {
+        ab / (aa.sqrt() * bb.sqrt())
+    } else {
+        0.0
+    }
+}
+
 /// The zero-shot text baseline, with nothing trained: each candidate scores the cosine between
-/// the utterance's MiniLM vector and the MiniLM vector of its category's name. What a text
-/// pathway trained on the stand-in must beat to have learned anything MiniLM did not know.
+/// the utterance's (or the phrase's) MiniLM vector and the MiniLM vector of its category's
+/// name. What a text pathway trained on the stand-in must beat to have learned anything MiniLM
+/// did not know.
 pub fn zero_shot(prep: &Prepared) -> Vec<Scored> {
+    zero_shot_of(prep, ZeroShotText::Utterance)
+}
+
+/// [`zero_shot`] of the utterance or of the phrase.
+pub fn zero_shot_of(prep: &Prepared, text: ZeroShotText) -> Vec<Scored> {
     const DIM: usize = super::net::TEXT_DIM;
-    let unit = |v: &[f32]| -> Vec<f32> {
-        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-        v.iter()
-            .map(|x| if n > 0.0 { x / n } else { 0.0 })
-            .collect()
-    };
-    let categories: Vec<Vec<f32>> = prep.category_vectors.chunks_exact(DIM).map(&unit).collect();
+    let categories: Vec<&[f32]> = prep.category_vectors.chunks_exact(DIM).collect();
     prep.samples
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let u = unit(&s.utterance);
+            let u = match text {
+                ZeroShotText::Utterance => &s.utterance,
+                ZeroShotText::Phrase => &s.phrase,
+            };
             let scores = prep.rooms[s.room]
                 .candidate_categories
                 .iter()
                 .map(|&c| {
-                    categories.get(c as usize).map_or(f32::NEG_INFINITY, |v| {
-                        v.iter().zip(&u).map(|(a, b)| a * b).sum()
-                    })
+                    categories
+                        .get(c as usize)
+                        .map_or(f32::NEG_INFINITY, |v| cosine(u, v))
                 })
                 .collect();
             Scored {
@@ -94,9 +176,26 @@ pub fn zero_shot(prep: &Prepared) -> Vec<Scored> {
         .collect()
 }
 
-/// Whether the target is among the first `k` of the ranking.
-pub fn hit(scores: &[f32], target: usize, k: usize) -> bool {
-    ranking(scores).iter().take(k).any(|&i| i == target)
+/// Top-k with fair ties: the target's share of the first `k` places when the candidates tied
+/// with it are ordered uniformly at random, `(k - above) / tied` clamped to [0, 1] (`above`:
+/// candidates scoring strictly higher; `tied`: those scoring the same, the target included).
+/// The order of `scores` does not matter (a Decision's ranked scores give the same value).
+/// 1 or 0 without ties; a text-only pathway that scores every object of a category alike gets
+/// the expected value, never what the scene file's order would give it.
+pub fn top_k(scores: &[f32], target: usize, k: usize) -> f64 {
+    let Some(&t) = scores.get(target) else {
+        return 0.0;
+    };
+    let t = canonical(t);
+    let (mut above, mut tied) = (0usize, 0usize);
+    for &s in scores {
+        match canonical(s).total_cmp(&t) {
+            std::cmp::Ordering::Greater => above += 1,
+            std::cmp::Ordering::Equal => tied += 1,
+            std::cmp::Ordering::Less => {}
+        }
+    }
+    ((k as f64 - above as f64) / tied.max(1) as f64).clamp(0.0, 1.0)
 }
 
 /// Chance, computed: top-k = min(k, n) / n.
@@ -172,11 +271,54 @@ mod tests {
     use super::*;
 
     #[test]
-    fn ranking_and_hits() {
+    fn ranking_and_fair_top_k() {
+        let ids: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
         let s = [0.1f32, 0.9, 0.5, 0.9];
-        assert_eq!(ranking(&s), vec![1, 3, 2, 0]);
-        assert!(hit(&s, 1, 1) && !hit(&s, 3, 1) && hit(&s, 3, 2));
+        let r = ranking(&s, "ref", &ids);
+        assert_eq!(&r[2..], [2, 0]);
+        // The two tied at 0.9 come in the order of their tie keys.
+        let first = if tie_key("ref", "b") < tie_key("ref", "d") {
+            1
+        } else {
+            3
+        };
+        assert_eq!(r[0], first);
+        assert_eq!(top_k(&s, 1, 1), 0.5);
+        assert_eq!(top_k(&s, 3, 1), 0.5);
+        assert_eq!(top_k(&s, 3, 2), 1.0);
+        assert_eq!(top_k(&s, 2, 1), 0.0);
+        assert_eq!(top_k(&s, 2, 3), 1.0);
+        // -0 and +0 tie.
+        assert_eq!(top_k(&[0.0, -0.0], 1, 1), 0.5);
+        // Three tied for places 2..4 of a top-2: one place among three.
+        let t = [1.0f32, 0.5, 0.5, 0.5];
+        assert!((top_k(&t, 2, 2) - 1.0 / 3.0).abs() < 1e-12);
         assert!((confidence(&[0.0, 0.0]) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_ranking_of_equal_scores_follows_the_ids_not_their_order() {
+        let ids: Vec<String> = (0..20).map(|i| format!("Chair_{i}")).collect();
+        let flat = vec![0.3f32; 20];
+        let a = ranking(&flat, "hsi_1_r001", &ids);
+        let mut rev_ids = ids.clone();
+        rev_ids.reverse();
+        let b: Vec<String> = ranking(&flat, "hsi_1_r001", &rev_ids)
+            .into_iter()
+            .map(|i| rev_ids[i].clone())
+            .collect();
+        let a: Vec<String> = a.into_iter().map(|i| ids[i].clone()).collect();
+        assert_eq!(a, b, "the scene's order decided the ranking");
+        assert_ne!(a, ids, "ties listed in the scene's order");
+        // Another reference lists them in another order.
+        let c: Vec<String> = ranking(&flat, "hsi_1_r002", &ids)
+            .into_iter()
+            .map(|i| ids[i].clone())
+            .collect();
+        assert_ne!(a, c);
+        // Chance is what fair ties give a pathway that cannot tell candidates apart.
+        assert_eq!(top_k(&flat, 7, 1), random_hit(20, 1));
+        assert_eq!(top_k(&flat, 7, 5), random_hit(20, 5));
     }
 
     #[test]

@@ -11,6 +11,12 @@ use serde_json::{Value, json};
 /// The significance level of the findings' t-tests.
 pub const ALPHA: f64 = 0.05;
 
+/// The fused configuration whose floor the "fusion ≥ each singleton" finding checks, and its
+/// text pathway alone (beyond the paper, issue 29).
+pub const FUSED: &str = "PT_anchored";
+/// See [`FUSED`].
+pub const TEXT: &str = "T_anchored";
+
 fn top1(t1: &Value, c: &str) -> Option<f64> {
     t1["rows"][c]["top1"]["mean"].as_f64()
 }
@@ -215,6 +221,44 @@ pub fn findings(t1: &Value, t2: &Value, t3: &Value, oracle: &Value, tt: &Value) 
         ),
         holds,
     ));
+    // Beyond the paper (issue 29): the fused model at least as good as each of its singleton
+    // pathways on every reference type and every tier.
+    let (fused, pose, text) = (FUSED, "P", TEXT);
+    let groups: Vec<(&str, &str, &Value)> = types
+        .iter()
+        .map(|&ty| ("types", ty, t3))
+        .chain(
+            ["T1", "T2", "T3", "T4", "T5"]
+                .iter()
+                .map(|&t| ("tiers", t, t2)),
+        )
+        .collect();
+    let margins: Vec<(&str, Option<f64>)> = groups
+        .iter()
+        .map(|&(key, g, t)| {
+            let best = cell(t, key, g, pose)
+                .zip(cell(t, key, g, text))
+                .map(|(a, b)| a.max(b));
+            (g, cell(t, key, g, fused).zip(best).map(|(f, b)| f - b))
+        })
+        .collect();
+    rows.push(row(
+        "fusion ≥ each singleton per type and tier",
+        "beyond the paper (the paper's fusion wins on every type)",
+        format!(
+            "{fused} − the better of {pose} and {text}: {}",
+            margins
+                .iter()
+                .map(|(g, d)| format!("{g} {}", signed(*d)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        margins
+            .iter()
+            .map(|(_, d)| d.map(|d| d >= 0.0))
+            .collect::<Option<Vec<bool>>>()
+            .map(|v| v.iter().all(|&b| b)),
+    ));
     json!({
         "significance": ALPHA,
         "seeds": t1["seeds"],
@@ -254,7 +298,10 @@ mod tests {
             "PT_nocat": {"top1": r(29.0), "alpha": {"mean": 0.84}},
             "PT": {"top1": r(45.0), "alpha": {"mean": 0.22}},
             "PT_minilm": {"top1": r(48.7)}, "PT_minilm_both": {"top1": r(49.0)}}});
-        let g = |p: f64, t: f64| json!({"rows": {"P": r(p), "T_minilm": r(t), "PT_minilm": r(p.max(t) + 5.0), "Random": r(2.0)}});
+        let g = |p: f64, t: f64| {
+            json!({"rows": {"P": r(p), "T_minilm": r(t), "PT_minilm": r(p.max(t) + 5.0), "Random": r(2.0),
+                                              "T_anchored": r(t + 1.0), "PT_anchored": r(p.max(t + 1.0))}})
+        };
         let t2 = json!({"tiers": {"T1": g(40.0, 20.0), "T2": g(35.0, 25.0), "T5": g(45.0, 20.0), "T3": g(20.0, 30.0), "T4": g(10.0, 35.0)}});
         let t3 = json!({"types": {"exact": g(30.0, 37.0), "pronominal": g(30.0, 17.0), "part": g(30.0, 18.0)}});
         let oracle = json!({"top1": {"mean": 44.4}});
@@ -264,6 +311,10 @@ mod tests {
             {"a": "PT_minilm_both", "b": "PT_minilm", "t": 0.5, "df": 2.0, "p": 0.6},
             {"a": "T", "b": "T_minilm", "t": -1.1, "df": 2.0, "p": 0.32}]});
         (t1, t2, t3, oracle, tt)
+    }
+
+    fn tt0() -> Value {
+        tables(-12.4, 0.006).4
     }
 
     fn holds(f: &Value) -> Vec<Option<bool>> {
@@ -279,7 +330,7 @@ mod tests {
     fn the_papers_pattern_holds_every_finding() {
         let (t1, t2, t3, o, tt) = tables(-12.4, 0.006);
         let f = findings(&t1, &t2, &t3, &o, &tt);
-        assert_eq!(holds(&f), vec![Some(true); 8], "{f:#}");
+        assert_eq!(holds(&f), vec![Some(true); 9], "{f:#}");
         let md = findings_md(&f);
         assert!(md.contains("| frozen vs learned | PT_minilm above PT by 3.7 (t(2) = 12.4) | PT_minilm − PT +3.7 (t(2) = 12.40, p = 0.006) | yes |"), "{md}");
     }
@@ -296,8 +347,19 @@ mod tests {
         t1["rows"].as_object_mut().unwrap().remove("PT_minilm_both");
         let f = findings(&t1, &t2, &t3, &o, &tt);
         assert_eq!(holds(&f)[5], None, "no row, no verdict");
-        let (t1, t2, t3, o, _) = tables(-12.4, 0.006);
+        let (t1, t2, mut t3, o, _) = tables(-12.4, 0.006);
         let f = findings(&t1, &t2, &t3, &o, &json!({"tests": []}));
         assert_eq!(holds(&f)[3], None, "no t-test, no verdict");
+        // The fused model below its pose pathway on one type: the floor does not hold.
+        t3["types"]["part"]["rows"]["PT_anchored"] = json!({"mean": 29.9, "std": 0.1});
+        let f = findings(&t1, &t2, &t3, &o, &tt0());
+        assert_eq!(holds(&f)[8], Some(false), "{f:#}");
+        assert!(
+            f["findings"][8]["here"]
+                .as_str()
+                .unwrap()
+                .contains("part -0.1"),
+            "{f:#}"
+        );
     }
 }

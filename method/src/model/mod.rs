@@ -14,6 +14,6 @@ pub mod serve;
 pub mod tables;
 pub mod train;
 
-pub use config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
+pub use config::{Anchor, CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
 pub use net::{Mode, PoseRefer};
 pub use prepare::{Prepared, Sample, TextEmbedder};

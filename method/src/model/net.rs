@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
+use super::config::{Anchor, CategoryEmbedding, GateKind, ModelConfig, ModelKind, TrainingConfig};
 
 pub mod fused;
 use fused::{Epilogue, Linear, PairSum};
@@ -106,6 +106,16 @@ impl Dense {
         Ok(Self {
             weight,
             bias,
+            transposed: None,
+        })
+    }
+
+    /// A layer whose weights and bias start at zero: the anchored text pathway's last layer,
+    /// so that its correction is zero until training moves it.
+    fn zeros(inputs: usize, outputs: usize) -> Result<Self> {
+        Ok(Self {
+            weight: Var::zeros((outputs, inputs), DType::F32, &Device::Cpu)?,
+            bias: Some(Var::zeros(outputs, DType::F32, &Device::Cpu)?),
             transposed: None,
         })
     }
@@ -242,6 +252,9 @@ pub struct Batch {
     pub features: Tensor,
     /// `[B, 384]`.
     pub utterance: Tensor,
+    /// `[B, 384]`: the phrase's embedding where the reference has one, else the utterance's
+    /// (what the anchored text pathway reads besides the utterance).
+    pub phrase: Tensor,
     /// `[B * n]` category index of each candidate (any valid index for padding).
     pub categories: Tensor,
     /// `[B, n]`: 1 for a real candidate, 0 for padding.
@@ -411,6 +424,14 @@ impl PosePathway {
 
 /// The text pathway: 384 -> 128 projection, broadcast over candidates, concatenated with
 /// E_text, 128 + |E_text| -> 128 -> 1.
+///
+/// Anchored (T_anchored, PT_anchored; beyond the paper): the score of candidate `i` is
+/// `b * cos(phrase, name_i) + f(utterance, phrase, E_text_i)`, the zero-shot cosine of the
+/// phrase (else the utterance) with the candidate's category name (the frozen MiniLM table)
+/// times a learned scale `b = exp(log_b)`, plus the paper's MLP as a correction reading both
+/// texts (768 -> 128 projection) and E_text, whose last layer starts at zero: at the start
+/// the pathway ranks exactly as the zero-shot phrase baseline, and training moves it only as
+/// far as lowering the stand-in's loss takes it.
 #[derive(Debug)]
 pub struct TextPathway {
     pub categories: Categories,
@@ -418,13 +439,24 @@ pub struct TextPathway {
     l1_utterance: Dense,
     l1_category: Option<Dense>,
     out: Dense,
+    /// `log b`, the log of the anchored pathway's scale on the cosine (`None`: not anchored).
+    anchor_log_scale: Option<Var>,
     /// The category part of the first layer, kept while frozen.
     frozen_per_category: Option<(Tensor, bool)>,
+    /// The category table's values, kept while frozen (anchored pathways).
+    frozen_table_values: Option<Arc<Vec<f32>>>,
 }
+
+/// Where the anchored text pathway's scale on the cosine starts: 20, the scale of the cosine
+/// in the contrastive loss all-MiniLM-L6-v2 was trained with (sentence-transformers'
+/// `MultipleNegativesRankingLoss`, scale 20), so that at the start its softmax over the
+/// candidates is the one MiniLM's own training used.
+pub const ANCHOR_SCALE_START: f32 = 20.0;
 
 impl TextPathway {
     pub(crate) fn new(
         kind: CategoryEmbedding,
+        anchor: Anchor,
         tc: &TrainingConfig,
         n_categories: usize,
         frozen: &Tensor,
@@ -432,7 +464,9 @@ impl TextPathway {
     ) -> Result<Self> {
         let h = tc.hidden;
         let de = kind.dim(tc.learned_category_dim);
-        let projection = Dense::new(rng, TEXT_DIM, h, true)?;
+        let anchored = anchor == Anchor::ZeroShot;
+        let inputs = if anchored { 2 * TEXT_DIM } else { TEXT_DIM };
+        let projection = Dense::new(rng, inputs, h, true)?;
         let mut l1_utterance = Dense::new(rng, h, h, true)?;
         let mut l1_category = if de > 0 {
             Some(Dense::new(rng, de, h, false)?)
@@ -443,14 +477,46 @@ impl TextPathway {
         if let Some(l) = l1_category.as_mut() {
             rescale(l, rng, h + de)?;
         }
+        let categories = Categories::new(kind, n_categories, tc.learned_category_dim, frozen, rng)?;
+        let out = if anchored {
+            Dense::zeros(h, 1)?
+        } else {
+            Dense::new(rng, h, 1, true)?
+        };
+        let anchor_log_scale = if anchored {
+            Some(Var::from_vec(
+                vec![ANCHOR_SCALE_START.ln()],
+                1,
+                &Device::Cpu,
+            )?)
+        } else {
+            None
+        };
         Ok(Self {
-            categories: Categories::new(kind, n_categories, tc.learned_category_dim, frozen, rng)?,
+            categories,
             projection,
             l1_utterance,
             l1_category,
-            out: Dense::new(rng, h, 1, true)?,
+            out,
+            anchor_log_scale,
             frozen_per_category: None,
+            frozen_table_values: None,
         })
+    }
+
+    /// Whether the pathway is anchored to the zero-shot cosine.
+    pub fn is_anchored(&self) -> bool {
+        self.anchor_log_scale.is_some()
+    }
+
+    /// The scale `b` on the cosine of an anchored pathway.
+    pub fn anchor_scale(&self) -> Option<f32> {
+        let v = self.anchor_log_scale.as_ref()?;
+        v.as_tensor()
+            .to_vec1::<f32>()
+            .ok()?
+            .first()
+            .map(|x| x.exp())
     }
 
     /// The category part once per category, and whether there are categories (zero rows
@@ -462,6 +528,41 @@ impl TextPathway {
         })
     }
 
+    /// The category table's values (`[C * 384]`).
+    fn table_values(&self) -> Result<Arc<Vec<f32>>> {
+        if let Some(t) = &self.frozen_table_values {
+            return Ok(t.clone());
+        }
+        let Some(table) = self.categories.table() else {
+            candle_core::bail!("an anchored text pathway needs its category vectors");
+        };
+        Ok(Arc::new(table.flatten_all()?.to_vec1::<f32>()?))
+    }
+
+    /// `[B, n]`: the zero-shot cosine of each sample's phrase with each candidate's category
+    /// name (a constant: nothing learned reaches it). The same arithmetic as
+    /// `eval::zero_shot_of(.., Phrase)` on the same vectors.
+    fn anchor_cosines(&self, batch: &Batch) -> Result<Tensor> {
+        let table = self.table_values()?;
+        let phrase = batch.phrase.flatten_all()?.to_vec1::<f32>()?;
+        let cats = batch.categories.to_vec1::<u32>()?;
+        let rows = table.len() / TEXT_DIM;
+        let mut out = Vec::with_capacity(batch.b * batch.n);
+        for (r, &c) in cats.iter().enumerate() {
+            let b = r / batch.n.max(1);
+            let p = &phrase[b * TEXT_DIM..(b + 1) * TEXT_DIM];
+            let c = c as usize;
+            if c >= rows {
+                candle_core::bail!("category index {c} out of range for {rows} rows");
+            }
+            out.push(super::eval::cosine(
+                p,
+                &table[c * TEXT_DIM..(c + 1) * TEXT_DIM],
+            ));
+        }
+        Tensor::from_vec(out, (batch.b, batch.n), &Device::Cpu)
+    }
+
     fn layers(&mut self) -> impl Iterator<Item = &mut Dense> {
         [&mut self.projection, &mut self.l1_utterance, &mut self.out]
             .into_iter()
@@ -471,16 +572,21 @@ impl TextPathway {
     /// Keeps what does not depend on the reference (see [`PoseRefer::freeze`]).
     fn freeze(&mut self) -> Result<()> {
         self.frozen_per_category = None;
+        self.frozen_table_values = None;
         for l in self.layers() {
             l.freeze()?;
         }
         let width = self.l1_utterance.weight.as_tensor().dim(0)?;
         self.frozen_per_category = Some(self.per_category(width)?);
+        if self.is_anchored() {
+            self.frozen_table_values = Some(self.table_values()?);
+        }
         Ok(())
     }
 
     fn thaw(&mut self) {
         self.frozen_per_category = None;
+        self.frozen_table_values = None;
         self.layers().for_each(Dense::thaw);
     }
 
@@ -490,9 +596,12 @@ impl TextPathway {
 
     /// Scores `[B, n]`.
     pub fn forward(&self, batch: &Batch, dropout: &mut Option<Dropout<'_>>) -> Result<Tensor> {
-        let p = self
-            .projection
-            .fused(&batch.utterance, None, Epilogue::default())?;
+        let input = if self.is_anchored() {
+            Tensor::cat(&[&batch.utterance, &batch.phrase], 1)?
+        } else {
+            batch.utterance.clone()
+        };
+        let p = self.projection.fused(&input, None, Epilogue::default())?;
         // The utterance part once per sample, `[B, H]` (with the layer's bias).
         let u = self.l1_utterance.fused(&p, None, Epilogue::default())?;
         let width = u.dim(1)?;
@@ -516,9 +625,17 @@ impl TextPathway {
                 epi: hidden(rows, width, dropout),
             },
         )?;
-        self.out
+        let f = self
+            .out
             .fused(&h, None, Epilogue::default())?
-            .reshape((batch.b, batch.n))
+            .reshape((batch.b, batch.n))?;
+        match &self.anchor_log_scale {
+            None => Ok(f),
+            Some(log_b) => {
+                let b = log_b.as_tensor().exp()?.reshape((1, 1))?;
+                self.anchor_cosines(batch)?.broadcast_mul(&b)?.add(&f)
+            }
+        }
     }
 
     fn vars(&self, out: &mut Vec<(String, Var)>) {
@@ -531,6 +648,9 @@ impl TextPathway {
             l.vars("text.l1_category", out);
         }
         self.out.vars("text.out", out);
+        if let Some(v) = &self.anchor_log_scale {
+            out.push(("text.anchor_log_scale".into(), v.clone()));
+        }
     }
 }
 
@@ -546,24 +666,32 @@ fn rescale(l: &mut Dense, rng: &mut Rng64, fan_in: usize) -> Result<()> {
     Ok(())
 }
 
-/// The gate: `a = sigmoid(w)`, or `sigmoid(w0 + w1 * g)` for the gesture gate; zero at start.
+/// The gate: `a = sigmoid(w)`, `sigmoid(w0 + w1 * g)` for the gesture gate, or
+/// `sigmoid(w0 + w . e)` for the evidence gate ([`evidence`]); zero at start.
 #[derive(Debug)]
 pub struct Gate {
     pub kind: GateKind,
     pub w: Var,
 }
 
+/// How many numbers the evidence gate reads of a reference ([`evidence`]).
+pub const EVIDENCE: usize = 2;
+
 impl Gate {
     pub(crate) fn new(kind: GateKind) -> Result<Self> {
-        let n = if kind == GateKind::Gesture { 2 } else { 1 };
+        let n = match kind {
+            GateKind::Scalar => 1,
+            GateKind::Gesture => 2,
+            GateKind::Evidence => 1 + EVIDENCE,
+        };
         Ok(Self {
             kind,
             w: Var::zeros(n, DType::F32, &Device::Cpu)?,
         })
     }
 
-    /// `[B, 1]`.
-    pub fn alpha(&self, batch: &Batch) -> Result<Tensor> {
+    /// `[B, 1]`. `evidence`: `[B, EVIDENCE]` ([`evidence`]), read by the evidence gate only.
+    pub fn alpha(&self, batch: &Batch, evidence: Option<&Tensor>) -> Result<Tensor> {
         let w = self.w.as_tensor();
         let logit = match self.kind {
             GateKind::Scalar => w
@@ -575,9 +703,49 @@ impl Gate {
                 let w1 = w.narrow(0, 1, 1)?.reshape((1, 1))?;
                 batch.gesture.broadcast_mul(&w1)?.broadcast_add(&w0)?
             }
+            GateKind::Evidence => {
+                let Some(e) = evidence else {
+                    candle_core::bail!("the evidence gate needs both pathways' scores");
+                };
+                return self.alpha_of_evidence(e);
+            }
         };
         candle_nn::ops::sigmoid(&logit)
     }
+
+    /// The evidence gate's `a`, `[B, 1]`, from `e: [B, EVIDENCE]` ([`evidence`]): what
+    /// [`Gate::alpha`] computes for it, and what fusion calls online.
+    pub fn alpha_of_evidence(&self, e: &Tensor) -> Result<Tensor> {
+        candle_nn::ops::sigmoid(&evidence_logit(self.w.as_tensor(), e)?)
+    }
+}
+
+/// `w0 + w[1..] . e` per row of `e: [B, EVIDENCE]`, `[B, 1]`.
+fn evidence_logit(w: &Tensor, e: &Tensor) -> Result<Tensor> {
+    let w0 = w.narrow(0, 0, 1)?.reshape((1, 1))?;
+    let we = w.narrow(0, 1, EVIDENCE)?.reshape((EVIDENCE, 1))?;
+    e.matmul(&we)?.broadcast_add(&w0)
+}
+
+/// What the evidence gate reads of one reference, `[B, EVIDENCE]`, from the two pathways' raw
+/// scores `[B, n]` over the real candidates (`mask`): for the text pathway, then the pose
+/// pathway, the entropy of the softmax of its scores over the candidates divided by `ln n`
+/// (0: all its belief on one candidate; 1: it cannot tell them apart). A text pathway anchored
+/// on the cosine of "that lamp" is sure; on "that one" it is not, and there the paper's
+/// single gate let its z-normalised noise pull the fused ranking away from the pose pathway.
+/// Fusion computes the same from the scores it receives: nothing else is needed online. The
+/// evidence is an observation of the pathways, not a path for their gradients (detached).
+pub fn evidence(pose: &Tensor, text: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    let h = |s: &Tensor| -> Result<Tensor> {
+        let s = s.detach();
+        let logp = candle_nn::ops::log_softmax(&masked(&s, mask)?, D::Minus1)?;
+        let plogp = logp.exp()?.mul(&logp)?.mul(mask)?;
+        let n = mask.sum_keepdim(1)?;
+        // ln n, and 1 where n = 1 (one candidate: nothing to tell apart, entropy 0).
+        let ln_n = n.log()?.maximum(1e-6)?;
+        plogp.sum_keepdim(1)?.neg()?.div(&ln_n)
+    };
+    Tensor::cat(&[&h(text)?, &h(pose)?], 1)
 }
 
 /// z-normalises scores over the real candidates of each sample: `(s - mean) / sqrt(var + eps)`,
@@ -692,6 +860,7 @@ impl PoseRefer {
         let text = match (config.uses_text(), config.text) {
             (true, Some(p)) => Some(TextPathway::new(
                 p.category,
+                p.anchor,
                 tc,
                 n_categories,
                 category_vectors,
@@ -740,7 +909,15 @@ impl PoseRefer {
                     _ => Some(t.forward(batch, &mut dropout)?),
                 };
                 let gate = || match &self.gate {
-                    Some(g) => g.alpha(batch),
+                    Some(g) => {
+                        let e = match (g.kind, &zp, &zt) {
+                            (GateKind::Evidence, Some(p), Some(t)) => {
+                                Some(evidence(p, t, &batch.mask)?)
+                            }
+                            _ => None,
+                        };
+                        g.alpha(batch, e.as_ref())
+                    }
                     None => Tensor::full(0.5f32, (batch.b, 1), &Device::Cpu),
                 };
                 match fuse(zp.as_ref(), zt.as_ref(), &batch.mask, gate, self.znorm_eps)? {
@@ -885,6 +1062,7 @@ mod tests {
         let batch = |cats: Vec<u32>| Batch {
             features: Tensor::randn(0f32, 1.0, (1, n, POSE_FEATURES), &dev).unwrap(),
             utterance: Tensor::randn(0f32, 1.0, (1, TEXT_DIM), &dev).unwrap(),
+            phrase: Tensor::randn(0f32, 1.0, (1, TEXT_DIM), &dev).unwrap(),
             categories: Tensor::from_vec(cats, n, &dev).unwrap(),
             mask: Tensor::ones((1, n), DType::F32, &dev).unwrap(),
             targets: Tensor::zeros(1, DType::U32, &dev).unwrap(),
@@ -892,7 +1070,15 @@ mod tests {
             b: 1,
             n,
         };
-        for name in ["PT", "PT_minilm", "PT_nocat", "T_minilm", "P"] {
+        for name in [
+            "PT",
+            "PT_minilm",
+            "PT_nocat",
+            "T_minilm",
+            "P",
+            "T_anchored",
+            "PT_anchored",
+        ] {
             let config = ModelConfig::shipped(name).unwrap().unwrap();
             let plain = PoseRefer::new(&config, &tc, &vectors, 3).unwrap();
             let mut frozen = PoseRefer::new(&config, &tc, &vectors, 3).unwrap();

@@ -30,6 +30,10 @@ pub struct Sample {
     pub features: Vec<f32>,
     /// The utterance's MiniLM embedding.
     pub utterance: Vec<f32>,
+    /// The MiniLM embedding of the referring phrase ("that lamp") where the reference has one,
+    /// else the utterance's: what the anchored text pathway's zero-shot cosine reads
+    /// ([`anchor_text`]).
+    pub phrase: Vec<f32>,
     /// Index of the target among the room's candidates.
     pub target: usize,
     pub ref_type: RefType,
@@ -49,6 +53,17 @@ pub struct Prepared {
     pub category_vectors: Vec<f32>,
     pub rooms: Vec<PreparedRoom>,
     pub samples: Vec<Sample>,
+}
+
+/// The text the anchored text pathway's cosine reads: the referring phrase where the reference
+/// has one (MM-Conv's records and the stand-in's carry it), else the utterance. The same rule
+/// offline and online (the cue carries both).
+pub fn anchor_text<'a>(phrase: &'a str, utterance: &'a str) -> &'a str {
+    if phrase.trim().is_empty() {
+        utterance
+    } else {
+        phrase
+    }
 }
 
 /// Something that embeds texts with the frozen MiniLM (a cache in front of the model).
@@ -102,12 +117,21 @@ impl Prepared {
             .map(|r| data.records[r.record].utterance.as_str())
             .collect();
         let utterances = embedder.embed(&texts).map_err(PrepareError::Embedding)?;
+        let anchors: Vec<&str> = filtered
+            .references
+            .iter()
+            .map(|r| {
+                let rec = &data.records[r.record];
+                anchor_text(&rec.phrase, &rec.utterance)
+            })
+            .collect();
+        let phrases = embedder.embed(&anchors).map_err(PrepareError::Embedding)?;
         let samples = filtered
             .references
             .par_iter()
-            .zip(utterances)
+            .zip(utterances.into_par_iter().zip(phrases))
             .enumerate()
-            .map(|(i, (r, utterance))| {
+            .map(|(i, (r, (utterance, phrase)))| {
                 let rec = &data.records[r.record];
                 let room = &data.rooms[r.room];
                 let motion = data.recordings[r.recording].motion.as_ref();
@@ -137,6 +161,7 @@ impl Prepared {
                     room: r.room,
                     features,
                     utterance,
+                    phrase,
                     target,
                     ref_type: rec.ref_type,
                     tier: tiers.and_then(|t| t.tiers.get(i).copied()),

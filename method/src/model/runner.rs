@@ -6,8 +6,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use rayon::prelude::*;
-
 use super::bundle::{self, BundleError, ConfigEntry, DataInfo, Manifest, ModelChoice, ModelEntry};
 use super::config::{CategoryEmbedding, ModelConfig, ModelKind, TrainingConfig};
 use super::net::{Mode, TEXT_DIM};
@@ -73,11 +71,25 @@ impl From<BundleError> for RunError {
     }
 }
 
-/// A unit of training work: one configuration, one fold.
+/// A unit of training work: one configuration, one fold, of one bundle.
 #[derive(Debug, Clone)]
 struct Job {
+    /// Which request (bundle) it belongs to.
+    request: usize,
     config: ModelConfig,
     held_out: Option<usize>,
+    /// Optimiser steps.
+    steps: usize,
+}
+
+impl Job {
+    /// What the job costs, in text-pathway steps: a pose pathway's step costs about four of
+    /// the text pathway's (docs/PERFORMANCE.md: 0.41-0.60 s against 0.13-0.14 s an epoch).
+    fn cost(&self) -> usize {
+        let pose = if self.config.uses_pose() { 4 } else { 0 };
+        let text = usize::from(self.config.uses_text());
+        self.steps * (pose + text).max(1)
+    }
 }
 
 /// What to train into a bundle.
@@ -88,6 +100,9 @@ pub struct TrainRequest<'a> {
     pub seed: u64,
     /// Also train a model on every room (for deployment on other data).
     pub all_rooms: bool,
+    /// Configurations that get the model on every room even without `all_rooms` (what
+    /// `reproduce` checks on real records).
+    pub all_rooms_for: &'a [String],
     pub data: DataInfo,
     pub minilm_sha256: &'a str,
     pub out: &'a Path,
@@ -105,111 +120,175 @@ impl std::fmt::Debug for TrainRequest<'_> {
 }
 
 /// Trains every configuration's fold models (and with `all_rooms` the all-rooms model) for one
-/// seed and writes the bundle. Jobs run side by side, one per core; each is deterministic on its
-/// own, so the bundle does not depend on the number of threads.
+/// seed and writes the bundle (see [`train_bundles`]).
 pub fn train_bundle(req: &TrainRequest<'_>) -> Result<Manifest, RunError> {
-    let TrainRequest {
-        prep,
-        configs,
-        training: tc,
-        seed,
-        all_rooms,
-        ref data,
-        minilm_sha256,
-        out,
-        progress,
-    } = *req;
+    let mut out = train_bundles(std::slice::from_ref(req), req.progress)?;
+    out.pop().ok_or_else(|| {
+        RunError::Bundle(Box::new(BundleError::Format {
+            path: req.out.to_path_buf(),
+            message: "no bundle was trained".into(),
+        }))
+    })
+}
+
+/// Trains the bundles of several requests (seeds) as one pool of jobs, one (configuration,
+/// fold) job per core, and writes each bundle. Jobs are taken longest first (greedy list
+/// scheduling), so both cores stay busy to the end instead of idling at the tail of each
+/// bundle; each job is deterministic on its own (its seed and data alone), so the bundles do
+/// not depend on the number of threads or the order. `progress` gets (steps done, steps in
+/// all) over every request.
+pub fn train_bundles(
+    reqs: &[TrainRequest<'_>],
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Result<Vec<Manifest>, RunError> {
     let mut jobs = Vec::new();
-    for c in configs {
-        if c.kind == ModelKind::Random {
-            continue;
-        }
-        for room in 0..prep.rooms.len() {
-            jobs.push(Job {
-                config: c.clone(),
-                held_out: Some(room),
-            });
-        }
-        if all_rooms {
-            jobs.push(Job {
-                config: c.clone(),
-                held_out: None,
-            });
+    for (r, req) in reqs.iter().enumerate() {
+        let prep = req.prep;
+        let steps = |held_out: Option<usize>| {
+            let idx = train_indices(prep, held_out);
+            train::epoch_batches(
+                prep,
+                &idx,
+                req.training.batch,
+                &mut super::net::Rng64::new(0),
+            )
+            .len()
+                * req.training.epochs
+        };
+        for c in req.configs {
+            if c.kind == ModelKind::Random {
+                continue;
+            }
+            let mut folds: Vec<Option<usize>> = (0..prep.rooms.len()).map(Some).collect();
+            if req.all_rooms || req.all_rooms_for.contains(&c.name) {
+                folds.push(None);
+            }
+            for held_out in folds {
+                jobs.push(Job {
+                    request: r,
+                    config: c.clone(),
+                    held_out,
+                    steps: steps(held_out),
+                });
+            }
         }
     }
-    let steps_of = |job: &Job| {
-        let idx = train_indices(prep, job.held_out);
-        train::epoch_batches(prep, &idx, tc.batch, &mut super::net::Rng64::new(0)).len() * tc.epochs
-    };
-    let total: usize = jobs.iter().map(steps_of).sum();
+    let total: usize = jobs.iter().map(|j| j.steps).sum();
+    // Longest first; ties in the order above.
+    let mut order: Vec<usize> = (0..jobs.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(jobs[i].cost()));
     let done = AtomicUsize::new(0);
-    let entries = jobs
-        .par_iter()
-        .map(|job| {
-            let idx = train_indices(prep, job.held_out);
-            let fold = job
-                .held_out
-                .map_or("none".to_string(), |r| prep.rooms[r].room_id.clone());
-            let tick = |_: usize, _: usize, _: f32| {
-                let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                if let Some(p) = progress {
-                    p(d, total);
-                }
-            };
-            // Every fold model of a seed starts from its own stream of that seed.
-            let model_seed = seed
-                .wrapping_mul(1000)
-                .wrapping_add(job.held_out.map_or(999, |r| r as u64));
-            let model = train::train(prep, &job.config, tc, &idx, model_seed, Some(&tick))
-                .map_err(|source| RunError::Train {
-                    config: job.config.name.clone(),
-                    fold: fold.clone(),
-                    source: Box::new(source),
-                })?;
-            let dir = match job.held_out {
-                Some(r) => format!("{}/fold-{}", job.config.name, prep.rooms[r].room_id),
-                None => format!("{}/all", job.config.name),
-            };
-            let parts = bundle::save_model(&model, &out.join(&dir))?;
-            Ok((
-                job.config.clone(),
-                ModelEntry {
-                    held_out: job.held_out.map(|r| prep.rooms[r].room_id.clone()),
-                    dir,
-                    parts,
-                },
-            ))
-        })
-        .collect::<Result<Vec<_>, RunError>>()?;
-    let mut map: BTreeMap<String, ConfigEntry> = BTreeMap::new();
-    for c in configs {
-        map.insert(
-            c.name.clone(),
-            ConfigEntry {
-                config: c.clone(),
-                models: Vec::new(),
+    let run_job = |job: &Job| -> Result<(usize, ModelConfig, ModelEntry), RunError> {
+        let req = &reqs[job.request];
+        let (prep, tc, out) = (req.prep, req.training, req.out);
+        let idx = train_indices(prep, job.held_out);
+        let fold = job
+            .held_out
+            .map_or("none".to_string(), |r| prep.rooms[r].room_id.clone());
+        let tick = |_: usize, _: usize, _: f32| {
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if let Some(p) = progress {
+                p(d, total);
+            }
+        };
+        // Every fold model of a seed starts from its own stream of that seed.
+        let model_seed = req
+            .seed
+            .wrapping_mul(1000)
+            .wrapping_add(job.held_out.map_or(999, |r| r as u64));
+        let model = train::train(prep, &job.config, tc, &idx, model_seed, Some(&tick)).map_err(
+            |source| RunError::Train {
+                config: job.config.name.clone(),
+                fold: fold.clone(),
+                source: Box::new(source),
             },
-        );
-    }
-    for (c, e) in entries {
-        if let Some(entry) = map.get_mut(&c.name) {
-            entry.models.push(e);
-        }
-    }
-    let mut manifest = Manifest {
-        format: bundle::FORMAT.into(),
-        bundle_id: String::new(),
-        seed,
-        training: tc.clone(),
-        data: data.clone(),
-        minilm_sha256: minilm_sha256.into(),
-        code_version: crate::CODE_VERSION.into(),
-        categories: prep.categories.clone(),
-        configs: map,
+        )?;
+        let dir = match job.held_out {
+            Some(r) => format!("{}/fold-{}", job.config.name, prep.rooms[r].room_id),
+            None => format!("{}/all", job.config.name),
+        };
+        let parts = bundle::save_model(&model, &out.join(&dir))?;
+        Ok((
+            job.request,
+            job.config.clone(),
+            ModelEntry {
+                held_out: job.held_out.map(|r| prep.rooms[r].room_id.clone()),
+                dir,
+                parts,
+            },
+        ))
     };
-    manifest.seal();
-    manifest.write(out)?;
-    Ok(manifest)
+    let mut results: Vec<(usize, (usize, ModelConfig, ModelEntry))> = Vec::new();
+    for (i, r) in order.iter().zip(in_pool(&order, |&i| run_job(&jobs[i]))) {
+        results.push((*i, r?));
+    }
+    // Back in the order of the jobs (configuration, then fold), whatever order they ran in.
+    results.sort_by_key(|(i, _)| *i);
+    let results: Vec<(usize, ModelConfig, ModelEntry)> =
+        results.into_iter().map(|(_, r)| r).collect();
+    let mut manifests = Vec::new();
+    for (r, req) in reqs.iter().enumerate() {
+        let mut map: BTreeMap<String, ConfigEntry> = BTreeMap::new();
+        for c in req.configs {
+            map.insert(
+                c.name.clone(),
+                ConfigEntry {
+                    config: c.clone(),
+                    models: Vec::new(),
+                },
+            );
+        }
+        for (_, c, e) in results.iter().filter(|(q, _, _)| *q == r) {
+            if let Some(entry) = map.get_mut(&c.name) {
+                entry.models.push(e.clone());
+            }
+        }
+        let mut manifest = Manifest {
+            format: bundle::FORMAT.into(),
+            bundle_id: String::new(),
+            seed: req.seed,
+            training: req.training.clone(),
+            data: req.data.clone(),
+            minilm_sha256: req.minilm_sha256.into(),
+            code_version: crate::CODE_VERSION.into(),
+            categories: req.prep.categories.clone(),
+            configs: map,
+        };
+        manifest.seal();
+        manifest.write(req.out)?;
+        manifests.push(manifest);
+    }
+    Ok(manifests)
+}
+
+/// Runs `f` on every item with one worker per core: each worker takes the next item in order
+/// when it is done with one (greedy list scheduling, where rayon's splitting would hand each
+/// thread half of the list up front). The results come in the order of `items`.
+pub fn in_pool<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let workers = std::thread::available_parallelism()
+        .map_or(1, usize::from)
+        .min(items.len().max(1));
+    let next = AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<R>>> =
+        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(item) = items.get(i) else { break };
+                    let r = f(item);
+                    if let Ok(mut slot) = slots[i].lock() {
+                        *slot = Some(r);
+                    }
+                }
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .filter_map(|m| m.into_inner().ok().flatten())
+        .collect()
 }
 
 fn train_indices(prep: &Prepared, held_out: Option<usize>) -> Vec<usize> {

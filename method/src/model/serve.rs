@@ -12,9 +12,10 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 
 use super::bundle::{BundleError, Manifest, ModelEntry};
-use super::config::{CategoryEmbedding, ModelConfig, ModelKind};
+use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind};
 use super::net::{
-    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, fuse, masked,
+    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, evidence,
+    fuse, masked,
 };
 
 /// A part of a model, in its own file.
@@ -188,8 +189,10 @@ fn load_one(
                 Some(PosePathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
         }
         (Part::Text, Some(c)) => {
-            model.text =
-                Some(TextPathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
+            let anchor = cfg.text.map(|t| t.anchor).unwrap_or_default();
+            model.text = Some(
+                TextPathway::new(c, anchor, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
+            );
         }
         _ => model.gate = Some(Gate::new(cfg.gate).map_err(tensor_err(&dir))?),
     }
@@ -321,17 +324,21 @@ impl ServedPart {
     }
 
     /// The pathway's raw scores of one reference's candidates. `features`: `n x 6`
-    /// affordance features (pose part); `utterance`: the 384-D embedding (text part).
+    /// affordance features (pose part); `utterance` and `phrase`: the 384-D embeddings of the
+    /// utterance and of the phrase (else the utterance again; `prepare::anchor_text`) for the
+    /// text part (the phrase is read by anchored pathways only; empty: the utterance's).
     pub fn score(
         &self,
         r: Reference<'_>,
         fold: Option<&str>,
         features: &[f32],
         utterance: &[f32],
+        phrase: &[f32],
     ) -> Result<Vec<f32>, ServeError> {
         let n = r.categories.len();
         let model = self.model_for(r.room, fold)?;
-        let batch = batch_of_one(n, features, utterance, r.categories)?;
+        let phrase = if phrase.is_empty() { utterance } else { phrase };
+        let batch = batch_of_one(n, features, utterance, phrase, r.categories)?;
         let s = match (self.part, &model.pose, &model.text) {
             (Part::Pose, Some(p), _) => p.forward(&batch, &mut None)?,
             (Part::Text, _, Some(t)) => t.forward(&batch, &mut None)?,
@@ -375,7 +382,7 @@ impl ServedPart {
                 let (p, t) = (p.map(row).transpose()?, t.map(row).transpose()?);
                 let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
                 // The gate is needed only when both pathways scored; its errors stay typed.
-                let w = match (&p, &t) {
+                let g = match (&p, &t) {
                     (Some(_), Some(_)) => {
                         let model = self.model_for(room, fold)?;
                         let Some(gate) = &model.gate else {
@@ -384,13 +391,17 @@ impl ServedPart {
                                 part: "gate",
                             });
                         };
-                        Some(gate.w.as_tensor().reshape((1, 1))?)
+                        Some(gate)
                     }
                     _ => None,
                 };
-                let gate = || match &w {
-                    Some(w) => candle_nn::ops::sigmoid(w),
-                    None => candle_core::bail!("the gate of {} was not loaded", self.config.name),
+                let gate = || match (g, &p, &t) {
+                    // The offline model's own gate, on what the offline model reads.
+                    (Some(g), Some(p), Some(t)) if g.kind == GateKind::Evidence => {
+                        g.alpha_of_evidence(&evidence(p, t, &mask)?)
+                    }
+                    (Some(g), _, _) => candle_nn::ops::sigmoid(&g.w.as_tensor().reshape((1, 1))?),
+                    _ => candle_core::bail!("the gate of {} was not loaded", self.config.name),
                 };
                 match fuse(p.as_ref(), t.as_ref(), &mask, gate, self.znorm_eps)? {
                     Some((logits, _, mode)) => {
@@ -403,9 +414,13 @@ impl ServedPart {
         })
     }
 
-    /// The gate `a = sigmoid(w)` of the model serving `room`, for fused configurations.
+    /// The gate `a = sigmoid(w)` of the model serving `room`, for fused configurations with
+    /// a scalar gate (an evidence gate's depends on the reference: `None`).
     pub fn alpha(&self, room: &str, fold: Option<&str>) -> Option<f32> {
         let g = self.model_for(room, fold).ok()?.gate.as_ref()?;
+        if g.kind != GateKind::Scalar {
+            return None;
+        }
         let w: f32 = g.w.as_tensor().flatten_all().ok()?.to_vec1::<f32>().ok()?[0];
         Some(1.0 / (1.0 + (-w).exp()))
     }
@@ -415,6 +430,7 @@ fn batch_of_one(
     n: usize,
     features: &[f32],
     utterance: &[f32],
+    phrase: &[f32],
     categories: &[u32],
 ) -> Result<Batch, ServeError> {
     let dev = Device::Cpu;
@@ -440,9 +456,21 @@ fn batch_of_one(
             want: TEXT_DIM,
         });
     };
+    let phrase = if phrase.is_empty() {
+        utterance.clone()
+    } else if phrase.len() == TEXT_DIM {
+        phrase.to_vec()
+    } else {
+        return Err(ServeError::Shape {
+            what: "phrase embedding",
+            got: phrase.len(),
+            want: TEXT_DIM,
+        });
+    };
     Ok(Batch {
         features: Tensor::from_vec(features, (1, n, POSE_FEATURES), &dev)?,
         utterance: Tensor::from_vec(utterance, (1, TEXT_DIM), &dev)?,
+        phrase: Tensor::from_vec(phrase, (1, TEXT_DIM), &dev)?,
         categories: Tensor::from_slice(categories, n, &dev)?,
         mask: Tensor::ones((1, n), DType::F32, &dev)?,
         targets: Tensor::zeros(1, DType::U32, &dev)?,

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 
 use serde_json::{Value, json};
 
-use super::eval::{MeanStd, hit, mean_std, paired_t, random_hit};
+use super::eval::{MeanStd, mean_std, paired_t, random_hit, top_k};
 use super::prepare::Prepared;
 use super::train::Scored;
 use crate::dataset::RefType;
@@ -22,7 +22,9 @@ pub struct SeedScores {
     pub by_config: BTreeMap<String, Vec<Scored>>,
 }
 
-/// Per-sample hit (top-k) for a configuration; chance for `Random`.
+/// Per-sample top-k credit for a configuration, with fair ties ([`top_k`]: a candidate tied
+/// with others counts at its expected value under uniform tie-breaking); chance for `Random`
+/// (the same value: all its candidates tie).
 fn hits(prep: &Prepared, config: &str, scored: &[Scored], k: usize) -> Vec<f64> {
     scored
         .iter()
@@ -31,7 +33,7 @@ fn hits(prep: &Prepared, config: &str, scored: &[Scored], k: usize) -> Vec<f64> 
             if config == "Random" {
                 random_hit(s.scores.len(), k)
             } else {
-                f64::from(u8::from(hit(&s.scores, sample.target, k)))
+                top_k(&s.scores, sample.target, k)
             }
         })
         .collect()
@@ -223,8 +225,11 @@ pub fn oracle(prep: &Prepared, seeds: &[SeedScores]) -> Value {
 /// The name the singleton oracle takes in the t-tests.
 pub const ORACLE: &str = "oracle";
 
-/// The paired t-tests over seeds, on top-1: the paper's, and those its findings need
-/// (PT_minilm_both against PT_minilm, PT_minilm against the singleton oracle).
+/// The paired t-tests over seeds, on top-1: the paper's, those its findings need
+/// (PT_minilm_both against PT_minilm, PT_minilm against the singleton oracle), and the
+/// anchored configurations' against what they replace (T_minilm, PT_minilm), the zero-shot
+/// phrase baseline and pose alone. Against a baseline that is the same for every seed, the
+/// test is of the seeds' differences from it.
 pub fn ttests(prep: &Prepared, seeds: &[SeedScores]) -> Value {
     let all = |_: usize| true;
     let pairs = [
@@ -234,6 +239,11 @@ pub fn ttests(prep: &Prepared, seeds: &[SeedScores]) -> Value {
         ("T", "T_minilm"),
         ("PT_minilm_both", "PT_minilm"),
         ("PT_minilm", ORACLE),
+        // Beyond the paper (issue 29).
+        ("T_anchored", "T_minilm"),
+        ("T_anchored", "MiniLM_zero_shot_phrase"),
+        ("PT_anchored", "PT_minilm"),
+        ("PT_anchored", "P"),
     ];
     let per_seed = |c: &str| {
         if c == ORACLE {

@@ -27,6 +27,7 @@ pub fn make_batch(prep: &Prepared, indices: &[usize]) -> Result<Batch> {
         .max(1);
     let mut feats = vec![0f32; b * n * POSE_FEATURES];
     let mut utt = Vec::with_capacity(b * TEXT_DIM);
+    let mut phrase = Vec::with_capacity(b * TEXT_DIM);
     let mut cats = vec![0u32; b * n];
     let mut mask = vec![0f32; b * n];
     let mut targets = Vec::with_capacity(b);
@@ -37,6 +38,7 @@ pub fn make_batch(prep: &Prepared, indices: &[usize]) -> Result<Batch> {
         let k = room.candidate_ids.len();
         feats[row * n * POSE_FEATURES..(row * n + k) * POSE_FEATURES].copy_from_slice(&s.features);
         utt.extend_from_slice(&s.utterance);
+        phrase.extend_from_slice(&s.phrase);
         cats[row * n..row * n + k].copy_from_slice(&room.candidate_categories);
         mask[row * n..row * n + k].iter_mut().for_each(|m| *m = 1.0);
         targets.push(s.target as u32);
@@ -46,6 +48,7 @@ pub fn make_batch(prep: &Prepared, indices: &[usize]) -> Result<Batch> {
     Ok(Batch {
         features: Tensor::from_vec(feats, (b, n, POSE_FEATURES), &dev)?,
         utterance: Tensor::from_vec(utt, (b, TEXT_DIM), &dev)?,
+        phrase: Tensor::from_vec(phrase, (b, TEXT_DIM), &dev)?,
         categories: Tensor::from_vec(cats, b * n, &dev)?,
         mask: Tensor::from_vec(mask, (b, n), &dev)?,
         targets: Tensor::from_vec(targets, b, &dev)?,
@@ -319,11 +322,13 @@ mod tests {
             let utterance: Vec<f32> = (0..TEXT_DIM)
                 .map(|_| rand::Rng::random::<f32>(&mut rng.0) - 0.5)
                 .collect();
+            let phrase = utterance.iter().map(|x| x * 0.5).collect();
             samples.push(Sample {
                 reference_id: format!("r{i:02}"),
                 room,
                 features,
                 utterance,
+                phrase,
                 target,
                 ref_type: RefType::Exact,
                 tier: None,
@@ -419,6 +424,7 @@ mod tests {
             "PT_minilm_both",
             "PT_nocat",
             "PT_minilm_gated",
+            "PT_anchored",
         ] {
             let cfg = ModelConfig::shipped(name).unwrap().unwrap();
             let m = PoseRefer::new(&cfg, &tc(1), &cats, 1).unwrap();
@@ -501,6 +507,63 @@ mod tests {
         );
     }
 
+    /// At the start the anchored text pathway is the zero-shot phrase baseline times 20: the
+    /// correction's last layer is zero. Training moves it.
+    #[test]
+    fn the_anchored_text_pathway_starts_as_the_zero_shot_phrase_baseline() {
+        let mut prep = toy();
+        let mut rng = Rng64::new(4);
+        prep.category_vectors = (0..3 * TEXT_DIM)
+            .map(|_| rand::Rng::random::<f32>(&mut rng.0) - 0.5)
+            .collect();
+        let cats = category_tensor(&prep).unwrap();
+        let cfg = ModelConfig::shipped("T_anchored").unwrap().unwrap();
+        let idx: Vec<usize> = (0..prep.samples.len()).collect();
+        let fresh = PoseRefer::new(&cfg, &tc(1), &cats, 1).unwrap();
+        let scored = score(&fresh, &prep, &idx, Mode::TextOnly, 1).unwrap();
+        let zero =
+            crate::model::eval::zero_shot_of(&prep, crate::model::eval::ZeroShotText::Phrase);
+        for (a, z) in scored.iter().zip(&zero) {
+            assert_eq!(a.sample, z.sample);
+            for (x, y) in a.scores.iter().zip(&z.scores) {
+                assert!((x - 20.0 * y).abs() < 1e-5, "{x} vs 20 x {y}");
+            }
+        }
+        let trained = train(&prep, &cfg, &tc(3), &idx, 1, None).unwrap();
+        let t = trained.text.as_ref().unwrap();
+        assert!(t.anchor_scale().is_some_and(|b| b != 20.0));
+        let moved = score(&trained, &prep, &idx, Mode::TextOnly, 1).unwrap();
+        assert_ne!(moved[0].scores, scored[0].scores, "training moved nothing");
+    }
+
+    /// The evidence gate starts at one half whatever the evidence, which lies in [0, 1]: 1
+    /// for scores that cannot tell the candidates apart, near 0 for one far above the rest.
+    #[test]
+    fn the_evidence_gate_starts_at_a_half_and_its_evidence_is_a_normalised_entropy() {
+        use crate::model::net::evidence;
+        let flat = Tensor::new(&[[1f32, 1.0, 1.0, 7.0]], &Device::Cpu).unwrap();
+        let sure = Tensor::new(&[[0f32, 40.0, 0.0, -3.0]], &Device::Cpu).unwrap();
+        let mask = Tensor::new(&[[1f32, 1.0, 1.0, 0.0]], &Device::Cpu).unwrap();
+        let e: Vec<Vec<f32>> = evidence(&sure, &flat, &mask).unwrap().to_vec2().unwrap();
+        // Text (flat over the three real candidates) first, then pose (sure).
+        assert!((e[0][0] - 1.0).abs() < 1e-5 && e[0][1] < 1e-5, "{e:?}");
+        let prep = toy();
+        let cats = category_tensor(&prep).unwrap();
+        let cfg = ModelConfig::shipped("PT_anchored").unwrap().unwrap();
+        let m = PoseRefer::new(&cfg, &tc(1), &cats, 1).unwrap();
+        let batch = make_batch(&prep, &[0, 2, 4]).unwrap();
+        let a: Vec<f32> = m
+            .forward(&batch, Mode::Fused, None)
+            .unwrap()
+            .alpha
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(a.iter().all(|&x| (x - 0.5).abs() < 1e-7), "{a:?}");
+    }
+
     #[test]
     fn training_learns_the_toy_task() {
         let prep = toy();
@@ -512,7 +575,9 @@ mod tests {
         let scored = score(&m, &prep, &idx, Mode::PoseOnly, 16).unwrap();
         let right = scored
             .iter()
-            .filter(|s| crate::model::eval::hit(&s.scores, prep.samples[s.sample].target, 1))
+            .filter(|s| {
+                crate::model::eval::top_k(&s.scores, prep.samples[s.sample].target, 1) == 1.0
+            })
             .count();
         assert!(right >= 36, "{right} of 40");
     }

@@ -139,6 +139,7 @@ pub fn score_reference(
                 fold,
                 &flat,
                 &[],
+                &[],
             )
             .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
         rows.push((part.config.name.clone(), s));

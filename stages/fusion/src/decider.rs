@@ -639,7 +639,13 @@ impl Decider {
         let room = scene.scene_id.as_str().to_string();
         match gate.fuse(&config, &room, prow.as_deref(), trow.as_deref())? {
             Some((scores, mode)) => {
-                let order = poserefer_method::model::eval::ranking(&scores);
+                // Ties in the offline evaluator's seeded order (by reference and object id).
+                let objects = scene.objects();
+                let order = poserefer_method::model::eval::ranking_by(&scores, |i| {
+                    objects.get(i).map_or(i as u64, |o| {
+                        poserefer_method::model::eval::tie_key(rid, o.id.as_str())
+                    })
+                });
                 d.scores = order.iter().map(|&i| scores[i]).collect();
                 d.ranked = order;
                 d.mode = Some(mode);

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, MotionNeed, Selection};
-use poserefer_method::model::eval::{Decision, confidence};
+use poserefer_method::model::eval::{Decision, confidence, top_k};
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::marks::all_in;
 use poserefer_runtime::recent::Recent;
@@ -86,8 +86,9 @@ pub fn decision_of(d: &msg::Decision) -> Decision {
 #[derive(Debug, Default, Clone, Copy)]
 struct Tally {
     n: u64,
-    top1: u64,
-    top5: u64,
+    /// Sums of the decisions' top-k credit (fair ties: see [`Tallies::add`]).
+    top1: f64,
+    top5: f64,
 }
 
 /// Top-1 and top-5 counts per configuration and mode.
@@ -95,12 +96,29 @@ struct Tally {
 pub struct Tallies(BTreeMap<(String, String), Tally>);
 
 impl Tallies {
-    /// Counts one decision (`ranked`: object ids, best first) against its target.
-    pub fn add(&mut self, config: &str, mode: &str, ranked: &[String], target: &str) {
+    /// Counts one decision (`ranked`: object ids, best first; `scores`: theirs) against its
+    /// target, with fair ties as the offline evaluator counts them
+    /// (`poserefer_method::model::eval::top_k`): a target tied with others is in the top k at
+    /// its expected value under uniform tie-breaking, whatever order the ties are listed in.
+    pub fn add(
+        &mut self,
+        config: &str,
+        mode: &str,
+        ranked: &[String],
+        scores: &[f32],
+        target: &str,
+    ) {
         let t = self.0.entry((config.into(), mode.into())).or_default();
         t.n += 1;
-        t.top1 += u64::from(ranked.first().is_some_and(|r| r == target));
-        t.top5 += u64::from(ranked.iter().take(5).any(|r| r == target));
+        let at = ranked.iter().position(|r| r == target);
+        let credit = |k: usize| match at {
+            Some(i) if scores.len() == ranked.len() => top_k(scores, i, k),
+            // Without scores for every candidate, the listed order decides.
+            Some(i) => f64::from(u8::from(i < k)),
+            None => 0.0,
+        };
+        t.top1 += credit(1);
+        t.top5 += credit(5);
     }
 
     /// The results for a person: one row per configuration and mode.
@@ -296,7 +314,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut tallies = Tallies::default();
     for d in &before {
         let t = truth.get(&d.reference_id).map_or("", String::as_str);
-        tallies.add(&d.config, &d.mode, &d.ranked, t);
+        tallies.add(&d.config, &d.mode, &d.ranked, &d.scores, t);
         if let Some(m) = &mut missing {
             m.remove(&d.reference_id);
         }
@@ -344,7 +362,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             };
             if ledger.add(&line)? {
-                tallies.add(&line.config, &line.mode, &line.ranked, &target);
+                tallies.add(
+                    &line.config,
+                    &line.mode,
+                    &line.ranked,
+                    &line.scores,
+                    &target,
+                );
                 metrics.messages_in += 1;
                 if let Some(m) = &mut missing {
                     m.remove(&line.reference_id);
@@ -398,8 +422,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "without_ground_truth": unscored,
             "rows": tallies.0.iter().map(|((c, m), t)| serde_json::json!({
                 "config": c, "mode": m, "n": t.n,
-                "top1": 100.0 * t.top1 as f64 / t.n.max(1) as f64,
-                "top5": 100.0 * t.top5 as f64 / t.n.max(1) as f64,
+                "top1": 100.0 * t.top1 / t.n.max(1) as f64,
+                "top5": 100.0 * t.top5 / t.n.max(1) as f64,
             })).collect::<Vec<_>>(),
         }
     });
@@ -425,7 +449,7 @@ fn table(t: &BTreeMap<(String, String), Tally>, complete: bool) -> String {
         "top-5"
     );
     for ((c, m), x) in t {
-        let pct = |k: u64| 100.0 * k as f64 / x.n.max(1) as f64;
+        let pct = |k: f64| 100.0 * k / x.n.max(1) as f64;
         out.push_str(&format!(
             "  {c:<16} {m:<10} {:>7} {:>6.1}% {:>6.1}%\n",
             x.n,
@@ -448,8 +472,8 @@ fn report(t: &BTreeMap<(String, String), Tally>) -> String {
             format!(
                 "{c} {m}: n={} top1={:.1}% top5={:.1}%",
                 x.n,
-                100.0 * x.top1 as f64 / x.n.max(1) as f64,
-                100.0 * x.top5 as f64 / x.n.max(1) as f64
+                100.0 * x.top1 / x.n.max(1) as f64,
+                100.0 * x.top5 / x.n.max(1) as f64
             )
         })
         .collect::<Vec<_>>()

@@ -147,6 +147,8 @@ pub fn score_cue(
                 fold,
                 &[],
                 &u,
+                // TODO(schema 3): the cue's phrase.
+                &[],
             )
             .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
         rows.push((part.config.name.clone(), sc));

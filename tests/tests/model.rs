@@ -57,6 +57,11 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
             "2",
             "--epochs",
             "2",
+            "--realism",
+            poserefer_test_support::repo()
+                .join("method/tests/fixtures/mmconv_eval_sample_209.json")
+                .to_str()
+                .unwrap(),
             "--out",
             out.to_str().unwrap(),
         ]);
@@ -73,11 +78,14 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
             "T",
             "T_minilm",
             "MiniLM_zero_shot",
+            "MiniLM_zero_shot_phrase",
             "PT_nocat",
             "PT",
             "PT_minilm",
             "PT_minilm_both",
-            "PT_minilm_gated"
+            "PT_minilm_gated",
+            "T_anchored",
+            "PT_anchored"
         ]
     );
     // The recipe says what made the tables.
@@ -94,8 +102,14 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
         recipe["wall_s"].as_f64().is_some_and(|w| w > 0.0),
         "{recipe}"
     );
-    // The zero-shot baseline is the same for every seed: its sd is 0.
-    assert_eq!(rows["MiniLM_zero_shot"]["top1"]["std"].as_f64(), Some(0.0));
+    // The zero-shot baselines are the same for every seed: their sd is 0.
+    for z in ["MiniLM_zero_shot", "MiniLM_zero_shot_phrase"] {
+        assert_eq!(rows[z]["top1"]["std"].as_f64(), Some(0.0), "{z}");
+    }
+    assert!(
+        recipe["cpu_s"].as_f64().is_some_and(|c| c > 0.0),
+        "{recipe}"
+    );
     for (name, r) in rows {
         for k in ["top1", "top5"] {
             let m = r[k]["mean"].as_f64().unwrap();
@@ -160,11 +174,54 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
     let tests = tt["tests"].as_array().unwrap();
     assert_eq!(
         tests.len(),
-        6,
-        "the paper's four and the two the findings need"
+        10,
+        "the paper's four, the two the findings need and the anchored four"
     );
     let findings = read_json(&a.join("findings.json"));
-    assert_eq!(findings["findings"].as_array().unwrap().len(), 8);
+    assert_eq!(findings["findings"].as_array().unwrap().len(), 9);
+    assert!(
+        std::fs::read_to_string(a.join("findings.md"))
+            .unwrap()
+            .contains("| fusion ≥ each singleton per type and tier |")
+    );
+    // The realism check on the real records: both zero-shot baselines and the two trained
+    // text pathways, each seed's model trained on every room (in the bundle beside the folds).
+    let realism = read_json(&a.join("realism.json"));
+    let rows_r: Vec<&str> = realism["rows"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    assert_eq!(
+        rows_r,
+        [
+            "MiniLM_zero_shot",
+            "MiniLM_zero_shot_phrase",
+            "T_minilm",
+            "T_anchored"
+        ]
+    );
+    assert_eq!(
+        realism["rows"]["T_anchored"]["top1"]["per_seed"]
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+    assert!(
+        a.join("bundles/seed-0/T_anchored/all/text.safetensors")
+            .exists()
+    );
+    assert!(
+        !a.join("bundles/seed-0/PT_minilm/all").exists(),
+        "only the realism check's configurations get the all-rooms model"
+    );
+    assert!(
+        std::fs::read_to_string(a.join("realism.md"))
+            .unwrap()
+            .contains("| MiniLM zero-shot, the phrase (nothing trained) |")
+    );
     assert!(
         std::fs::read_to_string(a.join("findings.md"))
             .unwrap()
@@ -196,7 +253,13 @@ fn short_reproduction_has_the_tables_and_is_deterministic() {
         without_recipe(&b),
         "table1.json differs"
     );
-    for f in ["table2.json", "table3.json", "oracle.json", "ttests.json"] {
+    for f in [
+        "table2.json",
+        "table3.json",
+        "oracle.json",
+        "ttests.json",
+        "realism.json",
+    ] {
         assert_eq!(
             std::fs::read(a.join(f)).unwrap(),
             std::fs::read(b.join(f)).unwrap(),

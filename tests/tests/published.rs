@@ -147,6 +147,7 @@ fn the_reproductions_markdown_is_what_its_json_says() {
         "table3.json",
         "oracle.json",
         "ttests.json",
+        "realism.json",
     ] {
         std::fs::copy(dir.join(file), tmp.path().join(file))
             .unwrap_or_else(|e| panic!("{REPRODUCTION}/{file}: {e}"));
@@ -163,6 +164,7 @@ fn the_reproductions_markdown_is_what_its_json_says() {
         "oracle.md",
         "findings.md",
         "findings.json",
+        "realism.md",
     ] {
         let made = std::fs::read_to_string(tmp.path().join(file)).unwrap();
         let stored = std::fs::read_to_string(dir.join(file))

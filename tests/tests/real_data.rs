@@ -726,24 +726,28 @@ fn the_text_only_pipeline_decides_every_real_reference_as_eval_does() {
     }
 }
 
-/// The zero-shot MiniLM baseline (`eval --zero-shot`, issue 14's realism check) scores every
-/// real reference with text, without a bundle or beside one, and its decisions rank every
-/// candidate by the cosine of the utterance and the category name.
+/// The zero-shot MiniLM baselines (`eval --zero-shot`, the realism check's: of the utterance,
+/// and of the phrase) score every real reference with text, without a bundle or beside one,
+/// and their decisions rank every candidate by the cosine of the text and the category name.
 #[test]
 fn the_zero_shot_baseline_scores_every_real_reference_with_or_without_a_bundle() {
     let f = fixture();
     let alone = ok(&["eval", "--zero-shot", "--data", s(&f.real)]);
     let v: Value = serde_json::from_str(alone.stdout.trim()).unwrap();
     let results = v["results"].as_array().unwrap();
-    assert_eq!(results.len(), 1, "{v}");
-    let r = &results[0];
-    assert_eq!(r["config"], "MiniLM_zero_shot");
-    assert_eq!(r["n"].as_u64().unwrap() as usize, real_references(), "{r}");
-    let top1 = r["top1"].as_f64().unwrap();
-    assert!(
-        top1 > 100.0 / real_candidates() as f64 && top1 <= 100.0,
-        "zero-shot top-1 {top1}: not above chance on real exact references"
-    );
+    assert_eq!(results.len(), 2, "{v}");
+    for (r, name) in results
+        .iter()
+        .zip(["MiniLM_zero_shot", "MiniLM_zero_shot_phrase"])
+    {
+        assert_eq!(r["config"], name);
+        assert_eq!(r["n"].as_u64().unwrap() as usize, real_references(), "{r}");
+        let top1 = r["top1"].as_f64().unwrap();
+        assert!(
+            top1 > 100.0 / real_candidates() as f64 && top1 <= 100.0,
+            "zero-shot top-1 {top1}: not above chance on real exact references"
+        );
+    }
     let (summary, lines, _) = eval(
         f,
         "zero-shot-beside",
@@ -755,12 +759,19 @@ fn the_zero_shot_baseline_scores_every_real_reference_with_or_without_a_bundle()
         .iter()
         .map(|r| r["config"].as_str().unwrap())
         .collect();
-    assert_eq!(configs, ["T_minilm", "MiniLM_zero_shot"]);
+    assert_eq!(
+        configs,
+        ["T_minilm", "MiniLM_zero_shot", "MiniLM_zero_shot_phrase"]
+    );
     let zs: Vec<&Value> = lines
         .iter()
-        .filter(|d| d["config"] == "MiniLM_zero_shot")
+        .filter(|d| {
+            d["config"]
+                .as_str()
+                .is_some_and(|c| c.starts_with("MiniLM_zero_shot"))
+        })
         .collect();
-    assert_eq!(zs.len(), real_references());
+    assert_eq!(zs.len(), 2 * real_references());
     for d in zs {
         assert_eq!(
             d["ranked"].as_array().unwrap().len(),

@@ -80,6 +80,9 @@ pub fn write_markdown(dir: &std::path::Path) -> anyhow::Result<()> {
     write("table3.md", tables::grouped_md(&t3, "types"))?;
     write("oracle.md", oracle_md(&oracle, &tt))?;
     write("recipe.md", recipe_md(&t1))?;
+    if dir.join("ties.json").exists() {
+        write("ties.md", tables::ties_md(&read_json(dir, "ties.json")?))?;
+    }
     if dir.join("realism.json").exists() {
         let r = read_json(dir, "realism.json")?;
         write("realism.md", super::realism::realism_md(&r))?;
@@ -312,6 +315,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let t2 = tables::table2(prep, &seeds, &names);
     let t3 = tables::table3(prep, &seeds, &names);
     let oracle = tables::oracle(prep, &seeds);
+    let ties = tables::ties(prep, &seeds, &names);
     let tt = tables::ttests(prep, &seeds);
     let write = |name: &str, text: String| -> anyhow::Result<()> {
         let p = args.out.join(name);
@@ -322,6 +326,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     write("table3.json", serde_json::to_string_pretty(&t3)? + "\n")?;
     write("oracle.json", serde_json::to_string_pretty(&oracle)? + "\n")?;
     write("ttests.json", serde_json::to_string_pretty(&tt)? + "\n")?;
+    write("ties.json", serde_json::to_string_pretty(&ties)? + "\n")?;
     write_markdown(&args.out)?;
     poserefer_method::model::plots::write_all(&args.out, &t1, &t2, &t3)
         .context("writing the plots")?;

@@ -85,9 +85,9 @@ pub enum GateKind {
     Scalar,
     /// `a = sigmoid(w0 + w1 * g)`, g the gesture classifier's out-of-fold score.
     Gesture,
-    /// `a = sigmoid(w0 + w . e)`, e what the two pathways' own scores say of their confidence
-    /// on this reference ([`super::net::EVIDENCE`]): computable by fusion from the scores it
-    /// receives, so the pipeline serves it.
+    /// `a = sigmoid(w0 + w . e)`, e how far each pathway's best candidate stands out on this
+    /// reference ([`super::net::evidence`]): computable by fusion from the scores it receives,
+    /// so the pipeline serves it.
     Evidence,
 }
 
@@ -258,6 +258,7 @@ mod tests {
         let pt = ModelConfig::shipped("PT_anchored").unwrap().unwrap();
         assert_eq!(pt.text.unwrap().anchor, Anchor::ZeroShot);
         assert_eq!(pt.pose.unwrap().anchor, Anchor::None);
+        assert_eq!(pt.pose.unwrap().category, CategoryEmbedding::None);
         // The paper's configurations serialise as before (no anchor key).
         let m = ModelConfig::shipped("PT_minilm").unwrap().unwrap();
         assert!(!serde_json::to_string(&m).unwrap().contains("anchor"));

@@ -729,23 +729,22 @@ fn evidence_logit(w: &Tensor, e: &Tensor) -> Result<Tensor> {
 
 /// What the evidence gate reads of one reference, `[B, EVIDENCE]`, from the two pathways' raw
 /// scores `[B, n]` over the real candidates (`mask`): for the text pathway, then the pose
-/// pathway, the entropy of the softmax of its scores over the candidates divided by `ln n`
-/// (0: all its belief on one candidate; 1: it cannot tell them apart). A text pathway anchored
-/// on the cosine of "that lamp" is sure; on "that one" it is not, and there the paper's
-/// single gate let its z-normalised noise pull the fused ranking away from the pose pathway.
-/// Fusion computes the same from the scores it receives: nothing else is needed online. The
-/// evidence is an observation of the pathways, not a path for their gradients (detached).
-pub fn evidence(pose: &Tensor, text: &Tensor, mask: &Tensor) -> Result<Tensor> {
-    let h = |s: &Tensor| -> Result<Tensor> {
-        let s = s.detach();
-        let logp = candle_nn::ops::log_softmax(&masked(&s, mask)?, D::Minus1)?;
-        let plogp = logp.exp()?.mul(&logp)?.mul(mask)?;
-        let n = mask.sum_keepdim(1)?;
-        // ln n, and 1 where n = 1 (one candidate: nothing to tell apart, entropy 0).
-        let ln_n = n.log()?.maximum(1e-6)?;
-        plogp.sum_keepdim(1)?.neg()?.div(&ln_n)
+/// pathway, the largest of its z-normalised scores, how far its best candidate stands out
+/// from the rest in units of their spread (about 2 when a pathway's scores are noise over
+/// 45 candidates; about `sqrt(n - 1)` when one candidate stands alone; lower when it picks a
+/// group, as the text pathway does on "the chair" among six). A z-score, so the scale of a
+/// pathway's scores, free under z-normalised fusion, does not move it. The text pathway
+/// anchored on the cosine of "that lamp" stands out; on "that one" or "one of those" it does
+/// not, and there the paper's single gate let its z-normalised noise pull the fused ranking
+/// away from the pose pathway. Fusion computes the same from the scores it receives: nothing
+/// else is needed online. The evidence is an observation of the pathways, not a path for
+/// their gradients (detached).
+pub fn evidence(pose: &Tensor, text: &Tensor, mask: &Tensor, eps: f64) -> Result<Tensor> {
+    let standout = |s: &Tensor| -> Result<Tensor> {
+        let z = znorm(&s.detach(), mask, eps)?;
+        masked(&z, mask)?.max_keepdim(1)
     };
-    Tensor::cat(&[&h(text)?, &h(pose)?], 1)
+    Tensor::cat(&[&standout(text)?, &standout(pose)?], 1)
 }
 
 /// z-normalises scores over the real candidates of each sample: `(s - mean) / sqrt(var + eps)`,
@@ -912,7 +911,7 @@ impl PoseRefer {
                     Some(g) => {
                         let e = match (g.kind, &zp, &zt) {
                             (GateKind::Evidence, Some(p), Some(t)) => {
-                                Some(evidence(p, t, &batch.mask)?)
+                                Some(evidence(p, t, &batch.mask, self.znorm_eps)?)
                             }
                             _ => None,
                         };

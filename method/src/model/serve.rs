@@ -303,6 +303,16 @@ impl ServedPart {
             })
     }
 
+    /// Whether the part reads the referring phrase (an anchored text pathway): a stage embeds
+    /// the phrase only then.
+    pub fn reads_phrase(&self) -> bool {
+        self.part == Part::Text
+            && self
+                .config
+                .text
+                .is_some_and(|t| t.anchor != super::config::Anchor::None)
+    }
+
     /// Whether the part can take categories the bundle never saw: its pathway's category
     /// table is the frozen MiniLM vectors of the names (or it has none).
     pub fn takes_unseen(&self) -> bool {
@@ -398,7 +408,7 @@ impl ServedPart {
                 let gate = || match (g, &p, &t) {
                     // The offline model's own gate, on what the offline model reads.
                     (Some(g), Some(p), Some(t)) if g.kind == GateKind::Evidence => {
-                        g.alpha_of_evidence(&evidence(p, t, &mask)?)
+                        g.alpha_of_evidence(&evidence(p, t, &mask, self.znorm_eps)?)
                     }
                     (Some(g), _, _) => candle_nn::ops::sigmoid(&g.w.as_tensor().reshape((1, 1))?),
                     _ => candle_core::bail!("the gate of {} was not loaded", self.config.name),
@@ -580,4 +590,113 @@ pub fn load_fusion(
         models: Vec::new(),
         znorm_eps: manifest.training.znorm_eps,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::model::bundle::{ConfigEntry, DataInfo, FORMAT, save_model};
+    use crate::model::config::TrainingConfig;
+    use std::collections::BTreeMap;
+
+    /// What the stages compute from a bundle (the pose and text parts' raw scores, then
+    /// fusion's gate on them) is the offline model's forward on the same reference, bit for
+    /// bit, for the anchored configurations (the evidence gate reads the scores themselves).
+    #[test]
+    fn served_parts_fuse_to_the_offline_models_bits_for_the_anchored_configurations() {
+        let dev = Device::Cpu;
+        let tc = TrainingConfig::shipped().unwrap();
+        let c = 6;
+        let vectors = Tensor::randn(0f32, 1.0, (c, TEXT_DIM), &dev).unwrap();
+        for name in ["PT_anchored", "T_anchored", "PT_minilm"] {
+            let dir = tempfile::tempdir().unwrap();
+            let cfg = ModelConfig::shipped(name).unwrap().unwrap();
+            let mut model = PoseRefer::new(&cfg, &tc, &vectors, 7).unwrap();
+            // Move every parameter off its start (a zero last layer, a zero gate) so the test
+            // sees each of them.
+            for (_, v) in model.vars() {
+                let t = v.as_tensor();
+                v.set(&(t + Tensor::randn(0f32, 0.3, t.shape(), &dev).unwrap()).unwrap())
+                    .unwrap();
+            }
+            let parts = save_model(&model, &dir.path().join("m")).unwrap();
+            let mut configs = BTreeMap::new();
+            configs.insert(
+                name.to_string(),
+                ConfigEntry {
+                    config: cfg.clone(),
+                    models: vec![ModelEntry {
+                        held_out: Some("R".into()),
+                        dir: "m".into(),
+                        parts,
+                    }],
+                },
+            );
+            let mut manifest = Manifest {
+                format: FORMAT.into(),
+                bundle_id: String::new(),
+                seed: 0,
+                training: tc.clone(),
+                data: DataInfo {
+                    dataset: "t".into(),
+                    root: ".".into(),
+                    hash: String::new(),
+                    rooms: vec!["R".into()],
+                },
+                minilm_sha256: String::new(),
+                code_version: String::new(),
+                categories: (0..c).map(|i| format!("c{i}")).collect(),
+                configs,
+            };
+            manifest.seal();
+            manifest.write(dir.path()).unwrap();
+            model.freeze().unwrap();
+            let n = 5;
+            let cats = vec![0u32, 3, 3, 5, 1];
+            let features: Vec<f32> = Tensor::randn(0f32, 1.0, n * POSE_FEATURES, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let utt: Vec<f32> = Tensor::randn(0f32, 1.0, TEXT_DIM, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let phrase: Vec<f32> = Tensor::randn(0f32, 1.0, TEXT_DIM, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let batch = batch_of_one(n, &features, &utt, &phrase, &cats).unwrap();
+            let offline: Vec<f32> = masked(
+                &model.forward(&batch, Mode::Fused, None).unwrap().logits,
+                &batch.mask,
+            )
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+            let r = Reference {
+                room: "R",
+                categories: &cats,
+            };
+            let pose = cfg.uses_pose().then(|| {
+                load_part(dir.path(), &manifest, name, Part::Pose)
+                    .unwrap()
+                    .score(r, None, &features, &[], &[])
+                    .unwrap()
+            });
+            let text = load_part(dir.path(), &manifest, name, Part::Text)
+                .unwrap()
+                .score(r, None, &[], &utt, &phrase)
+                .unwrap();
+            let (online, mode) = load_fusion(dir.path(), &manifest, name)
+                .unwrap()
+                .fuse("R", None, pose.as_deref(), Some(&text))
+                .unwrap()
+                .unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&online), bits(&offline), "{name} ({mode:?})");
+        }
+    }
 }

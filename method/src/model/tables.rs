@@ -222,6 +222,85 @@ pub fn oracle(prep: &Prepared, seeds: &[SeedScores]) -> Value {
     json!({"pose_model": "P", "text_model": "T_minilm", "pointing_tiers": ["T1", "T2", "T5"], "top1": ms(mean_std(&per_seed)), "per_seed": per_seed})
 }
 
+/// Top-1 when ties go to the candidate listed first in the scene file: the rule before fair
+/// ties (issue 29), kept only to say what fair ties changed.
+fn scene_order_top1(scores: &[f32], target: usize) -> f64 {
+    let Some(&t) = scores.get(target) else {
+        return 0.0;
+    };
+    let beaten = scores
+        .iter()
+        .enumerate()
+        .any(|(i, &s)| s > t || (s == t && i < target));
+    f64::from(u8::from(!beaten))
+}
+
+/// What fair ties changed: per configuration, top-1 (%, mean ± sd over seeds) with ties
+/// counted at their expected value (what every table counts) and with ties going to the
+/// candidate the scene file lists first (the rule before), and the share of references whose
+/// target ties with another candidate at the top.
+pub fn ties(prep: &Prepared, seeds: &[SeedScores], configs: &[String]) -> Value {
+    let mut rows = serde_json::Map::new();
+    for c in configs {
+        let (mut fair, mut first, mut tied) = (Vec::new(), Vec::new(), Vec::new());
+        for sc in seeds.iter().filter_map(|s| s.by_config.get(c)) {
+            let mut f = Vec::new();
+            let mut o = Vec::new();
+            let mut t = Vec::new();
+            for s in sc {
+                let target = prep.samples[s.sample].target;
+                f.push(if c == "Random" {
+                    random_hit(s.scores.len(), 1)
+                } else {
+                    top_k(&s.scores, target, 1)
+                });
+                o.push(if c == "Random" {
+                    random_hit(s.scores.len(), 1)
+                } else {
+                    scene_order_top1(&s.scores, target)
+                });
+                let best = s.scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let at_top = s.scores.get(target).is_some_and(|&x| x == best)
+                    && s.scores.iter().filter(|&&x| x == best).count() > 1;
+                t.push(f64::from(u8::from(at_top && c != "Random")));
+            }
+            fair.push(pct(&f));
+            first.push(pct(&o));
+            tied.push(pct(&t));
+        }
+        rows.insert(
+            c.clone(),
+            json!({"fair": ms(mean_std(&fair)), "scene_order": ms(mean_std(&first)),
+                   "target_tied_at_top": ms(mean_std(&tied))}),
+        );
+    }
+    json!({"rows": rows, "rule": "fair: a target tied with others counts (k - above) / tied, clamped to [0, 1]; scene_order: the first tied candidate in the scene file's order wins (the rule before issue 29)"})
+}
+
+/// Markdown of [`ties`].
+pub fn ties_md(t: &Value) -> String {
+    let mut s = String::from(
+        "| configuration | top-1, fair ties (%) | top-1, ties to the scene file's first (%) | change | target tied at the top (% of references) |\n|---|---|---|---|---|\n",
+    );
+    if let Some(rows) = t["rows"].as_object() {
+        for (name, r) in rows {
+            let d = r["fair"]["mean"]
+                .as_f64()
+                .zip(r["scene_order"]["mean"].as_f64());
+            s += &format!(
+                "| {name} | {} | {} | {} | {} |\n",
+                fmt(&r["fair"]),
+                fmt(&r["scene_order"]),
+                d.map_or("–".into(), |(a, b)| format!("{:+.1}", a - b)),
+                r["target_tied_at_top"]["mean"]
+                    .as_f64()
+                    .map_or("–".into(), |x| format!("{x:.1}"))
+            );
+        }
+    }
+    s
+}
+
 /// The name the singleton oracle takes in the t-tests.
 pub const ORACLE: &str = "oracle";
 

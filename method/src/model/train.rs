@@ -536,17 +536,32 @@ mod tests {
         assert_ne!(moved[0].scores, scored[0].scores, "training moved nothing");
     }
 
-    /// The evidence gate starts at one half whatever the evidence, which lies in [0, 1]: 1
-    /// for scores that cannot tell the candidates apart, near 0 for one far above the rest.
+    /// The evidence gate starts at one half whatever the evidence: how far each pathway's best
+    /// candidate stands out, in z units over the real candidates (the scale of the scores does
+    /// not move it).
     #[test]
-    fn the_evidence_gate_starts_at_a_half_and_its_evidence_is_a_normalised_entropy() {
+    fn the_evidence_gate_starts_at_a_half_and_its_evidence_is_the_best_z_score() {
         use crate::model::net::evidence;
         let flat = Tensor::new(&[[1f32, 1.0, 1.0, 7.0]], &Device::Cpu).unwrap();
         let sure = Tensor::new(&[[0f32, 40.0, 0.0, -3.0]], &Device::Cpu).unwrap();
+        let sure_scaled = Tensor::new(&[[0f32, 4.0, 0.0, -9.0]], &Device::Cpu).unwrap();
         let mask = Tensor::new(&[[1f32, 1.0, 1.0, 0.0]], &Device::Cpu).unwrap();
-        let e: Vec<Vec<f32>> = evidence(&sure, &flat, &mask).unwrap().to_vec2().unwrap();
-        // Text (flat over the three real candidates) first, then pose (sure).
-        assert!((e[0][0] - 1.0).abs() < 1e-5 && e[0][1] < 1e-5, "{e:?}");
+        let e: Vec<Vec<f32>> = evidence(&sure, &flat, &mask, 1e-5)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        // Text (the same over the three real candidates) first: 0; then pose: one of three
+        // stands out by sqrt(2).
+        assert!(e[0][0].abs() < 1e-3, "{e:?}");
+        assert!((e[0][1] - 2f32.sqrt()).abs() < 1e-3, "{e:?}");
+        let e2: Vec<Vec<f32>> = evidence(&sure_scaled, &flat, &mask, 1e-5)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        assert!(
+            (e2[0][1] - e[0][1]).abs() < 1e-3,
+            "scale-free: {e:?} {e2:?}"
+        );
         let prep = toy();
         let cats = category_tensor(&prep).unwrap();
         let cfg = ModelConfig::shipped("PT_anchored").unwrap().unwrap();

@@ -12,9 +12,10 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 
 use super::bundle::{BundleError, Manifest, ModelEntry};
-use super::config::{CategoryEmbedding, ModelConfig, ModelKind};
+use super::config::{CategoryEmbedding, GateKind, ModelConfig, ModelKind};
 use super::net::{
-    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, fuse, masked,
+    Batch, Gate, Mode, POSE_FEATURES, PosePathway, PoseRefer, TEXT_DIM, TextPathway, evidence,
+    fuse, masked,
 };
 
 /// A part of a model, in its own file.
@@ -188,8 +189,10 @@ fn load_one(
                 Some(PosePathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
         }
         (Part::Text, Some(c)) => {
-            model.text =
-                Some(TextPathway::new(c, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?);
+            let anchor = cfg.text.map(|t| t.anchor).unwrap_or_default();
+            model.text = Some(
+                TextPathway::new(c, anchor, tc, n, &frozen, &mut rng).map_err(tensor_err(&dir))?,
+            );
         }
         _ => model.gate = Some(Gate::new(cfg.gate).map_err(tensor_err(&dir))?),
     }
@@ -300,6 +303,16 @@ impl ServedPart {
             })
     }
 
+    /// Whether the part reads the referring phrase (an anchored text pathway): a stage embeds
+    /// the phrase only then.
+    pub fn reads_phrase(&self) -> bool {
+        self.part == Part::Text
+            && self
+                .config
+                .text
+                .is_some_and(|t| t.anchor != super::config::Anchor::None)
+    }
+
     /// Whether the part can take categories the bundle never saw: its pathway's category
     /// table is the frozen MiniLM vectors of the names (or it has none).
     pub fn takes_unseen(&self) -> bool {
@@ -321,17 +334,21 @@ impl ServedPart {
     }
 
     /// The pathway's raw scores of one reference's candidates. `features`: `n x 6`
-    /// affordance features (pose part); `utterance`: the 384-D embedding (text part).
+    /// affordance features (pose part); `utterance` and `phrase`: the 384-D embeddings of the
+    /// utterance and of the phrase (else the utterance again; `prepare::anchor_text`) for the
+    /// text part (the phrase is read by anchored pathways only; empty: the utterance's).
     pub fn score(
         &self,
         r: Reference<'_>,
         fold: Option<&str>,
         features: &[f32],
         utterance: &[f32],
+        phrase: &[f32],
     ) -> Result<Vec<f32>, ServeError> {
         let n = r.categories.len();
         let model = self.model_for(r.room, fold)?;
-        let batch = batch_of_one(n, features, utterance, r.categories)?;
+        let phrase = if phrase.is_empty() { utterance } else { phrase };
+        let batch = batch_of_one(n, features, utterance, phrase, r.categories)?;
         let s = match (self.part, &model.pose, &model.text) {
             (Part::Pose, Some(p), _) => p.forward(&batch, &mut None)?,
             (Part::Text, _, Some(t)) => t.forward(&batch, &mut None)?,
@@ -375,7 +392,7 @@ impl ServedPart {
                 let (p, t) = (p.map(row).transpose()?, t.map(row).transpose()?);
                 let mask = Tensor::ones((1, n), DType::F32, &Device::Cpu)?;
                 // The gate is needed only when both pathways scored; its errors stay typed.
-                let w = match (&p, &t) {
+                let g = match (&p, &t) {
                     (Some(_), Some(_)) => {
                         let model = self.model_for(room, fold)?;
                         let Some(gate) = &model.gate else {
@@ -384,13 +401,17 @@ impl ServedPart {
                                 part: "gate",
                             });
                         };
-                        Some(gate.w.as_tensor().reshape((1, 1))?)
+                        Some(gate)
                     }
                     _ => None,
                 };
-                let gate = || match &w {
-                    Some(w) => candle_nn::ops::sigmoid(w),
-                    None => candle_core::bail!("the gate of {} was not loaded", self.config.name),
+                let gate = || match (g, &p, &t) {
+                    // The offline model's own gate, on what the offline model reads.
+                    (Some(g), Some(p), Some(t)) if g.kind == GateKind::Evidence => {
+                        g.alpha_of_evidence(&evidence(p, t, &mask, self.znorm_eps)?)
+                    }
+                    (Some(g), _, _) => candle_nn::ops::sigmoid(&g.w.as_tensor().reshape((1, 1))?),
+                    _ => candle_core::bail!("the gate of {} was not loaded", self.config.name),
                 };
                 match fuse(p.as_ref(), t.as_ref(), &mask, gate, self.znorm_eps)? {
                     Some((logits, _, mode)) => {
@@ -403,9 +424,13 @@ impl ServedPart {
         })
     }
 
-    /// The gate `a = sigmoid(w)` of the model serving `room`, for fused configurations.
+    /// The gate `a = sigmoid(w)` of the model serving `room`, for fused configurations with
+    /// a scalar gate (an evidence gate's depends on the reference: `None`).
     pub fn alpha(&self, room: &str, fold: Option<&str>) -> Option<f32> {
         let g = self.model_for(room, fold).ok()?.gate.as_ref()?;
+        if g.kind != GateKind::Scalar {
+            return None;
+        }
         let w: f32 = g.w.as_tensor().flatten_all().ok()?.to_vec1::<f32>().ok()?[0];
         Some(1.0 / (1.0 + (-w).exp()))
     }
@@ -415,6 +440,7 @@ fn batch_of_one(
     n: usize,
     features: &[f32],
     utterance: &[f32],
+    phrase: &[f32],
     categories: &[u32],
 ) -> Result<Batch, ServeError> {
     let dev = Device::Cpu;
@@ -440,9 +466,21 @@ fn batch_of_one(
             want: TEXT_DIM,
         });
     };
+    let phrase = if phrase.is_empty() {
+        utterance.clone()
+    } else if phrase.len() == TEXT_DIM {
+        phrase.to_vec()
+    } else {
+        return Err(ServeError::Shape {
+            what: "phrase embedding",
+            got: phrase.len(),
+            want: TEXT_DIM,
+        });
+    };
     Ok(Batch {
         features: Tensor::from_vec(features, (1, n, POSE_FEATURES), &dev)?,
         utterance: Tensor::from_vec(utterance, (1, TEXT_DIM), &dev)?,
+        phrase: Tensor::from_vec(phrase, (1, TEXT_DIM), &dev)?,
         categories: Tensor::from_slice(categories, n, &dev)?,
         mask: Tensor::ones((1, n), DType::F32, &dev)?,
         targets: Tensor::zeros(1, DType::U32, &dev)?,
@@ -552,4 +590,113 @@ pub fn load_fusion(
         models: Vec::new(),
         znorm_eps: manifest.training.znorm_eps,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::model::bundle::{ConfigEntry, DataInfo, FORMAT, save_model};
+    use crate::model::config::TrainingConfig;
+    use std::collections::BTreeMap;
+
+    /// What the stages compute from a bundle (the pose and text parts' raw scores, then
+    /// fusion's gate on them) is the offline model's forward on the same reference, bit for
+    /// bit, for the anchored configurations (the evidence gate reads the scores themselves).
+    #[test]
+    fn served_parts_fuse_to_the_offline_models_bits_for_the_anchored_configurations() {
+        let dev = Device::Cpu;
+        let tc = TrainingConfig::shipped().unwrap();
+        let c = 6;
+        let vectors = Tensor::randn(0f32, 1.0, (c, TEXT_DIM), &dev).unwrap();
+        for name in ["PT_anchored", "T_anchored", "PT_minilm"] {
+            let dir = tempfile::tempdir().unwrap();
+            let cfg = ModelConfig::shipped(name).unwrap().unwrap();
+            let mut model = PoseRefer::new(&cfg, &tc, &vectors, 7).unwrap();
+            // Move every parameter off its start (a zero last layer, a zero gate) so the test
+            // sees each of them.
+            for (_, v) in model.vars() {
+                let t = v.as_tensor();
+                v.set(&(t + Tensor::randn(0f32, 0.3, t.shape(), &dev).unwrap()).unwrap())
+                    .unwrap();
+            }
+            let parts = save_model(&model, &dir.path().join("m")).unwrap();
+            let mut configs = BTreeMap::new();
+            configs.insert(
+                name.to_string(),
+                ConfigEntry {
+                    config: cfg.clone(),
+                    models: vec![ModelEntry {
+                        held_out: Some("R".into()),
+                        dir: "m".into(),
+                        parts,
+                    }],
+                },
+            );
+            let mut manifest = Manifest {
+                format: FORMAT.into(),
+                bundle_id: String::new(),
+                seed: 0,
+                training: tc.clone(),
+                data: DataInfo {
+                    dataset: "t".into(),
+                    root: ".".into(),
+                    hash: String::new(),
+                    rooms: vec!["R".into()],
+                },
+                minilm_sha256: String::new(),
+                code_version: String::new(),
+                categories: (0..c).map(|i| format!("c{i}")).collect(),
+                configs,
+            };
+            manifest.seal();
+            manifest.write(dir.path()).unwrap();
+            model.freeze().unwrap();
+            let n = 5;
+            let cats = vec![0u32, 3, 3, 5, 1];
+            let features: Vec<f32> = Tensor::randn(0f32, 1.0, n * POSE_FEATURES, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let utt: Vec<f32> = Tensor::randn(0f32, 1.0, TEXT_DIM, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let phrase: Vec<f32> = Tensor::randn(0f32, 1.0, TEXT_DIM, &dev)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let batch = batch_of_one(n, &features, &utt, &phrase, &cats).unwrap();
+            let offline: Vec<f32> = masked(
+                &model.forward(&batch, Mode::Fused, None).unwrap().logits,
+                &batch.mask,
+            )
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+            let r = Reference {
+                room: "R",
+                categories: &cats,
+            };
+            let pose = cfg.uses_pose().then(|| {
+                load_part(dir.path(), &manifest, name, Part::Pose)
+                    .unwrap()
+                    .score(r, None, &features, &[], &[])
+                    .unwrap()
+            });
+            let text = load_part(dir.path(), &manifest, name, Part::Text)
+                .unwrap()
+                .score(r, None, &[], &utt, &phrase)
+                .unwrap();
+            let (online, mode) = load_fusion(dir.path(), &manifest, name)
+                .unwrap()
+                .fuse("R", None, pose.as_deref(), Some(&text))
+                .unwrap()
+                .unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&online), bits(&offline), "{name} ({mode:?})");
+        }
+    }
 }

@@ -181,6 +181,7 @@ fn a_python_source_at_full_speed_loses_no_frame_to_a_slow_rust_reader() {
             zenoh_connect: Vec::new(),
             zenoh_listen: Vec::new(),
             tls_dir: None,
+            zenoh_client: false,
         },
     )
     .unwrap();
@@ -377,6 +378,7 @@ fn a_stage_sees_the_python_node_alive_and_then_dead_when_it_is_killed() {
             zenoh_connect: Vec::new(),
             zenoh_listen: Vec::new(),
             tls_dir: None,
+            zenoh_client: false,
         },
     )
     .unwrap();

@@ -86,8 +86,11 @@ impl ToJson for ReferenceCue {
             "phrase_start_s": self.phrase_start_s,
             "phrase_end_s": self.phrase_end_s,
             "utterance": text,
+            "phrase": self.phrase.as_str(),
             "words": self.words[..n].iter().map(|w| json!({
                 "word": text.get(w.start_byte as usize..w.end_byte as usize).unwrap_or(""),
+                "start_byte": w.start_byte,
+                "end_byte": w.end_byte,
                 "start_s": w.start_s,
                 "end_s": w.end_s,
             })).collect::<Vec<_>>(),

@@ -2,7 +2,10 @@
 //! Live in the lab (issue 27), as real processes:
 //! - a scene always arrives: the text-only pipeline on many motionless recordings over several
 //!   rooms, at full speed, decides every reference from its scene, as `eval` does;
-//! - what flows on a running pipeline: `poserefer topic list | echo | hz`.
+//! - what flows on a running pipeline: `poserefer topic list | echo | hz`;
+//! - a lab's Python sources and listener (`examples/live_source.py`, `examples/listener.py`)
+//!   with `launch/live.toml`: one session streamed in real time with wall-clock event times
+//!   is decided as `eval` decides it, and the listener prints every decision as it comes.
 //!
 //! One stand-in dataset of many short recordings (and a copy without its motion) and one text bundle (1 epoch: the
 //! comparisons do not need a good model) are made once for the file. Every process runs
@@ -80,7 +83,15 @@ fn fixture() -> &'static Fixture {
         copy_dir(&standin, &motionless, "motion");
         let bundle = root.join("bundle");
         let mut c = poserefer();
-        c.args(["train", "--config", "T_minilm", "--epochs", "1", "--data"])
+        c.args([
+            "train",
+            "--config",
+            "T_minilm",
+            "PT_minilm",
+            "--epochs",
+            "1",
+            "--data",
+        ])
             .arg(&standin)
             .arg("--out")
             .arg(&bundle);
@@ -286,4 +297,109 @@ fn topic_list_echo_and_hz_show_what_flows_on_a_running_pipeline() {
         String::from_utf8_lossy(&o.stderr)
     );
     l.stop();
+}
+
+/// The lab's path (issue 27): `launch/live.toml` (pose and speech external) with the two
+/// Python examples. `examples/live_source.py` streams one recording, exported by `poserefer
+/// data session`, in real time with this host's wall clock as event times, standing in for
+/// both replays; `examples/listener.py` prints each decision as it comes. Every reference of
+/// the recording is decided once, fused, as `eval` decides it (the same ranking, scores within
+/// the online tolerance), and the listener printed each with its mode and top three.
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decisions() {
+    let f = fixture();
+    let python = poserefer_test_support::python::python_with_poserefer()
+        .unwrap_or_else(|e| panic!("no Python with the poserefer package: {e}"));
+    let recording = "hsi_1_0710_209_001";
+    let session = f.root.join("session.jsonl");
+    let mut c = poserefer();
+    c.args(["data", "session"])
+        .arg(&f.standin)
+        .args(["--recording", recording, "--out"])
+        .arg(&session);
+    ok(&run(c, Duration::from_secs(120)), "data session");
+    // Offline: eval's decisions of that recording.
+    let all = f.root.join("live-eval.jsonl");
+    let mut c = poserefer();
+    c.args(["eval", "--bundle"])
+        .arg(&f.bundle)
+        .arg("--data")
+        .arg(&f.standin)
+        .args(["--config", "PT_minilm", "--model", "loro", "--decisions-out"])
+        .arg(&all);
+    ok(&run(c, Duration::from_secs(900)), "eval");
+    let offline: BTreeMap<String, Value> = decision_lines(&all)
+        .into_iter()
+        .filter(|d| d["recording_id"] == recording)
+        .map(|d| (d["reference_id"].as_str().unwrap().to_string(), d))
+        .collect();
+    assert!(offline.len() >= 3, "{} references", offline.len());
+
+    let pipeline = unique_pipeline("live");
+    let out = f.root.join("live-online.jsonl");
+    let mut c = poserefer();
+    c.arg("launch")
+        .arg(repo().join("launch/live.toml"))
+        .args(["--pipeline", &pipeline, "--speed", "1", "--until-done"])
+        .args(["--config", "PT_minilm", "--bundle"])
+        .arg(&f.bundle)
+        .arg("--decisions-out")
+        .arg(&out)
+        .arg("--log-dir")
+        .arg(f.root.join("live-logs"));
+    let mut l = Stoppable::spawn(c, &f.root, &pipeline);
+    let mut lc = std::process::Command::new(&python);
+    lc.arg(repo().join("examples/listener.py"))
+        .args(["--pipeline", &pipeline, "--json", "--count"])
+        .arg(offline.len().to_string())
+        .args(["--timeout", "600"]);
+    let mut listener = Stoppable::spawn(lc, &f.root, &format!("{pipeline}-listener"));
+    let mut sc = std::process::Command::new(&python);
+    sc.arg(repo().join("examples/live_source.py"))
+        .arg(&session)
+        .args(["--pipeline", &pipeline, "--end-stream", "--wait-s", "120"]);
+    let mut source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
+    let status = l.wait(Duration::from_secs(600));
+    let source_status = source.wait(Duration::from_secs(60));
+    let listener_status = listener.wait(Duration::from_secs(60));
+    let err = l.stderr_text();
+    assert!(
+        status.success(),
+        "launch failed:\n{err}\nsource:\n{}",
+        source.stderr_text()
+    );
+    assert!(source_status.success(), "source:\n{}", source.stderr_text());
+    assert!(err.contains("pose-replay (external) came"), "{err}");
+    assert!(err.contains("speech-replay (external) came"), "{err}");
+
+    let online = decision_lines(&out);
+    assert_eq!(online.len(), offline.len(), "one line per reference:\n{err}");
+    for d in &online {
+        let id = d["reference_id"].as_str().unwrap();
+        let o = offline
+            .get(id)
+            .unwrap_or_else(|| panic!("{id}: not one of eval's"));
+        assert_eq!(d["mode"], "fused", "{id}: {d}");
+        assert_eq!(d["ranked"], o["ranked"], "{id}: online ranks differ from eval's");
+    }
+    // The listener printed each decision as it came: the reference, the mode, the top three.
+    assert!(listener_status.success(), "listener:\n{}", listener.stderr_text());
+    let printed: Vec<Value> = listener
+        .stdout_text()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect();
+    assert_eq!(printed.len(), offline.len(), "{printed:?}");
+    for p in &printed {
+        let id = p["reference_id"].as_str().unwrap();
+        let o = &offline[id];
+        assert_eq!(p["mode"], "fused", "{p}");
+        let top3: Vec<&Value> = o["ranked"].as_array().unwrap().iter().take(3).collect();
+        assert_eq!(
+            p["top3"].as_array().unwrap().iter().collect::<Vec<_>>(),
+            top3,
+            "{id}"
+        );
+    }
 }

@@ -70,6 +70,8 @@ fn fixture() -> &'static Fixture {
             "--config",
             "PT_minilm",
             "PT",
+            "PT_anchored",
+            "T_anchored",
             "--epochs",
             "1",
             "--data",
@@ -193,6 +195,21 @@ fn launch_file(
     out: &Path,
     extra: &[&str],
 ) -> Stoppable {
+    launch_config(f, file, pipeline, data, speed, out, "PT_minilm", extra)
+}
+
+/// [`launch_file`] under configuration `config` (the text-encoder's and fusion's).
+#[allow(clippy::too_many_arguments)]
+fn launch_config(
+    f: &Fixture,
+    file: &Path,
+    pipeline: &str,
+    data: &Path,
+    speed: &str,
+    out: &Path,
+    config: &str,
+    extra: &[&str],
+) -> Stoppable {
     let mut c = poserefer();
     c.arg("launch")
         .arg(file)
@@ -202,7 +219,7 @@ fn launch_file(
             "--speed",
             speed,
             "--config",
-            "PT_minilm",
+            config,
         ])
         .arg("--data")
         .arg(data)
@@ -214,6 +231,43 @@ fn launch_file(
         .arg(out.with_extension("logs"))
         .args(extra);
     Stoppable::spawn(c, &f.root, pipeline)
+}
+
+/// The anchored configurations (issue 29) online equal offline: T_anchored (the text pathway
+/// alone, reading the cue's phrase) and PT_anchored (fusion's evidence gate reads the two
+/// pathways' scores), on the short data at full speed.
+#[test]
+fn the_anchored_configurations_online_equal_offline() {
+    let f = fixture();
+    let local = poserefer_test_support::repo().join("launch/local.toml");
+    for (config, mode) in [("T_anchored", "text_only"), ("PT_anchored", "fused")] {
+        let offline = eval(f, &f.short, config, false);
+        let out = f.root.join(format!("anchored-{config}.jsonl"));
+        let mut l = launch_config(
+            f,
+            &local,
+            &unique_pipeline("e2e-anch"),
+            &f.short,
+            "0",
+            &out,
+            config,
+            &["--until-done"],
+        );
+        let status = l.wait(Duration::from_secs(600));
+        assert!(status.success(), "launch failed:\n{}", l.stderr_text());
+        let online = lines(&out);
+        assert_eq!(
+            online.keys().collect::<Vec<_>>(),
+            offline.keys().collect::<Vec<_>>(),
+            "{config}: the online references are not the offline ones"
+        );
+        assert!(!online.is_empty());
+        for (id, d) in &online {
+            assert_eq!(d["mode"], mode, "{config} {id}");
+            assert_eq!(d["config"], config, "{id}");
+            same(d, &offline[id]);
+        }
+    }
 }
 
 #[test]
@@ -364,14 +418,22 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
         &l,
         "pose only while the text-encoder is down",
     );
-    ctl(&pipeline, &["start", "text-encoder", "--set", "config=PT"]);
+    // Swapped to the anchored configuration (issue 29): the affordance already serves its
+    // pose part, fusion its evidence gate.
+    ctl(
+        &pipeline,
+        &["start", "text-encoder", "--set", "config=PT_anchored"],
+    );
     let status = l.wait(Duration::from_secs(600));
     assert!(status.success(), "launch failed:\n{}", l.stderr_text());
     let online = lines(&out);
-    let fused_pt = online.values().filter(|v| mode("fused", "PT")(v)).count();
+    let fused_pt = online
+        .values()
+        .filter(|v| mode("fused", "PT_anchored")(v))
+        .count();
     assert!(
         fused_pt >= 5,
-        "{fused_pt} fused decisions under PT after the restart"
+        "{fused_pt} fused decisions under PT_anchored after the restart"
     );
     // Every decision is the offline one of its own configuration and mode.
     let offline: BTreeMap<(&str, &str), BTreeMap<String, Value>> = [
@@ -383,8 +445,14 @@ fn swap_and_ablate_by_restarting_the_text_encoder() {
             ("PT_minilm", "pose_only"),
             eval(f, &f.standin, "PT_minilm", true),
         ),
-        (("PT", "fused"), eval(f, &f.standin, "PT", false)),
-        (("PT", "pose_only"), eval(f, &f.standin, "PT", true)),
+        (
+            ("PT_anchored", "fused"),
+            eval(f, &f.standin, "PT_anchored", false),
+        ),
+        (
+            ("PT_anchored", "pose_only"),
+            eval(f, &f.standin, "PT_anchored", true),
+        ),
     ]
     .into_iter()
     .collect();

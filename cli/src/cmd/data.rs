@@ -12,6 +12,10 @@ use poserefer_method::gesture;
 pub enum DataCommand {
     /// Validate a dataset and print one JSON summary (exits non-zero on malformed data).
     Check(CheckArgs),
+    /// One recording as the live sources of a lab would send it, as JSON lines: its scene,
+    /// every frame and every cue (with its ground truth), exactly as the replays build them.
+    /// `examples/live_source.py` streams such a file in real time.
+    Session(super::session::SessionArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -32,6 +36,7 @@ pub fn run(cmd: DataCommand) -> anyhow::Result<ExitCode> {
             println!("{}", serde_json::to_string(&v)?);
             Ok(ExitCode::SUCCESS)
         }
+        DataCommand::Session(args) => super::session::run(&args).map(|()| ExitCode::SUCCESS),
     }
 }
 

@@ -14,6 +14,7 @@ pub mod realism;
 pub mod replay;
 pub mod reproduce;
 pub mod run;
+pub mod session;
 pub mod show;
 pub mod stage;
 pub mod synth;

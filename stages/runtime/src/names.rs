@@ -391,7 +391,7 @@ mod tests {
         let scene = topics::info("scene").unwrap_or_else(|| panic!("no scene"));
         assert_eq!(
             (scene.type_name, scene.latched, scene.lossy, scene.history),
-            ("poserefer/SceneGraph/v2", true, true, 8)
+            ("poserefer/SceneGraph/v2", true, false, 8)
         );
     }
 

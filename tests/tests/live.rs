@@ -92,9 +92,9 @@ fn fixture() -> &'static Fixture {
             "1",
             "--data",
         ])
-            .arg(&standin)
-            .arg("--out")
-            .arg(&bundle);
+        .arg(&standin)
+        .arg("--out")
+        .arg(&bundle);
         ok(&run(c, Duration::from_secs(1800)), "train");
         Fixture {
             _dir: dir,
@@ -319,6 +319,16 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
         .args(["--recording", recording, "--out"])
         .arg(&session);
     ok(&run(c, Duration::from_secs(120)), "data session");
+    // The references the session cues (the ones the validity filter keeps).
+    let cued: BTreeSet<String> = std::fs::read_to_string(&session)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap();
+            v["cue"]["reference_id"].as_str().map(str::to_string)
+        })
+        .collect();
+    assert!(cued.len() >= 3, "{} references cued", cued.len());
     // Offline: eval's decisions of that recording.
     let all = f.root.join("live-eval.jsonl");
     let mut c = poserefer();
@@ -326,15 +336,25 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
         .arg(&f.bundle)
         .arg("--data")
         .arg(&f.standin)
-        .args(["--config", "PT_minilm", "--model", "loro", "--decisions-out"])
+        .args([
+            "--config",
+            "PT_minilm",
+            "--model",
+            "loro",
+            "--decisions-out",
+        ])
         .arg(&all);
     ok(&run(c, Duration::from_secs(900)), "eval");
     let offline: BTreeMap<String, Value> = decision_lines(&all)
         .into_iter()
-        .filter(|d| d["recording_id"] == recording)
+        .filter(|d| cued.contains(d["reference_id"].as_str().unwrap()))
         .map(|d| (d["reference_id"].as_str().unwrap().to_string(), d))
         .collect();
-    assert!(offline.len() >= 3, "{} references", offline.len());
+    assert_eq!(
+        offline.keys().cloned().collect::<BTreeSet<_>>(),
+        cued,
+        "eval decides what the session cues"
+    );
 
     let pipeline = unique_pipeline("live");
     let out = f.root.join("live-online.jsonl");
@@ -374,17 +394,28 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
     assert!(err.contains("speech-replay (external) came"), "{err}");
 
     let online = decision_lines(&out);
-    assert_eq!(online.len(), offline.len(), "one line per reference:\n{err}");
+    assert_eq!(
+        online.len(),
+        offline.len(),
+        "one line per reference:\n{err}"
+    );
     for d in &online {
         let id = d["reference_id"].as_str().unwrap();
         let o = offline
             .get(id)
             .unwrap_or_else(|| panic!("{id}: not one of eval's"));
         assert_eq!(d["mode"], "fused", "{id}: {d}");
-        assert_eq!(d["ranked"], o["ranked"], "{id}: online ranks differ from eval's");
+        assert_eq!(
+            d["ranked"], o["ranked"],
+            "{id}: online ranks differ from eval's"
+        );
     }
     // The listener printed each decision as it came: the reference, the mode, the top three.
-    assert!(listener_status.success(), "listener:\n{}", listener.stderr_text());
+    assert!(
+        listener_status.success(),
+        "listener:\n{}",
+        listener.stderr_text()
+    );
     let printed: Vec<Value> = listener
         .stdout_text()
         .lines()

@@ -213,14 +213,7 @@ fn launch_config(
     let mut c = poserefer();
     c.arg("launch")
         .arg(file)
-        .args([
-            "--pipeline",
-            pipeline,
-            "--speed",
-            speed,
-            "--config",
-            config,
-        ])
+        .args(["--pipeline", pipeline, "--speed", speed, "--config", config])
         .arg("--data")
         .arg(data)
         .arg("--bundle")

@@ -124,17 +124,28 @@ pub fn score_cue(
         Ok(c) => c,
         Err(e) => return Ok(Err(e)),
     };
-    let text = [cue.utterance.as_str()];
-    let u = match embed {
-        Embed::Cached => embedder.embed(&text),
-        Embed::Uncached => embedder
-            .model
-            .embed_batch(&text)
-            .map(|e| e.into_iter().map(|e| e.vector).collect())
-            .map_err(|e| e.to_string()),
-    }
-    .map_err(|e| anyhow::anyhow!("embedding {rid}: {e}"))?;
-    let u = u.into_iter().next().unwrap_or_default();
+    let one = |text: &str| -> anyhow::Result<Vec<f32>> {
+        let text = [text];
+        let v = match embed {
+            Embed::Cached => embedder.embed(&text),
+            Embed::Uncached => embedder
+                .model
+                .embed_batch(&text)
+                .map(|e| e.into_iter().map(|e| e.vector).collect())
+                .map_err(|e| e.to_string()),
+        }
+        .map_err(|e| anyhow::anyhow!("embedding {rid}: {e}"))?;
+        Ok(v.into_iter().next().unwrap_or_default())
+    };
+    let u = one(cue.utterance.as_str())?;
+    // The referring phrase, for anchored pathways only (each embedded alone, as offline):
+    // empty when none reads it or the cue has none, and the part then anchors on the utterance.
+    let phrase = cue.phrase.as_str().trim();
+    let p = if !phrase.is_empty() && served.iter().any(|part| part.reads_phrase()) {
+        one(phrase)?
+    } else {
+        Vec::new()
+    };
     let room = scene.scene_id.as_str();
     let mut rows = Vec::with_capacity(served.len());
     for part in served.iter() {
@@ -147,8 +158,7 @@ pub fn score_cue(
                 fold,
                 &[],
                 &u,
-                // TODO(schema 3): the cue's phrase.
-                &[],
+                &p,
             )
             .with_context(|| format!("{}: scoring {rid}", part.config.name))?;
         rows.push((part.config.name.clone(), sc));

@@ -602,24 +602,16 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
     let f = fixture();
     let two = TwoHosts::new(f, "e2e");
     let out = f.root.join(format!("two-hosts-{}.jsonl", two.id));
-    // Fusion's grace for a pathway whose liveliness has not reached it yet is raised: on a
-    // loaded CI machine the remote liveliness can trail by more than the shipped second, and
-    // this test is about what gets through, not about that timing.
-    let grace = ["--set", "fusion.rejoin_grace_ms=10000"];
-    let mut ws = two.launch(f, false, &f.short, "0", &grace);
+    // With the shipped settings: fusion counts a remote pathway as there while its heartbeats
+    // come, however far its liveliness trails on a loaded machine (issue 28).
+    let mut ws = two.launch(f, false, &f.short, "0", &[]);
     let out_s = out.display().to_string();
     let mut robot = two.launch(
         f,
         true,
         &f.short,
         "0",
-        &[
-            "--until-done",
-            "--decisions-out",
-            &out_s,
-            grace[0],
-            grace[1],
-        ],
+        &["--until-done", "--decisions-out", &out_s],
     );
     let status = robot.wait(Duration::from_secs(300));
     assert!(
@@ -972,24 +964,16 @@ fn intruders_are_refused_and_change_no_decision() {
     // intruders' load delays a heartbeat, so they must equal the offline evaluator's. The
     // intruders dial (and retry) from before the routers exist, so they are connected before
     // the replays start.
-    // Fusion's grace for a pathway whose liveliness has not reached it yet is raised: on a
-    // loaded CI machine the remote liveliness can trail by more than the shipped second, and
-    // this test is about what gets through, not about that timing.
-    let grace = ["--set", "fusion.rejoin_grace_ms=10000"];
-    let mut ws = two.launch(f, false, &f.short, "0", &grace);
+    // With the shipped settings: fusion counts a remote pathway as there while its heartbeats
+    // come, however far its liveliness trails on a loaded machine (issue 28).
+    let mut ws = two.launch(f, false, &f.short, "0", &[]);
     let out_s = out.display().to_string();
     let mut robot = two.launch(
         f,
         true,
         &f.short,
         "0",
-        &[
-            "--until-done",
-            "--decisions-out",
-            &out_s,
-            grace[0],
-            grace[1],
-        ],
+        &["--until-done", "--decisions-out", &out_s],
     );
     let status = robot.wait(Duration::from_secs(300));
     // What each intruder had seen by the time the run ended (a line a second): an admitted
@@ -1454,8 +1438,6 @@ fn an_external_source_without_a_launcher_feeds_the_pipeline_through_a_router() {
             "0.2",
             "--set",
             "speech-replay.recordings=1",
-            "--set",
-            "fusion.rejoin_grace_ms=10000",
         ],
     );
     until_external_waits(&mut l, "pose-replay");

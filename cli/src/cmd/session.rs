@@ -9,7 +9,7 @@
 //!   keeps, in the order of their phrases' ends.
 //!
 //! Each message is its JSON view (`messages::json`), built by the replays' own functions
-//! (`pose_replay::scene_graph`, `speech_replay::fill_cue`). Event times are the recording's
+//! (`pose_replay::scene_graph` and `fill_frame`, `speech_replay::fill_cue`). Event times are the recording's
 //! (seconds from its start); a live source puts its own clock's there.
 
 use std::io::Write;
@@ -70,20 +70,9 @@ pub fn run(args: &SessionArgs) -> anyhow::Result<()> {
     let recording_id = id_text(&rec.recording_id);
     let scene = poserefer_pose_replay::scene_graph(&data, rec)?;
     writeln!(out, "{}", json!({ "scene": scene.to_json() }))?;
-    let joints = motion.joints.min(msg::MAX_JOINTS);
-    let rate_mhz = (motion.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
     let mut f = msg::zeroed_box::<msg::PoseFrame>();
     for t in 0..motion.frames {
-        let row = &motion.data[t * motion.joints * 3..(t + 1) * motion.joints * 3];
-        f.header.event_time_ns = (t as f64 / motion.fps * 1e9) as u64;
-        f.frame_index = t as u64;
-        f.joint_count = joints as u32;
-        f.frame_rate_mhz = rate_mhz;
-        f.recording_id = recording_id;
-        for (j, p) in f.joints[..joints].iter_mut().enumerate() {
-            *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
-        }
-        f.confidence = 1.0;
+        poserefer_pose_replay::fill_frame(&mut f, motion, t, recording_id);
         writeln!(out, "{}", json!({ "frame": f.to_json() }))?;
     }
     let mut truth = msg::zeroed_box::<msg::GroundTruth>();

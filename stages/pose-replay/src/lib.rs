@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
-use poserefer_method::dataset::{Dataset, Recording, id_in_pass};
+use poserefer_method::dataset::{Dataset, Motion, Recording, id_in_pass};
 use poserefer_replay_args::{ReplayArgs, ReplaySettings};
 use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
 use poserefer_runtime::stage::{Endpoints, Metrics, Out, id_text, name as stage, short};
@@ -64,6 +64,22 @@ pub fn scene_graph(data: &Dataset, rec: &Recording) -> anyhow::Result<Box<msg::S
 }
 
 /// The replay as it runs: its topics, its position file, its figures.
+/// Frame `t` of motion `m` as pose-replay sends it (`poserefer data session` writes the same):
+/// its event time the frame's time in the recording, every joint, full confidence.
+pub fn fill_frame(f: &mut msg::PoseFrame, m: &Motion, t: usize, recording_id: msg::IdText) {
+    let joints = m.joints.min(msg::MAX_JOINTS);
+    let row = &m.data[t * m.joints * 3..(t + 1) * m.joints * 3];
+    f.header.event_time_ns = (t as f64 / m.fps * 1e9) as u64;
+    f.frame_index = t as u64;
+    f.joint_count = joints as u32;
+    f.frame_rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
+    f.recording_id = recording_id;
+    for (j, p) in f.joints[..joints].iter_mut().enumerate() {
+        *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
+    }
+    f.confidence = 1.0;
+}
+
 struct Replay<'a> {
     data: &'a Dataset,
     /// 0: as fast as the readers take the frames.
@@ -121,12 +137,10 @@ impl Replay<'_> {
         let Some(m) = rec.motion.as_ref() else {
             return self.without_motion(k, pass, rec);
         };
-        let joints = m.joints.min(msg::MAX_JOINTS);
         let recording_id = id_text(&id_in_pass(&rec.recording_id, pass));
         let mut g = scene_graph(self.data, rec)?;
         g.recording_id = recording_id;
         self.scene.send(&g)?;
-        let rate_mhz = (m.fps * 1000.0).round().clamp(1.0, 1e6) as u32;
         // Frame 0 was due at `origin` (a resumed recording: its predecessor's schedule), else
         // frame `first` is due now.
         let schedule = Schedule::start(
@@ -141,19 +155,8 @@ impl Replay<'_> {
                 return Ok(false);
             }
             let started = Instant::now();
-            let event_ns = (t as f64 / m.fps * 1e9) as u64;
-            let row = &m.data[t * m.joints * 3..(t + 1) * m.joints * 3];
-            self.frames.send_with(|f| {
-                f.header.event_time_ns = event_ns;
-                f.frame_index = t as u64;
-                f.joint_count = joints as u32;
-                f.frame_rate_mhz = rate_mhz;
-                f.recording_id = recording_id;
-                for (j, p) in f.joints[..joints].iter_mut().enumerate() {
-                    *p = [row[j * 3], row[j * 3 + 1], row[j * 3 + 2]];
-                }
-                f.confidence = 1.0;
-            })?;
+            self.frames
+                .send_with(|f| fill_frame(f, m, t, recording_id))?;
             self.checkpoint.save(Position {
                 recording: k as u64,
                 item: t as u64 + 1,

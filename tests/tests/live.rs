@@ -115,9 +115,21 @@ fn decision_lines(path: &Path) -> Vec<Value> {
         .collect()
 }
 
+/// Held by every test of this file. Two run in real time (fusion's silence rule decides a
+/// stage starved past 200 ms as absent, and the Python test asserts every decision fused), and
+/// the third loads both cores at full speed with 400 recordings: on a shared 2-core machine
+/// they take turns, as the real-time tests of `pipeline.rs` do.
+fn timing_sensitive() -> std::sync::MutexGuard<'static, ()> {
+    static ALONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ALONE
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[test]
 fn every_scene_arrives_for_many_motionless_recordings_over_several_rooms() {
     let f = fixture();
+    let _alone = timing_sensitive();
     // The recordings are the stand-in's motion files (`hsi_S_DATE_ROOM_TAKE.npy`).
     let ids: Vec<String> = std::fs::read_dir(f.standin.join("motion"))
         .unwrap()
@@ -199,6 +211,7 @@ fn every_scene_arrives_for_many_motionless_recordings_over_several_rooms() {
 #[test]
 fn topic_list_echo_and_hz_show_what_flows_on_a_running_pipeline() {
     let f = fixture();
+    let _alone = timing_sensitive();
     // One recording in real time: frames at 30 Hz for about a minute of recording.
     let out = f.root.join("topics-online.jsonl");
     let pipeline = unique_pipeline("topics");
@@ -309,6 +322,7 @@ fn topic_list_echo_and_hz_show_what_flows_on_a_running_pipeline() {
 #[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
 fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decisions() {
     let f = fixture();
+    let _alone = timing_sensitive();
     let python = poserefer_test_support::python::python_with_poserefer()
         .unwrap_or_else(|e| panic!("no Python with the poserefer package: {e}"));
     let recording = "hsi_1_0710_209_001";

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Copies every published file into the documents that publish it.
 
-A block `<!-- published: FILE -->` ... `<!-- end published -->` in README.md or
-docs/PERFORMANCE.md is FILE as a command wrote it; `tests/tests/published.rs` fails when one
+A block `<!-- published: FILE -->` ... `<!-- end published -->` in one of DOCS (README.md
+and the guide's chapters that quote results) is FILE as a command wrote it; `tests/tests/published.rs` fails when one
 differs. This rewrites each block from its file, so a new run is published by running it, then
 this. Usage: python3 scripts/publish.py [--check]
 """
@@ -12,7 +12,7 @@ import re
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOCS = ["README.md", "docs/PERFORMANCE.md"]
+DOCS = ["README.md", "docs/PERFORMANCE.md", "docs/MODEL.md", "docs/STANDIN.md"]
 BLOCK = re.compile(r"(<!-- published: (?P<name>[^ ]+) -->\n)(?P<body>.*?)(<!-- end published -->)", re.S)
 
 

@@ -1,5 +1,5 @@
-//! Published numbers have one source: every block of the README and `docs/PERFORMANCE.md`
-//! marked `<!-- published: FILE -->` ... `<!-- end published -->` is that file (written by the
+//! Published numbers have one source: every block of the README and of the guide's chapters
+//! that quote results (`DOCS`, the list `scripts/publish.py` fills) marked `<!-- published: FILE -->` ... `<!-- end published -->` is that file (written by the
 //! command that measured it), and each such file is what its program makes of the raw report
 //! beside it.
 
@@ -7,7 +7,12 @@ use std::time::Duration;
 
 use poserefer_test_support::{poserefer, repo, run};
 
-const DOCS: [&str; 2] = ["README.md", "docs/PERFORMANCE.md"];
+const DOCS: [&str; 4] = [
+    "README.md",
+    "docs/PERFORMANCE.md",
+    "docs/MODEL.md",
+    "docs/STANDIN.md",
+];
 const OPEN: &str = "<!-- published: ";
 const CLOSE: &str = "<!-- end published -->";
 
@@ -113,26 +118,61 @@ fn the_soak_table_is_what_the_soak_summary_says() {
     assert!(summary["shm_end"].as_u64() <= summary["shm_after_warmup"].as_u64());
 }
 
-/// The reproduction the README's tables come from (issue 14: the paper's recipe, whole).
+/// Every document with a published block is one `DOCS` names, and one `scripts/publish.py`
+/// fills: a block in any other is checked by nothing.
+#[test]
+fn every_document_with_a_published_block_is_checked_and_filled() {
+    let root = repo();
+    let publish = std::fs::read_to_string(root.join("scripts/publish.py")).unwrap();
+    let mut docs = vec!["README.md".to_string()];
+    for e in std::fs::read_dir(root.join("docs")).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        if name.ends_with(".md") {
+            docs.push(format!("docs/{name}"));
+        }
+    }
+    for doc in docs {
+        let text = std::fs::read_to_string(root.join(&doc)).unwrap();
+        if text.contains(OPEN) {
+            assert!(
+                DOCS.contains(&doc.as_str()),
+                "{doc} publishes blocks but published.rs's DOCS does not name it"
+            );
+            assert!(
+                publish.contains(&format!("\"{doc}\"")),
+                "{doc} publishes blocks but scripts/publish.py's DOCS does not name it"
+            );
+        }
+    }
+    for doc in DOCS {
+        assert!(
+            publish.contains(&format!("\"{doc}\"")),
+            "scripts/publish.py's DOCS does not name {doc}"
+        );
+    }
+}
+
+/// The reproduction the guide's tables come from (issue 14: the paper's recipe, whole):
+/// `docs/MODEL.md` publishes its tables and findings, `docs/STANDIN.md` its check on real text.
 const REPRODUCTION: &str = "docs/results/standin-seed3-epochs50";
 
 #[test]
-fn the_readme_publishes_the_reproductions_tables_and_findings() {
-    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
-    let published: Vec<String> = blocks(&readme).into_iter().map(|(name, _)| name).collect();
-    for file in [
-        "recipe.md",
-        "table1.md",
-        "table2.md",
-        "table3.md",
-        "oracle.md",
-        "findings.md",
-        "realism.md",
+fn the_guide_publishes_the_reproductions_tables_and_findings() {
+    for (doc, file) in [
+        ("docs/MODEL.md", "recipe.md"),
+        ("docs/MODEL.md", "table1.md"),
+        ("docs/MODEL.md", "table2.md"),
+        ("docs/MODEL.md", "table3.md"),
+        ("docs/MODEL.md", "oracle.md"),
+        ("docs/MODEL.md", "findings.md"),
+        ("docs/STANDIN.md", "realism.md"),
     ] {
+        let text = std::fs::read_to_string(repo().join(doc)).unwrap();
+        let published: Vec<String> = blocks(&text).into_iter().map(|(name, _)| name).collect();
         let name = format!("{REPRODUCTION}/{file}");
         assert!(
             published.contains(&name),
-            "README.md does not publish {name}: its tables must be the reproduction's files"
+            "{doc} does not publish {name}: its tables must be the reproduction's files"
         );
     }
 }

@@ -34,6 +34,21 @@ STAGES = ["affordance", "text-encoder", "fusion", "scorer"]
 SOURCE = "python-source"
 
 
+def rss_parts(pid):
+    """(RssAnon, RssShmem) in KiB: a stage's own heap against the iceoryx2 shared memory it
+    has touched (a publisher's data segment is touched slot by slot, so at 30 fps its pages
+    come in slowly and RSS rises until every slot has been used once)."""
+    out = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            k = line.split(":")[0]
+            if k in ("RssAnon", "RssShmem"):
+                out[k] = int(line.split()[1])
+    except OSError:
+        pass
+    return out.get("RssAnon"), out.get("RssShmem")
+
+
 def decision_modes(path):
     modes, ids = {}, set()
     try:
@@ -56,6 +71,8 @@ def main():
     ap.add_argument("--recording", default="hsi_1_0710_209_001")
     ap.add_argument("--bundle", default="runs/reproduce-e50/bundles/seed-0")
     ap.add_argument("--config", default="PT_minilm")
+    ap.add_argument("--launch", default=str(ROOT / "launch/live.toml"),
+                    help="the launch file (its settings must be the binary's: pass a copy of the one it was built with)")
     ap.add_argument("--out", default="runs/soak-live")
     ap.add_argument("--work", default="runs/soak-live-run")
     ap.add_argument("--poserefer", default=str(ROOT / "target/release/poserefer"))
@@ -76,7 +93,7 @@ def main():
             f.unlink()
     pipeline = f"soaklive-{os.getpid()}"
     cmd = [
-        a.poserefer, "launch", str(ROOT / "launch/live.toml"), "--pipeline", pipeline, "--speed", "1",
+        a.poserefer, "launch", a.launch, "--pipeline", pipeline, "--speed", "1",
         "--bundle", a.bundle, "--config", a.config,
         "--decisions-out", str(decisions), "--log-dir", str(run / "logs"),
     ]
@@ -105,6 +122,7 @@ def main():
                 row[f"{s}_pid"] = pid
                 row[f"{s}_rss_kib"] = rss_kib(pid) if pid else None
                 row[f"{s}_fds"] = open_files(pid) if pid else None
+                row[f"{s}_anon_kib"], row[f"{s}_shmem_kib"] = rss_parts(pid) if pid else (None, None)
             samples.append(row)
             time.sleep(a.every)
     finally:
@@ -147,6 +165,8 @@ def main():
             "rss_mib_max": round(max(rss) / 1024, 1),
             "rss_growth_pct": round(100.0 * (last[f"{s}_rss_kib"] / first[f"{s}_rss_kib"] - 1.0), 2),
             "rss_growth_kib": last[f"{s}_rss_kib"] - first[f"{s}_rss_kib"],
+            "anon_growth_kib": (last[f"{s}_anon_kib"] or 0) - (first[f"{s}_anon_kib"] or 0),
+            "shmem_growth_kib": (last[f"{s}_shmem_kib"] or 0) - (first[f"{s}_shmem_kib"] or 0),
             "fds_after_warmup": first[f"{s}_fds"],
             "fds_end": last[f"{s}_fds"],
             "fds_max": max(fds),
@@ -184,16 +204,16 @@ def main():
         f"{summary['shm_after_warmup']} after the warm-up, {summary['shm_end']} at the end "
         f"(at most {summary['shm_max']}).",
         "",
-        "| process | processes | RSS after warm-up (MiB) | RSS at the end (MiB) | RSS at most (MiB) | growth | open files after warm-up | at the end | at most |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| process | processes | RSS after warm-up (MiB) | RSS at the end (MiB) | RSS at most (MiB) | growth | of it heap (KiB) | of it shared memory (KiB) | open files after warm-up | at the end | at most |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s, x in stages.items():
         if x.get("missing"):
-            md.append(f"| {s} | {x['processes']} | – | – | – | – | – | – | – |")
+            md.append(f"| {s} | {x['processes']} | – | – | – | – | – | – | – | – | – |")
             continue
         md.append(
             f"| {s} | {x['processes']} | {x['rss_mib_after_warmup']} | {x['rss_mib_end']} | {x['rss_mib_max']} | "
-            f"{x['rss_growth_pct']:+.2f}% | {x['fds_after_warmup']} | {x['fds_end']} | {x['fds_max']} |"
+            f"{x['rss_growth_pct']:+.2f}% | {x['anon_growth_kib']:+d} | {x['shmem_growth_kib']:+d} | {x['fds_after_warmup']} | {x['fds_end']} | {x['fds_max']} |"
         )
     (out / "soak.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))

@@ -25,6 +25,8 @@ def main() -> int:
     p.add_argument("--pipeline", default="lab", help="the pipeline's namespace")
     p.add_argument("--zenoh", action="append", metavar="ENDPOINT", help="across hosts: this router")
     p.add_argument("--tls-dir", help="the lab's certificates (poserefer certs)")
+    p.add_argument("--client", action="store_true",
+                   help="across hosts, from a host without a launcher: a client of the router dialled")
     p.add_argument("--count", type=int, help="stop after this many decisions")
     p.add_argument("--timeout", type=float, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object a line")
@@ -35,7 +37,8 @@ def main() -> int:
 
         # A reader of decisions must hold a certificate that may read them: the scorer's.
         tls = TlsFiles.from_dir(a.tls_dir, "scorer") if a.tls_dir else None
-        listener = Listener(a.pipeline, "decisions", ZENOH, stage="scorer", connect=a.zenoh, tls=tls)
+        listener = Listener(a.pipeline, "decisions", ZENOH, stage="scorer", connect=a.zenoh, tls=tls,
+                            mode="client" if a.client else "peer")
     else:
         listener = Listener(a.pipeline, "decisions", IOX)
     deadline = None if a.timeout is None else time.monotonic() + a.timeout

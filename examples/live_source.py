@@ -18,7 +18,11 @@ replays' own messages, as JSON lines).
 
     python3 examples/live_source.py SESSION.jsonl --pipeline lab                 # one host
     python3 examples/live_source.py SESSION.jsonl --pipeline lab --zenoh tls/10.0.0.1:7447 \\
-        --tls-dir certs/lab                                                       # across hosts
+        --tls-dir certs/lab --client                                              # across hosts
+
+Across hosts the script is a Zenoh client of the robot's router (`--client`), as a stage of a
+host without a launcher of its own is (`[hosts.sensors] via = "robot"` in the launch file):
+each source holds the certificate of the stage it stands in for.
 """
 
 from __future__ import annotations
@@ -62,7 +66,8 @@ def sources(a):
             from poserefer import TlsFiles
 
             tls = TlsFiles.from_dir(a.tls_dir, stage) if a.tls_dir else None
-            out.append(Source(a.pipeline, stage, ZENOH, connect=a.zenoh, tls=tls))
+            mode = "client" if a.client else "peer"
+            out.append(Source(a.pipeline, stage, ZENOH, connect=a.zenoh, tls=tls, mode=mode))
         else:
             out.append(Source(a.pipeline, stage, IOX))
     return out
@@ -74,6 +79,8 @@ def main() -> int:
     p.add_argument("--pipeline", default="lab", help="the pipeline's namespace")
     p.add_argument("--zenoh", action="append", metavar="ENDPOINT", help="across hosts: this router")
     p.add_argument("--tls-dir", help="the lab's certificates (poserefer certs)")
+    p.add_argument("--client", action="store_true",
+                   help="across hosts, from a host without a launcher: a client of the router dialled")
     p.add_argument("--no-truth", action="store_true", help="send no ground truth (no scorer runs)")
     p.add_argument("--end-stream", action="store_true",
                    help="after the session, say no more sessions follow (an --until-done launch ends)")

@@ -55,10 +55,11 @@ def _transport(
     tls,
     lowlatency: Optional[bool],
     announce: bool,
+    mode: str = "peer",
 ):
     if transport == IOX:
-        if connect or listen or tls is not None:
-            raise ValueError("connect, listen and tls are Zenoh settings; iceoryx2 needs none")
+        if connect or listen or tls is not None or mode != "peer":
+            raise ValueError("connect, listen, tls and mode are Zenoh settings; iceoryx2 needs none")
         from .iox import IoxTransport
 
         return IoxTransport(namespace, stage)
@@ -68,7 +69,8 @@ def _transport(
         if isinstance(tls, str):
             tls = TlsFiles.from_dir(tls, stage)
         return ZenohTransport(
-            namespace, stage, connect=connect, listen=listen, tls=tls, lowlatency=lowlatency, announce=announce
+            namespace, stage, connect=connect, listen=listen, tls=tls, lowlatency=lowlatency, announce=announce,
+            mode=mode,
         )
     raise ValueError(f"transport {transport!r}: use {IOX!r} or {ZENOH!r}")
 
@@ -98,6 +100,7 @@ class Source:
 
     - on iceoryx2 it is the node `poserefer/<ns>/<stage>` (the stages' liveness sees it) and
       its ports follow the Rust `IoxBus`'s protocol (`poserefer.iox`); on Zenoh it is a peer
+      (or, `mode="client"`, a client of the router it dials)
       with the liveliness token `poserefer/<ns>/alive/<stage>` (`poserefer.zen`);
     - every header carries this source's random non-zero instance id and a per-topic
       sequence counted from 0;
@@ -120,6 +123,7 @@ class Source:
         lowlatency: Optional[bool] = None,
         topics: Optional[Iterable[str]] = None,
         heartbeat: bool = True,
+        mode: str = "peer",
     ):
         self.namespace = namespace
         self.stage = pl.check_name("stage", stage)
@@ -127,7 +131,8 @@ class Source:
         self.instance = instance_id()
         self._started = time.monotonic()
         self._t = _transport(
-            transport, namespace, stage, connect=connect, listen=listen, tls=tls, lowlatency=lowlatency, announce=True
+            transport, namespace, stage, connect=connect, listen=listen, tls=tls, lowlatency=lowlatency, announce=True,
+            mode=mode,
         )
         self._outs: Dict[str, _Out] = {}
         self._lock = threading.Lock()
@@ -480,7 +485,7 @@ class Listener:
     subscriber attaches when it is made and a background thread answers new publishers'
     hellos with its attach slot and waits on `.../wake` (no busy polling), taking samples into
     a bounded queue (a full queue holds a reliable publisher back, nothing is dropped). On
-    Zenoh it is a peer (with a liveliness token only if `announce`).
+    Zenoh it is a peer or a client (`mode`), with a liveliness token only if `announce`.
 
     A message that does not decode is counted (`decode_errors`, `last_error`) and logged, and
     the next one is read; with `raise_errors=True` `recv` raises it instead."""
@@ -500,6 +505,7 @@ class Listener:
         lowlatency: Optional[bool] = None,
         announce: bool = False,
         raise_errors: bool = False,
+        mode: str = "peer",
     ):
         self.topic = pl.topic(topic)
         self.stage = stage or f"py-listener-{os.getpid()}"
@@ -509,7 +515,7 @@ class Listener:
         self.last_error: Optional[wire.WireError] = None
         self._t = _transport(
             transport, namespace, self.stage, connect=connect, listen=listen, tls=tls, lowlatency=lowlatency,
-            announce=announce,
+            announce=announce, mode=mode,
         )
         self._sub = self._t.subscriber(self.topic)
         self._stop = threading.Event()

@@ -36,6 +36,11 @@ log = logging.getLogger("poserefer.zenoh")
 # FIFO channel of 256, which holds the link back rather than drop).
 SUBSCRIBER_QUEUE = 1024
 
+# The session modes a member of the pipeline may have: a peer (a stage on a host whose
+# launcher runs a router) or a client (a source on a host without a launcher, dialling the
+# router of the host it is reached through: `[hosts.NAME] via = "..."` in a launch file).
+MODES = ("peer", "client")
+
 
 @dataclass(frozen=True)
 class TlsFiles:
@@ -68,10 +73,16 @@ def config(
     listen: Sequence[str] = (),
     tls: Optional[TlsFiles] = None,
     lowlatency: Optional[bool] = None,
+    mode: str = "peer",
 ) -> "zenoh.Config":
-    """A peer's configuration as the stages have it."""
+    """A session's configuration as the stages have it: a peer, or (`mode="client"`) a
+    client of the router it dials, as a stage on a host without a launcher of its own is
+    (`--zenoh-client`): Zenoh 1.10 routes between a router's peers and its clients, not from
+    one of its peers to another."""
+    if mode not in MODES:
+        raise ValueError(f"Zenoh mode {mode!r}: use one of {MODES}")
     c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -109,13 +120,17 @@ class ZenohTransport:
         lowlatency: Optional[bool] = None,
         announce: bool = True,
         connect_timeout: float = 10.0,
+        mode: str = "peer",
     ):
         if not connect and not listen:
             raise ValueError("a Zenoh session needs endpoints to connect to or listen on (scouting is off)")
         self.names = pl.Names(namespace)
         self.stage = pl.check_name("stage", stage)
         zenoh.try_init_log_from_env()
-        self.session = zenoh.open(config(connect, listen, tls, lowlatency))
+        if mode == "client" and not connect:
+            raise ValueError("a Zenoh client needs a router to connect to")
+        self.mode = mode
+        self.session = zenoh.open(config(connect, listen, tls, lowlatency, mode))
         # A put or a query made before a link is up reaches nobody: with endpoints to dial,
         # wait (a while) for the first link. A refused link (another lab's certificate, no
         # TLS on a TLS port) keeps retrying in the background; ports work once it is up.
@@ -125,14 +140,18 @@ class ZenohTransport:
         if announce:
             self._token = self.session.liveliness().declare_token(self.names.zenoh_alive(stage))
 
+    def _linked(self) -> int:
+        info = self.session.info
+        return len(info.peers_zid()) + len(info.routers_zid())
+
     def wait_for_peers(self, n: int = 1, timeout: float = 10.0) -> bool:
-        """Whether at least `n` peers are connected within `timeout` seconds."""
+        """Whether at least `n` peers or routers are connected within `timeout` seconds."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if len(self.session.info.peers_zid()) >= n:
+            if self._linked() >= n:
                 return True
             time.sleep(0.01)
-        return len(self.session.info.peers_zid()) >= n
+        return self._linked() >= n
 
     def alive_stages(self) -> List[str]:
         """The stages whose liveliness tokens are visible now."""

@@ -325,50 +325,8 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
     let _alone = timing_sensitive();
     let python = poserefer_test_support::python::python_with_poserefer()
         .unwrap_or_else(|e| panic!("no Python with the poserefer package: {e}"));
-    let recording = "hsi_1_0710_209_001";
-    let session = f.root.join("session.jsonl");
-    let mut c = poserefer();
-    c.args(["data", "session"])
-        .arg(&f.standin)
-        .args(["--recording", recording, "--out"])
-        .arg(&session);
-    ok(&run(c, Duration::from_secs(120)), "data session");
-    // The references the session cues (the ones the validity filter keeps).
-    let cued: BTreeSet<String> = std::fs::read_to_string(&session)
-        .unwrap()
-        .lines()
-        .filter_map(|l| {
-            let v: Value = serde_json::from_str(l).unwrap();
-            v["cue"]["reference_id"].as_str().map(str::to_string)
-        })
-        .collect();
-    assert!(cued.len() >= 3, "{} references cued", cued.len());
-    // Offline: eval's decisions of that recording.
-    let all = f.root.join("live-eval.jsonl");
-    let mut c = poserefer();
-    c.args(["eval", "--bundle"])
-        .arg(&f.bundle)
-        .arg("--data")
-        .arg(&f.standin)
-        .args([
-            "--config",
-            "PT_minilm",
-            "--model",
-            "loro",
-            "--decisions-out",
-        ])
-        .arg(&all);
-    ok(&run(c, Duration::from_secs(900)), "eval");
-    let offline: BTreeMap<String, Value> = decision_lines(&all)
-        .into_iter()
-        .filter(|d| cued.contains(d["reference_id"].as_str().unwrap()))
-        .map(|d| (d["reference_id"].as_str().unwrap().to_string(), d))
-        .collect();
-    assert_eq!(
-        offline.keys().cloned().collect::<BTreeSet<_>>(),
-        cued,
-        "eval decides what the session cues"
-    );
+    let session = session_of(f, "hsi_1_0710_209_001", "live");
+    let offline = eval_of_session(f, &session);
 
     let pipeline = unique_pipeline("live");
     let out = f.root.join("live-online.jsonl");
@@ -382,18 +340,32 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
         .arg(&out)
         .arg("--log-dir")
         .arg(f.root.join("live-logs"));
-    let mut l = Stoppable::spawn(c, &f.root, &pipeline);
+    let l = Stoppable::spawn(c, &f.root, &pipeline);
     let mut lc = std::process::Command::new(&python);
     lc.arg(repo().join("examples/listener.py"))
         .args(["--pipeline", &pipeline, "--json", "--count"])
         .arg(offline.len().to_string())
         .args(["--timeout", "600"]);
-    let mut listener = Stoppable::spawn(lc, &f.root, &format!("{pipeline}-listener"));
+    let listener = Stoppable::spawn(lc, &f.root, &format!("{pipeline}-listener"));
     let mut sc = std::process::Command::new(&python);
     sc.arg(repo().join("examples/live_source.py"))
         .arg(&session)
         .args(["--pipeline", &pipeline, "--end-stream", "--wait-s", "120"]);
-    let mut source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
+    let source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
+    every_reference_fused_and_printed(l, source, listener, &out, &offline);
+}
+
+/// Waits for a live run (the launcher with `--until-done`, its source and its listener) and
+/// checks it: the launcher saw both external sources come, every reference of the session is
+/// decided once, fused, with eval's ranking, and the listener printed each as it came with its
+/// mode and eval's top three.
+fn every_reference_fused_and_printed(
+    mut l: Stoppable,
+    mut source: Stoppable,
+    mut listener: Stoppable,
+    out: &Path,
+    offline: &BTreeMap<String, Value>,
+) {
     let status = l.wait(Duration::from_secs(600));
     let source_status = source.wait(Duration::from_secs(60));
     let listener_status = listener.wait(Duration::from_secs(60));
@@ -407,7 +379,7 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
     assert!(err.contains("pose-replay (external) came"), "{err}");
     assert!(err.contains("speech-replay (external) came"), "{err}");
 
-    let online = decision_lines(&out);
+    let online = decision_lines(out);
     assert_eq!(
         online.len(),
         offline.len(),
@@ -447,4 +419,503 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
             "{id}"
         );
     }
+}
+
+/// One misbehaving live session (`tests/peers/bad_live_source.py`) through `launch/live.toml`,
+/// run once for the bad-input tests below: junk bytes, a frame of another schema version, a
+/// NaN joint, a frame with 17 joints, a cue of a recording never described, then the source
+/// dies mid-session and a restarted one resumes it.
+struct BadRun {
+    /// The decisions file, by reference.
+    online: BTreeMap<String, Value>,
+    /// eval's decisions of the session's references.
+    offline: BTreeMap<String, Value>,
+    /// Every stage's log (`--log-dir`), by stage.
+    logs: BTreeMap<String, String>,
+    /// The stages' exit summaries (the launcher's stdout), by stage.
+    summaries: BTreeMap<String, Value>,
+    launcher_err: String,
+    first: Value,
+    second: Value,
+    first_exit: Option<i32>,
+    launch_ok: bool,
+}
+
+fn eval_of_session(f: &Fixture, session: &Path) -> BTreeMap<String, Value> {
+    let cued: BTreeSet<String> = std::fs::read_to_string(session)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap();
+            v["cue"]["reference_id"].as_str().map(str::to_string)
+        })
+        .collect();
+    // eval's decisions of the whole stand-in, made once for the file.
+    static ALL: OnceLock<Vec<Value>> = OnceLock::new();
+    let all = ALL.get_or_init(|| {
+        let all = f.root.join("eval.jsonl");
+        let mut c = poserefer();
+        c.args(["eval", "--bundle"])
+            .arg(&f.bundle)
+            .arg("--data")
+            .arg(&f.standin)
+            .args([
+                "--config",
+                "PT_minilm",
+                "--model",
+                "loro",
+                "--decisions-out",
+            ])
+            .arg(&all);
+        ok(&run(c, Duration::from_secs(900)), "eval");
+        decision_lines(&all)
+    });
+    let offline: BTreeMap<String, Value> = all
+        .iter()
+        .filter(|d| cued.contains(d["reference_id"].as_str().unwrap()))
+        .map(|d| (d["reference_id"].as_str().unwrap().to_string(), d.clone()))
+        .collect();
+    assert!(cued.len() >= 3, "{} references cued", cued.len());
+    assert_eq!(
+        offline.keys().cloned().collect::<BTreeSet<_>>(),
+        cued,
+        "eval decides what the session cues"
+    );
+    offline
+}
+
+/// One recording of the fixture's stand-in as a session file (`poserefer data session`).
+fn session_of(f: &Fixture, recording: &str, name: &str) -> PathBuf {
+    let session = f.root.join(format!("{name}-session.jsonl"));
+    let mut c = poserefer();
+    c.args(["data", "session"])
+        .arg(&f.standin)
+        .args(["--recording", recording, "--out"])
+        .arg(&session);
+    ok(&run(c, Duration::from_secs(120)), "data session");
+    session
+}
+
+fn bad_run() -> &'static BadRun {
+    static R: OnceLock<BadRun> = OnceLock::new();
+    R.get_or_init(|| {
+        let f = fixture();
+        let python = poserefer_test_support::python::python_with_poserefer()
+            .unwrap_or_else(|e| panic!("no Python with the poserefer package: {e}"));
+        let peer = repo().join("tests/peers/bad_live_source.py");
+        // The longest recording of the stand-in's first session: room for the injections
+        // (14 s) before the source dies.
+        let session = session_of(f, "hsi_1_0710_209_001", "bad");
+        let mut c = std::process::Command::new(&python);
+        c.arg(&peer)
+            .arg(&session)
+            .args(["--pipeline", "unused", "--items"]);
+        let o = run(c, Duration::from_secs(60));
+        ok(&o, "the peer's timeline");
+        let shape: Value = serde_json::from_slice(&o.stdout).unwrap();
+        let (items, duration) = (
+            shape["items"].as_u64().unwrap(),
+            shape["duration_s"].as_f64().unwrap(),
+        );
+        assert!(
+            duration > 20.0,
+            "a session of {duration} s: too short to inject and die"
+        );
+        // Dies at the item 70% through the timeline, past the injections (14 s in).
+        let die_after = (items as f64 * 0.7) as u64;
+        let offline = eval_of_session(f, &session);
+
+        let pipeline = unique_pipeline("bad");
+        let out = f.root.join("bad-online.jsonl");
+        let logs_dir = f.root.join("bad-logs");
+        let mut c = poserefer();
+        c.arg("launch")
+            .arg(repo().join("launch/live.toml"))
+            .args(["--pipeline", &pipeline, "--speed", "1", "--until-done"])
+            .args(["--config", "PT_minilm", "--bundle"])
+            .arg(&f.bundle)
+            .arg("--decisions-out")
+            .arg(&out)
+            .arg("--log-dir")
+            .arg(&logs_dir);
+        let mut l = Stoppable::spawn(c, &f.root, &pipeline);
+        let mut sc = std::process::Command::new(&python);
+        sc.arg(&peer).arg(&session).args([
+            "--pipeline",
+            &pipeline,
+            "--inject",
+            "--die-after",
+            &die_after.to_string(),
+        ]);
+        let mut first = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-first"));
+        let first_status = first.wait(Duration::from_secs(600));
+        // A crashed bridge comes back after a while: once the launcher has seen it go.
+        assert!(
+            poserefer_test_support::eventually(Duration::from_secs(60), || l
+                .stderr_text()
+                .contains("pose-replay (external) went")),
+            "the launcher never saw the dead source go:\n{}",
+            l.stderr_text()
+        );
+        let mut sc = std::process::Command::new(&python);
+        sc.arg(&peer).arg(&session).args([
+            "--pipeline",
+            &pipeline,
+            "--resume-after",
+            &die_after.to_string(),
+            "--end-stream",
+        ]);
+        let mut second = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-second"));
+        let second_status = second.wait(Duration::from_secs(600));
+        assert!(
+            second_status.success(),
+            "the restarted source:\n{}",
+            second.stderr_text()
+        );
+        let status = l.wait(Duration::from_secs(600));
+        let json_line = |s: &Stoppable| -> Value {
+            s.stdout_text()
+                .lines()
+                .rev()
+                .find_map(|l| serde_json::from_str(l).ok())
+                .unwrap_or(Value::Null)
+        };
+        let logs = std::fs::read_dir(&logs_dir)
+            .unwrap()
+            .map(|e| {
+                let p = e.unwrap().path();
+                let stage = p.file_stem().unwrap().to_string_lossy().to_string();
+                let text = std::fs::read_to_string(&p).unwrap_or_default();
+                (stage, strip_ansi(&text))
+            })
+            .collect();
+        let summaries = l
+            .stdout_text()
+            .lines()
+            .filter_map(|line| serde_json::from_str::<Value>(line).ok())
+            .filter_map(|v| Some((v["stage"].as_str()?.to_string(), v)))
+            .collect();
+        BadRun {
+            online: decision_lines(&out)
+                .into_iter()
+                .map(|d| (d["reference_id"].as_str().unwrap().to_string(), d))
+                .collect(),
+            offline,
+            logs,
+            summaries,
+            launcher_err: l.stderr_text(),
+            first: json_line(&first),
+            second: json_line(&second),
+            first_exit: first_status.code(),
+            launch_ok: status.success(),
+        }
+    })
+}
+
+/// The text without terminal colour codes (`ESC [ ... m`), as tracing writes them.
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+impl BadRun {
+    /// Every reference of the session decided once, fused, as `eval` decides it; no stage
+    /// crashed (the launcher restarted none) and the run ended.
+    fn no_other_decision_changed(&self) {
+        assert!(self.launch_ok, "launch failed:\n{}", self.launcher_err);
+        for (id, o) in &self.offline {
+            let d = self
+                .online
+                .get(id)
+                .unwrap_or_else(|| panic!("{id}: not decided online\n{}", self.launcher_err));
+            assert_eq!(d["mode"], "fused", "{id}: {d}");
+            assert_eq!(
+                d["ranked"], o["ranked"],
+                "{id}: online ranks differ from eval's"
+            );
+        }
+        let extra: Vec<&String> = self
+            .online
+            .keys()
+            .filter(|k| !self.offline.contains_key(*k) && *k != "unknown-recording-cue")
+            .collect();
+        assert!(extra.is_empty(), "decided but never cued: {extra:?}");
+        for stage in ["affordance", "text-encoder", "fusion", "scorer"] {
+            let log = self.logs.get(stage).map_or("", String::as_str);
+            assert!(!log.contains("panicked"), "{stage} panicked:\n{log}");
+            assert!(
+                !self.launcher_err.contains(&format!("{stage} exited")),
+                "{stage} exited:\n{}",
+                self.launcher_err
+            );
+        }
+    }
+
+    fn log(&self, stage: &str) -> &str {
+        self.logs.get(stage).map_or("", String::as_str)
+    }
+
+    fn decode_errors(&self, stage: &str) -> u64 {
+        self.summaries
+            .get(stage)
+            .and_then(|s| s["decode_errors"].as_u64())
+            .unwrap_or_else(|| panic!("no summary of {stage}: {:?}", self.summaries.keys()))
+    }
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn junk_bytes_from_a_live_source_are_counted_and_change_no_decision() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    r.no_other_decision_changed();
+    assert!(
+        r.first["injected"].to_string().contains("junk"),
+        "{}",
+        r.first
+    );
+    // Junk on `cues`: every reader of the topic says so, with its topic, and counts it.
+    for stage in ["affordance", "text-encoder", "fusion"] {
+        let log = r.log(stage);
+        assert!(
+            log.lines().any(|l| l.contains("skipped an invalid message")
+                && l.contains("cues")
+                && l.contains("magic")),
+            "{stage}:\n{log}"
+        );
+        assert!(
+            r.decode_errors(stage) >= 1,
+            "{stage}: {:?}",
+            r.summaries.get(stage)
+        );
+    }
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_frame_of_another_schema_version_is_counted_and_changes_no_decision() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    r.no_other_decision_changed();
+    let log = r.log("affordance");
+    assert!(
+        log.lines().any(|l| l.contains("skipped an invalid message")
+            && l.contains("pose-frames")
+            && l.contains("schema version 4, this build reads version 3")),
+        "{log}"
+    );
+    // With the NaN frame: two invalid frames and the junk cue.
+    assert!(
+        r.decode_errors("affordance") >= 3,
+        "{:?}",
+        r.summaries.get("affordance")
+    );
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn nan_joints_are_counted_and_change_no_decision() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    r.no_other_decision_changed();
+    let log = r.log("affordance");
+    assert!(
+        log.lines().any(|l| l.contains("skipped an invalid message")
+            && l.contains("pose-frames")
+            && l.contains("joints[0]: not a finite number")),
+        "{log}"
+    );
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_frame_with_a_wrong_joint_count_is_counted_and_changes_no_decision() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    r.no_other_decision_changed();
+    let log = r.log("affordance");
+    assert!(
+        log.lines().any(|l| l.contains("another joint count")
+            && l.contains("joints=17")
+            && l.contains("recording_joints=55")),
+        "{log}"
+    );
+    let dropped = r.summaries["affordance"]["dropped"].as_u64().unwrap();
+    assert!(dropped >= 1, "{:?}", r.summaries["affordance"]);
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_cue_of_an_unknown_recording_is_decided_none_and_holds_back_no_other() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    r.no_other_decision_changed();
+    let d = r
+        .online
+        .get("unknown-recording-cue")
+        .unwrap_or_else(|| panic!("not decided:\n{}", r.log("fusion")));
+    assert_eq!(d["mode"], "none", "{d}");
+    assert_eq!(d["reason"], "its recording's scene graph never came", "{d}");
+    assert!(
+        r.log("fusion").contains("did not come within scene_wait_s"),
+        "{}",
+        r.log("fusion")
+    );
+    assert!(
+        r.log("text-encoder")
+            .contains("did not come within scene_wait_s"),
+        "{}",
+        r.log("text-encoder")
+    );
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_source_that_dies_mid_session_crashes_no_stage() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    // It died as a crash does: exit status 3, no end marks, its ports never closed.
+    assert_eq!(r.first_exit, Some(3), "{}", r.first);
+    assert!(r.first["died_after"].as_u64().is_some(), "{}", r.first);
+    assert!(
+        r.launcher_err.contains("pose-replay (external) went"),
+        "the launcher saw it go:\n{}",
+        r.launcher_err
+    );
+    r.no_other_decision_changed();
+}
+
+#[test]
+#[ignore = "needs Python 3 with pip and PyPI (the iceoryx2 binding); run by the README's test command"]
+fn a_restarted_source_resumes_its_session() {
+    let _alone = timing_sensitive();
+    let r = bad_run();
+    // Both halves sent something, and together the whole session.
+    let frames = |v: &Value| v["frames"].as_u64().unwrap_or(0);
+    let cues = |v: &Value| v["cues"].as_u64().unwrap_or(0);
+    assert!(
+        frames(&r.first) > 0 && frames(&r.second) > 0,
+        "{} {}",
+        r.first,
+        r.second
+    );
+    assert!(
+        cues(&r.second) > 0,
+        "the resumed half cues nothing: {}",
+        r.second
+    );
+    assert_eq!(
+        (cues(&r.first) + cues(&r.second)) as usize,
+        r.offline.len(),
+        "every cue of the session once"
+    );
+    assert!(
+        r.launcher_err
+            .matches("pose-replay (external) came")
+            .count()
+            >= 2,
+        "the launcher saw it come back:\n{}",
+        r.launcher_err
+    );
+    // The references cued after the restart are decided as the others.
+    r.no_other_decision_changed();
+}
+
+/// The lab across two hosts (issue 27): the robot (a network namespace) runs the launcher with
+/// the pathways, fusion and the scorer, and the robot controller's Python listener over
+/// iceoryx2; the sensors' host (a second namespace, no launcher: `[hosts.sensors] via =
+/// "robot"`) runs `examples/live_source.py` as a Zenoh client of the robot's router, over
+/// mutual TLS, each source with the certificate of the stage it stands in for, so that the
+/// router's access control admits it as that stage. Every reference of the session is decided
+/// once, fused, as `eval` decides it, and the listener printed each.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces), Python 3 with pip and PyPI; run by the README's test command"]
+fn a_python_source_on_another_host_streams_over_zenoh_with_tls_and_the_acl() {
+    use poserefer_test_support::netns::HostPair;
+    let f = fixture();
+    let _alone = timing_sensitive();
+    let python = poserefer_test_support::python::python_with_poserefer()
+        .unwrap_or_else(|e| panic!("no Python with the poserefer package: {e}"));
+    let hosts = HostPair::create("lz").unwrap_or_else(|e| panic!("network namespaces: {e}"));
+    let (robot, sensors) = (hosts.a.clone(), hosts.b.clone());
+    let endpoint = format!("tls/{}:7447", hosts.ip_a);
+    let id = unique_pipeline("xhost");
+    let certs = f.root.join(format!("certs-{id}"));
+    let mut text = format!(
+        "pipeline = \"lab\"\ntls_dir = {:?}\n[hosts.robot]\nzenoh = \"{endpoint}\"\n\
+         [hosts.sensors]\nvia = \"robot\"\n",
+        certs.display().to_string()
+    );
+    // launch/live.toml's stages, placed on the two hosts.
+    let live: toml::Table =
+        toml::from_str(&std::fs::read_to_string(repo().join("launch/live.toml")).unwrap()).unwrap();
+    for st in live["stages"].as_array().unwrap() {
+        let name = st["name"].as_str().unwrap();
+        let external = st.get("external").and_then(toml::Value::as_bool) == Some(true);
+        text.push_str(&format!(
+            "[[stages]]\nname = \"{name}\"\nhost = \"{}\"\n",
+            if external { "sensors" } else { "robot" }
+        ));
+        if external {
+            text.push_str("external = true\n");
+        }
+        if let Some(args) = st.get("args") {
+            text.push_str(&format!("args = {args}\n"));
+        }
+    }
+    let file = f.root.join(format!("{id}.toml"));
+    std::fs::write(&file, &text).unwrap();
+    let mut c = poserefer();
+    c.args(["certs", "--out"])
+        .arg(&certs)
+        .arg("--launch")
+        .arg(&file);
+    ok(&run(c, Duration::from_secs(60)), "certs");
+
+    let session = session_of(f, "hsi_1_0710_209_001", "xhost");
+    let offline = eval_of_session(f, &session);
+
+    let pipeline = unique_pipeline("xhost");
+    let out = f.root.join("xhost-online.jsonl");
+    let bin = poserefer_test_support::bin_dir().join("poserefer");
+    let mut c = HostPair::exec(&robot, &bin);
+    c.envs(poserefer_test_support::paths::cache_env())
+        .arg("launch")
+        .arg(&file)
+        .args(["--host", "robot", "--pipeline", &pipeline, "--speed", "1"])
+        .args(["--until-done", "--config", "PT_minilm", "--bundle"])
+        .arg(&f.bundle)
+        .arg("--decisions-out")
+        .arg(&out)
+        .arg("--log-dir")
+        .arg(f.root.join("xhost-logs"));
+    let l = Stoppable::spawn(c, &f.root, &pipeline);
+    // The robot controller, on the robot: iceoryx2.
+    let mut lc = HostPair::exec(&robot, &python);
+    lc.arg(repo().join("examples/listener.py"))
+        .args(["--pipeline", &pipeline, "--json", "--count"])
+        .arg(offline.len().to_string())
+        .args(["--timeout", "600"]);
+    let listener = Stoppable::spawn(lc, &f.root, &format!("{pipeline}-listener"));
+    // The sensors: a Zenoh client of the robot's router, with the sources' certificates.
+    let mut sc = HostPair::exec(&sensors, &python);
+    sc.arg(repo().join("examples/live_source.py"))
+        .arg(&session)
+        .args(["--pipeline", &pipeline, "--zenoh", &endpoint, "--tls-dir"])
+        .arg(&certs)
+        .args(["--client", "--end-stream", "--wait-s", "120"]);
+    let source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
+    every_reference_fused_and_printed(l, source, listener, &out, &offline);
 }

@@ -75,12 +75,22 @@ pub struct Counts {
     pub future_cues: u64,
     /// Frames older than the window that came late (after it had moved on), skipped.
     pub behind_window: u64,
+    /// Frames whose joint count differs from their recording's first frame's, skipped.
+    pub wrong_joints: u64,
+    /// Live: cues of a later recording than the one joined, held aside while it goes on,
+    /// that were dropped because more than `max_pending_cues` of them waited.
+    pub parked_overflow: u64,
 }
 
 impl Counts {
     /// Everything that came and was thrown away unused (a stage's `dropped` figure).
     pub fn dropped(&self) -> u64 {
-        self.stale + self.backwards + self.future_cues + self.behind_window
+        self.stale
+            + self.backwards
+            + self.future_cues
+            + self.behind_window
+            + self.wrong_joints
+            + self.parked_overflow
     }
 }
 
@@ -165,8 +175,12 @@ pub struct Join {
     max_pending: usize,
     window: Window,
     /// At most one line every few seconds for each kind of live input that is skipped.
-    told: [LogLimit; 3],
+    told: [LogLimit; 5],
     current: Option<Current>,
+    /// Live: cues of recordings after the one joined, in arrival order, held here rather than
+    /// in the transport, so that the current session's cues behind them still come (a
+    /// foreign source's cue for a recording it never streams holds back no one else's).
+    parked: VecDeque<Box<msg::ReferenceCue>>,
     /// pose-replay's end-of-stream mark came.
     pose_ended: bool,
     /// The highest frame and cue sequence seen, per writer.
@@ -201,6 +215,7 @@ impl Join {
             window: Window::WHOLE,
             told: Default::default(),
             current: None,
+            parked: VecDeque::new(),
             pose_ended: false,
             frame_seq: HashMap::new(),
             cue_seq: HashMap::new(),
@@ -291,6 +306,13 @@ impl Join {
                 counts.behind_window += 1;
                 Offer::Dropped
             }
+            Pushed::WrongJoints { joints, want } => {
+                counts.wrong_joints += 1;
+                if let Some(n) = self.told[4].allow() {
+                    tracing::warn!(recording = %c.id, frame = f.frame_index, joints, recording_joints = want, skipped_since_last_line = n, total = counts.wrong_joints, "a frame with another joint count than its recording's: skipped");
+                }
+                Offer::Dropped
+            }
             Pushed::Unusable => Offer::Dropped,
         }
     }
@@ -344,6 +366,27 @@ impl Join {
             return Offer::Later;
         };
         if rec > c.id.as_str() {
+            if self.window.live {
+                // Live: sessions overlap, or a source names a recording it never streams;
+                // the current one's cues must not wait behind it.
+                seen(&mut self.cue_seq, &q.header);
+                if self.parked.len() >= self.max_pending
+                    && let Some(old) = self.parked.pop_front()
+                {
+                    self.counts.parked_overflow += 1;
+                    if let Some(n) = self.told[3].allow() {
+                        tracing::warn!(
+                            reference = old.reference_id.as_str(),
+                            recording = old.recording_id.as_str(),
+                            skipped_since_last_line = n,
+                            total = self.counts.parked_overflow,
+                            "not scored: too many cues of recordings not yet streamed were held"
+                        );
+                    }
+                }
+                self.parked.push_back(Box::new(*q));
+                return Offer::Taken;
+            }
             // A later recording's cue: every cue of this one has been sent.
             c.cues_all_in = true;
             return Offer::Later;
@@ -389,6 +432,30 @@ impl Join {
         c.cue_watermark_s = c.cue_watermark_s.max(q.phrase_end_s);
         c.cues.push_back(Box::new(*q));
         Offer::Taken
+    }
+
+    /// Live: offers again the cues held aside for later recordings, once one of them is the
+    /// recording joined; whether any was taken or dropped.
+    pub fn offer_parked(&mut self) -> bool {
+        let Some(current) = self.current.as_ref().map(|c| c.id.clone()) else {
+            return false;
+        };
+        if !self
+            .parked
+            .iter()
+            .any(|q| q.recording_id.as_str() <= current.as_str())
+        {
+            return false;
+        }
+        let mut progressed = false;
+        for q in std::mem::take(&mut self.parked) {
+            if q.recording_id.as_str() > current.as_str() || self.offer_cue(&q) == Offer::Later {
+                self.parked.push_back(q);
+            } else {
+                progressed = true;
+            }
+        }
+        progressed
     }
 
     pub fn offer_cue_end(&mut self, e: &msg::EndOfRecording) -> Offer {
@@ -512,6 +579,11 @@ enum Pushed {
     Repeat,
     /// A late frame from before the window kept.
     BehindWindow,
+    /// A frame with another joint count than its recording's first.
+    WrongJoints {
+        joints: usize,
+        want: usize,
+    },
     Unusable,
 }
 
@@ -588,8 +660,10 @@ fn push(c: &mut Current, f: &msg::PoseFrame, fill_gaps: bool) -> Pushed {
         }
     };
     if joints != m.joints {
-        tracing::warn!(recording = %c.id, frame = f.frame_index, joints, "joint count changed: frame skipped");
-        return Pushed::Unusable;
+        return Pushed::WrongJoints {
+            joints,
+            want: m.joints,
+        };
     }
     let Ok(at) = usize::try_from(f.frame_index) else {
         return Pushed::Unusable;

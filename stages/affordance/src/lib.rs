@@ -309,6 +309,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pose_end_in.pop();
             progressed = true;
         }
+        progressed |= join.offer_parked();
         while let Some(q) = cues_in.peek() {
             if join.offer_cue(q) == join::Offer::Later {
                 break;

@@ -79,6 +79,9 @@ pub struct Rules {
     pub rejoin_grace: Duration,
     /// In real time, a reference waits at most this long after its cue (`None`: no limit).
     pub deadline: Option<Duration>,
+    /// In real time, a reference whose recording's scene has not come waits at most this long
+    /// after its cue, then is decided `none` (`None`: it waits for the scene).
+    pub scene_wait: Option<Duration>,
     /// The configuration before a text-encoder says which.
     pub config: String,
     /// The bundle whose scores are fused; scores of another are refused.
@@ -133,6 +136,9 @@ pub struct Counts {
     pub refused: u64,
     /// Cues or scores of references decided before (history after a restart, a repeat).
     pub repeated: u64,
+    /// Real time: references decided `none` because their recording's scene did not come
+    /// within the scene wait (a source that never sent it).
+    pub scene_never_came: u64,
 }
 
 struct Pending {
@@ -543,28 +549,52 @@ impl Decider {
             }
         }
         let mut out = Vec::new();
-        while let Some(p) = self.pending.front() {
+        // Recordings whose scene has not come: their cues wait, in order, while the cues of
+        // other recordings go on (a foreign source's cue for a recording whose scene it never
+        // sends holds back no one else's).
+        let mut waiting_for_scene: Vec<String> = Vec::new();
+        let mut at = 0;
+        while let Some(p) = self.pending.get(at) {
             let rid = p.cue.reference_id.as_str();
-            let late = self.rules.realtime
-                && self
-                    .rules
-                    .deadline
-                    .is_some_and(|d| now.saturating_duration_since(p.arrived) > d);
+            let rec = p.cue.recording_id.as_str();
+            if waiting_for_scene.iter().any(|r| r == rec) {
+                at += 1;
+                continue;
+            }
+            let waited = now.saturating_duration_since(p.arrived);
+            let late = self.rules.realtime && self.rules.deadline.is_some_and(|d| waited > d);
+            let no_scene = self.scenes.get(rec).is_none() && !self.scenes.passed(rec);
+            // In real time a scene that has not come within its wait will not: decided
+            // `none` (no scene) rather than held for ever.
+            let scene_given_up = no_scene
+                && self.rules.realtime
+                && self.rules.scene_wait.is_some_and(|w| waited > w);
+            if no_scene && !late && !scene_given_up {
+                // The scene comes on its own topic: wait for it, unless it will not come.
+                waiting_for_scene.push(rec.to_string());
+                at += 1;
+                continue;
+            }
             let pose_ok =
                 self.pose_scores.contains_key(rid) || self.pose.absent_for(p, now, &self.rules);
             let text_ok =
                 self.text_scores.contains_key(rid) || self.text.absent_for(p, now, &self.rules);
-            if !(late || (pose_ok && text_ok)) {
+            if !(late || scene_given_up || (pose_ok && text_ok)) {
                 break;
             }
-            let rec = p.cue.recording_id.as_str();
-            if self.scenes.get(rec).is_none() && !self.scenes.passed(rec) && !late {
-                // The scene comes on its own topic: wait for it, unless it will not come.
-                break;
-            }
-            let Some(p) = self.pending.pop_front() else {
+            let Some(p) = self.pending.remove(at) else {
                 break;
             };
+            if scene_given_up {
+                self.counts.scene_never_came += 1;
+                tracing::warn!(
+                    reference = p.cue.reference_id.as_str(),
+                    recording = p.cue.recording_id.as_str(),
+                    waited_s = waited.as_secs_f64(),
+                    total = self.counts.scene_never_came,
+                    "decided without a ranking: its recording's scene did not come within scene_wait_s"
+                );
+            }
             let d = self.decide_one(&p.cue, gate)?;
             self.index_of.remove(&d.reference_id);
             self.decided.put(d.reference_id.clone());

@@ -64,6 +64,7 @@ pub struct Settings {
     pub config: String,
     pub fold: String,
     pub deadline_s: f64,
+    pub scene_wait_s: f64,
     pub liveness_period_s: f64,
     pub realtime: bool,
     pub absent_after_ms: f64,
@@ -250,6 +251,7 @@ pub fn rules(s: &Settings, manifest: &Manifest) -> decider::Rules {
         absent_after: Duration::from_secs_f64(s.absent_after_ms / 1000.0),
         rejoin_grace: Duration::from_secs_f64(s.rejoin_grace_ms / 1000.0),
         deadline: (s.deadline_s > 0.0).then(|| Duration::from_secs_f64(s.deadline_s)),
+        scene_wait: (s.scene_wait_s > 0.0).then(|| Duration::from_secs_f64(s.scene_wait_s)),
         config: s.config.clone(),
         bundle_id: manifest.bundle_id.clone(),
     }

@@ -9,7 +9,7 @@
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
@@ -49,6 +49,7 @@ pub struct Settings {
     pub config: String,
     pub fold: String,
     pub model_dir: String,
+    pub scene_wait_s: f64,
 }
 
 impl Args {
@@ -200,8 +201,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut scenes = Scenes::default();
     let fold = (!s.fold.is_empty()).then(|| s.fold.clone());
     let bundle = id_text(&manifest.bundle_id);
-    // Cues in arrival order; the end marks are applied once every cue before them is done.
-    let mut waiting: VecDeque<Box<msg::ReferenceCue>> = VecDeque::new();
+    // Cues in arrival order, each with when it came; the end marks are applied once every cue
+    // before them is done.
+    let mut waiting: VecDeque<(Box<msg::ReferenceCue>, Instant)> = VecDeque::new();
+    let scene_wait = (s.scene_wait_s > 0.0).then(|| Duration::from_secs_f64(s.scene_wait_s));
+    let mut scene_never_came = 0u64;
     let mut scored_in: std::collections::HashMap<String, u64> = Default::default();
     // The latest recording a cue came from and the latest cue's sequence: a recording's end
     // mark is passed on once every cue before it came.
@@ -221,19 +225,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if latest.as_deref().is_none_or(|l| r.as_str() > l) {
                 latest = Some(r);
             }
-            waiting.push_back(c);
+            waiting.push_back((c, Instant::now()));
             progressed = true;
         }
-        while let Some(cue) = waiting.front() {
+        // Each recording's cues in order; a recording whose scene has not come waits, and the
+        // others go on (a foreign source's cue for a recording it never described holds back
+        // no one else's).
+        let mut blocked: Vec<String> = Vec::new();
+        let mut at = 0;
+        while let Some((cue, came)) = waiting.get(at) {
             let rec = cue.recording_id.as_str().to_string();
+            if blocked.contains(&rec) {
+                at += 1;
+                continue;
+            }
             let Some(scene) = scenes.get(&rec) else {
                 if scenes.passed(&rec) {
                     tracing::warn!(reference = cue.reference_id.as_str(), recording = %rec, "not scored: this stage never saw the recording's scene");
-                    waiting.pop_front();
+                    waiting.remove(at);
                     progressed = true;
-                    continue;
+                } else if scene_wait.is_some_and(|w| came.elapsed() > w) {
+                    scene_never_came += 1;
+                    tracing::warn!(reference = cue.reference_id.as_str(), recording = %rec, total = scene_never_came, "not scored: its recording's scene did not come within scene_wait_s");
+                    waiting.remove(at);
+                    progressed = true;
+                } else {
+                    blocked.push(rec);
+                    at += 1;
                 }
-                break;
+                continue;
             };
             let started = Instant::now();
             let scored = score_cue(
@@ -260,15 +280,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
             metrics.record(started.elapsed());
-            waiting.pop_front();
+            waiting.remove(at);
             progressed = true;
         }
+        metrics.dropped = scene_never_came;
         // A recording's end mark is passed on once none of its cues waits any more.
         while let Some(e) = cues_end_in.peek() {
             let (r, next) = (e.recording_id.as_str().to_string(), e.next_sequence);
             if waiting
                 .iter()
-                .any(|c| c.recording_id.as_str() == r || r == topics::END_OF_STREAM)
+                .any(|(c, _)| c.recording_id.as_str() == r || r == topics::END_OF_STREAM)
             {
                 break;
             }

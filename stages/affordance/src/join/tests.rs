@@ -420,3 +420,75 @@ fn a_replay_is_held_back_by_its_cues_and_scores_exactly_with_a_small_window() {
     // Nothing was lost: a replay's frames are held back, never dropped.
     assert_eq!(j.counts.dropped(), 0);
 }
+
+/// Live: a cue naming a recording after the one being streamed (a source's cue for a
+/// recording it never streams) is held aside, and the session's own cues behind it are
+/// scored as they come; once that recording is the one joined, its cues are offered again.
+/// Beyond `max_pending` such cues, the oldest is dropped and counted.
+#[test]
+fn live_cues_of_another_recording_hold_back_no_cue_of_the_session() {
+    let mut j = Join::new(false, 2).with_window(live(60.0));
+    for t in 0..10 {
+        assert_eq!(j.offer_frame(&frame(REC, t, 1, t)), Offer::Taken);
+    }
+    // Two cues of a recording not streamed, then one of the session: all taken.
+    assert_eq!(
+        j.offer_cue(&cue(REC2, "other1", Some(3), 0.0, 0.2, 0)),
+        Offer::Taken
+    );
+    assert_eq!(
+        j.offer_cue(&cue(REC2, "other2", Some(3), 0.0, 0.2, 1)),
+        Offer::Taken
+    );
+    assert_eq!(
+        j.offer_cue(&cue(REC, "mine", Some(3), 0.0, 0.2, 2)),
+        Offer::Taken
+    );
+    for t in 10..40 {
+        assert_eq!(j.offer_frame(&frame(REC, t, 1, t)), Offer::Taken);
+    }
+    let s = steps(&mut j);
+    let [Step::Score(got)] = &s[..] else {
+        panic!("{s:?}")
+    };
+    assert_eq!(got.reference_id.as_str(), "mine");
+    // A third one of the other recording: the oldest held is dropped, counted.
+    assert_eq!(
+        j.offer_cue(&cue(REC2, "other3", Some(3), 0.0, 0.2, 3)),
+        Offer::Taken
+    );
+    assert_eq!(j.counts.parked_overflow, 1);
+    assert!(!j.offer_parked(), "not the recording joined yet");
+    // The session ends; the other recording streams: its held cues are scored.
+    assert_eq!(j.offer_pose_end(&mark(REC, 1, 40, 40)), Offer::Taken);
+    assert_eq!(j.offer_cue_end(&mark(REC, 5, 3, 0)), Offer::Taken);
+    let s = steps(&mut j);
+    assert!(matches!(&s[..], [Step::RecordingDone { .. }]), "{s:?}");
+    for t in 0..40 {
+        assert_eq!(j.offer_frame(&frame(REC2, t, 2, t)), Offer::Taken);
+    }
+    assert!(j.offer_parked());
+    let s = steps(&mut j);
+    let ids: Vec<&str> = s
+        .iter()
+        .filter_map(|s| match s {
+            Step::Score(q) => Some(q.reference_id.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ids, ["other2", "other3"]);
+}
+
+/// A frame whose joint count differs from its recording's first is skipped and counted.
+#[test]
+fn a_frame_with_another_joint_count_is_counted_and_skipped() {
+    let mut j = Join::new(false, 16).with_window(live(60.0));
+    assert_eq!(j.offer_frame(&frame(REC, 0, 1, 0)), Offer::Taken);
+    let mut f = frame(REC, 1, 1, 1);
+    f.joint_count = 17;
+    assert_eq!(j.offer_frame(&f), Offer::Dropped);
+    assert_eq!(j.counts.wrong_joints, 1);
+    assert!(j.counts.dropped() >= 1);
+    // The frame of that index, right this time, is taken.
+    assert_eq!(j.offer_frame(&frame(REC, 1, 1, 2)), Offer::Taken);
+}

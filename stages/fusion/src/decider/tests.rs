@@ -39,6 +39,7 @@ fn rules(realtime: bool) -> Rules {
         absent_after: Duration::from_millis(250),
         rejoin_grace: Duration::ZERO,
         deadline: None,
+        scene_wait: None,
         config: "A".into(),
         bundle_id: BUNDLE.into(),
     }
@@ -786,4 +787,53 @@ fn liveliness_that_goes_while_heartbeats_come_does_not_make_a_pathway_absent() {
         decisions(&d.decide(ms(2951), &SumGate).unwrap())[0].mode,
         Some(Mode::PoseOnly)
     );
+}
+
+/// A foreign source's cue for a recording whose scene it never sends: the other recordings'
+/// cues behind it are decided as they come, and in real time it is decided `none` (no
+/// scene) once the scene wait has passed, counted; without real time it waits (a replay's
+/// scene always comes).
+#[test]
+fn a_cue_of_a_recording_without_a_scene_holds_back_no_one_else() {
+    const UNKNOWN: &str = "zz_never_described";
+    let now = Instant::now();
+    let mut live = rules(true);
+    live.scene_wait = Some(Duration::from_secs(5));
+    for (rules, realtime) in [(rules(false), false), (live, true)] {
+        let mut d = Decider::new(rules);
+        both_alive(&mut d);
+        d.on_scene(scene(REC, 2));
+        d.on_cue(cue(UNKNOWN, "u1", 7, 0), now);
+        d.on_cue(cue(REC, "r1", 7, 1), now);
+        d.on_pose_scores(pose("r1", &[0.0, 1.0], 3, 0));
+        d.on_text_scores(text("r1", &[0.0, 1.0], "A", 2, 0));
+        let later = now + Duration::from_secs(1);
+        for t in [now, later] {
+            both_alive(&mut d);
+            let out = d.decide(t, &SumGate).unwrap();
+            let ds = decisions(&out);
+            if t == now {
+                assert_eq!(ds.len(), 1, "the known recording's cue goes first");
+                assert_eq!(ds[0].reference_id, "r1");
+                assert_eq!(ds[0].mode, Some(Mode::Fused));
+            } else {
+                assert!(ds.is_empty(), "within the wait, the unknown one waits");
+            }
+        }
+        let past = now + Duration::from_secs(6);
+        d.set_alive(Which::Pose, true, past);
+        d.set_alive(Which::Text, true, past);
+        let out = d.decide(past, &SumGate).unwrap();
+        let ds = decisions(&out);
+        if realtime {
+            assert_eq!(ds.len(), 1, "decided once the scene wait passed");
+            assert_eq!(ds[0].reference_id, "u1");
+            assert_eq!(ds[0].mode, None);
+            assert_eq!(ds[0].reason, Some(reason::NO_SCENE));
+            assert_eq!(d.counts.scene_never_came, 1);
+        } else {
+            assert!(ds.is_empty(), "a replay waits for the scene");
+            assert_eq!(d.counts.scene_never_came, 0);
+        }
+    }
 }

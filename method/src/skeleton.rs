@@ -2,7 +2,7 @@
 //!
 //! The first 22 SMPL-X joints are SMPL's, so the body joints have the same index in both
 //! layouts; eyes and fingers exist only in SMPL-X. With 22 joints the head joint stands in for
-//! the eye midpoint (an approximation the README states).
+//! the eye midpoint (an approximation docs/MODEL.md states).
 
 use serde::{Deserialize, Serialize};
 

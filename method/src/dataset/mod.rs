@@ -1,8 +1,8 @@
 //! The data layer: reading a dataset in the published layouts, validating it, and the method's
 //! validity filter.
 //!
-//! A dataset is a directory with a `metadata.json` that says where everything is (see the
-//! README's "Dataset layout"). Reading validates everything and fails with a [`DataError`]
+//! A dataset is a directory with a `metadata.json` that says where everything is (see
+//! docs/MMCONV.md, "Dataset layout"). Reading validates everything and fails with a [`DataError`]
 //! naming the file, record and field; the validity filter is separate and never fails: it
 //! drops references the method cannot use and says why.
 

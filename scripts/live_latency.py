@@ -291,6 +291,7 @@ def one_run(kind, rnd, a, work, references, recording_s):
         "kind": kind, "round": rnd, "pipeline": name, "wall_s": round(wall, 1),
         "observed": obs["decisions"], "unmatched": obs["unmatched"],
         "ms": obs["after_last_needed_frame_ms"],
+        "slowest": obs.get("slowest", []),
         "decisions": len(ds), "references": len(references),
         "decided": len(ids & set(references)), "missing": sorted(set(references) - ids),
         "modes": modes, "launcher_rc": launcher.returncode,
@@ -389,6 +390,10 @@ def bench_main(argv):
                   f"{s['max_ms']:.2f} | {s['observed']} | {s['decided']} / {s['references']} |")
     if ratio:
         md.append(f"| live / replay | {ratio['p50_ms_median']} | {ratio['p99_ms_median']} | | {ratio['max_ms']} | | |")
+    md += ["", "The slowest decisions of each run (ms, and which decision of the run it was, in arrival order):", ""]
+    for r in runs:
+        md.append(f"- {r['kind']} {r['round'] + 1}: " + ", ".join(
+            f"{x['ms']:.2f} (#{x['nth_decision']}, {x['reference']})" for x in r.get("slowest", [])))
     (out / "live_latency.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0

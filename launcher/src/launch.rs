@@ -931,8 +931,11 @@ impl Launcher<'_> {
             }
             if let Some(change) = presence.update(now) {
                 let what = match change {
-                    Change::Came => "came",
-                    Change::Went => "went",
+                    Change::Came => "came".to_string(),
+                    Change::Went => "went".to_string(),
+                    Change::CameAgain => {
+                        format!("came again (process {}: a new one)", presence.pid())
+                    }
                 };
                 eprintln!("launch: {name} (external) {what}");
                 said.push(format!("{name} (external) {what}"));

@@ -265,6 +265,9 @@ impl Seen {
 pub enum Change {
     Came,
     Went,
+    /// Another process of it took over before it was missed: restarted within
+    /// [`HEARD_WITHIN`], or a second process speaking for the same stage.
+    CameAgain,
 }
 
 /// How long after its last heartbeat an external stage whose node (or liveliness token) is not
@@ -288,6 +291,8 @@ pub struct Presence {
     pid: u32,
     /// How many times it came.
     came: u32,
+    /// Whether its health messages gave another process id while it was up.
+    replaced: bool,
 }
 
 impl Default for Presence {
@@ -304,6 +309,7 @@ impl Presence {
             heard: None,
             pid: 0,
             came: 0,
+            replaced: false,
         }
     }
 
@@ -328,6 +334,9 @@ impl Presence {
     /// A health message of it, from process `pid`, came at `now`.
     pub fn heard(&mut self, pid: u32, now: Instant) {
         self.heard = Some(now);
+        if self.seen == Seen::Up && self.pid != 0 && pid != self.pid {
+            self.replaced = true;
+        }
         self.pid = pid;
     }
 
@@ -337,11 +346,16 @@ impl Presence {
             || self
                 .heard
                 .is_some_and(|t| now.saturating_duration_since(t) <= HEARD_WITHIN);
+        let replaced = std::mem::take(&mut self.replaced);
         match (self.seen, present) {
             (Seen::Waiting | Seen::Gone, true) => {
                 self.seen = Seen::Up;
                 self.came += 1;
                 Some(Change::Came)
+            }
+            (Seen::Up, true) if replaced => {
+                self.came += 1;
+                Some(Change::CameAgain)
             }
             (Seen::Up, false) => {
                 self.seen = Seen::Gone;
@@ -594,5 +608,31 @@ mod tests {
         p.set_alive(true);
         assert_eq!(p.update(last + ms(60_000)), Some(Change::Came));
         assert_eq!(p.update(last + ms(120_000)), None);
+    }
+
+    /// A source restarted faster than it can be missed is still a coming: its health
+    /// messages give a new process id.
+    #[test]
+    fn an_external_stage_restarted_within_the_grace_came_again() {
+        let t0 = Instant::now();
+        let mut p = Presence::new();
+        p.set_alive(true);
+        p.heard(100, t0);
+        assert_eq!(p.update(t0), Some(Change::Came));
+        p.heard(100, t0 + ms(200));
+        assert_eq!(p.update(t0 + ms(200)), None);
+        // The new process speaks 300 ms after the old one's last word; its node was never
+        // missed.
+        p.heard(101, t0 + ms(500));
+        assert_eq!(p.update(t0 + ms(500)), Some(Change::CameAgain));
+        assert_eq!((p.came(), p.pid(), p.seen()), (2, 101, Seen::Up));
+        p.heard(101, t0 + ms(700));
+        assert_eq!(p.update(t0 + ms(700)), None);
+        // A process id first heard while it was away is an ordinary coming, counted once.
+        p.set_alive(false);
+        assert_eq!(p.update(t0 + ms(5_000)), Some(Change::Went));
+        p.heard(102, t0 + ms(6_000));
+        assert_eq!(p.update(t0 + ms(6_000)), Some(Change::Came));
+        assert_eq!(p.came(), 3);
     }
 }

@@ -27,6 +27,9 @@ pub struct Args {
     pub out: Option<PathBuf>,
 }
 
+/// How many of the slowest decisions the figures name.
+const SLOWEST_KEPT: usize = 5;
+
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     shutdown::install().context("installing the signal handlers")?;
     let ns = Namespace::new(&a.pipeline).with_context(|| format!("pipeline {:?}", a.pipeline))?;
@@ -41,6 +44,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut fps: HashMap<String, f64> = HashMap::new();
     let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
     let mut unmatched = 0u64;
+    // The slowest few, with their place in arrival order: whether a tail is one start-up
+    // outlier or spread over the session is what a p99 alone cannot say.
+    let mut slowest: Vec<(u64, u64, String)> = Vec::new();
+    let mut seen = 0u64;
     let start = Instant::now();
     let limit = Duration::from_secs_f64(a.duration.max(0.1));
     'outer: while !shutdown::requested() && start.elapsed() < limit {
@@ -60,10 +67,14 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             let rec = d.recording_id.as_str().to_string();
             let rate = fps.get(&rec).copied().unwrap_or(30.0);
             let frame = (d.header.event_time_ns as f64 * 1e-9 * rate).round() as u64;
+            seen += 1;
             match arrived.get(&(rec, frame)) {
                 Some(t) => {
                     let us = now.duration_since(*t).as_micros().clamp(1, 60_000_000) as u64;
                     let _ = hist.record(us);
+                    slowest.push((us, seen, d.reference_id.as_str().to_string()));
+                    slowest.sort_by_key(|s| std::cmp::Reverse(s.0));
+                    slowest.truncate(SLOWEST_KEPT);
                 }
                 None => unmatched += 1,
             }
@@ -80,6 +91,9 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         "decisions": hist.len(),
         "unmatched": unmatched,
         "after_last_needed_frame_ms": {"p50": q(0.5), "p99": q(0.99), "max": hist.max() as f64 / 1000.0},
+        "slowest": slowest.iter().map(|(us, nth, r)| serde_json::json!({
+            "ms": *us as f64 / 1000.0, "nth_decision": nth, "reference": r,
+        })).collect::<Vec<_>>(),
     });
     println!("{v}");
     if let Some(p) = &a.out {

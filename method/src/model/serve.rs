@@ -362,31 +362,6 @@ impl ServedPart {
         Ok(s.flatten_all()?.to_vec1()?)
     }
 
-    /// Runs every fold model of the part once on a made-up reference (two candidates of the
-    /// first category, zero inputs) and drops what it scores; how many models ran. A stage
-    /// calls it before its first cue: a model's first forward pass pays one-off costs (the
-    /// tensor library's and the allocator's first use) that would otherwise land on the
-    /// session's first decision, several times a cue's usual work.
-    pub fn warm_up(&self) -> Result<usize, ServeError> {
-        let categories = [0u32, 0];
-        for (entry, _) in &self.models {
-            let room = entry.held_out.as_deref().unwrap_or_default();
-            match self.part {
-                Part::Gate => {
-                    self.fuse(room, None, Some(&[0.0, 1.0]), Some(&[1.0, 0.0]))?;
-                }
-                Part::Pose | Part::Text => {
-                    let r = Reference {
-                        room,
-                        categories: &categories,
-                    };
-                    self.score(r, None, &[], &[], &[])?;
-                }
-            }
-        }
-        Ok(self.models.len())
-    }
-
     /// Fusion's scores for one reference from the pathways' raw scores (either may be
     /// absent), and the mode they were decided in. Single-pathway configurations pass their
     /// pathway's scores through; fused ones z-normalise and gate, or z-normalise the one
@@ -628,98 +603,55 @@ mod tests {
     /// What the stages compute from a bundle (the pose and text parts' raw scores, then
     /// fusion's gate on them) is the offline model's forward on the same reference, bit for
     /// bit, for the anchored configurations (the evidence gate reads the scores themselves).
-    /// A bundle of one configuration with one fold model (room "R" held out), every parameter
-    /// moved off its start (a zero last layer, a zero gate) so that a test sees each of them;
-    /// `vectors`: the categories' table, one row each.
-    fn saved_bundle(
-        name: &str,
-        vectors: &Tensor,
-    ) -> (tempfile::TempDir, ModelConfig, Manifest, PoseRefer) {
-        let dev = Device::Cpu;
-        let tc = TrainingConfig::shipped().unwrap();
-        let dir = tempfile::tempdir().unwrap();
-        let cfg = ModelConfig::shipped(name).unwrap().unwrap();
-        let mut model = PoseRefer::new(&cfg, &tc, vectors, 7).unwrap();
-        for (_, v) in model.vars() {
-            let t = v.as_tensor();
-            v.set(&(t + Tensor::randn(0f32, 0.3, t.shape(), &dev).unwrap()).unwrap())
-                .unwrap();
-        }
-        let parts = save_model(&model, &dir.path().join("m")).unwrap();
-        let mut configs = BTreeMap::new();
-        configs.insert(
-            name.to_string(),
-            ConfigEntry {
-                config: cfg.clone(),
-                models: vec![ModelEntry {
-                    held_out: Some("R".into()),
-                    dir: "m".into(),
-                    parts,
-                }],
-            },
-        );
-        let mut manifest = Manifest {
-            format: FORMAT.into(),
-            bundle_id: String::new(),
-            seed: 0,
-            training: tc,
-            data: DataInfo {
-                dataset: "t".into(),
-                root: ".".into(),
-                hash: String::new(),
-                rooms: vec!["R".into()],
-            },
-            minilm_sha256: String::new(),
-            code_version: String::new(),
-            categories: (0..vectors.dims()[0]).map(|i| format!("c{i}")).collect(),
-            configs,
-        };
-        manifest.seal();
-        manifest.write(dir.path()).unwrap();
-        model.freeze().unwrap();
-        (dir, cfg, manifest, model)
-    }
-
-    /// Warming a part up runs each of its models and changes nothing it scores after.
-    #[test]
-    fn warming_up_runs_every_model_and_changes_no_score() {
-        let dev = Device::Cpu;
-        let vectors = Tensor::randn(0f32, 1.0, (4, TEXT_DIM), &dev).unwrap();
-        let (dir, _, manifest, _) = saved_bundle("PT_minilm", &vectors);
-        let cats = [1u32, 3, 0];
-        let r = Reference {
-            room: "R",
-            categories: &cats,
-        };
-        let features: Vec<f32> = (0..cats.len() * POSE_FEATURES)
-            .map(|i| (i as f32 * 0.37).sin())
-            .collect();
-        let utt: Vec<f32> = (0..TEXT_DIM).map(|i| (i as f32 * 0.11).cos()).collect();
-        let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
-        for part in [Part::Pose, Part::Text] {
-            let fresh = load_part(dir.path(), &manifest, "PT_minilm", part).unwrap();
-            let cold = bits(fresh.score(r, None, &features, &utt, &[]).unwrap());
-            let warmed = load_part(dir.path(), &manifest, "PT_minilm", part).unwrap();
-            assert_eq!(warmed.warm_up().unwrap(), 1, "{part:?}");
-            let after = bits(warmed.score(r, None, &features, &utt, &[]).unwrap());
-            assert_eq!(after, cold, "{part:?}");
-        }
-        let gate = load_fusion(dir.path(), &manifest, "PT_minilm").unwrap();
-        let (p, t) = ([0.5f32, -1.0, 2.0], [1.0f32, 0.0, -0.5]);
-        let before = gate.fuse("R", None, Some(&p), Some(&t)).unwrap().unwrap();
-        assert_eq!(gate.warm_up().unwrap(), 1);
-        let after = gate.fuse("R", None, Some(&p), Some(&t)).unwrap().unwrap();
-        assert_eq!(bits(after.0), bits(before.0));
-        assert_eq!(after.1, before.1);
-    }
-
     #[test]
     fn served_parts_fuse_to_the_offline_models_bits_for_the_anchored_configurations() {
         let dev = Device::Cpu;
+        let tc = TrainingConfig::shipped().unwrap();
         let c = 6;
         let vectors = Tensor::randn(0f32, 1.0, (c, TEXT_DIM), &dev).unwrap();
         for name in ["PT_anchored", "T_anchored", "PT_minilm"] {
-            let (dir, cfg, manifest, model) = saved_bundle(name, &vectors);
+            let dir = tempfile::tempdir().unwrap();
+            let cfg = ModelConfig::shipped(name).unwrap().unwrap();
+            let mut model = PoseRefer::new(&cfg, &tc, &vectors, 7).unwrap();
+            // Move every parameter off its start (a zero last layer, a zero gate) so the test
+            // sees each of them.
+            for (_, v) in model.vars() {
+                let t = v.as_tensor();
+                v.set(&(t + Tensor::randn(0f32, 0.3, t.shape(), &dev).unwrap()).unwrap())
+                    .unwrap();
+            }
+            let parts = save_model(&model, &dir.path().join("m")).unwrap();
+            let mut configs = BTreeMap::new();
+            configs.insert(
+                name.to_string(),
+                ConfigEntry {
+                    config: cfg.clone(),
+                    models: vec![ModelEntry {
+                        held_out: Some("R".into()),
+                        dir: "m".into(),
+                        parts,
+                    }],
+                },
+            );
+            let mut manifest = Manifest {
+                format: FORMAT.into(),
+                bundle_id: String::new(),
+                seed: 0,
+                training: tc.clone(),
+                data: DataInfo {
+                    dataset: "t".into(),
+                    root: ".".into(),
+                    hash: String::new(),
+                    rooms: vec!["R".into()],
+                },
+                minilm_sha256: String::new(),
+                code_version: String::new(),
+                categories: (0..c).map(|i| format!("c{i}")).collect(),
+                configs,
+            };
+            manifest.seal();
+            manifest.write(dir.path()).unwrap();
+            model.freeze().unwrap();
             let n = 5;
             let cats = vec![0u32, 3, 3, 5, 1];
             let features: Vec<f32> = Tensor::randn(0f32, 1.0, n * POSE_FEATURES, &dev)

@@ -259,13 +259,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let (manifest, served) = load_pose_parts(&s.bundle, &s.config)?;
     let names: Vec<String> = served.iter().map(|p| p.config.name.clone()).collect();
-    // Before the first cue: the models' one-off first-call costs stay out of the session.
-    let warmed = served
-        .iter()
-        .map(ServedPart::warm_up)
-        .sum::<Result<usize, _>>()
-        .context("warming the pose models up")?;
-    tracing::debug!(models = warmed, "warmed up");
     let ends = Endpoints::open(stage::AFFORDANCE, &args.common.bus)?;
     let mut inbox = Inbox::new();
     let mut scenes_in = ends.subscribe(&mut inbox, topics::SCENE, 16)?;

@@ -237,11 +237,6 @@ pub fn load_gate(s: &Settings) -> anyhow::Result<(Served, Manifest, Vec<String>)
             names.join(", ")
         );
     }
-    // Before the first cue: the gates' one-off first-call costs stay out of the session.
-    for (name, part) in &parts {
-        part.warm_up()
-            .with_context(|| format!("warming the gate of {name} up"))?;
-    }
     let gate = Served {
         parts,
         fold: (!s.fold.is_empty()).then(|| s.fold.clone()),

@@ -190,18 +190,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "the MiniLM here differs from the one the bundle was trained with"
         );
     }
-    // Before the first cue: MiniLM's and the models' one-off first-call costs stay out of
-    // the session (the made-up utterance bypasses the cache, so nothing is stored).
-    embedder
-        .model
-        .embed_batch(&["warming up"])
-        .map_err(|e| anyhow::anyhow!("warming MiniLM up: {e}"))?;
-    let warmed = served
-        .iter()
-        .map(ServedPart::warm_up)
-        .sum::<Result<usize, _>>()
-        .context("warming the text models up")?;
-    tracing::debug!(models = warmed, "warmed up");
     let ends = Endpoints::open(stage::TEXT_ENCODER, &args.common.bus)?;
     let mut inbox = Inbox::new();
     let mut scenes_in = ends.subscribe(&mut inbox, topics::SCENE, 16)?;

@@ -30,6 +30,32 @@ pub struct Args {
 /// How many of the slowest decisions the figures name.
 const SLOWEST_KEPT: usize = 5;
 
+/// The slowest few decisions, with their place in arrival order: whether a tail is one
+/// start-up outlier or spread over the session is what a p99 alone cannot say.
+#[derive(Debug, Default)]
+struct Slowest {
+    /// (latency in us, which decision it was, counted from 1, its reference), slowest first.
+    kept: Vec<(u64, u64, String)>,
+}
+
+impl Slowest {
+    fn record(&mut self, us: u64, nth: u64, reference: &str) {
+        // Ties keep the earlier decision first (the sort is stable).
+        self.kept.push((us, nth, reference.to_string()));
+        self.kept.sort_by_key(|s| std::cmp::Reverse(s.0));
+        self.kept.truncate(SLOWEST_KEPT);
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        self.kept
+            .iter()
+            .map(|(us, nth, r)| {
+                serde_json::json!({"ms": *us as f64 / 1000.0, "nth_decision": nth, "reference": r})
+            })
+            .collect()
+    }
+}
+
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     shutdown::install().context("installing the signal handlers")?;
     let ns = Namespace::new(&a.pipeline).with_context(|| format!("pipeline {:?}", a.pipeline))?;
@@ -44,9 +70,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let mut fps: HashMap<String, f64> = HashMap::new();
     let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
     let mut unmatched = 0u64;
-    // The slowest few, with their place in arrival order: whether a tail is one start-up
-    // outlier or spread over the session is what a p99 alone cannot say.
-    let mut slowest: Vec<(u64, u64, String)> = Vec::new();
+    let mut slowest = Slowest::default();
     let mut seen = 0u64;
     let start = Instant::now();
     let limit = Duration::from_secs_f64(a.duration.max(0.1));
@@ -72,9 +96,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
                 Some(t) => {
                     let us = now.duration_since(*t).as_micros().clamp(1, 60_000_000) as u64;
                     let _ = hist.record(us);
-                    slowest.push((us, seen, d.reference_id.as_str().to_string()));
-                    slowest.sort_by_key(|s| std::cmp::Reverse(s.0));
-                    slowest.truncate(SLOWEST_KEPT);
+                    slowest.record(us, seen, d.reference_id.as_str());
                 }
                 None => unmatched += 1,
             }
@@ -91,9 +113,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         "decisions": hist.len(),
         "unmatched": unmatched,
         "after_last_needed_frame_ms": {"p50": q(0.5), "p99": q(0.99), "max": hist.max() as f64 / 1000.0},
-        "slowest": slowest.iter().map(|(us, nth, r)| serde_json::json!({
-            "ms": *us as f64 / 1000.0, "nth_decision": nth, "reference": r,
-        })).collect::<Vec<_>>(),
+        "slowest": slowest.to_json(),
     });
     println!("{v}");
     if let Some(p) = &a.out {
@@ -101,4 +121,41 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_slowest_decisions_are_kept_slowest_first_with_their_place() {
+        let mut s = Slowest::default();
+        let us = [300u64, 900, 100, 900, 50, 2000, 700, 800];
+        for (i, u) in us.iter().enumerate() {
+            s.record(*u, i as u64 + 1, &format!("r{i}"));
+        }
+        let v = s.to_json();
+        let got: Vec<(f64, u64, &str)> = v
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|x| {
+                (
+                    x["ms"].as_f64().unwrap_or(-1.0),
+                    x["nth_decision"].as_u64().unwrap_or(0),
+                    x["reference"].as_str().unwrap_or(""),
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (2.0, 6, "r5"),
+                (0.9, 2, "r1"),
+                (0.9, 4, "r3"),
+                (0.8, 8, "r7"),
+                (0.7, 7, "r6"),
+            ]
+        );
+    }
 }

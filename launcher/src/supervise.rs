@@ -334,7 +334,8 @@ impl Presence {
     /// A health message of it, from process `pid`, came at `now`.
     pub fn heard(&mut self, pid: u32, now: Instant) {
         self.heard = Some(now);
-        if self.seen == Seen::Up && self.pid != 0 && pid != self.pid {
+        // A message without a process id (0) says nothing about which process sent it.
+        if self.seen == Seen::Up && self.pid != 0 && pid != 0 && pid != self.pid {
             self.replaced = true;
         }
         self.pid = pid;
@@ -628,6 +629,11 @@ mod tests {
         assert_eq!((p.came(), p.pid(), p.seen()), (2, 101, Seen::Up));
         p.heard(101, t0 + ms(700));
         assert_eq!(p.update(t0 + ms(700)), None);
+        // A health message without a process id is not a new process.
+        p.heard(0, t0 + ms(800));
+        assert_eq!(p.update(t0 + ms(800)), None);
+        p.heard(101, t0 + ms(900));
+        assert_eq!(p.update(t0 + ms(900)), None);
         // A process id first heard while it was away is an ordinary coming, counted once.
         p.set_alive(false);
         assert_eq!(p.update(t0 + ms(5_000)), Some(Change::Went));

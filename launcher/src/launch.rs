@@ -125,6 +125,9 @@ const SELECTION_KEYS: [&str; 4] = ["recordings", "start_recording", "start_refer
 /// as fusion's `absent_after_ms`.
 const UNRESPONSIVE_AFTER: Duration = Duration::from_millis(200);
 
+/// How long a stage the launcher stops has to exit before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
 /// How often the launcher looks for its external stages' nodes.
 const LOOK_EVERY: Duration = Duration::from_millis(250);
 
@@ -426,6 +429,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         events: bus.publisher(topics::HEALTH)?,
         traffic: BTreeMap::new(),
         realtime: a.realtime(),
+        batch: a.speed == Some(0.0),
         stages: members(&plan, &a, now),
         program,
         log_dir: a.log_dir.clone(),
@@ -696,6 +700,9 @@ struct Launcher<'a> {
     program: &'a Program,
     log_dir: Option<PathBuf>,
     realtime: bool,
+    /// A batch run (speed 0): a failed stage restarts the run with it
+    /// ([`crate::supervise::restarts_the_run`]).
+    batch: bool,
     metrics_in: Queue<msg::StageMetrics>,
     health_in: Queue<msg::StageHealth>,
     control_in: Queue<msg::Control>,
@@ -775,6 +782,8 @@ impl Launcher<'_> {
     fn reap(&mut self, now: Instant) -> Option<ExitCode> {
         let mut said = Vec::new();
         let mut end = None;
+        let mut whole_run = None;
+        let batch = self.batch;
         for (entry, s) in self.started_mut() {
             let Some(child) = s.child.as_mut() else {
                 continue;
@@ -793,11 +802,14 @@ impl Launcher<'_> {
                 eprintln!("launch: {name} exited ({status})");
             }
             match next {
-                Next::Restart { backoff, .. } => {
+                Next::Restart { backoff, at } => {
                     eprintln!(
                         "launch: restarting {name} in {:.1} s",
                         backoff.as_secs_f64()
                     );
+                    if crate::supervise::restarts_the_run(batch, name) {
+                        whole_run = Some((name.clone(), at));
+                    }
                 }
                 Next::Hold => {}
                 Next::Refuse => eprintln!(
@@ -819,7 +831,41 @@ impl Launcher<'_> {
         for t in said {
             self.say(&t);
         }
+        if end.is_none()
+            && let Some((failed, at)) = whole_run
+        {
+            self.restart_with(&failed, at);
+        }
         end
+    }
+
+    /// A batch run's restart after `failed` failed: every other running stage of the run (not
+    /// the scorer or the recorder) stopped now and due again with it at `at` (the replays then go back to the first
+    /// recording fusion has not decided whole).
+    fn restart_with(&mut self, failed: &str, at: Instant) {
+        let mut names = Vec::new();
+        let mut others = Vec::new();
+        for (entry, s) in self.started_mut() {
+            if entry.name != failed
+                && crate::supervise::restarted_with_the_run(&entry.name)
+                && s.child.is_some()
+            {
+                names.push(entry.name.clone());
+                others.push(s);
+            }
+        }
+        stop_all(others.iter_mut().map(|s| &mut **s), STOP_GRACE);
+        for s in others {
+            s.heard = None;
+            s.unresponsive = false;
+            s.sup.restart_with(at);
+        }
+        let text = format!(
+            "batch run: {failed} failed; restarting {} with it",
+            names.join(", ")
+        );
+        eprintln!("launch: {text}");
+        self.say(&text);
     }
 
     fn take_metrics(&mut self) {
@@ -1004,7 +1050,7 @@ impl Launcher<'_> {
         match c.command {
             command::STOP => {
                 s.sup.hold();
-                stop_all([&mut **s], Duration::from_secs(5));
+                stop_all([&mut **s], STOP_GRACE);
                 (reply::OK, format!("stopped {name}"))
             }
             command::RESTART | command::START => {
@@ -1021,7 +1067,7 @@ impl Launcher<'_> {
                     }
                     s.overrides = sets;
                 }
-                stop_all([&mut **s], Duration::from_secs(5));
+                stop_all([&mut **s], STOP_GRACE);
                 s.sup.start_now(Instant::now());
                 match s.spawn(&m.entry, program, log_dir.as_deref()) {
                     Ok(()) => (
@@ -1053,7 +1099,7 @@ impl Launcher<'_> {
         let (recorders, others): (Vec<_>, Vec<_>) = self
             .started_mut()
             .partition(|(e, _)| e.name == stage::RECORDER);
-        stop_all(others.into_iter().map(|(_, s)| s), Duration::from_secs(5));
+        stop_all(others.into_iter().map(|(_, s)| s), STOP_GRACE);
         stop_all(
             recorders.into_iter().map(|(_, s)| s),
             Duration::from_secs(10),

@@ -233,11 +233,40 @@ impl Supervision {
         self.state = State::Held;
     }
 
+    /// Stopped by the launcher, not failed, to restart with the rest of a batch run at `at`
+    /// (see [`restarts_the_run`]); a stage held (stopped by `ctl stop`, refused) stays held.
+    /// Whether it is due again.
+    pub fn restart_with(&mut self, at: Instant) -> bool {
+        if self.state == State::Held {
+            return false;
+        }
+        self.state = State::Due(at);
+        true
+    }
+
     /// `ctl start` or `ctl restart`: started now, with a clean record of failures.
     pub fn start_now(&mut self, now: Instant) {
         self.failures = 0;
         self.state = State::Due(now);
     }
+}
+
+/// Whether `failed`, about to be restarted, restarts the whole run with it: in a batch run
+/// (speed 0) every stage but the scorer is stopped and started again with it, and the replays
+/// go back to the first recording fusion has not decided whole. Nothing then depends on what
+/// the dead process held (its queues, its half-joined windows), which a writer going on
+/// without it would lose, and which at full speed no topic's history covers. The scorer
+/// keeps its decisions file and takes the rest as they come (the recorder, too, records on);
+/// a real-time run restarts the failed stage alone, which the topics' history covers.
+pub fn restarts_the_run(batch: bool, failed: &str) -> bool {
+    batch && restarted_with_the_run(failed)
+}
+
+/// Whether `stage` is stopped and started again in a batch run's restart: the pipeline's
+/// stages, not its observers (the scorer, the recorder), which keep what they have.
+pub fn restarted_with_the_run(stage: &str) -> bool {
+    use poserefer_runtime::stage::name::{RECORDER, SCORER};
+    stage != SCORER && stage != RECORDER
 }
 
 /// An external stage's presence, as the launcher shows it.
@@ -551,6 +580,29 @@ mod tests {
         // A success of such a stage is not a failure of the run.
         let mut s = started(Restart::Never, other, t0);
         assert_eq!(s.exited(Exit::Success, t0), Next::Hold);
+    }
+
+    #[test]
+    fn a_batch_run_restarts_whole_when_a_stage_but_the_scorer_fails() {
+        assert!(restarts_the_run(true, "affordance"));
+        assert!(restarts_the_run(true, "pose-replay"));
+        assert!(!restarts_the_run(true, "scorer"));
+        assert!(!restarts_the_run(true, "recorder"));
+        assert!(!restarts_the_run(false, "affordance"));
+        let t0 = Instant::now();
+        // A running stage stopped for the restart is due again, its failures untouched.
+        let mut s = started(Restart::OnFailure, Role::default(), t0);
+        s.exited(Exit::Failure, t0);
+        s.started();
+        assert!(s.restart_with(t0 + ms(100)));
+        assert_eq!(s.state(), State::Due(t0 + ms(100)));
+        assert_eq!(s.failures(), 1);
+        assert!(!s.is_due(t0 + ms(99)) && s.is_due(t0 + ms(100)));
+        // One held by `ctl stop` stays down.
+        let mut held = started(Restart::OnFailure, Role::default(), t0);
+        held.hold();
+        assert!(!held.restart_with(t0));
+        assert_eq!(held.state(), State::Held);
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //!
 //! With a state directory, every decided reference is appended to `fusion-decided.txt` there
 //! before its Decision is sent, so a respawned fusion does not decide it again; the cues and
-//! scores that came while it was down come back through the topics' history.
+//! scores that came while it was down come back through the topics' history. Each recording
+//! decided whole is appended to `fusion-done.txt` ([`RecordingsDone`]): a batch run restarted
+//! after a fault goes back to the first recording not in it.
 
 pub mod decider;
 
@@ -25,6 +27,7 @@ use poserefer_method::model::bundle::Manifest;
 use poserefer_method::model::eval::confidence;
 use poserefer_method::model::serve::{self, Part, ServedPart};
 use poserefer_runtime::inbox::{Inbox, Queue};
+use poserefer_runtime::resume::RecordingsDone;
 use poserefer_runtime::settings::Flags;
 use poserefer_runtime::stage::{
     CommonArgs, Endpoints, Metrics, Out, id_text, name as stage, short,
@@ -122,14 +125,23 @@ impl decider::Gate for Served {
 /// Decision goes out (so a reference is never decided twice, even across a kill).
 struct DecidedLog {
     file: Option<std::fs::File>,
+    /// The recordings decided whole: where a batch run's replays go back to after a fault.
+    recordings: RecordingsDone,
 }
 
 impl DecidedLog {
     const FILE: &str = "fusion-decided.txt";
 
     fn open(dir: &str) -> anyhow::Result<(Self, Vec<String>)> {
+        let recordings = RecordingsDone::open(dir)?;
         if dir.is_empty() {
-            return Ok((Self { file: None }, Vec::new()));
+            return Ok((
+                Self {
+                    file: None,
+                    recordings,
+                },
+                Vec::new(),
+            ));
         }
         let path = Path::new(dir).join(Self::FILE);
         std::fs::create_dir_all(dir).with_context(|| format!("creating {dir}"))?;
@@ -148,7 +160,13 @@ impl DecidedLog {
             .append(true)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        Ok((Self { file: Some(file) }, before))
+        Ok((
+            Self {
+                file: Some(file),
+                recordings,
+            },
+            before,
+        ))
     }
 
     fn append(&mut self, reference_id: &str) -> anyhow::Result<()> {
@@ -398,7 +416,10 @@ impl Wiring {
                 metrics.record(started.elapsed());
                 return Ok(());
             }
-            decider::Output::RecordingDone { recording, decided } => (recording, decided),
+            decider::Output::RecordingDone { recording, decided } => {
+                log.recordings.append(&recording)?;
+                (recording, decided)
+            }
             decider::Output::StreamDone { decided } => {
                 tracing::info!(?rule.counts, "end of the stream: every reference decided");
                 (topics::END_OF_STREAM.to_owned(), decided)

@@ -18,7 +18,7 @@ use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Motion, Recording, id_in_pass};
 use poserefer_replay_args::{ReplayArgs, ReplaySettings};
-use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
+use poserefer_runtime::resume::{Checkpoint, Position, RecordingsDone, Resume, Schedule, Walk};
 use poserefer_runtime::stage::{Endpoints, Metrics, Out, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
@@ -199,6 +199,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         from,
         origin,
     } = Resume::open(&s.state_dir, stage::POSE_REPLAY)?;
+    let walk = Walk {
+        n: order.len(),
+        passes: s.passes,
+    };
+    // A batch run restarts whole after a fault: back to the first recording not decided whole.
+    let from = if s.speed == 0.0 && from != Position::START {
+        let done = RecordingsDone::read(&s.state_dir)?;
+        let back = walk.rewind_to_undone(from, &done, |i, pass| {
+            order
+                .get(i)
+                .map_or_else(String::new, |r| id_in_pass(&r.recording_id, pass))
+        });
+        if back != from {
+            tracing::info!(
+                recording = back.recording,
+                was = from.recording,
+                "batch run: going back to the first recording fusion has not decided whole"
+            );
+        }
+        back
+    } else {
+        from
+    };
     if from != Position::START {
         tracing::info!(
             recording = from.recording,
@@ -224,10 +247,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         end,
         checkpoint,
         metrics,
-    };
-    let walk = Walk {
-        n: order.len(),
-        passes: s.passes,
     };
     let end = walk.end();
     let mut finished = true;

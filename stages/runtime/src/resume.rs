@@ -9,8 +9,16 @@
 //! item 0 was due): a respawned replay keeps the original schedule, sending what fell due
 //! while it was down at once and the rest on time, so after a fault the two replays are in
 //! step again instead of one trailing the other by the outage for the rest of the recording.
+//!
+//! A batch run (speed 0) restarts differently: a fault there restarts every stage but the
+//! scorer (the launcher's batch restart), and the replays go back to the first recording
+//! that fusion has not decided whole ([`RecordingsDone`], [`Walk::rewind_to_undone`]), so
+//! every restarted stage sees that recording from its first item and no decision depends on
+//! what a killed process held in its queues.
 
+use std::collections::HashSet;
 use std::fs::OpenOptions;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -92,6 +100,96 @@ impl Walk {
             first: if k == start { from.item as usize } else { 0 },
             resumed: k == start,
         })
+    }
+}
+
+impl Walk {
+    /// Where a replay of a batch run resumes after a restart: the first recording up to
+    /// `from`'s that fusion has not decided whole (`done` holds recording ids as `id(index,
+    /// pass)` names them), from its first item; `from` itself when all of them are done.
+    pub fn rewind_to_undone(
+        self,
+        from: Position,
+        done: &HashSet<String>,
+        id: impl Fn(usize, usize) -> String,
+    ) -> Position {
+        for step in self.from(Position::START) {
+            if step.k as u64 > from.recording {
+                break;
+            }
+            if !done.contains(&id(step.index, step.pass)) {
+                return Position {
+                    recording: step.k as u64,
+                    item: 0,
+                };
+            }
+        }
+        from
+    }
+}
+
+/// Fusion's log of the recordings it has decided every reference of (`fusion-done.txt` in the
+/// state directory, one recording id per line, as the replays name them): what a batch run's
+/// replays need not send again after a restart.
+#[derive(Debug)]
+pub struct RecordingsDone {
+    file: Option<std::fs::File>,
+    path: PathBuf,
+}
+
+impl RecordingsDone {
+    pub const FILE: &str = "fusion-done.txt";
+
+    /// The recordings done so far in `state_dir` (`""`: none kept, nothing done).
+    pub fn read(state_dir: &str) -> Result<HashSet<String>, ResumeError> {
+        if state_dir.is_empty() {
+            return Ok(HashSet::new());
+        }
+        let path = Path::new(state_dir).join(Self::FILE);
+        match std::fs::read_to_string(&path) {
+            Ok(t) => Ok(t
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .map(String::from)
+                .collect()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(HashSet::new()),
+            Err(source) => Err(ResumeError::Io { path, source }),
+        }
+    }
+
+    /// Opens the log in `state_dir` for appending (`""`: a log that keeps nothing).
+    pub fn open(state_dir: &str) -> Result<Self, ResumeError> {
+        let path = Path::new(state_dir).join(Self::FILE);
+        if state_dir.is_empty() {
+            return Ok(Self { file: None, path });
+        }
+        let io = |source| ResumeError::Io {
+            path: path.clone(),
+            source,
+        };
+        std::fs::create_dir_all(state_dir).map_err(io)?;
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io)?;
+        Ok(Self {
+            file: Some(file),
+            path,
+        })
+    }
+
+    /// Notes recording `id` done (one write per line: a kill leaves whole lines).
+    pub fn append(&mut self, id: &str) -> Result<(), ResumeError> {
+        if let Some(f) = &mut self.file {
+            f.write_all(format!("{id}\n").as_bytes())
+                .map_err(|source| ResumeError::Io {
+                    path: self.path.clone(),
+                    source,
+                })?;
+        }
+        Ok(())
     }
 }
 
@@ -324,6 +422,49 @@ impl Checkpoint {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn a_batch_replay_rewinds_to_the_first_recording_fusion_has_not_decided_whole() {
+        let walk = Walk { n: 3, passes: 2 };
+        let id = |index: usize, pass: usize| format!("r{index}#{pass}");
+        let done: HashSet<String> = ["r0#0", "r1#0", "r2#0", "r1#1"]
+            .into_iter()
+            .map(String::from)
+            .collect();
+        let at = |recording, item| Position { recording, item };
+        // In recording 4 (r1 of pass 1, done) with r0 of pass 1 not done: back to its start.
+        assert_eq!(walk.rewind_to_undone(at(4, 17), &done, id), at(3, 0));
+        // In recording 3 itself, not done: its first item.
+        assert_eq!(walk.rewind_to_undone(at(3, 9), &done, id), at(3, 0));
+        // Everything up to the position done: the position stands.
+        assert_eq!(walk.rewind_to_undone(at(2, 5), &done, id), at(2, 5));
+        // Nothing done: the start.
+        assert_eq!(
+            walk.rewind_to_undone(at(5, 1), &HashSet::new(), id),
+            Position::START
+        );
+        // The end of the stream (past the last recording) with all done: the end.
+        let all: HashSet<String> = (0..2).flat_map(|p| (0..3).map(move |i| id(i, p))).collect();
+        assert_eq!(walk.rewind_to_undone(at(6, 0), &all, id), at(6, 0));
+    }
+
+    #[test]
+    fn the_recordings_done_log_keeps_whole_lines_across_processes() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().to_str().unwrap();
+        assert!(RecordingsDone::read(d).unwrap().is_empty());
+        let mut log = RecordingsDone::open(d).unwrap();
+        log.append("rec-a").unwrap();
+        drop(log);
+        let mut log = RecordingsDone::open(d).unwrap();
+        log.append("rec-b#1").unwrap();
+        let done = RecordingsDone::read(d).unwrap();
+        assert_eq!(done.len(), 2);
+        assert!(done.contains("rec-a") && done.contains("rec-b#1"));
+        // Without a state directory nothing is kept.
+        RecordingsDone::open("").unwrap().append("x").unwrap();
+        assert!(RecordingsDone::read("").unwrap().is_empty());
+    }
 
     #[test]
     fn a_saved_position_is_there_for_the_next_process_and_none_at_first() {

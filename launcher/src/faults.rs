@@ -14,6 +14,11 @@
 //! - `decisions_differing`: fused lines that differ from the offline evaluator's decision (the
 //!   fault-free run: online equals offline).
 //!
+//! At `--speed 0` (a batch run) it kills each stage once per trial, after a seeded share of
+//! the run's decisions, over every recording, and hangs nothing (a stage held back at full
+//! speed is not hung): a batch run restarts whole after a fault, and the target is that no
+//! decision is degraded or differs.
+//!
 //! Every child runs under a hard time limit and is reaped.
 
 use std::collections::{BTreeMap, HashMap};
@@ -50,7 +55,8 @@ pub struct Args {
     #[command(flatten)]
     pub inputs: PipelineInputs,
     /// Replay speed (real time is 1): fast enough to keep the run short, real time so the
-    /// pipeline's real-time rules (heartbeats, fusion's silence rule) apply.
+    /// pipeline's real-time rules (heartbeats, fusion's silence rule) apply. 0: a batch run
+    /// over every recording, with kills only.
     #[arg(long, default_value_t = 20.0)]
     pub speed: f64,
     /// Only these stages (default: all six).
@@ -106,6 +112,9 @@ pub struct FaultReport {
 #[derive(Debug, Serialize, Deserialize)]
 pub struct Report {
     pub stages: BTreeMap<String, StageReport>,
+    /// The replay speed of the trials (0: a batch run, kills only; absent in older reports).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<f64>,
     /// The `--set`s the trials ran with (none: the shipped settings).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub set: Vec<String>,
@@ -133,12 +142,13 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     let stages = stages_to_fault(&a)?;
-    if !(a.speed > 0.0 && a.speed.is_finite()) {
+    if !(a.speed >= 0.0 && a.speed.is_finite()) {
         bail!(
-            "--speed {}: faults are injected in real time (a speed above 0)",
+            "--speed {}: a speed above 0 (real time is 1), or 0 for a batch run",
             a.speed
         );
     }
+    let batch = a.speed == 0.0;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let data = Dataset::load(&a.inputs.data).with_context(|| {
         format!(
@@ -148,31 +158,52 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     })?;
     // The fault-free decisions: the offline evaluator's (online equals offline).
     let offline = offline_decisions(program, &a)?;
-    // Long enough for a kill, a recovery, a hang and a recovery, with room around them.
+    // Long enough for a kill, a recovery, a hang and a recovery, with room around them (a
+    // batch run: every recording).
     let wall_s = 16.0 + a.hang_ms as f64 / 1000.0;
-    let recordings = recordings_for(&data, wall_s * a.speed);
+    let recordings = if batch {
+        recordings_for(&data, f64::INFINITY)
+    } else {
+        recordings_for(&data, wall_s * a.speed)
+    };
+    let references = expected_references(&a, recordings)?.len();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
     let mut report = Report {
         stages: BTreeMap::new(),
         set: a.set.clone(),
+        speed: Some(a.speed),
     };
     for st in &stages {
         let r = report.stages.entry(st.clone()).or_default();
         for trial in 0..a.trials {
             let kill_at = rng.random_range(3.0..5.0);
             let hang_at = kill_at + rng.random_range(4.0..5.5);
-            eprintln!(
-                "faults: {st}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
-                trial + 1,
-                a.trials,
-                a.hang_ms,
-                a.speed
-            );
+            // A batch run: the kill after a share of the decisions (its time depends on the
+            // machine's speed, its place in the run does not).
+            let kill_after = batch.then(|| {
+                ((references as f64 * rng.random_range(0.2..0.6)) as usize).clamp(1, references)
+            });
+            if let Some(n) = kill_after {
+                eprintln!(
+                    "faults: {st}, trial {}/{}: kill after decision {n} of {references} ({recordings} recordings, batch run)",
+                    trial + 1,
+                    a.trials,
+                );
+            } else {
+                eprintln!(
+                    "faults: {st}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
+                    trial + 1,
+                    a.trials,
+                    a.hang_ms,
+                    a.speed
+                );
+            }
             let t = Trial {
                 stage: st,
                 trial,
                 kill_at,
                 hang_at,
+                kill_after,
                 recordings,
             };
             r.add(one_trial(&a, &t, &offline, program)?);
@@ -311,6 +342,8 @@ struct Trial<'a> {
     trial: usize,
     kill_at: f64,
     hang_at: f64,
+    /// A batch run: kill after this many decisions, and hang nothing.
+    kill_after: Option<usize>,
     recordings: usize,
 }
 
@@ -331,7 +364,9 @@ fn one_trial(
 ) -> anyhow::Result<TrialResult> {
     let mut run = TrialRun::start(a, t, program)?;
     let (heard, at) = run.inject(a, t)?;
-    if at.cont.is_none() {
+    if (t.kill_after.is_some() && at.kill.is_none())
+        || (t.kill_after.is_none() && at.cont.is_none())
+    {
         bail!(
             "{}: the run ended before the faults were all injected (more recordings needed)",
             t.stage
@@ -428,12 +463,22 @@ impl TrialRun {
         let mut pids: HashMap<String, u32> = HashMap::new();
         let mut at = Moments::default();
         let start = Instant::now();
-        let limit = Duration::from_secs_f64(180.0 + t.recordings as f64 * 600.0 / a.speed);
+        let limit = if t.kill_after.is_some() {
+            Duration::from_secs(300)
+        } else {
+            Duration::from_secs_f64(180.0 + t.recordings as f64 * 600.0 / a.speed)
+        };
         let hang = Duration::from_millis(a.hang_ms);
         loop {
             let now = Instant::now();
             self.hear(now, &mut heard, &mut pids, &mut at);
-            if let Some(u) = at.up {
+            if let (Some(n), None) = (t.kill_after, at.kill)
+                && heard.decisions.len() >= n
+            {
+                signal(&pids, t.stage, nix::sys::signal::Signal::SIGKILL)?;
+                at.kill = Some(now);
+            }
+            if let (Some(u), None) = (at.up, t.kill_after) {
                 use nix::sys::signal::Signal;
                 let since = now.duration_since(u).as_secs_f64();
                 if at.kill.is_none() && since >= t.kill_at {
@@ -539,11 +584,16 @@ fn fault_reports(t: &Trial<'_>, heard: &Heard, at: &Moments) -> Vec<FaultReport>
             && (text.starts_with(&format!("started {st} "))
                 || text == format!("{st} (external) came"))
     });
-    vec![
+    // A batch run's kill: when it came, from the first decision.
+    let kill_at = match (t.kill_after, at.up, at.kill) {
+        (Some(_), Some(u), Some(k)) => k.saturating_duration_since(u).as_secs_f64(),
+        _ => t.kill_at,
+    };
+    let mut reports = vec![
         FaultReport {
             trial: t.trial,
             kind: "kill".into(),
-            at_s: t.kill_at,
+            at_s: kill_at,
             notice_ms: at.kill.and_then(|k| {
                 first_event(heard, Some(k), |who, text| noticed(st, who, text, true))
                     .map(|e| ms(e - k))
@@ -564,7 +614,11 @@ fn fault_reports(t: &Trial<'_>, heard: &Heard, at: &Moments) -> Vec<FaultReport>
                 .and_then(|c| first_fused(heard, c).map(|f| ms(f - c))),
             degraded: not_fused(heard, at.stop, None),
         },
-    ]
+    ];
+    if t.kill_after.is_some() {
+        reports.truncate(1); // a batch run hangs nothing
+    }
+    reports
 }
 
 /// `timeline.jsonl` in the trial's directory: every event, fault and decision heard, in
@@ -730,6 +784,11 @@ pub fn markdown(r: &Report) -> String {
             degraded(x, "hang"),
             x.decisions_differing
         ));
+    }
+    if r.speed == Some(0.0) {
+        out.push_str(
+            "\nA batch run (`--speed 0`, every recording): one kill per trial, no hang.\n",
+        );
     }
     if !r.set.is_empty() {
         out.push_str(&format!("\nSettings changed: `{}`.\n", r.set.join("`, `")));

@@ -430,6 +430,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         traffic: BTreeMap::new(),
         realtime: a.realtime(),
         batch: a.speed == Some(0.0),
+        state_dir: plan.state.path().to_path_buf(),
         stages: members(&plan, &a, now),
         program,
         log_dir: a.log_dir.clone(),
@@ -703,6 +704,8 @@ struct Launcher<'a> {
     /// A batch run (speed 0): a failed stage restarts the run with it
     /// ([`crate::supervise::restarts_the_run`]).
     batch: bool,
+    /// The run's state directory (fusion's logs, the replays' positions).
+    state_dir: PathBuf,
     metrics_in: Queue<msg::StageMetrics>,
     health_in: Queue<msg::StageHealth>,
     control_in: Queue<msg::Control>,
@@ -840,8 +843,9 @@ impl Launcher<'_> {
     }
 
     /// A batch run's restart after `failed` failed: every other running stage of the run (not
-    /// the scorer or the recorder) stopped now and due again with it at `at` (the replays then go back to the first
-    /// recording fusion has not decided whole).
+    /// the scorer or the recorder) stopped now and due again with it at `at`. The replays then
+    /// go back to the first recording fusion has not decided whole; after a failed scorer,
+    /// fusion's logs are removed first, and the run starts over.
     fn restart_with(&mut self, failed: &str, at: Instant) {
         let mut names = Vec::new();
         let mut others = Vec::new();
@@ -860,8 +864,21 @@ impl Launcher<'_> {
             s.unresponsive = false;
             s.sup.restart_with(at);
         }
+        let mut over = "";
+        if crate::supervise::forgets_what_fusion_decided(failed) {
+            use poserefer_runtime::resume::{FUSION_DECIDED_FILE, RecordingsDone};
+            for f in [FUSION_DECIDED_FILE, RecordingsDone::FILE] {
+                let path = self.state_dir.join(f);
+                if let Err(e) = std::fs::remove_file(&path)
+                    && e.kind() != std::io::ErrorKind::NotFound
+                {
+                    eprintln!("launch: could not remove {}: {e}", path.display());
+                }
+            }
+            over = " from the first recording";
+        }
         let text = format!(
-            "batch run: {failed} failed; restarting {} with it",
+            "batch run: {failed} failed; restarting {} with it{over}",
             names.join(", ")
         );
         eprintln!("launch: {text}");

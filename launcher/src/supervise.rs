@@ -252,14 +252,25 @@ impl Supervision {
 }
 
 /// Whether `failed`, about to be restarted, restarts the whole run with it: in a batch run
-/// (speed 0) every stage but the scorer is stopped and started again with it, and the replays
-/// go back to the first recording fusion has not decided whole. Nothing then depends on what
-/// the dead process held (its queues, its half-joined windows), which a writer going on
-/// without it would lose, and which at full speed no topic's history covers. The scorer
-/// keeps its decisions file and takes the rest as they come (the recorder, too, records on);
-/// a real-time run restarts the failed stage alone, which the topics' history covers.
+/// (speed 0) every stage of the run ([`restarted_with_the_run`]) is stopped and started again
+/// with it, and the replays go back to the first recording fusion has not decided whole.
+/// Nothing then depends on what the dead process held (its queues, its half-joined windows),
+/// which a writer going on without it would lose, and which at full speed no topic's history
+/// covers. The scorer and the recorder keep what they have and take the rest as it comes; a
+/// failed scorer also restarts the run, from the start, since the decisions that were on
+/// their way to it are in no file (see [`forgets_what_fusion_decided`]). A real-time run
+/// restarts the failed stage alone, which the topics' history covers.
 pub fn restarts_the_run(batch: bool, failed: &str) -> bool {
-    batch && restarted_with_the_run(failed)
+    batch && failed != poserefer_runtime::stage::name::RECORDER
+}
+
+/// Whether a batch run restarted because `failed` failed starts over from its first
+/// recording, fusion forgetting what it decided: when the scorer failed. What fusion sent
+/// the dead scorer (up to its queues, a few hundred decisions) is lost with it, and fusion
+/// would not decide those again; the scorer's decisions file is what was delivered, and the
+/// new scorer reads it and counts a decision it already has as a repeat.
+pub fn forgets_what_fusion_decided(failed: &str) -> bool {
+    failed == poserefer_runtime::stage::name::SCORER
 }
 
 /// Whether `stage` is stopped and started again in a batch run's restart: the pipeline's
@@ -583,11 +594,13 @@ mod tests {
     }
 
     #[test]
-    fn a_batch_run_restarts_whole_when_a_stage_but_the_scorer_fails() {
+    fn a_batch_run_restarts_whole_when_a_stage_of_it_fails() {
         assert!(restarts_the_run(true, "affordance"));
         assert!(restarts_the_run(true, "pose-replay"));
-        assert!(!restarts_the_run(true, "scorer"));
+        assert!(restarts_the_run(true, "scorer"));
         assert!(!restarts_the_run(true, "recorder"));
+        assert!(forgets_what_fusion_decided("scorer"));
+        assert!(!forgets_what_fusion_decided("fusion"));
         assert!(!restarts_the_run(false, "affordance"));
         let t0 = Instant::now();
         // A running stage stopped for the restart is due again, its failures untouched.

@@ -1491,6 +1491,55 @@ fn timing_sensitive() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+/// The six stages `poserefer faults` faults by default.
+const FAULTED: [&str; 6] = [
+    "pose-replay",
+    "speech-replay",
+    "affordance",
+    "text-encoder",
+    "fusion",
+    "scorer",
+];
+
+/// `poserefer faults --json` with `flags` on the fixture's stand-in and bundle, writing under
+/// `out`: its report, and the process's output.
+fn faults_report(f: &Fixture, out: &Path, flags: &[&str]) -> (Value, std::process::Output) {
+    let mut c = poserefer();
+    c.arg("faults")
+        .args(flags)
+        .arg("--json")
+        .arg("--data")
+        .arg(&f.standin)
+        .arg("--bundle")
+        .arg(&f.bundle)
+        .arg("--launch")
+        .arg(poserefer_test_support::repo().join("launch/local.toml"))
+        .arg("--out")
+        .arg(out);
+    let o = run(c, Duration::from_secs(1200));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let report: Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("{e}: {stdout}\n{}", String::from_utf8_lossy(&o.stderr)));
+    (report, o)
+}
+
+/// The stages' logs of every trial under `out` (`<trial>/logs/*.log`), each with no ERROR
+/// line: how many there were.
+fn logs_without_errors(out: &Path) -> usize {
+    let mut scanned = 0;
+    for trial in std::fs::read_dir(out).unwrap() {
+        let logs = trial.unwrap().path().join("logs");
+        for log in std::fs::read_dir(&logs).into_iter().flatten() {
+            let log = log.unwrap().path();
+            scanned += 1;
+            let text = std::fs::read_to_string(&log).unwrap();
+            let errors: Vec<&str> = text.lines().filter(|l| l.contains("ERROR")).collect();
+            assert!(errors.is_empty(), "{}: {errors:#?}", log.display());
+        }
+    }
+    scanned
+}
+
 /// Kill and hang every stage of a running pipeline (`poserefer faults`, one trial each, real
 /// processes): nothing lost, nothing twice, no fused decision that differs from the offline
 /// evaluator's, every fault noticed and recovered from, and a kill costs no fused decision (the
@@ -1505,43 +1554,25 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     let _alone = timing_sensitive();
     let f = fixture();
     let out = f.root.join("faults");
-    let mut c = poserefer();
-    c.args([
-        "faults",
-        "--trials",
-        "1",
-        "--seed",
-        "7",
-        "--json",
-        "--speed",
-        "20",
-        "--set",
-        "fusion.rejoin_grace_ms=10000",
-    ])
-    .arg("--data")
-    .arg(&f.standin)
-    .arg("--bundle")
-    .arg(&f.bundle)
-    .arg("--launch")
-    .arg(poserefer_test_support::repo().join("launch/local.toml"))
-    .arg("--out")
-    .arg(&out);
-    let o = run(c, Duration::from_secs(1200));
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    let report: Value = serde_json::from_str(stdout.trim())
-        .unwrap_or_else(|e| panic!("{e}: {stdout}\n{}", String::from_utf8_lossy(&o.stderr)));
+    let (report, o) = faults_report(
+        f,
+        &out,
+        &[
+            "--trials",
+            "1",
+            "--seed",
+            "7",
+            "--speed",
+            "20",
+            "--set",
+            "fusion.rejoin_grace_ms=10000",
+        ],
+    );
     assert_eq!(
         report["set"],
         serde_json::json!(["fusion.rejoin_grace_ms=10000"])
     );
-    for st in [
-        "pose-replay",
-        "speech-replay",
-        "affordance",
-        "text-encoder",
-        "fusion",
-        "scorer",
-    ] {
+    for st in FAULTED {
         let r = &report["stages"][st];
         assert_eq!(r["trials"], 1, "{st}: {r}");
         for k in [
@@ -1568,21 +1599,55 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     }
     // Nothing a fault does to one stage is an error in another's log (a hang's SIGSTOP and
     // SIGCONT cut the stages' waits short, and that was logged as a failed receive).
-    let mut scanned = 0;
-    for trial in std::fs::read_dir(&out).unwrap() {
-        let logs = trial.unwrap().path().join("logs");
-        for log in std::fs::read_dir(&logs).into_iter().flatten() {
-            let log = log.unwrap().path();
-            scanned += 1;
-            let text = std::fs::read_to_string(&log).unwrap();
-            let errors: Vec<&str> = text.lines().filter(|l| l.contains("ERROR")).collect();
-            assert!(errors.is_empty(), "{}: {errors:#?}", log.display());
-        }
-    }
+    let scanned = logs_without_errors(&out);
     assert!(
         scanned >= 6 * 6,
         "six trials of six stages' logs: {scanned}"
     );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A batch run (`--speed 0`, the whole stand-in) with each stage killed in turn, once, part
+/// way through (`poserefer faults --speed 0`): the run restarts whole, the replays go back
+/// to the first recording fusion has not decided whole, and the decisions are the fault-free
+/// run's: none lost, none twice, none degraded, none differing from the offline evaluator.
+/// Decided by the decisions alone (the kill comes after a share of them), so it needs no
+/// timing lock.
+#[test]
+fn a_batch_run_with_any_stage_killed_decides_what_a_clean_one_does() {
+    let f = fixture();
+    let out = f.root.join("faults-batch");
+    let (report, o) = faults_report(f, &out, &["--trials", "1", "--seed", "3", "--speed", "0"]);
+    assert_eq!(report["speed"], 0.0, "{report}");
+    for st in FAULTED {
+        let r = &report["stages"][st];
+        assert_eq!(r["trials"], 1, "{st}: {r}");
+        for k in [
+            "decisions_lost",
+            "decisions_duplicated",
+            "decisions_degraded",
+            "decisions_differing",
+        ] {
+            assert_eq!(r[k], 0, "{st}: {k}: {r}");
+        }
+        let faults = r["faults"].as_array().unwrap();
+        assert_eq!(faults.len(), 1, "{st}: one kill, no hang: {r}");
+        assert_eq!(faults[0]["kind"], "kill", "{st}: {r}");
+        assert!(
+            faults[0]["notice_ms"].is_number() && faults[0]["recover_ms"].is_number(),
+            "{st}: the kill not noticed or not recovered from: {r}"
+        );
+    }
+    // Each trial's launcher said it restarted the run, and no stage logged an error.
+    let mut restarts = 0;
+    for trial in std::fs::read_dir(&out).unwrap() {
+        let log = trial.unwrap().path().join("launch.log");
+        if let Ok(log) = std::fs::read_to_string(log) {
+            restarts += log.lines().filter(|l| l.contains("batch run: ")).count();
+        }
+    }
+    assert_eq!(restarts, 6, "one restart of the run per trial");
+    assert!(logs_without_errors(&out) >= 6 * 6, "six trials of six logs");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

@@ -60,16 +60,19 @@ fn every_published_block_is_its_source_file() {
 }
 
 #[test]
-fn the_fault_table_is_what_the_fault_report_says() {
-    let dir = repo().join("docs/results/faults");
-    let mut c = poserefer();
-    c.arg("faults")
-        .arg("--markdown-of")
-        .arg(dir.join("faults.json"));
-    let o = run(c, Duration::from_secs(60));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let md = std::fs::read_to_string(dir.join("faults.md")).unwrap();
-    assert_eq!(String::from_utf8_lossy(&o.stdout), md);
+fn the_fault_tables_are_what_their_fault_reports_say() {
+    // In real time (kills and hangs), and in a batch run (kills).
+    for dir in ["docs/results/faults", "docs/results/faults-batch"] {
+        let dir = repo().join(dir);
+        let mut c = poserefer();
+        c.arg("faults")
+            .arg("--markdown-of")
+            .arg(dir.join("faults.json"));
+        let o = run(c, Duration::from_secs(60));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let md = std::fs::read_to_string(dir.join("faults.md")).unwrap();
+        assert_eq!(String::from_utf8_lossy(&o.stdout), md, "{}", dir.display());
+    }
 }
 
 #[test]

@@ -130,7 +130,7 @@ struct DecidedLog {
 }
 
 impl DecidedLog {
-    const FILE: &str = "fusion-decided.txt";
+    const FILE: &str = poserefer_runtime::resume::FUSION_DECIDED_FILE;
 
     fn open(dir: &str) -> anyhow::Result<(Self, Vec<String>)> {
         let recordings = RecordingsDone::open(dir)?;

@@ -137,6 +137,10 @@ pub struct RecordingsDone {
     path: PathBuf,
 }
 
+/// Fusion's log of the references it decided, in the state directory: a respawned fusion
+/// decides none of them again.
+pub const FUSION_DECIDED_FILE: &str = "fusion-decided.txt";
+
 impl RecordingsDone {
     pub const FILE: &str = "fusion-done.txt";
 

@@ -135,6 +135,23 @@ fn in_creation(
     )
 }
 
+/// Whether the port `id` is among `service`'s subscribers.
+fn is_subscriber<M: Message>(
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>,
+    id: u128,
+) -> bool {
+    let mut found = false;
+    service.dynamic_config().list_subscribers(|d| {
+        found = d.subscriber_id.value() == id;
+        if found {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    found
+}
+
 /// A look at the nodes slower than this is logged (it holds up the stage's loop).
 const SLOW_NODE_LIST: Duration = Duration::from_millis(100);
 
@@ -277,17 +294,29 @@ impl IoxBus {
     /// for room, first spinning, then sleeping in short naps so a held-back publisher costs
     /// little CPU; looks for a dead reader to clean up every [`DEAD_READER_CHECK`]; and gives
     /// a reader that stays stuck up after [`IoxOptions::give_up`] (or when asked to stop).
-    fn held_back(
+    ///
+    /// A queue whose reader is no longer among the service's subscribers is not waited for:
+    /// its process is gone and its node cleaned up, but the connection may still read as
+    /// connected (seen after a SIGKILL at full speed, with two processes cleaning the dead
+    /// node at once: both replays held back until `give_up`).
+    fn held_back<M: Message>(
         &self,
-        topic: &'static str,
-    ) -> impl Fn(&iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction + Send + 'static
-    {
+        topic: Topic<M>,
+    ) -> Result<
+        impl Fn(&iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction
+        + Send
+        + 'static,
+        BusError,
+    > {
         use iceoryx2::port::BackpressureAction::{DiscardData, Retry};
+        // A handle of the service of its own: the closure asks it who subscribes.
+        let service = self.pubsub(topic)?;
+        let topic = topic.name();
         let give_up = self.opts.give_up;
         let (config, prefix) = (self.node.config().clone(), self.ns.iox_node_prefix());
         // (elapsed time at the last call, when to look for dead readers next)
         let dead_check = std::cell::Cell::new((Duration::ZERO, DEAD_READER_CHECK));
-        move |info: &iceoryx2::port::BackpressureInfo| {
+        Ok(move |info: &iceoryx2::port::BackpressureInfo| {
             // The full queue may be a killed reader's, and nothing else may be there to clean
             // its node up (a launcher's liveness check does, but a stage may run alone).
             // Removing it disconnects the queue, and the send goes on.
@@ -295,13 +324,24 @@ impl IoxBus {
             if info.elapsed_time < last {
                 next = DEAD_READER_CHECK; // a new wait
             }
+            let mut gone = false;
             if info.elapsed_time >= next {
                 next = info.elapsed_time + DEAD_READER_CHECK;
                 if let Err(e) = nodes_of(&config, &prefix) {
                     tracing::warn!(%e, "could not look for dead readers");
                 }
+                gone = !is_subscriber(&service, info.receiver_port_id);
             }
             dead_check.set((info.elapsed_time, next));
+            if gone {
+                tracing::warn!(
+                    topic,
+                    waited_ms = info.elapsed_time.as_millis() as u64,
+                    "a full queue's reader is no longer a subscriber (its process is gone): \
+                     not waiting for it"
+                );
+                return DiscardData;
+            }
             if crate::shutdown::requested() || info.elapsed_time >= give_up {
                 tracing::warn!(
                     topic,
@@ -316,7 +356,7 @@ impl IoxBus {
                 std::hint::spin_loop();
             }
             Retry
-        }
+        })
     }
 
     /// Makes a new publisher's subscribers attach before it sends (see the module's doc):
@@ -369,7 +409,7 @@ impl Bus for IoxBus {
         if !topic.is_lossy() {
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(self.held_back(topic.name()));
+                .set_backpressure_handler(self.held_back(topic)?);
         }
         let publisher = Arc::new(
             builder

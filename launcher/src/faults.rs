@@ -166,7 +166,9 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     } else {
         recordings_for(&data, wall_s * a.speed)
     };
-    let references = expected_references(&a, recordings)?.len();
+    // The references of every trial's run (the same recordings each time).
+    let expected = expected_references(&data, recordings)?;
+    let references = expected.len();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
     let mut report = Report {
         stages: BTreeMap::new(),
@@ -205,6 +207,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
                 hang_at,
                 kill_after,
                 recordings,
+                expected: &expected,
             };
             r.add(one_trial(&a, &t, &offline, program)?);
         }
@@ -345,6 +348,8 @@ struct Trial<'a> {
     /// A batch run: kill after this many decisions, and hang nothing.
     kill_after: Option<usize>,
     recordings: usize,
+    /// The references of the run, in replay order.
+    expected: &'a [String],
 }
 
 struct TrialResult {
@@ -385,7 +390,7 @@ fn one_trial(
         at.up,
         [("kill", at.kill), ("stop", at.stop), ("cont", at.cont)],
     )?;
-    let counted = count_decisions(a, t, offline, &decisions_path)?;
+    let counted = count_decisions(t, offline, &decisions_path)?;
     Ok(TrialResult {
         faults: fault_reports(t, &heard, &at),
         ..counted
@@ -549,13 +554,12 @@ impl TrialRun {
 /// What the trial's decisions file says against the references of the run and the offline
 /// decisions: lost, duplicated, degraded and differing decisions.
 fn count_decisions(
-    a: &Args,
     t: &Trial<'_>,
     offline: &HashMap<String, Decision>,
     path: &Path,
 ) -> anyhow::Result<TrialResult> {
     let lines = read_decisions(path)?;
-    let expected = expected_references(a, t.recordings)?;
+    let expected = t.expected;
     let mut count: HashMap<&str, usize> = HashMap::new();
     for d in &lines {
         *count.entry(d.reference_id.as_str()).or_default() += 1;
@@ -727,8 +731,7 @@ fn same(online: &Decision, offline: Option<&Decision>) -> bool {
 }
 
 /// The references of the run: what speech-replay sends of the first `recordings`.
-fn expected_references(a: &Args, recordings: usize) -> anyhow::Result<Vec<String>> {
-    let data = Dataset::load(&a.inputs.data)?;
+fn expected_references(data: &Dataset, recordings: usize) -> anyhow::Result<Vec<String>> {
     let filtered = data.filter();
     let sel = poserefer_method::dataset::Selection {
         recordings,

@@ -111,6 +111,11 @@ impl Args {
     fn realtime(&self) -> bool {
         self.speed.is_some_and(|s| s > 0.0)
     }
+
+    /// A batch run: the replays as fast as the stages take them (`--speed 0`).
+    fn batch(&self) -> bool {
+        self.speed == Some(0.0)
+    }
 }
 
 /// The file-creation mask of a pipeline: everything its processes create (iceoryx2's shared
@@ -429,7 +434,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         events: bus.publisher(topics::HEALTH)?,
         traffic: BTreeMap::new(),
         realtime: a.realtime(),
-        batch: a.speed == Some(0.0),
+        batch: a.batch(),
         state_dir: plan.state.path().to_path_buf(),
         stages: members(&plan, &a, now),
         program,

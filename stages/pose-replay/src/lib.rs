@@ -18,7 +18,7 @@ use anyhow::Context;
 use poserefer_messages as msg;
 use poserefer_method::dataset::{Dataset, Motion, Recording, id_in_pass};
 use poserefer_replay_args::{ReplayArgs, ReplaySettings};
-use poserefer_runtime::resume::{Checkpoint, Position, RecordingsDone, Resume, Schedule, Walk};
+use poserefer_runtime::resume::{Checkpoint, Position, Resume, Schedule, Walk};
 use poserefer_runtime::stage::{Endpoints, Metrics, Out, id_text, name as stage, short};
 use poserefer_runtime::{shutdown, topics};
 
@@ -194,34 +194,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Duration::from_secs_f64(s.wait_for_readers_s),
     );
     let mut metrics = Metrics::new(stage::POSE_REPLAY, &ends);
-    let Resume {
-        checkpoint,
-        from,
-        origin,
-    } = Resume::open(&s.state_dir, stage::POSE_REPLAY)?;
     let walk = Walk {
         n: order.len(),
         passes: s.passes,
     };
+    let mut resume = Resume::open(&s.state_dir, stage::POSE_REPLAY)?;
     // A batch run restarts whole after a fault: back to the first recording not decided whole.
-    let from = if s.speed == 0.0 && from != Position::START {
-        let done = RecordingsDone::read(&s.state_dir)?;
-        let back = walk.rewind_to_undone(from, &done, |i, pass| {
-            order
-                .get(i)
-                .map_or_else(String::new, |r| id_in_pass(&r.recording_id, pass))
-        });
-        if back != from {
-            tracing::info!(
-                recording = back.recording,
-                was = from.recording,
-                "batch run: going back to the first recording fusion has not decided whole"
-            );
-        }
-        back
-    } else {
-        from
-    };
+    resume.rewind_for_batch(&s.state_dir, s.speed, walk, |i, pass| {
+        order
+            .get(i)
+            .map_or_else(String::new, |r| id_in_pass(&r.recording_id, pass))
+    })?;
+    let Resume {
+        checkpoint,
+        from,
+        origin,
+    } = resume;
     if from != Position::START {
         tracing::info!(
             recording = from.recording,

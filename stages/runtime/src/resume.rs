@@ -317,6 +317,33 @@ impl Resume {
         })
     }
 
+    /// In a batch run (`speed` 0), a replay restarted after a fault goes back to the first
+    /// recording up to its position that fusion has not decided whole (fusion's log in
+    /// `state_dir`; `id(index, pass)` names a recording of `walk` as the replays do). Nothing
+    /// to do at another speed or on a first start. Whether it went back.
+    pub fn rewind_for_batch(
+        &mut self,
+        state_dir: &str,
+        speed: f64,
+        walk: Walk,
+        id: impl Fn(usize, usize) -> String,
+    ) -> Result<bool, ResumeError> {
+        if speed != 0.0 || self.from == Position::START {
+            return Ok(false);
+        }
+        let back = walk.rewind_to_undone(self.from, &RecordingsDone::read(state_dir)?, id);
+        if back == self.from {
+            return Ok(false);
+        }
+        tracing::info!(
+            recording = back.recording,
+            was = self.from.recording,
+            "batch run: going back to the first recording fusion has not decided whole"
+        );
+        self.from = back;
+        Ok(true)
+    }
+
     /// Whether a predecessor left a position to resume from.
     pub fn resumed(&self) -> bool {
         self.from != Position::START
@@ -450,6 +477,43 @@ mod tests {
         // The end of the stream (past the last recording) with all done: the end.
         let all: HashSet<String> = (0..2).flat_map(|p| (0..3).map(move |i| id(i, p))).collect();
         assert_eq!(walk.rewind_to_undone(at(6, 0), &all, id), at(6, 0));
+    }
+
+    #[test]
+    fn only_a_restarted_batch_replay_goes_back_to_what_fusion_has_not_decided() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().to_str().unwrap();
+        let walk = Walk { n: 4, passes: 1 };
+        let id = |i: usize, _: usize| format!("r{i}");
+        let mut log = RecordingsDone::open(d).unwrap();
+        log.append("r0").unwrap();
+        // A first start stays at the start.
+        let mut first = Resume::open(d, "pose-replay").unwrap();
+        assert!(!first.rewind_for_batch(d, 0.0, walk, id).unwrap());
+        assert_eq!(first.from, Position::START);
+        first
+            .checkpoint
+            .save(Position {
+                recording: 2,
+                item: 40,
+            })
+            .unwrap();
+        drop(first);
+        // In real time a restart resumes where it was.
+        let mut paced = Resume::open(d, "pose-replay").unwrap();
+        assert!(!paced.rewind_for_batch(d, 1.0, walk, id).unwrap());
+        assert_eq!(paced.from.recording, 2);
+        drop(paced);
+        // In a batch run it goes back to r1, the first not decided whole.
+        let mut batch = Resume::open(d, "pose-replay").unwrap();
+        assert!(batch.rewind_for_batch(d, 0.0, walk, id).unwrap());
+        assert_eq!(
+            batch.from,
+            Position {
+                recording: 1,
+                item: 0
+            }
+        );
     }
 
     #[test]

@@ -22,6 +22,7 @@ use poserefer_runtime::messages::{self as msg, command, reply};
 use poserefer_runtime::stage::{local_host, name as stage};
 use poserefer_runtime::{Bus, Namespace, Publish, shutdown, topics};
 
+use crate::clocks;
 use crate::file::{LaunchFile, StageEntry};
 use crate::pinning::Pinning;
 use crate::preflight::{self, ToCheck};
@@ -419,8 +420,20 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         .filter(|p| matches!(p.how, How::WatchedRemote))
         .map(|p| p.entry.name.clone())
         .collect();
-    let remote = match (&router, remote.is_empty()) {
-        (Some(r), false) => Some(r.watch(&plan.ns, &remote)?),
+    // Every stage of another host, by its host: their heartbeats give that host's clock.
+    let elsewhere: BTreeMap<String, String> = plan
+        .file
+        .stages
+        .iter()
+        .filter_map(|s| {
+            let h = s.host.as_deref().filter(|h| *h != plan.host)?;
+            Some((s.name.clone(), h.to_string()))
+        })
+        .collect();
+    let remote = match &router {
+        Some(r) if !remote.is_empty() || !elsewhere.is_empty() => {
+            Some(r.watch(&plan.ns, &remote, elsewhere)?)
+        }
         _ => None,
     };
     let bus = IoxBus::new(&plan.ns, "launcher", IoxOptions::default())?;
@@ -441,6 +454,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         log_dir: a.log_dir.clone(),
         bus: &bus,
         remote,
+        clocks_said: BTreeMap::new(),
         next_look: now,
     };
     eprintln!(
@@ -459,6 +473,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     let period = Duration::from_secs_f64(a.status_period.max(0.2));
     let outcome = l.supervise(&mut inbox, period);
     l.stop_everything();
+    l.tell_clocks(Instant::now());
     l.remote = None;
     drop(router);
     eprintln!("launch: {}", status_line(&l.stages, &l.traffic));
@@ -722,8 +737,11 @@ struct Launcher<'a> {
     traffic: BTreeMap<String, Traffic>,
     /// The launcher's node: it lists the nodes of the namespace (external stages' presence).
     bus: &'a IoxBus,
-    /// The router's view of the external stages of the hosts reached through it.
+    /// The router's view of the external stages of the hosts reached through it, and of the
+    /// other hosts' clocks.
     remote: Option<RemoteWatch>,
+    /// What was last said of each other host's clock: whether it was past the bound.
+    clocks_said: BTreeMap<String, bool>,
     next_look: Instant,
 }
 
@@ -749,13 +767,24 @@ impl Launcher<'_> {
             if last_status.elapsed() >= period {
                 last_status = Instant::now();
                 eprintln!("launch: {}", status_line(&self.stages, &self.traffic));
+                self.tell_clocks(Instant::now());
             }
             inbox.wait(Duration::from_millis(50));
         }
     }
 
+    /// Says a host's clock when it is first measured, and again when it crosses
+    /// [`clocks::SKEW_WARN`] either way.
+    fn tell_clocks(&mut self, now: Instant) {
+        let Some(w) = &self.remote else { return };
+        for line in clocks::news(&w.clock_offsets(now), &mut self.clocks_said) {
+            eprintln!("launch: {line}");
+        }
+    }
+
     fn say(&mut self, text: &str) {
         let _ = self.events.publish_with(|h| {
+            h.header.event_time_ns = crate::clocks::wall_clock_ns();
             h.stage = poserefer_runtime::stage::short("launcher");
             h.state = msg::health::RUNNING;
             h.pid = std::process::id();
@@ -1031,7 +1060,12 @@ impl Launcher<'_> {
     /// Applies one `ctl` command; the reply's status and text.
     fn control(&mut self, c: &msg::Control) -> (u32, String) {
         if c.command == command::STATUS {
-            return (reply::OK, ctl_status(&self.stages));
+            let clocks = self
+                .remote
+                .as_ref()
+                .map(|w| w.clock_offsets(Instant::now()))
+                .unwrap_or_default();
+            return (reply::OK, ctl_status(&self.stages, &clocks));
         }
         let name = c.stage.as_str();
         let names = self
@@ -1176,8 +1210,9 @@ fn status_line(stages: &[Member], traffic: &BTreeMap<String, Traffic>) -> String
     parts.join(" | ")
 }
 
-/// `ctl status`: a line per stage.
-fn ctl_status(stages: &[Member]) -> String {
+/// `ctl status`: a line per stage, then one per other host whose clock was measured.
+fn ctl_status(stages: &[Member], clocks: &BTreeMap<String, clocks::Offset>) -> String {
+    let hosts = clocks.iter().map(|(host, o)| o.describe(host));
     stages
         .iter()
         .map(|m| match &m.run {
@@ -1200,6 +1235,7 @@ fn ctl_status(stages: &[Member]) -> String {
                 presence.came()
             ),
         })
+        .chain(hosts)
         .collect::<Vec<_>>()
         .join("\n")
 }
@@ -1252,9 +1288,33 @@ mod tests {
                 && line.contains("fusion down"),
             "{line}"
         );
-        let status = ctl_status(&stages);
+        let status = ctl_status(&stages, &BTreeMap::new());
         assert!(
             status.contains("pose-replay external waiting (pid 0, came 0 times)"),
+            "{status}"
+        );
+        assert!(!status.contains("clock"), "{status}");
+        // With another host's clock measured (issue 28): a line of its own, warned past 10 ms.
+        let ahead = |ms| clocks::Offset {
+            ahead_ms: ms,
+            samples: 40,
+        };
+        let two: BTreeMap<String, clocks::Offset> = [
+            ("sensors".to_string(), ahead(0.4)),
+            ("workstation".to_string(), ahead(-52.0)),
+        ]
+        .into_iter()
+        .collect();
+        let status = ctl_status(&stages, &two);
+        let lines: Vec<&str> = status.lines().collect();
+        assert_eq!(lines.len(), 3 + 2, "{status}");
+        assert!(
+            lines[3].starts_with("clock of host sensors: +0.40 ms") && !lines[3].contains("WARN"),
+            "{status}"
+        );
+        assert!(
+            lines[4].starts_with("clock of host workstation: -52.00 ms")
+                && lines[4].contains("WARNING"),
             "{status}"
         );
     }

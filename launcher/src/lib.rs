@@ -9,13 +9,15 @@
 //!   `ctl`'s commands, the external stages it waits for;
 //! - [`supervise`]: the supervisor's decisions (restart, back-off, hold, give up, refuse a
 //!   configuration, end the run; an external stage's presence) as a pure state machine;
-//! - [`router`]: each host's Zenoh router and its access control;
+//! - [`router`]: each host's Zenoh router and its access control; [`clocks`]: how far the
+//!   other hosts' clocks are, from their stages' heartbeats;
 //! - [`ctl`]: the commands `poserefer ctl` sends;
 //! - [`faults`], [`replay`]: the orchestrations that launch a pipeline as a child (fault
 //!   injection, a recording fed back in place of the replays);
 //! - [`pinning`], [`program`], [`inputs`]: where a process runs, what program runs it, what the
 //!   commands that launch a pipeline share.
 
+pub mod clocks;
 pub mod ctl;
 pub mod faults;
 pub mod file;

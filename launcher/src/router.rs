@@ -20,6 +20,7 @@ use poserefer_runtime::{Namespace, topics};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
+use crate::clocks::{self, Clocks, Offset};
 use crate::file::LaunchFile;
 
 /// The router's session; dropping it closes it.
@@ -91,11 +92,18 @@ pub fn open(ns: &Namespace, host: &str, listen: &str, file: &LaunchFile) -> anyh
 }
 
 impl Router {
-    /// Watches `stages` (of hosts reached through this router) on Zenoh: their liveliness
-    /// tokens and their health messages.
-    pub fn watch(&self, ns: &Namespace, stages: &[String]) -> anyhow::Result<RemoteWatch> {
+    /// Watches `stages` (external ones of hosts reached through this router) on Zenoh: their
+    /// liveliness tokens and their health messages; and the clocks of the other hosts, from
+    /// the heartbeats of their stages (`elsewhere`: each such stage's host).
+    pub fn watch(
+        &self,
+        ns: &Namespace,
+        stages: &[String],
+        elsewhere: BTreeMap<String, String>,
+    ) -> anyhow::Result<RemoteWatch> {
         let alive: Arc<Mutex<BTreeSet<String>>> = Arc::default();
         let heard: Arc<Mutex<BTreeMap<String, (u32, Instant)>>> = Arc::default();
+        let clocks: Arc<Mutex<Clocks>> = Arc::default();
         let prefix = ns.zenoh_alive_prefix();
         let a = Arc::clone(&alive);
         let tokens = self
@@ -119,7 +127,7 @@ impl Router {
             .map_err(|e| anyhow::anyhow!("{e}"))
             .context("watching the stages' liveliness tokens on the router")?;
         let wanted: BTreeSet<String> = stages.iter().cloned().collect();
-        let h = Arc::clone(&heard);
+        let (h, c) = (Arc::clone(&heard), Arc::clone(&clocks));
         let health = self
             .session
             .declare_subscriber(ns.zenoh_key(topics::HEALTH.name()))
@@ -129,11 +137,17 @@ impl Router {
                 let Ok(m) = msg::decode_box::<msg::StageHealth>(&bytes) else {
                     return;
                 };
+                let (received, now) = (clocks::wall_clock_ns(), Instant::now());
                 let stage = m.stage.as_str();
                 if wanted.contains(stage)
                     && let Ok(mut map) = h.lock()
                 {
-                    map.insert(stage.to_string(), (m.pid, Instant::now()));
+                    map.insert(stage.to_string(), (m.pid, now));
+                }
+                if let Some(host) = elsewhere.get(stage)
+                    && let Ok(mut c) = c.lock()
+                {
+                    c.heard(host, m.header.event_time_ns, received, now);
                 }
             })
             .wait()
@@ -142,6 +156,7 @@ impl Router {
         Ok(RemoteWatch {
             alive,
             heard,
+            clocks,
             _tokens: tokens,
             _health: health,
         })
@@ -153,6 +168,7 @@ impl Router {
 pub struct RemoteWatch {
     alive: Arc<Mutex<BTreeSet<String>>>,
     heard: Arc<Mutex<BTreeMap<String, (u32, Instant)>>>,
+    clocks: Arc<Mutex<Clocks>>,
     _tokens: zenoh::pubsub::Subscriber<()>,
     _health: zenoh::pubsub::Subscriber<()>,
 }
@@ -166,6 +182,14 @@ impl RemoteWatch {
     /// The last health message heard of `stage`: its process id and when it came.
     pub fn last_heard(&self, stage: &str) -> Option<(u32, Instant)> {
         self.heard.lock().ok().and_then(|m| m.get(stage).copied())
+    }
+
+    /// How far each other host's clock is from this one's, over the last [`clocks::WINDOW`].
+    pub fn clock_offsets(&self, now: Instant) -> BTreeMap<String, Offset> {
+        self.clocks
+            .lock()
+            .map(|mut c| c.offsets(now))
+            .unwrap_or_default()
     }
 }
 

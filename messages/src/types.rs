@@ -793,7 +793,10 @@ pub mod health {
 }
 
 wire_struct! {
-    /// A stage's state, published on change and at a slow interval (208 bytes).
+    /// A stage's state, published on change and as a heartbeat every 50 ms (208 bytes). Its
+    /// header's event time is the sender's wall clock (nanoseconds since the Unix epoch) when it
+    /// was sent, or 0 from a writer that does not stamp it: a launcher compares the clocks of
+    /// the hosts by it.
     StageHealth, type_name = "poserefer/StageHealth/v1" {
         header: Header,
         stage: ShortText,

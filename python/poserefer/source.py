@@ -214,8 +214,10 @@ class Source:
     # --- health -----------------------------------------------------------------------------
 
     def health(self, state: int = wire.HealthState.RUNNING, status: str = "running") -> None:
-        """Says `state` on `health` as the stage."""
+        """Says `state` on `health` as the stage, stamped with this host's wall clock (the
+        launcher of another host compares its own clock with it)."""
         h = wire.StageHealth(
+            header=wire.Header(event_time_ns=time.time_ns()),
             stage=self.stage,
             state=state,
             pid=os.getpid() & 0xFFFFFFFF,

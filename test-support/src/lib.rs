@@ -95,3 +95,14 @@ pub fn small_synth_config(
     std::fs::write(&path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     path
 }
+
+/// What a launcher's log says of another host's clock (`launch: clock of host HOST: +0.12 ms
+/// against this host's ...`): the last offset it gave, in ms, and whether it warned.
+pub fn clock_of_host(launcher_log: &str, host: &str) -> Option<(f64, bool)> {
+    let key = format!("clock of host {host}: ");
+    launcher_log.lines().rev().find_map(|l| {
+        let rest = &l[l.find(&key)? + key.len()..];
+        let ms: f64 = rest.split_whitespace().next()?.parse().ok()?;
+        Some((ms, rest.contains("WARNING")))
+    })
+}

@@ -352,7 +352,9 @@ fn a_python_source_streams_a_live_session_and_a_python_listener_prints_its_decis
         .arg(&session)
         .args(["--pipeline", &pipeline, "--end-stream", "--wait-s", "120"]);
     let source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
-    every_reference_fused_and_printed(l, source, listener, &out, &offline);
+    let log = every_reference_fused_and_printed(l, source, listener, &out, &offline);
+    // One host: no other host's clock to compare.
+    assert!(!log.contains("clock of host"), "{log}");
 }
 
 /// Waits for a live run (the launcher with `--until-done`, its source and its listener) and
@@ -365,7 +367,7 @@ fn every_reference_fused_and_printed(
     mut listener: Stoppable,
     out: &Path,
     offline: &BTreeMap<String, Value>,
-) {
+) -> String {
     let status = l.wait(Duration::from_secs(600));
     let source_status = source.wait(Duration::from_secs(60));
     let listener_status = listener.wait(Duration::from_secs(60));
@@ -419,6 +421,7 @@ fn every_reference_fused_and_printed(
             "{id}"
         );
     }
+    err
 }
 
 /// One misbehaving live session (`tests/peers/bad_live_source.py`) through `launch/live.toml`,
@@ -917,5 +920,10 @@ fn a_python_source_on_another_host_streams_over_zenoh_with_tls_and_the_acl() {
         .arg(&certs)
         .args(["--client", "--end-stream", "--wait-s", "120"]);
     let source = Stoppable::spawn(sc, &f.root, &format!("{pipeline}-source"));
-    every_reference_fused_and_printed(l, source, listener, &out, &offline);
+    let log = every_reference_fused_and_printed(l, source, listener, &out, &offline);
+    // The robot's launcher measured the sensors' clock from the source's heartbeats: the two
+    // namespaces share this machine's clock, so it is within the bound and not warned of.
+    let (ms, warned) = poserefer_test_support::clock_of_host(&log, "sensors")
+        .unwrap_or_else(|| panic!("the robot's launcher gave no clock of host sensors:\n{log}"));
+    assert!(ms.abs() < 10.0 && !warned, "{ms} ms:\n{log}");
 }

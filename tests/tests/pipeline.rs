@@ -634,6 +634,13 @@ fn two_hosts_over_zenoh_with_tls_equal_offline() {
             errors.join("\n")
         );
     }
+    // The robot's launcher measured the workstation's clock from the text-encoder's
+    // heartbeats (issue 28): the namespaces share this machine's clock, so it is within the
+    // bound (10 ms) and not warned of.
+    let log = robot.stderr_text();
+    let (ms, warned) = poserefer_test_support::clock_of_host(&log, "workstation")
+        .unwrap_or_else(|| panic!("the robot's launcher gave no clock of the workstation:\n{log}"));
+    assert!(ms.abs() < 10.0 && !warned, "{ms} ms:\n{log}");
     let offline = eval(f, &f.short, "PT_minilm", false);
     let online = lines(&out);
     assert_eq!(

@@ -394,6 +394,15 @@ pub fn instance_id() -> u32 {
     })
 }
 
+/// This host's wall clock in nanoseconds since the Unix epoch (0 before it): what a health
+/// message's header carries as its event time, so that a launcher can tell how far another
+/// host's clock is from its own (`poserefer_launcher::clocks`).
+pub fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// A publisher on one or both transports.
 pub struct Out<M: Message> {
     iox: Option<IoxPublisher<M>>,
@@ -568,6 +577,8 @@ impl Metrics {
         let (stage, up) = (self.stage, self.started.elapsed().as_nanos() as u64);
         if let Some(h) = &mut self.health {
             let _ = h.send_with(|m| {
+                // The sender's wall clock: the hosts' clocks are compared by it.
+                m.header.event_time_ns = wall_clock_ns();
                 m.stage = short(stage);
                 m.state = state;
                 m.pid = std::process::id();

@@ -6,7 +6,7 @@
 //! ```text
 //! poserefer bus-peer echo|ping --transport iceoryx2|zenoh|tcp --ns NS --size 64|1024|4096|65536|frame
 //!     [--stage NAME] [--listen EP]... [--connect EP]... [--tls CA,CERT,KEY] [--core N]
-//!     [--idle-secs N] [--lowlatency | --zenoh-default-transport] [--callback]
+//!     [--idle-secs N] [--lowlatency | --zenoh-default-transport] [--callback] [--no-recovery]
 //! ```
 //! Zenoh runs the shipped configuration (`ZenohOptions::default()`, the low-latency transport)
 //! unless `--zenoh-default-transport` asks for Zenoh's default transport (needed for 64 KiB).
@@ -47,6 +47,8 @@ struct Args {
     ping: bool,
     /// Zenoh echo from a callback subscription.
     callback: bool,
+    /// Zenoh without end-to-end recovery (`ZenohOptions::recovery` off).
+    no_recovery: bool,
 }
 
 fn parse(args: Vec<String>) -> Result<Args, String> {
@@ -76,6 +78,10 @@ fn parse(args: Vec<String>) -> Result<Args, String> {
         }
         if flag == "--callback" {
             a.callback = true;
+            continue;
+        }
+        if flag == "--no-recovery" {
+            a.no_recovery = true;
             continue;
         }
         let v = it.next().ok_or_else(|| format!("{flag} needs a value"))?;
@@ -226,6 +232,7 @@ fn run(a: Args) -> Result<(), BusError> {
             if let Some(ll) = a.lowlatency {
                 opts.lowlatency = ll;
             }
+            opts.recovery = !a.no_recovery;
             let bus = ZenohBus::open(&ns, &a.stage, &opts)?;
             if a.ping {
                 return ping_frames(&bus);

@@ -42,6 +42,8 @@ pub fn run(a: &Args, program: &Program) -> anyhow::Result<ExitCode> {
     } else {
         serde_json::json!({})
     };
+    // `--only` names transport rows: the other sections are not among them.
+    let everything = everything && a.transport.only.is_empty();
     if everything || a.stages {
         let alone = crate::stages::measure(&a.inputs, a.transport.quick, program)
             .context("the stages section")?;

@@ -47,9 +47,11 @@ pub struct Args {
     same_core: bool,
     /// Measure only these rows (comma-separated labels: tcp, iceoryx2, zenoh/ll, zenoh/cb,
     /// zenoh/def, and the paced section's iceoryx2/spin and iceoryx2/ahead), e.g. to profile
-    /// one of them; all by default.
+    /// one of them (the stages and pipeline sections are then skipped); all by default.
+    /// `zenoh/ll-norec` (the shipped Zenoh without end-to-end recovery, what recovery costs)
+    /// runs only when named.
     #[arg(long, value_delimiter = ',')]
-    only: Vec<String>,
+    pub only: Vec<String>,
     /// Zenoh's runtime layout in both processes: `single` (one runtime, one worker:
     /// `zen::SINGLE_RUNTIME`, what the pipeline's processes use) or `zenoh-default` (Zenoh's
     /// own five runtimes). A `ZENOH_RUNTIME` in the environment overrides both.
@@ -77,6 +79,10 @@ enum Run {
     /// (`ZenohBus::subscribe_callback`): each message is handled, and answered, on Zenoh's
     /// receive thread, with no hop to another thread (as raw TCP reads in its own thread).
     ZenohCallback,
+    /// The shipped configuration without end-to-end recovery at either end
+    /// (`ZenohOptions::recovery` off: no publisher cache, no heartbeats, plain subscribers),
+    /// to show what recovery costs beside `zenoh/ll`. Only when `--only` names it.
+    ZenohNoRecovery,
 }
 
 impl Run {
@@ -88,6 +94,9 @@ impl Run {
         Run::ZenohDefault,
     ];
 
+    /// Rows measured only when `--only` names them.
+    const ON_REQUEST: [Run; 1] = [Run::ZenohNoRecovery];
+
     fn label(self) -> &'static str {
         match self {
             Run::Tcp => "tcp",
@@ -97,13 +106,25 @@ impl Run {
             Run::ZenohShipped => "zenoh/ll",
             Run::ZenohDefault => "zenoh/def",
             Run::ZenohCallback => "zenoh/cb",
+            Run::ZenohNoRecovery => "zenoh/ll-norec",
         }
+    }
+
+    /// Whether this row is measured: named by `--only`, or every row but those on request
+    /// when it names none.
+    fn wanted(self, only: &[String]) -> bool {
+        if only.is_empty() {
+            return !Self::ON_REQUEST.contains(&self);
+        }
+        only.iter().any(|l| l == self.label())
     }
 
     /// Whether the configuration carries a message of `size` bytes.
     fn carries(self, size: usize) -> bool {
         match self {
-            Run::ZenohShipped | Run::ZenohCallback if ZenohOptions::default().lowlatency => {
+            Run::ZenohShipped | Run::ZenohCallback | Run::ZenohNoRecovery
+                if ZenohOptions::default().lowlatency =>
+            {
                 size <= LOWLATENCY_MAX_MESSAGE
             }
             _ => true,
@@ -195,7 +216,9 @@ impl Run {
         match self {
             Run::Tcp => "tcp",
             Run::Iceoryx2 | Run::Iceoryx2Spin | Run::Iceoryx2Ahead => "iceoryx2",
-            Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => "zenoh",
+            Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback | Run::ZenohNoRecovery => {
+                "zenoh"
+            }
         }
     }
 
@@ -207,6 +230,7 @@ impl Run {
             Run::ZenohShipped => Some("lowlatency"),
             Run::ZenohCallback => Some("lowlatency+callback"),
             Run::ZenohDefault => Some("default"),
+            Run::ZenohNoRecovery => Some("lowlatency, no recovery"),
         }
     }
 }
@@ -267,7 +291,7 @@ fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
                 _peer: peer,
             }
         }
-        Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback => {
+        Run::ZenohShipped | Run::ZenohDefault | Run::ZenohCallback | Run::ZenohNoRecovery => {
             let port = free_port()?;
             let ep = format!("tcp/127.0.0.1:{port}");
             let mut opts = ZenohOptions {
@@ -276,6 +300,10 @@ fn open_row(run: Run, size: usize, core: usize) -> anyhow::Result<Row> {
             };
             if run == Run::ZenohDefault {
                 opts.lowlatency = false;
+            }
+            if run == Run::ZenohNoRecovery {
+                opts.recovery = false;
+                args.push("--no-recovery".into());
             }
             let bus = ZenohBus::open(&ns, "bench", &opts)?;
             args.extend(["--connect".into(), ep]);
@@ -371,10 +399,11 @@ fn paced(a: &Args, plan: &Plan, theirs: usize) -> anyhow::Result<serde_json::Val
         Run::Iceoryx2Ahead,
         Run::Iceoryx2Spin,
         Run::ZenohShipped,
+        Run::ZenohNoRecovery,
     ];
     let mut rows = Vec::new();
     for run in runs {
-        if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
+        if !run.wanted(&a.only) {
             continue;
         }
         rows.push(
@@ -509,8 +538,8 @@ fn measure_pinned(a: &Args, zenoh_runtime: String) -> anyhow::Result<serde_json:
     for size in SIZES {
         let mut p50 = std::collections::HashMap::new();
         let mut rows = Vec::new();
-        for run in Run::ALL {
-            if !a.only.is_empty() && !a.only.iter().any(|l| l == run.label()) {
+        for run in Run::ALL.into_iter().chain(Run::ON_REQUEST) {
+            if !run.wanted(&a.only) {
                 continue;
             }
             if !run.carries(size) {
@@ -613,4 +642,38 @@ pub fn print_markdown_of(path: &std::path::Path) -> anyhow::Result<()> {
         crate::report::markdown(&doc).with_context(|| path.display().to_string())?
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Run;
+
+    fn only(labels: &[&str]) -> Vec<String> {
+        labels.iter().map(|l| l.to_string()).collect()
+    }
+
+    #[test]
+    fn rows_on_request_are_measured_only_when_named() {
+        for run in Run::ALL {
+            assert!(run.wanted(&[]), "{} is measured by default", run.label());
+        }
+        assert!(!Run::ZenohNoRecovery.wanted(&[]));
+        assert!(Run::ZenohNoRecovery.wanted(&only(&["zenoh/ll-norec"])));
+        assert!(Run::ZenohShipped.wanted(&only(&["zenoh/ll", "zenoh/ll-norec"])));
+        assert!(!Run::Tcp.wanted(&only(&["zenoh/ll"])));
+    }
+
+    #[test]
+    fn every_label_is_distinct() {
+        let mut labels: Vec<_> = Run::ALL
+            .into_iter()
+            .chain(Run::ON_REQUEST)
+            .chain([Run::Iceoryx2Spin, Run::Iceoryx2Ahead])
+            .map(Run::label)
+            .collect();
+        let n = labels.len();
+        labels.sort();
+        labels.dedup();
+        assert_eq!(labels.len(), n);
+    }
 }

@@ -149,6 +149,11 @@ pub struct ZenohOptions {
     /// peers to another (peers of one region are meant to reach each other directly), so such
     /// a stage joined as a peer would reach none of the router's host's stages.
     pub client: bool,
+    /// End-to-end recovery on reliable topics (on by default): Zenoh's advanced publisher
+    /// with a cache and heartbeats, and recovering subscribers (the module's doc). Off, a
+    /// reliable topic is declared as a lossy one is, with hop-by-hop reliability only: what
+    /// `poserefer bench` measures beside it (`zenoh/ll-norec`), to show what recovery costs.
+    pub recovery: bool,
 }
 
 impl Default for ZenohOptions {
@@ -161,6 +166,7 @@ impl Default for ZenohOptions {
             lowlatency: true,
             lease: None,
             client: false,
+            recovery: true,
         }
     }
 }
@@ -235,6 +241,8 @@ pub struct ZenohBus {
     session: zenoh::Session,
     ns: Namespace,
     lowlatency: bool,
+    /// [`ZenohOptions::recovery`].
+    recovery: bool,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -254,6 +262,7 @@ impl ZenohBus {
             session,
             ns: ns.clone(),
             lowlatency: opts.lowlatency,
+            recovery: opts.recovery,
             _token: token,
         })
     }
@@ -323,14 +332,18 @@ impl ZenohBus {
         let key = self.ns.zenoh_key(topic.name());
         let state = Arc::new(Mutex::new(CallbackState { f, live: false }));
         let s = state.clone();
-        let sub = recovering(self.session.declare_subscriber(key.clone()), topic)
-            .callback(move |sample: Sample| {
-                let Ok(mut g) = s.lock() else { return };
-                g.live = true;
-                g.deliver::<M>(&sample.payload().to_bytes());
-            })
-            .wait()
-            .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        let sub = recovering(
+            self.session.declare_subscriber(key.clone()),
+            topic,
+            self.recovery,
+        )
+        .callback(move |sample: Sample| {
+            let Ok(mut g) = s.lock() else { return };
+            g.live = true;
+            g.deliver::<M>(&sample.payload().to_bytes());
+        })
+        .wait()
+        .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
         report_unrecovered::<M, _>(&sub, &key)?;
         if topic.is_latched() {
             let replies = self
@@ -451,7 +464,7 @@ impl Bus for ZenohBus {
             .congestion_control(CongestionControl::Block)
             .express(true)
             .advanced();
-        let builder = if topic.is_lossy() {
+        let builder = if topic.is_lossy() || !self.recovery {
             builder
         } else {
             builder
@@ -494,10 +507,14 @@ impl Bus for ZenohBus {
     fn subscriber<M: Message>(&self, topic: Topic<M>) -> Result<ZenohSubscriber<M>, BusError> {
         topic.check()?;
         let key = self.ns.zenoh_key(topic.name());
-        let sub = recovering(self.session.declare_subscriber(key.clone()), topic)
-            .with(FifoChannel::new(256))
-            .wait()
-            .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
+        let sub = recovering(
+            self.session.declare_subscriber(key.clone()),
+            topic,
+            self.recovery,
+        )
+        .with(FifoChannel::new(256))
+        .wait()
+        .map_err(|e| BusError::zenoh(format!("declare subscriber {key}"), e))?;
         report_unrecovered::<M, _>(&sub, &key)?;
         let mut pending = VecDeque::new();
         if topic.is_latched() {
@@ -548,13 +565,15 @@ impl Bus for ZenohBus {
 
 /// A subscriber of `topic` made advanced: on a reliable topic it gets each publisher's cached
 /// past (on subscribing, and when a publisher comes later) and asks for what a heartbeat or
-/// the next sample shows it missed.
+/// the next sample shows it missed. Without `recovery` ([`ZenohOptions::recovery`]), as a
+/// lossy topic's.
 fn recovering<'a, 'b, M: Message>(
     b: zenoh::pubsub::SubscriberBuilder<'a, 'b, zenoh::handlers::DefaultHandler>,
     topic: Topic<M>,
+    recovery: bool,
 ) -> zenoh_ext::AdvancedSubscriberBuilder<'a, 'b, 'static, zenoh::handlers::DefaultHandler> {
     let b = b.advanced();
-    if topic.is_lossy() {
+    if topic.is_lossy() || !recovery {
         return b;
     }
     let b = b.recovery(RecoveryConfig::default().heartbeat());

@@ -19,6 +19,15 @@
 //! speed is not hung): a batch run restarts whole after a fault, and the target is that no
 //! decision is degraded or differs.
 //!
+//! Across hosts (`--launch` of a file that places its stages on two hosts, as
+//! `launch/two-hosts.toml` does) it makes the two hosts on this machine: two network
+//! namespaces joined by a link, the file with their addresses, and a lab CA of its own
+//! (`poserefer certs`). Each trial launches both hosts' launchers, each in its namespace,
+//! and faults every stage of either host as on one; and a trial of its own cuts the link
+//! between them (`link`: down for `--cut-ms`, then up again), noticed when fusion finds a
+//! pathway of the other host absent and recovered at the first fused decision after the heal.
+//! Needs root and iproute2.
+//!
 //! Every child runs under a hard time limit and is reaped.
 
 use std::collections::{BTreeMap, HashMap};
@@ -37,8 +46,13 @@ use poserefer_runtime::{Bus, Namespace, topics};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+use crate::file::LaunchFile;
 use crate::inputs::{LaunchGuard, PipelineInputs};
+use crate::netns::HostPair;
 use crate::program::Program;
+
+/// The fault of a trial that cuts the link between two hosts (across hosts only).
+pub const LINK: &str = "link";
 
 /// `poserefer faults`'s flags.
 #[derive(Debug, clap::Args)]
@@ -59,12 +73,16 @@ pub struct Args {
     /// over every recording, with kills only.
     #[arg(long, default_value_t = 20.0)]
     pub speed: f64,
-    /// Only these stages (default: all six).
+    /// Only these stages (default: all six; across hosts, every stage of the launch file and
+    /// `link`, the link between the hosts).
     #[arg(long, value_delimiter = ',')]
     pub stages: Vec<String>,
     /// How long a hang lasts.
     #[arg(long, default_value_t = 1000)]
     pub hang_ms: u64,
+    /// How long the link between two hosts stays cut (across hosts).
+    #[arg(long, default_value_t = 5000)]
+    pub cut_ms: u64,
     /// Where the runs' files go (and the report: `faults.json`, and `faults.md`, the table
     /// that `docs/PERFORMANCE.md` publishes).
     #[arg(long, default_value = "runs/faults")]
@@ -118,6 +136,13 @@ pub struct Report {
     /// The `--set`s the trials ran with (none: the shipped settings).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub set: Vec<String>,
+    /// Across hosts: the hosts, the one whose scorer writes the decisions first (none: one
+    /// host). The report's rows are then `STAGE@HOST`, and `link`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hosts: Vec<String>,
+    /// Across hosts: how long the link was cut (ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cut_ms: Option<u64>,
 }
 
 /// What the harness heard, with the time it heard it.
@@ -141,7 +166,9 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         print!("{}", markdown(&report));
         return Ok(ExitCode::SUCCESS);
     }
-    let stages = stages_to_fault(&a)?;
+    let file = LaunchFile::read(&a.inputs.launch)?;
+    let hosts = hosts_of(&file, &a.inputs.launch)?;
+    let faults = faults_of(&a, &file, &hosts)?;
     if !(a.speed >= 0.0 && a.speed.is_finite()) {
         bail!(
             "--speed {}: a speed above 0 (real time is 1), or 0 for a batch run",
@@ -149,7 +176,19 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         );
     }
     let batch = a.speed == 0.0;
+    if batch && !hosts.is_empty() {
+        bail!(
+            "--speed 0 with {}: a batch run across hosts restarts only the failed stage's host, \
+             so faults runs batch trials on one host only",
+            a.inputs.launch.display()
+        );
+    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let lab = if hosts.is_empty() {
+        None
+    } else {
+        Some(Lab::make(&a, &file, &hosts, program)?)
+    };
     let data = Dataset::load(&a.inputs.data).with_context(|| {
         format!(
             "reading the dataset at {} (make it with `poserefer run --check-only`)",
@@ -174,9 +213,11 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         stages: BTreeMap::new(),
         set: a.set.clone(),
         speed: Some(a.speed),
+        cut_ms: lab.is_some().then_some(a.cut_ms),
+        hosts,
     };
-    for st in &stages {
-        let r = report.stages.entry(st.clone()).or_default();
+    for (st, row) in &faults {
+        let r = report.stages.entry(row.clone()).or_default();
         for trial in 0..a.trials {
             let kill_at = rng.random_range(3.0..5.0);
             let hang_at = kill_at + rng.random_range(4.0..5.5);
@@ -191,9 +232,17 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
                     trial + 1,
                     a.trials,
                 );
+            } else if st == LINK {
+                eprintln!(
+                    "faults: {row}, trial {}/{}: cut at {kill_at:.2} s for {} ms ({recordings} recordings at speed {})",
+                    trial + 1,
+                    a.trials,
+                    a.cut_ms,
+                    a.speed
+                );
             } else {
                 eprintln!(
-                    "faults: {st}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
+                    "faults: {row}, trial {}/{}: kill at {kill_at:.2} s, hang at {hang_at:.2} s for {} ms ({recordings} recordings at speed {})",
                     trial + 1,
                     a.trials,
                     a.hang_ms,
@@ -208,6 +257,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
                 kill_after,
                 recordings,
                 expected: &expected,
+                lab: lab.as_ref(),
             };
             r.add(one_trial(&a, &t, &offline, program)?);
         }
@@ -236,6 +286,209 @@ fn stages_to_fault(a: &Args) -> anyhow::Result<Vec<String>> {
     Ok(stages)
 }
 
+/// What the trials fault, as (stage, the report's row): on one host the stages `--stages`
+/// names (default: the six core ones); across hosts every stage the file launches, as
+/// `STAGE@HOST`, and the link between the hosts ([`LINK`]), or those `--stages` names.
+fn faults_of(
+    a: &Args,
+    file: &LaunchFile,
+    hosts: &[String],
+) -> anyhow::Result<Vec<(String, String)>> {
+    if hosts.is_empty() {
+        return Ok(stages_to_fault(a)?
+            .into_iter()
+            .map(|s| (s.clone(), s))
+            .collect());
+    }
+    let placed: Vec<(String, String)> = file
+        .stages
+        .iter()
+        .map(|s| {
+            let host = s.host.as_deref().unwrap_or_default();
+            (s.name.clone(), format!("{}@{host}", s.name))
+        })
+        .chain([(LINK.to_string(), LINK.to_string())])
+        .collect();
+    if a.stages.is_empty() {
+        return Ok(placed);
+    }
+    a.stages
+        .iter()
+        .map(|want| {
+            placed
+                .iter()
+                .find(|(s, _)| s == want)
+                .cloned()
+                .with_context(|| {
+                    format!(
+                        "--stages: no stage {want:?} in {} (there: {})",
+                        a.inputs.launch.display(),
+                        placed
+                            .iter()
+                            .map(|(s, _)| s.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
+        })
+        .collect()
+}
+
+/// The hosts a launch file places its stages on, the scorer's first (its launcher writes the
+/// decisions); none when it places them on one host or names none. Across hosts every stage
+/// must be placed and launched (an external one would be waited for), on two hosts with a
+/// Zenoh endpoint each.
+fn hosts_of(file: &LaunchFile, path: &Path) -> anyhow::Result<Vec<String>> {
+    let named: std::collections::BTreeSet<&str> = file
+        .stages
+        .iter()
+        .filter_map(|s| s.host.as_deref())
+        .collect();
+    if named.len() < 2 {
+        return Ok(Vec::new());
+    }
+    let at = path.display();
+    if let Some(s) = file.stages.iter().find(|s| s.host.is_none()) {
+        bail!(
+            "{at}: stage {} names no host: faults across hosts needs each stage's host",
+            s.name
+        );
+    }
+    if let Some(s) = file.stages.iter().find(|s| s.external) {
+        bail!(
+            "{at}: stage {} is external: faults launches every stage it faults",
+            s.name
+        );
+    }
+    if named.len() > 2 {
+        bail!(
+            "{at}: stages on {} hosts: faults runs on one host or across two",
+            named.len()
+        );
+    }
+    let scorer = file
+        .stages
+        .iter()
+        .find(|s| s.name == stage::SCORER)
+        .and_then(|s| s.host.clone())
+        .with_context(|| format!("{at}: no scorer (its host's launcher writes the decisions)"))?;
+    let mut hosts = vec![scorer.clone()];
+    hosts.extend(named.into_iter().filter(|h| *h != scorer).map(String::from));
+    if let Some(h) = hosts.iter().find(|h| file.endpoint(h).is_none()) {
+        bail!("{at}: host {h} has no zenoh endpoint: the hosts reach each other by them");
+    }
+    Ok(hosts)
+}
+
+/// Two hosts on this machine for a launch file that places its stages on two: network
+/// namespaces joined by a link, the file with their addresses (written to `--out`), and a lab
+/// CA and certificates of its own for it. The namespaces go when it is dropped.
+struct Lab {
+    pair: HostPair,
+    /// The launch file with the namespaces' addresses and this run's certificates.
+    file: PathBuf,
+    /// (host, its namespace), the scorer's host first.
+    hosts: Vec<(String, String)>,
+    /// Each stage's host.
+    placed: HashMap<String, String>,
+}
+
+impl Lab {
+    fn make(
+        a: &Args,
+        file: &LaunchFile,
+        hosts: &[String],
+        program: &Program,
+    ) -> anyhow::Result<Self> {
+        let pair = HostPair::create("pf").map_err(|e| {
+            anyhow::anyhow!(
+                "faults across hosts runs each host in a network namespace of its own, which \
+                 needs root and iproute2: {e}"
+            )
+        })?;
+        let path = &a.inputs.launch;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut doc: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
+        for (host, ip) in hosts.iter().zip([&pair.ip_a, &pair.ip_b]) {
+            let ep = file.endpoint(host).unwrap_or_default();
+            let moved = with_address(ep, ip)
+                .with_context(|| format!("{}: host {host}'s endpoint", path.display()))?;
+            if let Some(entry) = doc
+                .get_mut("hosts")
+                .and_then(|h| h.get_mut(host.as_str()))
+                .and_then(|h| h.as_table_mut())
+            {
+                entry.insert("zenoh".into(), toml::Value::String(moved));
+            }
+        }
+        let certs = std::path::absolute(a.out.join("certs"))?;
+        let _ = std::fs::remove_dir_all(&certs);
+        doc.insert(
+            "tls_dir".into(),
+            toml::Value::String(certs.display().to_string()),
+        );
+        let moved = a.out.join("launch-across-hosts.toml");
+        std::fs::write(&moved, toml::to_string(&doc)?)
+            .with_context(|| format!("writing {}", moved.display()))?;
+        let st = program
+            .subcommand("certs")
+            .arg("--out")
+            .arg(&certs)
+            .arg("--launch")
+            .arg(&moved)
+            .stdout(Stdio::null())
+            .status()
+            .context("running poserefer certs")?;
+        if !st.success() {
+            bail!("poserefer certs failed ({st}): the hosts need the lab's certificates");
+        }
+        Ok(Self {
+            hosts: hosts
+                .iter()
+                .cloned()
+                .zip([pair.a.clone(), pair.b.clone()])
+                .collect(),
+            placed: file
+                .stages
+                .iter()
+                .map(|s| (s.name.clone(), s.host.clone().unwrap_or_default()))
+                .collect(),
+            pair,
+            file: moved,
+        })
+    }
+
+    /// Of `--set`s (STAGE.KEY=VALUE), those for the stages of `host`.
+    fn sets_for<'s>(&self, host: &str, sets: &'s [String]) -> Vec<&'s str> {
+        sets_for(&self.placed, host, sets)
+    }
+}
+
+/// Of `sets` (STAGE.KEY=VALUE), those for the stages that `placed` puts on `host`: a host's
+/// launcher checks the settings of its own stages only.
+fn sets_for<'s>(placed: &HashMap<String, String>, host: &str, sets: &'s [String]) -> Vec<&'s str> {
+    sets.iter()
+        .map(String::as_str)
+        .filter(|kv| {
+            kv.split_once('.')
+                .is_some_and(|(st, _)| placed.get(st).is_some_and(|h| h == host))
+        })
+        .collect()
+}
+
+/// `endpoint` (`PROTO/ADDRESS:PORT`) at another address.
+fn with_address(endpoint: &str, address: &str) -> anyhow::Result<String> {
+    let (proto, rest) = endpoint
+        .split_once('/')
+        .with_context(|| format!("{endpoint:?}: not PROTO/ADDRESS:PORT"))?;
+    let (_, port) = rest
+        .rsplit_once(':')
+        .with_context(|| format!("{endpoint:?}: no port"))?;
+    Ok(format!("{proto}/{address}:{port}"))
+}
+
 impl StageReport {
     /// Adds one trial's figures: the worst notice and recovery times, the sums of the rest.
     fn add(&mut self, t: TrialResult) {
@@ -247,7 +500,7 @@ impl StageReport {
         for f in t.faults {
             self.time_to_notice_ms = self.time_to_notice_ms.max(f.notice_ms.unwrap_or(f64::NAN));
             let recover = f.recover_ms.unwrap_or(f64::NAN);
-            if f.kind == "kill" {
+            if f.kind == "kill" || f.kind == "cut" {
                 self.time_to_recover_ms = self.time_to_recover_ms.max(recover);
             } else {
                 self.time_to_recover_after_hang_ms =
@@ -350,6 +603,8 @@ struct Trial<'a> {
     recordings: usize,
     /// The references of the run, in replay order.
     expected: &'a [String],
+    /// Across hosts: the two hosts.
+    lab: Option<&'a Lab>,
 }
 
 struct TrialResult {
@@ -381,14 +636,22 @@ fn one_trial(
         dir,
         decisions_path,
         launcher,
+        others,
         ..
     } = run;
+    // The scorer's host's launch has ended; the other hosts' launchers are stopped after it.
     drop(launcher);
+    drop(others);
+    let (kill, cont) = if t.stage == LINK {
+        ("cut", "heal")
+    } else {
+        ("kill", "cont")
+    };
     write_timeline(
         &dir,
         &heard,
         at.up,
-        [("kill", at.kill), ("stop", at.stop), ("cont", at.cont)],
+        [(kill, at.kill), ("stop", at.stop), (cont, at.cont)],
     )?;
     let counted = count_decisions(t, offline, &decisions_path)?;
     Ok(TrialResult {
@@ -401,7 +664,10 @@ fn one_trial(
 struct TrialRun {
     dir: PathBuf,
     decisions_path: PathBuf,
+    /// The launcher of the scorer's host, run `--until-done`.
     launcher: LaunchGuard,
+    /// Across hosts: the other host's launcher, stopped when the run has ended.
+    others: Vec<LaunchGuard>,
     health: Queue<msg::StageHealth>,
     decisions: Queue<msg::Decision>,
     inbox: Inbox,
@@ -431,29 +697,69 @@ impl TrialRun {
         let health = inbox.add("health", bus.subscriber(topics::HEALTH)?, 1024)?;
         let decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 1024)?;
         let recs = t.recordings.to_string();
-        let log = std::fs::File::create(dir.join("launch.log"))?;
-        let child = a
-            .inputs
-            .launch_command(
+        let mut sets = vec![
+            format!("pose-replay.recordings={recs}"),
+            format!("speech-replay.recordings={recs}"),
+        ];
+        sets.extend(a.set.iter().cloned());
+        let speed = a.speed.to_string();
+        // One host's launch: its file, its logs and the settings of its stages.
+        let launch = |file: &Path, logs: &str, sets: &[&str]| {
+            let mut c = a.inputs.launch_command(
                 program,
-                &a.inputs.launch,
+                file,
                 &name,
-                &a.speed.to_string(),
+                &speed,
                 &decisions_path,
-                &dir.join("logs"),
-            )
-            .arg("--until-done")
-            .args(["--set", &format!("pose-replay.recordings={recs}")])
-            .args(["--set", &format!("speech-replay.recordings={recs}")])
-            .args(a.set.iter().flat_map(|kv| ["--set", kv.as_str()]))
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .context("starting poserefer launch")?;
+                &dir.join(logs),
+            );
+            c.args(sets.iter().flat_map(|kv| ["--set", kv]));
+            c
+        };
+        let spawn = |c: &mut std::process::Command, log: &str| -> anyhow::Result<LaunchGuard> {
+            let log = std::fs::File::create(dir.join(log))?;
+            let child = c
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(log)
+                .spawn()
+                .context("starting poserefer launch")?;
+            Ok(LaunchGuard::new(child, Duration::from_secs(10)))
+        };
+        let mut others = Vec::new();
+        let launcher = match t.lab {
+            None => {
+                let all: Vec<&str> = sets.iter().map(String::as_str).collect();
+                spawn(
+                    launch(&a.inputs.launch, "logs", &all).arg("--until-done"),
+                    "launch.log",
+                )?
+            }
+            Some(lab) => {
+                // The other host first: the scorer's host's launch ends the run.
+                for (host, ns) in &lab.hosts[1..] {
+                    let mut c = launch(
+                        &lab.file,
+                        &format!("logs-{host}"),
+                        &lab.sets_for(host, &sets),
+                    );
+                    c.args(["--host", host]);
+                    others.push(spawn(
+                        &mut HostPair::wrap(ns, &c),
+                        &format!("launch-{host}.log"),
+                    )?);
+                }
+                let (host, ns) = &lab.hosts[0];
+                let mut c = launch(&lab.file, "logs", &lab.sets_for(host, &sets));
+                c.args(["--host", host, "--until-done"]);
+                spawn(&mut HostPair::wrap(ns, &c), "launch.log")?
+            }
+        };
         Ok(Self {
             dir,
             decisions_path,
-            launcher: LaunchGuard::new(child, Duration::from_secs(10)),
+            launcher,
+            others,
             health,
             decisions,
             inbox,
@@ -483,7 +789,23 @@ impl TrialRun {
                 signal(&pids, t.stage, nix::sys::signal::Signal::SIGKILL)?;
                 at.kill = Some(now);
             }
-            if let (Some(u), None) = (at.up, t.kill_after) {
+            if let (Some(u), None, Some(lab)) = (at.up, t.kill_after, t.lab)
+                && t.stage == LINK
+            {
+                // The link's trial: cut at the kill's moment, healed `--cut-ms` later.
+                let since = now.duration_since(u).as_secs_f64();
+                if at.kill.is_none() && since >= t.kill_at {
+                    lab.pair.set_link(false).map_err(anyhow::Error::msg)?;
+                    at.kill = Some(now);
+                }
+                if let Some(k) = at.kill
+                    && at.cont.is_none()
+                    && now.duration_since(k) >= Duration::from_millis(a.cut_ms)
+                {
+                    lab.pair.set_link(true).map_err(anyhow::Error::msg)?;
+                    at.cont = Some(now);
+                }
+            } else if let (Some(u), None) = (at.up, t.kill_after) {
                 use nix::sys::signal::Signal;
                 let since = now.duration_since(u).as_secs_f64();
                 if at.kill.is_none() && since >= t.kill_at {
@@ -583,6 +905,25 @@ fn count_decisions(
 /// and what was not fused meanwhile.
 fn fault_reports(t: &Trial<'_>, heard: &Heard, at: &Moments) -> Vec<FaultReport> {
     let st = t.stage;
+    if st == LINK {
+        // Noticed when fusion finds a pathway absent (the other host's stages are cut off);
+        // recovered at the first fused decision after the heal.
+        return vec![FaultReport {
+            trial: t.trial,
+            kind: "cut".into(),
+            at_s: t.kill_at,
+            notice_ms: at.kill.and_then(|k| {
+                first_event(heard, Some(k), |who, text| {
+                    who == stage::FUSION && text.ends_with(" absent")
+                })
+                .map(|e| ms(e - k))
+            }),
+            recover_ms: at
+                .cont
+                .and_then(|c| first_fused(heard, c).map(|f| ms(f - c))),
+            degraded: not_fused(heard, at.kill, None),
+        }];
+    }
     let restarted = first_event(heard, at.kill, |who, text| {
         who == "launcher"
             && (text.starts_with(&format!("started {st} "))
@@ -774,16 +1115,18 @@ pub fn markdown(r: &Report) -> String {
          |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (s, x) in &r.stages {
+        // The link's cut stands in the kill's columns (noticed; fused again after the heal).
+        let kill = if s == LINK { "cut" } else { "kill" };
         out.push_str(&format!(
             "| {s} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             x.trials,
-            worst(x, "kill", |g| g.notice_ms),
+            worst(x, kill, |g| g.notice_ms),
             worst(x, "hang", |g| g.notice_ms),
-            worst(x, "kill", |g| g.recover_ms),
+            worst(x, kill, |g| g.recover_ms),
             worst(x, "hang", |g| g.recover_ms),
             x.decisions_lost,
             x.decisions_duplicated,
-            degraded(x, "kill"),
+            degraded(x, kill),
             degraded(x, "hang"),
             x.decisions_differing
         ));
@@ -793,6 +1136,15 @@ pub fn markdown(r: &Report) -> String {
             "\nA batch run (`--speed 0`, every recording): one kill per trial, no hang.\n",
         );
     }
+    if !r.hosts.is_empty() {
+        out.push_str(&format!(
+            "\nAcross hosts ({}), each a network namespace; rows are STAGE@HOST. The `link` row \
+             is the link between them cut for {} ms: in the kill's columns, noticed (fusion \
+             finding the other host's pathway absent) and fused again after the heal.\n",
+            r.hosts.join(", "),
+            r.cut_ms.unwrap_or_default()
+        ));
+    }
     if !r.set.is_empty() {
         out.push_str(&format!("\nSettings changed: `{}`.\n", r.set.join("`, `")));
     }
@@ -800,8 +1152,9 @@ pub fn markdown(r: &Report) -> String {
 }
 
 fn table(r: &Report) -> String {
+    let w = r.stages.keys().map(String::len).max().unwrap_or(0).max(14);
     let mut out = format!(
-        "{:<14} {:>6} {:>10} {:>11} {:>12} {:>5} {:>5} {:>9} {:>10}\n",
+        "{:<w$} {:>6} {:>10} {:>11} {:>12} {:>5} {:>5} {:>9} {:>10}\n",
         "stage",
         "trials",
         "notice ms",
@@ -814,7 +1167,7 @@ fn table(r: &Report) -> String {
     );
     for (s, x) in &r.stages {
         out.push_str(&format!(
-            "{s:<14} {:>6} {:>10.0} {:>11.0} {:>12.0} {:>5} {:>5} {:>9} {:>10}\n",
+            "{s:<w$} {:>6} {:>10.0} {:>11.0} {:>12.0} {:>5} {:>5} {:>9} {:>10}\n",
             x.trials,
             x.time_to_notice_ms,
             x.time_to_recover_ms,
@@ -826,4 +1179,171 @@ fn table(r: &Report) -> String {
         ));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_HOSTS: &str = r#"
+pipeline = "lab"
+tls_dir = "certs/lab"
+[hosts.robot]
+zenoh = "tls/192.168.1.10:7447"
+[hosts.workstation]
+zenoh = "tls/192.168.1.20:7447"
+[[stages]]
+name = "text-encoder"
+host = "workstation"
+[[stages]]
+name = "scorer"
+host = "robot"
+[[stages]]
+name = "fusion"
+host = "robot"
+"#;
+
+    fn args(stages: &[&str]) -> Args {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            a: Args,
+        }
+        let mut argv = vec!["faults".to_string(), "--launch".into(), "two.toml".into()];
+        if !stages.is_empty() {
+            argv.push("--stages".into());
+            argv.push(stages.join(","));
+        }
+        Cli::parse_from(argv).a
+    }
+
+    #[test]
+    fn across_hosts_the_scorers_host_comes_first_and_every_stage_and_the_link_are_faulted() {
+        let file = LaunchFile::parse(TWO_HOSTS).unwrap();
+        let hosts = hosts_of(&file, Path::new("two.toml")).unwrap();
+        assert_eq!(hosts, ["robot", "workstation"]);
+        let rows: Vec<String> = faults_of(&args(&[]), &file, &hosts)
+            .unwrap()
+            .into_iter()
+            .map(|(_, row)| row)
+            .collect();
+        assert_eq!(
+            rows,
+            [
+                "text-encoder@workstation",
+                "scorer@robot",
+                "fusion@robot",
+                "link"
+            ]
+        );
+        let only = faults_of(&args(&["link", "fusion"]), &file, &hosts).unwrap();
+        assert_eq!(
+            only,
+            [
+                ("link".to_string(), "link".to_string()),
+                ("fusion".into(), "fusion@robot".into())
+            ]
+        );
+        let e = faults_of(&args(&["affordance"]), &file, &hosts).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("no stage \"affordance\" in two.toml"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn one_host_is_faulted_as_before() {
+        let file = LaunchFile::parse("pipeline = \"p\"\n[[stages]]\nname = \"fusion\"\n").unwrap();
+        assert!(hosts_of(&file, Path::new("local.toml")).unwrap().is_empty());
+        let rows = faults_of(&args(&[]), &file, &[]).unwrap();
+        assert_eq!(rows.len(), stage::CORE.len());
+        assert!(rows.iter().all(|(s, row)| s == row && s != LINK));
+    }
+
+    #[test]
+    fn a_file_faults_cannot_run_across_hosts_is_refused_with_why() {
+        let unplaced =
+            TWO_HOSTS.replace("name = \"fusion\"\nhost = \"robot\"", "name = \"fusion\"");
+        let e = hosts_of(&LaunchFile::parse(&unplaced).unwrap(), Path::new("f.toml")).unwrap_err();
+        assert!(e.to_string().contains("stage fusion names no host"), "{e}");
+        let no_scorer = TWO_HOSTS.replace("name = \"scorer\"", "name = \"affordance\"");
+        let e = hosts_of(&LaunchFile::parse(&no_scorer).unwrap(), Path::new("f.toml")).unwrap_err();
+        assert!(e.to_string().contains("no scorer"), "{e}");
+    }
+
+    #[test]
+    fn an_endpoint_moves_to_another_address_and_keeps_its_protocol_and_port() {
+        assert_eq!(
+            with_address("tls/192.168.1.10:7447", "10.0.4.1").unwrap(),
+            "tls/10.0.4.1:7447"
+        );
+        assert_eq!(
+            with_address("tcp/[::1]:7000", "10.0.4.2").unwrap(),
+            "tcp/10.0.4.2:7000"
+        );
+        assert!(with_address("192.168.1.10", "10.0.4.1").is_err());
+    }
+
+    #[test]
+    fn each_host_gets_the_settings_of_its_own_stages() {
+        let placed: HashMap<String, String> = [
+            ("fusion".to_string(), "robot".to_string()),
+            ("text-encoder".into(), "workstation".into()),
+        ]
+        .into();
+        let sets = vec![
+            "fusion.rejoin_grace_ms=10000".to_string(),
+            "text-encoder.config=PT".into(),
+            "pose-replay.recordings=2".into(),
+        ];
+        assert_eq!(
+            sets_for(&placed, "robot", &sets),
+            ["fusion.rejoin_grace_ms=10000"]
+        );
+        assert_eq!(
+            sets_for(&placed, "workstation", &sets),
+            ["text-encoder.config=PT"]
+        );
+    }
+
+    #[test]
+    fn the_links_row_is_published_in_the_kill_columns_with_a_note() {
+        let mut stages = BTreeMap::new();
+        let mut link = StageReport::default();
+        link.add(TrialResult {
+            lost: 0,
+            duplicated: 0,
+            degraded: 12,
+            differing: 0,
+            faults: vec![FaultReport {
+                trial: 0,
+                kind: "cut".into(),
+                at_s: 3.5,
+                notice_ms: Some(230.0),
+                recover_ms: Some(640.0),
+                degraded: 12,
+            }],
+        });
+        assert_eq!(link.time_to_recover_ms, 640.0);
+        stages.insert(LINK.to_string(), link);
+        let r = Report {
+            stages,
+            speed: Some(20.0),
+            set: Vec::new(),
+            hosts: vec!["robot".into(), "workstation".into()],
+            cut_ms: Some(5000),
+        };
+        let md = markdown(&r);
+        assert!(
+            md.contains("| link | 1 | 230 | - | 640 | - | 0 | 0 | 12 | 0 | 0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Across hosts (robot, workstation)") && md.contains("5000 ms"),
+            "{md}"
+        );
+        assert!(r.clean());
+    }
 }

@@ -15,7 +15,8 @@
 //! - [`faults`], [`replay`]: the orchestrations that launch a pipeline as a child (fault
 //!   injection, a recording fed back in place of the replays);
 //! - [`pinning`], [`program`], [`inputs`]: where a process runs, what program runs it, what the
-//!   commands that launch a pipeline share.
+//!   commands that launch a pipeline share; [`netns`]: two "hosts" on one machine, for
+//!   `faults` across hosts and the tests.
 
 pub mod clocks;
 pub mod ctl;
@@ -23,6 +24,7 @@ pub mod faults;
 pub mod file;
 pub mod inputs;
 pub mod launch;
+pub mod netns;
 pub mod pinning;
 pub mod preflight;
 pub mod program;

@@ -5,14 +5,12 @@
 //! - [`process`]: child processes with hard timeouts that are always reaped;
 //! - [`python`]: a venv with iceoryx2, eclipse-zenoh and the repository's Python package, for
 //!   the interoperability tests and foreign peers;
-//! - [`netns`]: two "hosts" as network namespaces joined by a veth pair, removed on drop;
 //! - [`require`]: a test whose environment is missing fails and says what is missing. Such
 //!   tests are also marked `#[ignore = "needs ..."]`, so a plain `cargo test` lists them as
 //!   ignored with the reason, and the README's test command (`-- --include-ignored`) runs them.
 //!
 //! It depends on no crate of the project, so any of them can take it as a dev-dependency.
 
-pub mod netns;
 pub mod paths;
 pub mod process;
 pub mod python;

@@ -846,7 +846,7 @@ fn a_restarted_source_resumes_its_session() {
 #[test]
 #[ignore = "needs root and iproute2 (network namespaces), Python 3 with pip and PyPI; run by the README's test command"]
 fn a_python_source_on_another_host_streams_over_zenoh_with_tls_and_the_acl() {
-    use poserefer_test_support::netns::HostPair;
+    use poserefer_launcher::netns::HostPair;
     let f = fixture();
     let _alone = timing_sensitive();
     let python = poserefer_test_support::python::python_with_poserefer()

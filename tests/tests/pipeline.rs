@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use poserefer_test_support::netns::HostPair;
+use poserefer_launcher::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
 use poserefer_test_support::python::{python_with_mcap, python_with_poserefer};
 use poserefer_test_support::{
@@ -1511,6 +1511,16 @@ const FAULTED: [&str; 6] = [
 /// `poserefer faults --json` with `flags` on the fixture's stand-in and bundle, writing under
 /// `out`: its report, and the process's output.
 fn faults_report(f: &Fixture, out: &Path, flags: &[&str]) -> (Value, std::process::Output) {
+    faults_report_of(f, "launch/local.toml", out, flags)
+}
+
+/// [`faults_report`] of another launch file of the repository.
+fn faults_report_of(
+    f: &Fixture,
+    launch: &str,
+    out: &Path,
+    flags: &[&str],
+) -> (Value, std::process::Output) {
     let mut c = poserefer();
     c.arg("faults")
         .args(flags)
@@ -1520,7 +1530,7 @@ fn faults_report(f: &Fixture, out: &Path, flags: &[&str]) -> (Value, std::proces
         .arg("--bundle")
         .arg(&f.bundle)
         .arg("--launch")
-        .arg(poserefer_test_support::repo().join("launch/local.toml"))
+        .arg(poserefer_test_support::repo().join(launch))
         .arg("--out")
         .arg(out);
     let o = run(c, Duration::from_secs(1200));
@@ -1611,6 +1621,67 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
         scanned >= 6 * 6,
         "six trials of six stages' logs: {scanned}"
     );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `poserefer faults` across two hosts (`launch/two-hosts.toml`, each host a network
+/// namespace that the command makes), one trial each, with the shipped settings: every stage
+/// of either host killed and hung, and the link between them cut for 5 s. Nothing lost,
+/// nothing twice, no fused decision that differs from the offline evaluator's, and every fault
+/// noticed and recovered from. How fast is the benchmark's to say (`--trials 3`, in
+/// docs/PERFORMANCE.md), never this test's.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn faults_across_two_hosts_lose_nothing_and_come_back() {
+    let _alone = timing_sensitive();
+    let f = fixture();
+    let out = f.root.join("faults-two-hosts");
+    let (report, o) = faults_report_of(
+        f,
+        "launch/two-hosts.toml",
+        &out,
+        &["--trials", "1", "--seed", "7", "--speed", "20"],
+    );
+    assert_eq!(report["hosts"], serde_json::json!(["robot", "workstation"]));
+    let rows: Vec<&String> = report["stages"].as_object().unwrap().keys().collect();
+    let mut want: Vec<String> = FAULTED
+        .iter()
+        .map(|st| {
+            let host = if *st == "text-encoder" {
+                "workstation"
+            } else {
+                "robot"
+            };
+            format!("{st}@{host}")
+        })
+        .chain(["link".to_string()])
+        .collect();
+    want.sort();
+    assert_eq!(rows, want.iter().collect::<Vec<_>>(), "{report}");
+    for row in &want {
+        let r = &report["stages"][row];
+        assert_eq!(r["trials"], 1, "{row}: {r}");
+        for k in [
+            "decisions_lost",
+            "decisions_duplicated",
+            "decisions_differing",
+        ] {
+            assert_eq!(r[k], 0, "{row}: {k}: {r}");
+        }
+        let faults = r["faults"].as_array().unwrap();
+        let kinds: Vec<&str> = faults.iter().map(|g| g["kind"].as_str().unwrap()).collect();
+        if row == "link" {
+            assert_eq!(kinds, ["cut"], "{r}");
+        } else {
+            assert_eq!(kinds, ["kill", "hang"], "{r}");
+        }
+        for fault in faults {
+            assert!(
+                fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
+                "{row}: a fault not noticed or not recovered from: {fault}"
+            );
+        }
+    }
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

@@ -62,7 +62,11 @@ fn every_published_block_is_its_source_file() {
 #[test]
 fn the_fault_tables_are_what_their_fault_reports_say() {
     // In real time (kills and hangs), and in a batch run (kills).
-    for dir in ["docs/results/faults", "docs/results/faults-batch"] {
+    for dir in [
+        "docs/results/faults",
+        "docs/results/faults-batch",
+        "docs/results/faults-two-hosts",
+    ] {
         let dir = repo().join(dir);
         let mut c = poserefer();
         c.arg("faults")

@@ -6,12 +6,12 @@
 use std::time::Duration;
 
 use poserefer_bench::drivers::{self as bench, ping_topic, pong_topic};
+use poserefer_launcher::netns::HostPair;
 use poserefer_runtime::certs::write_lab;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::{PoseFrame, example as ex};
 use poserefer_runtime::zen::{ZenohBus, ZenohOptions};
 use poserefer_runtime::{Bus, Namespace, Publish, Subscribe};
-use poserefer_test_support::netns::HostPair;
 use poserefer_test_support::{
     Reaped, Stoppable, bin_dir, eventually, free_port, poserefer, require, run, spawn_ready,
 };

@@ -1,6 +1,7 @@
 //! Two "hosts" on one machine: network namespaces joined by a veth pair, with addresses in a
 //! /30 of the 10/8 private range that exists only inside them. Needs root and iproute2; the
-//! namespaces (and with them the veth pair) are removed on drop, also when a test fails.
+//! namespaces (and with them the veth pair) are removed on drop, also when a run or a test
+//! fails. `poserefer faults` across hosts and the tests make their hosts with it.
 
 use std::process::Command;
 
@@ -87,6 +88,25 @@ impl HostPair {
     pub fn exec(ns: &str, program: &std::path::Path) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", ns]).arg(program);
+        c
+    }
+
+    /// `command` as it is, run inside namespace `ns` (`ip netns exec NS ...`): its program,
+    /// arguments, environment, directory and standard input, which the caller may still set.
+    pub fn wrap(ns: &str, command: &Command) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns])
+            .arg(command.get_program())
+            .args(command.get_args());
+        for (k, v) in command.get_envs() {
+            match v {
+                Some(v) => c.env(k, v),
+                None => c.env_remove(k),
+            };
+        }
+        if let Some(d) = command.get_current_dir() {
+            c.current_dir(d);
+        }
         c
     }
 

@@ -169,6 +169,9 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     let file = LaunchFile::read(&a.inputs.launch)?;
     let hosts = hosts_of(&file, &a.inputs.launch)?;
     let faults = faults_of(&a, &file, &hosts)?;
+    if !hosts.is_empty() {
+        check_sets(&file, &a.set, &a.inputs.launch)?;
+    }
     if !(a.speed >= 0.0 && a.speed.is_finite()) {
         bail!(
             "--speed {}: a speed above 0 (real time is 1), or 0 for a batch run",
@@ -476,6 +479,25 @@ fn sets_for<'s>(placed: &HashMap<String, String>, host: &str, sets: &'s [String]
                 .is_some_and(|(st, _)| placed.get(st).is_some_and(|h| h == host))
         })
         .collect()
+}
+
+/// Across hosts each `--set` goes only to the launcher of its stage's host, so one for a
+/// stage the file does not place would reach no launcher and be lost: refused before anything
+/// starts, as a launcher refuses a setting it cannot apply.
+fn check_sets(file: &LaunchFile, sets: &[String], path: &Path) -> anyhow::Result<()> {
+    for kv in sets {
+        let stage = kv.split_once('.').map_or(kv.as_str(), |(st, _)| st);
+        if !file.stages.iter().any(|s| s.name == stage) {
+            let names: Vec<&str> = file.stages.iter().map(|s| s.name.as_str()).collect();
+            bail!(
+                "--set {kv}: {} places no stage {stage:?} (a setting is STAGE.KEY=VALUE; its \
+                 stages: {})",
+                path.display(),
+                names.join(", ")
+            );
+        }
+    }
+    Ok(())
 }
 
 /// `endpoint` (`PROTO/ADDRESS:PORT`) at another address.
@@ -1271,6 +1293,22 @@ host = "robot"
         let no_scorer = TWO_HOSTS.replace("name = \"scorer\"", "name = \"affordance\"");
         let e = hosts_of(&LaunchFile::parse(&no_scorer).unwrap(), Path::new("f.toml")).unwrap_err();
         assert!(e.to_string().contains("no scorer"), "{e}");
+    }
+
+    #[test]
+    fn across_hosts_a_setting_for_a_stage_the_file_does_not_place_is_refused() {
+        let file = LaunchFile::parse(TWO_HOSTS).unwrap();
+        let at = Path::new("two.toml");
+        let ok = vec!["fusion.rejoin_grace_ms=10000".to_string()];
+        assert!(check_sets(&file, &ok, at).is_ok());
+        for bad in ["fuson.rejoin_grace_ms=10000", "rejoin_grace_ms=10000"] {
+            let e = check_sets(&file, &[bad.to_string()], at).unwrap_err();
+            assert!(
+                e.to_string()
+                    .starts_with(&format!("--set {bad}: two.toml places no stage")),
+                "{e}"
+            );
+        }
     }
 
     #[test]

@@ -46,7 +46,7 @@ use poserefer_runtime::{Bus, Namespace, topics};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::file::LaunchFile;
+use crate::file::{Endpoint, LaunchFile};
 use crate::inputs::{LaunchGuard, PipelineInputs};
 use crate::netns::HostPair;
 use crate::program::Program;
@@ -416,8 +416,10 @@ impl Lab {
             toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
         for (host, ip) in hosts.iter().zip([&pair.ip_a, &pair.ip_b]) {
             let ep = file.endpoint(host).unwrap_or_default();
-            let moved = with_address(ep, ip)
-                .with_context(|| format!("{}: host {host}'s endpoint", path.display()))?;
+            let moved = Endpoint::parse(ep)
+                .with_context(|| format!("{}: hosts.{host}.zenoh", path.display()))?
+                .at(ip)
+                .to_string();
             if let Some(entry) = doc
                 .get_mut("hosts")
                 .and_then(|h| h.get_mut(host.as_str()))
@@ -498,17 +500,6 @@ fn check_sets(file: &LaunchFile, sets: &[String], path: &Path) -> anyhow::Result
         }
     }
     Ok(())
-}
-
-/// `endpoint` (`PROTO/ADDRESS:PORT`) at another address.
-fn with_address(endpoint: &str, address: &str) -> anyhow::Result<String> {
-    let (proto, rest) = endpoint
-        .split_once('/')
-        .with_context(|| format!("{endpoint:?}: not PROTO/ADDRESS:PORT"))?;
-    let (_, port) = rest
-        .rsplit_once(':')
-        .with_context(|| format!("{endpoint:?}: no port"))?;
-    Ok(format!("{proto}/{address}:{port}"))
 }
 
 impl StageReport {
@@ -1309,19 +1300,6 @@ host = "robot"
                 "{e}"
             );
         }
-    }
-
-    #[test]
-    fn an_endpoint_moves_to_another_address_and_keeps_its_protocol_and_port() {
-        assert_eq!(
-            with_address("tls/192.168.1.10:7447", "10.0.4.1").unwrap(),
-            "tls/10.0.4.1:7447"
-        );
-        assert_eq!(
-            with_address("tcp/[::1]:7000", "10.0.4.2").unwrap(),
-            "tcp/10.0.4.2:7000"
-        );
-        assert!(with_address("192.168.1.10", "10.0.4.1").is_err());
     }
 
     #[test]

@@ -332,6 +332,57 @@ pub enum ParseError {
     Invalid(Problem),
 }
 
+/// A host's Zenoh endpoint as a launch file gives it, `PROTO/ADDRESS:PORT` (`tls/10.0.0.2:7447`;
+/// an IPv6 address in brackets): what the certificates must name, and what `faults` moves to
+/// its own hosts' addresses.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint {
+    pub proto: String,
+    /// The address, without brackets.
+    pub address: String,
+    pub port: u16,
+}
+
+/// An endpoint that is not `PROTO/ADDRESS:PORT`.
+#[derive(Debug, thiserror::Error)]
+#[error("{0:?} is not PROTO/ADDRESS:PORT")]
+pub struct BadEndpoint(pub String);
+
+impl Endpoint {
+    pub fn parse(endpoint: &str) -> Result<Self, BadEndpoint> {
+        let bad = || BadEndpoint(endpoint.to_string());
+        let (proto, rest) = endpoint.split_once('/').ok_or_else(bad)?;
+        let (address, port) = rest.rsplit_once(':').ok_or_else(bad)?;
+        let address = address.trim_start_matches('[').trim_end_matches(']');
+        if proto.is_empty() || address.is_empty() {
+            return Err(bad());
+        }
+        Ok(Self {
+            proto: proto.to_string(),
+            address: address.to_string(),
+            port: port.parse().map_err(|_| bad())?,
+        })
+    }
+
+    /// The same endpoint at another address.
+    pub fn at(&self, address: &str) -> Self {
+        Self {
+            address: address.to_string(),
+            ..self.clone()
+        }
+    }
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.address.contains(':') {
+            write!(f, "{}/[{}]:{}", self.proto, self.address, self.port)
+        } else {
+            write!(f, "{}/{}:{}", self.proto, self.address, self.port)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -488,5 +539,28 @@ mod tests {
         );
         let p = problem(&chain);
         assert!(p.to_string().contains("runs no router"), "{p}");
+    }
+
+    #[test]
+    fn an_endpoint_parses_and_moves_to_another_address_keeping_its_protocol_and_port() {
+        let e = Endpoint::parse("tls/192.168.1.10:7447").unwrap();
+        assert_eq!(
+            (e.proto.as_str(), e.address.as_str(), e.port),
+            ("tls", "192.168.1.10", 7447)
+        );
+        assert_eq!(e.at("10.0.4.1").to_string(), "tls/10.0.4.1:7447");
+        let v6 = Endpoint::parse("tcp/[::1]:7000").unwrap();
+        assert_eq!(v6.address, "::1");
+        assert_eq!(v6.to_string(), "tcp/[::1]:7000");
+        assert_eq!(v6.at("10.0.4.2").to_string(), "tcp/10.0.4.2:7000");
+        for bad in [
+            "192.168.1.10",
+            "tls/192.168.1.10",
+            "tls/host:port",
+            "/a:1",
+            "tls/:1",
+        ] {
+            assert!(Endpoint::parse(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -35,8 +35,9 @@ fn members_of(path: &std::path::Path) -> anyhow::Result<Vec<(String, Vec<String>
         .iter()
         .filter_map(|(h, e)| Some((h, e.zenoh.as_deref()?)))
     {
-        let address = endpoint_address(endpoint)
-            .with_context(|| format!("launch file {}: hosts.{host}.zenoh", path.display()))?;
+        let address = poserefer_launcher::file::Endpoint::parse(endpoint)
+            .with_context(|| format!("launch file {}: hosts.{host}.zenoh", path.display()))?
+            .address;
         out.push((host.clone(), vec![address]));
     }
     for s in &file.stages {
@@ -45,22 +46,6 @@ fn members_of(path: &std::path::Path) -> anyhow::Result<Vec<(String, Vec<String>
         }
     }
     Ok(out)
-}
-
-/// The address of an endpoint `proto/address:port` (`tls/10.0.0.2:7447` -> `10.0.0.2`).
-fn endpoint_address(endpoint: &str) -> anyhow::Result<String> {
-    let rest = endpoint
-        .split_once('/')
-        .map(|(_, r)| r)
-        .ok_or_else(|| anyhow::anyhow!("{endpoint:?} is not proto/address:port"))?;
-    let host = match rest.rsplit_once(':') {
-        Some((h, port)) if port.parse::<u16>().is_ok() => h,
-        _ => anyhow::bail!("{endpoint:?} has no port"),
-    };
-    Ok(host
-        .trim_start_matches('[')
-        .trim_end_matches(']')
-        .to_string())
 }
 
 pub fn run(a: Args) -> anyhow::Result<std::process::ExitCode> {

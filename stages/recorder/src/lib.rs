@@ -29,7 +29,7 @@ pub mod viewer;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use poserefer_messages as msg;
@@ -97,13 +97,6 @@ impl Settings {
         }
         Ok(())
     }
-}
-
-/// Nanoseconds since the Unix epoch: MCAP's log time, and Foxglove's timestamps.
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// Where what is read goes: the file and the live view, with the Foxglove renditions.
@@ -217,7 +210,8 @@ impl<M: Recordable> Drain for Tap<M> {
         let mut n = 0;
         while n < max {
             let Some(m) = self.queue.pop() else { break };
-            let ts = now_ns();
+            // Nanoseconds since the Unix epoch: MCAP's log time, and Foxglove's timestamps.
+            let ts = poserefer_runtime::stage::wall_clock_ns();
             if let (Some(f), Some(id)) = (&mut sinks.file, self.channel) {
                 f.write(id, ts, m.header().event_time_ns, msg::encode(&*m))?;
             }

@@ -758,6 +758,11 @@ impl Launcher<'_> {
                 return ExitCode::FAILURE;
             }
             if let Some(end) = self.reap(Instant::now()) {
+                // A last look, whenever the previous one was: an external stage that came
+                // since is said before the run ends (a short batch run can end within one
+                // look's period, and it then ended with its source still "waiting").
+                self.next_look = Instant::now();
+                self.look_for_externals(Instant::now());
                 return end;
             }
             self.take_metrics();

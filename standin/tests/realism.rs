@@ -13,7 +13,6 @@ use poserefer_standin::SynthConfig;
 use serde_json::Value;
 
 struct Generated {
-    _dir: tempfile::TempDir,
     records: Vec<Value>,
     truth: HashMap<String, Value>,
     /// Per room: object id -> raw label.
@@ -55,7 +54,6 @@ fn generated() -> &'static Generated {
             );
         }
         Generated {
-            _dir: dir,
             records,
             truth,
             scenes,

@@ -2,6 +2,8 @@
 //!
 //! - [`paths`]: the repository, the target directory, the built `poserefer` program, and a
 //!   cache of the tests' own (under `target/`, never the user's `~/.cache/poserefer`);
+//! - [`fixture_dir`]: where a suite's shared fixture goes, so that it does not outlive the run
+//!   by more than one;
 //! - [`process`]: child processes with hard timeouts that are always reaped;
 //! - [`python`]: a venv with iceoryx2, eclipse-zenoh and the repository's Python package, for
 //!   the interoperability tests and foreign peers;
@@ -11,10 +13,12 @@
 //!
 //! It depends on no crate of the project, so any of them can take it as a dev-dependency.
 
+pub mod fixture_dir;
 pub mod paths;
 pub mod process;
 pub mod python;
 
+pub use fixture_dir::shared_fixture_dir;
 pub use paths::{bin_dir, poserefer, repo, target_dir, test_cache};
 pub use process::{Output, Reaped, Stoppable, placement_of, run, spawn_ready, try_run};
 

@@ -16,11 +16,12 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use poserefer_test_support::{Stoppable, poserefer, repo, run, unique_pipeline};
+use poserefer_test_support::{
+    Stoppable, poserefer, repo, run, shared_fixture_dir, unique_pipeline,
+};
 use serde_json::Value;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
     standin: PathBuf,
     /// The same without its motion files: every recording motionless.
@@ -57,8 +58,7 @@ fn copy_dir(from: &Path, to: &Path, skip: &str) {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
+        let root = shared_fixture_dir("live");
         // Many short recordings (40 sessions x 5 rooms x 2 takes, five references each):
         // a text-only replay at full speed sends hundreds of scenes at once.
         let shipped = std::fs::read_to_string(repo().join("configs/synth.toml")).unwrap();
@@ -97,7 +97,6 @@ fn fixture() -> &'static Fixture {
         .arg(&bundle);
         ok(&run(c, Duration::from_secs(1800)), "train");
         Fixture {
-            _dir: dir,
             root,
             standin,
             motionless,

@@ -23,13 +23,12 @@ use poserefer_launcher::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
 use poserefer_test_support::python::{python_with_mcap, python_with_poserefer};
 use poserefer_test_support::{
-    Stoppable, bin_dir, placement_of, poserefer, repo, require, run, small_synth_config,
-    unique_pipeline,
+    Stoppable, bin_dir, placement_of, poserefer, repo, require, run, shared_fixture_dir,
+    small_synth_config, unique_pipeline,
 };
 use serde_json::Value;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
     standin: PathBuf,
     short: PathBuf,
@@ -48,8 +47,7 @@ fn ok(out: &std::process::Output, what: &str) {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
+        let root = shared_fixture_dir("pipeline");
         let standin = root.join("standin");
         let mut c = poserefer();
         c.args(["synth", "--out"]).arg(&standin);
@@ -81,7 +79,6 @@ fn fixture() -> &'static Fixture {
         .arg(&bundle);
         ok(&run(c, Duration::from_secs(1800)), "train");
         Fixture {
-            _dir: dir,
             root,
             standin,
             short,

@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use poserefer_test_support::{poserefer, repo, run, small_synth_config};
+use poserefer_test_support::{poserefer, repo, run, shared_fixture_dir, small_synth_config};
 use serde_json::Value;
 
 const TIMEOUT: Duration = Duration::from_secs(900);
@@ -30,7 +30,6 @@ const TIMEOUT: Duration = Duration::from_secs(900);
 const UNSEEN: [&str; 2] = ["fertility statue", "fireplace"];
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
     standin: PathBuf,
     real: PathBuf,
@@ -187,8 +186,7 @@ fn catalogue_without(dir: &Path, drop: &[&str]) -> PathBuf {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
+        let root = shared_fixture_dir("real-data");
         let cfg = small_synth_config(&root, "small", 120, false);
         let objects = catalogue_without(&root, &["Fireplace", "FertilityStatue"]);
         let standin = root.join("standin");
@@ -233,7 +231,6 @@ fn fixture() -> &'static Fixture {
         ]);
         let real = real_dataset(&root);
         Fixture {
-            _dir: dir,
             root,
             standin,
             real,

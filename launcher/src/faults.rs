@@ -42,7 +42,7 @@ use poserefer_runtime::inbox::{Inbox, Queue};
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages as msg;
 use poserefer_runtime::stage::name as stage;
-use poserefer_runtime::{Bus, Namespace, topics};
+use poserefer_runtime::{Bus, Namespace, shutdown, topics};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -166,6 +166,9 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         print!("{}", markdown(&report));
         return Ok(ExitCode::SUCCESS);
     }
+    // A signal ends the run between two steps, so the trial's launchers are stopped and the
+    // namespaces removed on the way out (a second signal still kills at once).
+    shutdown::install().context("installing the signal handlers")?;
     let file = LaunchFile::read(&a.inputs.launch)?;
     let hosts = hosts_of(&file, &a.inputs.launch)?;
     let faults = faults_of(&a, &file, &hosts)?;
@@ -222,6 +225,12 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     for (st, row) in &faults {
         let r = report.stages.entry(row.clone()).or_default();
         for trial in 0..a.trials {
+            if shutdown::requested() {
+                bail!(
+                    "interrupted (SIGINT or SIGTERM) before {row}'s trial {}",
+                    trial + 1
+                );
+            }
             let kill_at = rng.random_range(3.0..5.0);
             let hang_at = kill_at + rng.random_range(4.0..5.5);
             // A batch run: the kill after a share of the decisions (its time depends on the
@@ -731,6 +740,16 @@ impl TrialRun {
         };
         let spawn = |c: &mut std::process::Command, log: &str| -> anyhow::Result<LaunchGuard> {
             let log = std::fs::File::create(dir.join(log))?;
+            // A launcher dies with faults, even a killed one (its stages die with it): no
+            // orphaned pipeline runs on in a namespace nobody will remove.
+            // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+            unsafe {
+                use std::os::unix::process::CommandExt;
+                c.pre_exec(|| {
+                    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+                        .map_err(std::io::Error::from)
+                });
+            }
             let child = c
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
@@ -794,6 +813,13 @@ impl TrialRun {
         };
         let hang = Duration::from_millis(a.hang_ms);
         loop {
+            if shutdown::requested() {
+                bail!(
+                    "{}: interrupted (SIGINT or SIGTERM); the trial's pipeline is stopped and \
+                     no report is written",
+                    t.stage
+                );
+            }
             let now = Instant::now();
             self.hear(now, &mut heard, &mut pids, &mut at);
             if let (Some(n), None) = (t.kill_after, at.kill)

@@ -1250,11 +1250,12 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
-    fn file(text: &str) -> PathBuf {
-        let dir = tempfile::tempdir().unwrap().keep();
-        let p = dir.join("launch.toml");
+    /// A launch file of `text`, in a directory removed when the guard drops.
+    fn file(text: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("launch.toml");
         std::fs::write(&p, text).unwrap();
-        p
+        (dir, p)
     }
 
     const LOCAL: &str = r#"
@@ -1270,7 +1271,8 @@ mod tests {
 
     #[test]
     fn an_external_stage_is_planned_without_arguments_and_placed_for_the_others() {
-        let mut a = Args::of(file(LOCAL));
+        let (_dir, path) = file(LOCAL);
+        let mut a = Args::of(path);
         a.host = Some("here".into());
         a.until_done = true;
         let plan = Plan::new(&a).unwrap();
@@ -1326,13 +1328,14 @@ mod tests {
 
     #[test]
     fn a_set_for_an_external_stage_and_until_done_without_a_started_scorer_are_refused() {
-        let mut a = Args::of(file(LOCAL));
+        let (_dir, path) = file(LOCAL);
+        let mut a = Args::of(path);
         a.set = vec!["pose-replay.recordings=1".into()];
         let e = format!("{:#}", Plan::new(&a).unwrap_err());
         assert!(e.contains("pose-replay is external"), "{e}");
-        let mut a = Args::of(file(
-            &LOCAL.replace("name = \"scorer\"", "name = \"scorer\"\nexternal = true"),
-        ));
+        let (_dir2, path) =
+            file(&LOCAL.replace("name = \"scorer\"", "name = \"scorer\"\nexternal = true"));
+        let mut a = Args::of(path);
         a.until_done = true;
         let e = format!("{:#}", Plan::new(&a).unwrap_err());
         assert!(e.contains("--until-done needs the scorer"), "{e}");
@@ -1354,7 +1357,7 @@ mod tests {
             host = "sensors"
             external = true
         "#;
-        let path = file(text);
+        let (_dir, path) = file(text);
         let mut a = Args::of(&path);
         a.host = Some("sensors".into());
         let e = format!("{:#}", Plan::new(&a).unwrap_err());

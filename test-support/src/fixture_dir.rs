@@ -45,6 +45,7 @@ fn ended_run_pid(dir_name: &str, name: &str) -> Option<u32> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
     #[test]

@@ -20,7 +20,9 @@ pub mod python;
 
 pub use fixture_dir::shared_fixture_dir;
 pub use paths::{bin_dir, poserefer, repo, target_dir, test_cache};
-pub use process::{Output, Reaped, Stoppable, placement_of, run, spawn_ready, try_run};
+pub use process::{
+    Output, Reaped, Stoppable, alive, descendants, placement_of, run, spawn_ready, try_run,
+};
 
 use std::time::{Duration, Instant};
 

@@ -213,3 +213,82 @@ pub fn placement_of(pid: u32) -> std::io::Result<(String, i32)> {
         .ok_or_else(|| bad("stat has no nice value"))?;
     Ok((cpus, nice))
 }
+
+/// The parent of a process and whether it has ended (a zombie not yet reaped counts as
+/// ended), from `/proc/PID/stat`; `None` once it is gone.
+fn stat_of(pid: u32) -> Option<(u32, bool)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // `PID (COMM) STATE PPID ...`: COMM may hold spaces and parentheses, so read after the
+    // last ')'.
+    let mut rest = stat.get(stat.rfind(')')? + 1..)?.split_whitespace();
+    let ended = matches!(rest.next()?, "Z" | "X");
+    Some((rest.next()?.parse().ok()?, ended))
+}
+
+/// Whether process `pid` is running (not gone, not a zombie).
+pub fn alive(pid: u32) -> bool {
+    stat_of(pid).is_some_and(|(_, ended)| !ended)
+}
+
+/// The running descendants of `pid` (children, their children, ...), from `/proc`.
+pub fn descendants(pid: u32) -> Vec<u32> {
+    let mut parent_of = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        if let Some(p) = entry
+            .file_name()
+            .to_str()
+            .and_then(|n| n.parse::<u32>().ok())
+            && let Some((parent, false)) = stat_of(p)
+        {
+            parent_of.push((p, parent));
+        }
+    }
+    let mut found = vec![pid];
+    let mut i = 0;
+    while i < found.len() {
+        let of = found[i];
+        found.extend(
+            parent_of
+                .iter()
+                .filter(|(_, pp)| *pp == of)
+                .map(|(p, _)| *p),
+        );
+        i += 1;
+    }
+    found.remove(0);
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn a_grandchild_is_a_descendant_and_a_reaped_child_is_not_alive() {
+        // sh starts sleep and waits for it: sleep is this process's grandchild.
+        let mut sh = Command::new("sh")
+            .args(["-c", "sleep 30 & wait"])
+            .spawn()
+            .unwrap();
+        let me = std::process::id();
+        let mut below_sh = Vec::new();
+        for _ in 0..250 {
+            below_sh = descendants(sh.id());
+            if !below_sh.is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let &[sleep] = below_sh.as_slice() else {
+            panic!("sh's one child, sleep: {below_sh:?}");
+        };
+        let mine = descendants(me);
+        assert!(mine.contains(&sh.id()) && mine.contains(&sleep), "{mine:?}");
+        assert!(alive(sleep));
+        let _ = Command::new("kill").arg(sleep.to_string()).status();
+        sh.wait().unwrap();
+        assert!(!alive(sh.id()), "a reaped child is gone");
+        assert!(!descendants(me).contains(&sh.id()));
+    }
+}

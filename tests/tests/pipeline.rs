@@ -23,8 +23,8 @@ use poserefer_launcher::netns::HostPair;
 use poserefer_test_support::paths::cache_env;
 use poserefer_test_support::python::{python_with_mcap, python_with_poserefer};
 use poserefer_test_support::{
-    Stoppable, bin_dir, placement_of, poserefer, repo, require, run, shared_fixture_dir,
-    small_synth_config, unique_pipeline,
+    Stoppable, bin_dir, eventually, placement_of, poserefer, repo, require, run,
+    shared_fixture_dir, small_synth_config, unique_pipeline,
 };
 use serde_json::Value;
 
@@ -1680,6 +1680,104 @@ fn faults_across_two_hosts_lose_nothing_and_come_back() {
         }
     }
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// The namespaces of ours that process `pid` made (`ip netns list`).
+fn namespaces_made_by(pid: u32) -> Vec<String> {
+    let o = run(
+        {
+            let mut c = std::process::Command::new("ip");
+            c.args(["netns", "list"]);
+            c
+        },
+        Duration::from_secs(10),
+    );
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|n| poserefer_launcher::netns::maker_of(n) == Some(pid))
+        .map(str::to_string)
+        .collect()
+}
+
+/// `poserefer faults` across hosts ended by a signal in the middle of a trial leaves no
+/// pipeline running and, at the latest once the next pair of hosts is made, no namespace:
+/// - SIGTERM ends it between two steps: it stops the trial's launchers (which stop their
+///   stages) and removes its namespaces on the way out;
+/// - SIGKILL cannot be handled: its launchers die with it (a parent-death signal) and stop
+///   their stages, and the namespaces it left are removed when a pair is next made, since
+///   their names carry the id of a process that has ended.
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn faults_across_hosts_ended_by_a_signal_leaves_no_pipeline_and_no_namespace() {
+    let f = fixture();
+    for signal in ["TERM", "KILL"] {
+        let out = f.root.join(format!("faults-sig{signal}"));
+        let _ = std::fs::remove_dir_all(&out);
+        std::fs::create_dir_all(&out).unwrap();
+        let mut c = poserefer();
+        c.args(["faults", "--stages", "pose-replay", "--trials", "1"])
+            .args(["--speed", "20", "--json", "--data"])
+            .arg(&f.standin)
+            .arg("--bundle")
+            .arg(&f.bundle)
+            .arg("--launch")
+            .arg(repo().join("launch/two-hosts.toml"))
+            .arg("--out")
+            .arg(&out);
+        let mut faults = Stoppable::spawn(c, &f.root, &format!("faults-sig{signal}"));
+        let pid = faults.child.id();
+        // The trial's pipeline is up once its first decision is written.
+        let decisions = out.join(format!("faults-{pid}-pose-replay-0/decisions.jsonl"));
+        assert!(
+            eventually(Duration::from_secs(600), || {
+                std::fs::metadata(&decisions).is_ok_and(|m| m.len() > 0) || !faults.running()
+            }) && faults.running(),
+            "SIG{signal}: no decision of the trial: {}",
+            faults.stderr_text()
+        );
+        let pipeline = poserefer_test_support::descendants(pid);
+        // Two launchers, the stages of each.
+        assert!(pipeline.len() >= 4, "SIG{signal}: {pipeline:?}");
+        let made = namespaces_made_by(pid);
+        assert_eq!(made.len(), 2, "SIG{signal}: {made:?}");
+        let st = std::process::Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(pid.to_string())
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let status = faults.wait(Duration::from_secs(120));
+        assert!(!status.success(), "SIG{signal}: {status}");
+        let left = || -> Vec<u32> {
+            pipeline
+                .iter()
+                .copied()
+                .filter(|&p| poserefer_test_support::alive(p))
+                .collect()
+        };
+        assert!(
+            eventually(Duration::from_secs(60), || left().is_empty()),
+            "SIG{signal}: still running after faults ended: {:?}",
+            left()
+        );
+        if signal == "TERM" {
+            assert!(
+                faults.stderr_text().contains("interrupted"),
+                "{}",
+                faults.stderr_text()
+            );
+            assert_eq!(namespaces_made_by(pid), Vec::<String>::new());
+        } else {
+            assert_eq!(namespaces_made_by(pid), made, "SIGKILL drops nothing");
+            drop(HostPair::create("sw").unwrap_or_else(|e| panic!("namespaces: {e}")));
+            assert_eq!(
+                namespaces_made_by(pid),
+                Vec::<String>::new(),
+                "making a pair removes those of ended processes"
+            );
+        }
+    }
 }
 
 /// A batch run (`--speed 0`, the whole stand-in) with each stage killed in turn, once, part

@@ -26,7 +26,8 @@
 //! and faults every stage of either host as on one; and a trial of its own cuts the link
 //! between them (`link`: down for `--cut-ms`, then up again), noticed when fusion finds a
 //! pathway of the other host absent and recovered at the first fused decision after the heal.
-//! Needs root and iproute2.
+//! A batch run across hosts kills every stage of either host and cuts no link; only the
+//! failed stage's host restarts its run. Needs root and iproute2.
 //!
 //! Every child runs under a hard time limit and is reaped.
 
@@ -182,13 +183,6 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
         );
     }
     let batch = a.speed == 0.0;
-    if batch && !hosts.is_empty() {
-        bail!(
-            "--speed 0 with {}: a batch run across hosts restarts only the failed stage's host, \
-             so faults runs batch trials on one host only",
-            a.inputs.launch.display()
-        );
-    }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let lab = if hosts.is_empty() {
         None
@@ -319,7 +313,9 @@ fn faults_of(
             let host = s.host.as_deref().unwrap_or_default();
             (s.name.clone(), format!("{}@{host}", s.name))
         })
-        .chain([(LINK.to_string(), LINK.to_string())])
+        // A batch run's faults are kills after a share of the decisions; the link is cut in
+        // real time only.
+        .chain((a.speed != 0.0).then(|| (LINK.to_string(), LINK.to_string())))
         .collect();
     if a.stages.is_empty() {
         return Ok(placed);
@@ -1262,19 +1258,28 @@ host = "robot"
         let file = LaunchFile::parse(TWO_HOSTS).unwrap();
         let hosts = hosts_of(&file, Path::new("two.toml")).unwrap();
         assert_eq!(hosts, ["robot", "workstation"]);
-        let rows: Vec<String> = faults_of(&args(&[]), &file, &hosts)
-            .unwrap()
-            .into_iter()
-            .map(|(_, row)| row)
-            .collect();
+        let rows = |a: &Args| -> Vec<String> {
+            faults_of(a, &file, &hosts)
+                .unwrap()
+                .into_iter()
+                .map(|(_, row)| row)
+                .collect()
+        };
         assert_eq!(
-            rows,
+            rows(&args(&[])),
             [
                 "text-encoder@workstation",
                 "scorer@robot",
                 "fusion@robot",
                 "link"
             ]
+        );
+        // A batch run (`--speed 0`) kills every stage of either host, and cuts no link.
+        let mut batch = args(&[]);
+        batch.speed = 0.0;
+        assert_eq!(
+            rows(&batch),
+            ["text-encoder@workstation", "scorer@robot", "fusion@robot"]
         );
         let only = faults_of(&args(&["link", "fusion"]), &file, &hosts).unwrap();
         assert_eq!(

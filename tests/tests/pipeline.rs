@@ -1537,6 +1537,32 @@ fn faults_report_of(
     (report, o)
 }
 
+/// One trial's row of a fault report: nothing lost, twice or differing (nor any of
+/// `also_zero`), its faults of `kinds` in order, each noticed and recovered from.
+fn assert_row_recovered(row: &str, r: &Value, kinds: &[&str], also_zero: &[&str]) {
+    assert_eq!(r["trials"], 1, "{row}: {r}");
+    let counts = [
+        "decisions_lost",
+        "decisions_duplicated",
+        "decisions_differing",
+    ];
+    for k in counts.iter().chain(also_zero) {
+        assert_eq!(r[*k], 0, "{row}: {k}: {r}");
+    }
+    let faults = r["faults"].as_array().unwrap();
+    let got: Vec<&str> = faults
+        .iter()
+        .map(|g| g["kind"].as_str().unwrap_or_default())
+        .collect();
+    assert_eq!(got, kinds, "{row}: {r}");
+    for fault in faults {
+        assert!(
+            fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
+            "{row}: a fault not noticed or not recovered from: {fault}"
+        );
+    }
+}
+
 /// The stages' logs of every trial under `out` (`<trial>/logs/*.log`), each with no ERROR
 /// line: how many there were.
 fn logs_without_errors(out: &Path) -> usize {
@@ -1588,21 +1614,8 @@ fn every_stage_killed_and_hung_loses_nothing_and_comes_back() {
     );
     for st in FAULTED {
         let r = &report["stages"][st];
-        assert_eq!(r["trials"], 1, "{st}: {r}");
-        for k in [
-            "decisions_lost",
-            "decisions_duplicated",
-            "decisions_differing",
-        ] {
-            assert_eq!(r[k], 0, "{st}: {k}: {r}");
-        }
-        let faults = r["faults"].as_array().unwrap();
-        assert_eq!(faults.len(), 2, "{st}: a kill and a hang: {r}");
-        for fault in faults {
-            assert!(
-                fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
-                "{st}: a fault not noticed or not recovered from: {fault}"
-            );
+        assert_row_recovered(st, r, &["kill", "hang"], &[]);
+        for fault in r["faults"].as_array().unwrap() {
             if fault["kind"] == "kill" {
                 assert_eq!(
                     fault["degraded"], 0,
@@ -1656,29 +1669,42 @@ fn faults_across_two_hosts_lose_nothing_and_come_back() {
     want.sort();
     assert_eq!(rows, want.iter().collect::<Vec<_>>(), "{report}");
     for row in &want {
-        let r = &report["stages"][row];
-        assert_eq!(r["trials"], 1, "{row}: {r}");
-        for k in [
-            "decisions_lost",
-            "decisions_duplicated",
-            "decisions_differing",
-        ] {
-            assert_eq!(r[k], 0, "{row}: {k}: {r}");
-        }
-        let faults = r["faults"].as_array().unwrap();
-        let kinds: Vec<&str> = faults.iter().map(|g| g["kind"].as_str().unwrap()).collect();
-        if row == "link" {
-            assert_eq!(kinds, ["cut"], "{r}");
+        let kinds: &[&str] = if row == "link" {
+            &["cut"]
         } else {
-            assert_eq!(kinds, ["kill", "hang"], "{r}");
-        }
-        for fault in faults {
-            assert!(
-                fault["notice_ms"].is_number() && fault["recover_ms"].is_number(),
-                "{row}: a fault not noticed or not recovered from: {fault}"
-            );
-        }
+            &["kill", "hang"]
+        };
+        assert_row_recovered(row, &report["stages"][row], kinds, &[]);
     }
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A batch run across two hosts (`poserefer faults --speed 0 --launch launch/two-hosts.toml`)
+/// with each stage of either host killed in turn, once, part way through: every run ends, with
+/// one decision per reference, none twice and none differing from the offline evaluator. The
+/// robot's launcher restarts its run from the first recording fusion has not decided whole;
+/// the workstation's text-encoder, not restarted with it, gets the cues sent again and scores
+/// them (before, cues that had come before their scene filled its queue, and the run stalled).
+/// Degraded decisions are the table's to show: a text-encoder killed on the other host is
+/// restarted alone, and what it missed is decided without it (docs/FAULTS.md).
+#[test]
+#[ignore = "needs root and iproute2 (network namespaces); the README's test command runs it"]
+fn a_batch_run_across_two_hosts_with_any_stage_killed_loses_nothing() {
+    let f = fixture();
+    let out = f.root.join("faults-two-hosts-batch");
+    let (report, o) = faults_report_of(
+        f,
+        "launch/two-hosts.toml",
+        &out,
+        &["--trials", "1", "--seed", "3", "--speed", "0"],
+    );
+    assert_eq!(report["speed"], 0.0, "{report}");
+    let rows: Vec<&String> = report["stages"].as_object().unwrap().keys().collect();
+    assert_eq!(rows.len(), FAULTED.len(), "every stage, no link: {report}");
+    for (row, r) in report["stages"].as_object().unwrap() {
+        assert_row_recovered(row, r, &["kill"], &[]);
+    }
+    // Clean by faults' own measure too: nothing lost, twice or differing, every kill noticed.
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
@@ -1793,22 +1819,11 @@ fn a_batch_run_with_any_stage_killed_decides_what_a_clean_one_does() {
     let (report, o) = faults_report(f, &out, &["--trials", "1", "--seed", "3", "--speed", "0"]);
     assert_eq!(report["speed"], 0.0, "{report}");
     for st in FAULTED {
-        let r = &report["stages"][st];
-        assert_eq!(r["trials"], 1, "{st}: {r}");
-        for k in [
-            "decisions_lost",
-            "decisions_duplicated",
-            "decisions_degraded",
-            "decisions_differing",
-        ] {
-            assert_eq!(r[k], 0, "{st}: {k}: {r}");
-        }
-        let faults = r["faults"].as_array().unwrap();
-        assert_eq!(faults.len(), 1, "{st}: one kill, no hang: {r}");
-        assert_eq!(faults[0]["kind"], "kill", "{st}: {r}");
-        assert!(
-            faults[0]["notice_ms"].is_number() && faults[0]["recover_ms"].is_number(),
-            "{st}: the kill not noticed or not recovered from: {r}"
+        assert_row_recovered(
+            st,
+            &report["stages"][st],
+            &["kill"],
+            &["decisions_degraded"],
         );
     }
     // Each trial's launcher said it restarted the run, and no stage logged an error.

@@ -66,6 +66,7 @@ fn the_fault_tables_are_what_their_fault_reports_say() {
         "docs/results/faults",
         "docs/results/faults-batch",
         "docs/results/faults-two-hosts",
+        "docs/results/faults-two-hosts-batch",
     ] {
         let dir = repo().join(dir);
         let mut c = poserefer();

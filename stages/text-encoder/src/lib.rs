@@ -170,6 +170,33 @@ pub fn score_cue(
     }))
 }
 
+/// How many cues that can be scored now (their recording's scene is here) are taken in from
+/// the subscriber at most: the rest waits there, so a slow encoder paces the replays.
+pub const READY_CUES: usize = 64;
+
+/// How many cues wait at most, those whose recording's scene has not come yet included (about
+/// 4.5 KB each). Those do not count against [`READY_CUES`]: a cue can come before its scene
+/// (the speech replay ahead of the pose replay in a batch run), and cues waiting for a scene
+/// must not keep out the cues of recordings whose scene is here. A batch run restarted from an
+/// earlier recording sends the later scene again only once the earlier cues are decided.
+pub const MAX_WAITING_CUES: usize = 4096;
+
+/// Room for one more cue in `waiting`: when [`MAX_WAITING_CUES`] wait, the oldest of those
+/// whose scene has not come is given up and returned (it would otherwise wait for ever, and
+/// keep every later cue out).
+pub fn make_room<C: std::ops::Deref<Target = msg::ReferenceCue>, T>(
+    waiting: &mut VecDeque<(C, T)>,
+    scenes: &Scenes,
+) -> Option<C> {
+    if waiting.len() < MAX_WAITING_CUES {
+        return None;
+    }
+    let oldest_without_scene = waiting
+        .iter()
+        .position(|(c, _)| scenes.get(c.recording_id.as_str()).is_none())?;
+    waiting.remove(oldest_without_scene).map(|(c, _)| c)
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let Some(s) = args
         .common
@@ -218,8 +245,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             scenes.insert(g);
             progressed = true;
         }
-        while waiting.len() < 64 {
+        // Take cues in while fewer than READY_CUES of those waiting can be scored: the rest
+        // stays in the subscriber's queue, so a slow encoder paces the replays.
+        let mut ready = waiting
+            .iter()
+            .filter(|(c, _)| scenes.get(c.recording_id.as_str()).is_some())
+            .count();
+        while ready < READY_CUES {
+            if let Some(gone) = make_room(&mut waiting, &scenes) {
+                scene_never_came += 1;
+                tracing::warn!(
+                    reference = gone.reference_id.as_str(),
+                    recording = gone.recording_id.as_str(),
+                    total = scene_never_came,
+                    waiting = MAX_WAITING_CUES,
+                    "not scored: the oldest of the cues waiting for their recording's scene, given up so that others still come in"
+                );
+                progressed = true;
+            }
             let Some(c) = cues_in.pop() else { break };
+            if scenes.get(c.recording_id.as_str()).is_some() {
+                ready += 1;
+            }
             cue_seq = Some(c.header.sequence);
             let r = c.recording_id.as_str().to_string();
             if latest.as_deref().is_none_or(|l| r.as_str() > l) {
@@ -319,4 +366,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     metrics.finish();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use poserefer_messages::Text;
+
+    fn cue(recording: &str, reference: usize) -> Box<msg::ReferenceCue> {
+        let mut c = poserefer_messages::zeroed_box::<msg::ReferenceCue>();
+        c.recording_id = Text::new(recording).unwrap();
+        c.reference_id = Text::new(&format!("{recording}-{reference}")).unwrap();
+        c
+    }
+
+    fn scene_of(recording: &str) -> Box<msg::SceneGraph> {
+        let mut g = poserefer_messages::zeroed_box::<msg::SceneGraph>();
+        g.scene_id = Text::new("FloorPlan209").unwrap();
+        g.recording_id = Text::new(recording).unwrap();
+        g
+    }
+
+    #[test]
+    fn cues_waiting_for_a_scene_never_keep_out_those_whose_scene_is_here() {
+        let mut scenes = Scenes::default();
+        scenes.insert(scene_of("rec_1"));
+        let mut waiting: VecDeque<(Box<msg::ReferenceCue>, ())> = VecDeque::new();
+        // A later recording's cues came before its scene and fill every place.
+        for k in 0..MAX_WAITING_CUES {
+            assert!(
+                make_room(&mut waiting, &scenes).is_none(),
+                "room below the bound"
+            );
+            waiting.push_back((cue("rec_2", k), ()));
+        }
+        // The oldest of them is given up for a cue of a recording whose scene is here, ...
+        let gone = make_room(&mut waiting, &scenes).unwrap();
+        assert_eq!(gone.reference_id.as_str(), "rec_2-0");
+        waiting.push_back((cue("rec_1", 0), ()));
+        assert_eq!(waiting.len(), MAX_WAITING_CUES);
+        // ... and never one whose scene is here.
+        for (c, ()) in waiting.iter_mut().take(MAX_WAITING_CUES - 2) {
+            *c = cue("rec_1", 1);
+        }
+        let gone = make_room(&mut waiting, &scenes);
+        assert_eq!(gone.unwrap().reference_id.as_str(), "rec_2-4095");
+        assert!(
+            waiting
+                .iter()
+                .all(|(c, ())| c.recording_id.as_str() == "rec_1"),
+            "only cues that can be scored are left"
+        );
+        // With every waiting cue scorable there is nothing to give up.
+        waiting.push_back((cue("rec_1", 2), ()));
+        assert_eq!(waiting.len(), MAX_WAITING_CUES);
+        assert!(make_room(&mut waiting, &scenes).is_none());
+    }
 }

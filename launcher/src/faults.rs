@@ -234,7 +234,7 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
             });
             if let Some(n) = kill_after {
                 eprintln!(
-                    "faults: {st}, trial {}/{}: kill after decision {n} of {references} ({recordings} recordings, batch run)",
+                    "faults: {row}, trial {}/{}: kill after decision {n} of {references} ({recordings} recordings, batch run)",
                     trial + 1,
                     a.trials,
                 );

@@ -1173,12 +1173,19 @@ pub fn markdown(r: &Report) -> String {
     }
     if !r.hosts.is_empty() {
         out.push_str(&format!(
-            "\nAcross hosts ({}), each a network namespace; rows are STAGE@HOST. The `link` row \
-             is the link between them cut for {} ms: in the kill's columns, noticed (fusion \
-             finding the other host's pathway absent) and fused again after the heal.\n",
-            r.hosts.join(", "),
-            r.cut_ms.unwrap_or_default()
+            "\nAcross hosts ({}), each a network namespace; rows are STAGE@HOST.",
+            r.hosts.join(", ")
         ));
+        // A batch run cuts no link: no row, nothing to say of it.
+        if r.stages.contains_key(LINK) {
+            out.push_str(&format!(
+                " The `link` row is the link between them cut for {} ms: in the kill's columns, \
+                 noticed (fusion finding the other host's pathway absent) and fused again after \
+                 the heal.",
+                r.cut_ms.unwrap_or_default()
+            ));
+        }
+        out.push('\n');
     }
     if !r.set.is_empty() {
         out.push_str(&format!("\nSettings changed: `{}`.\n", r.set.join("`, `")));
@@ -1392,5 +1399,14 @@ host = "robot"
             "{md}"
         );
         assert!(r.clean());
+        // Without a link row (a batch run), the note says nothing of a link.
+        let mut batch = r;
+        batch.stages.clear();
+        batch.speed = Some(0.0);
+        let md = markdown(&batch);
+        assert!(
+            md.contains("rows are STAGE@HOST.") && !md.contains("`link` row"),
+            "{md}"
+        );
     }
 }

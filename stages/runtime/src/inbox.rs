@@ -10,6 +10,7 @@
 //! The copy out of shared memory is the one the stages need anyway: every stage keeps what it
 //! received (frames until their windows close, cues until scored, scores until fused).
 
+use std::any::{Any, TypeId};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
@@ -17,6 +18,7 @@ use std::time::Duration;
 
 use crossbeam_channel::{Receiver, SendTimeoutError, Sender, bounded};
 
+use crate::erased::{AnySubscriber, Port};
 use crate::{BusError, Message, Subscribe};
 
 /// How often a reader thread looks at the stop flag while its transport is idle.
@@ -38,18 +40,31 @@ impl Bell {
 }
 
 /// One subscription's queue in the stage loop.
+///
+/// Its channel carries the messages as `Box<dyn Any + Send>`, so that the reader thread and
+/// the channel are compiled once, in this crate, not again for every message type in every
+/// stage crate ([`crate::erased`] says why that matters); [`Queue::pop`] casts back.
 #[derive(Debug)]
 pub struct Queue<M> {
-    rx: Receiver<Box<M>>,
+    rx: Receiver<Received>,
     held: Option<Box<M>>,
     decode_errors: Arc<AtomicU64>,
     received: u64,
 }
 
-impl<M> Queue<M> {
+/// A received message in a reader's channel, its type erased.
+type Received = Box<dyn Any + Send>;
+
+impl<M: 'static> Queue<M> {
+    /// The next message in the channel. Every message in it is an `M` (the reader's port was
+    /// checked to be of `M`), so a failed cast cannot happen; it would drop the message.
+    fn take(&self) -> Option<Box<M>> {
+        self.rx.try_recv().ok().and_then(|m| m.downcast::<M>().ok())
+    }
+
     /// The next message, if one is waiting.
     pub fn pop(&mut self) -> Option<Box<M>> {
-        let m = self.held.take().or_else(|| self.rx.try_recv().ok());
+        let m = self.held.take().or_else(|| self.take());
         if m.is_some() {
             self.received += 1;
         }
@@ -59,7 +74,7 @@ impl<M> Queue<M> {
     /// The next message, left in the queue.
     pub fn peek(&mut self) -> Option<&M> {
         if self.held.is_none() {
-            self.held = self.rx.try_recv().ok();
+            self.held = self.take();
         }
         self.held.as_deref()
     }
@@ -73,6 +88,11 @@ impl<M> Queue<M> {
     pub fn received(&self) -> u64 {
         self.received
     }
+}
+
+/// Copies a received `M` out of the transport's buffer into the reader's channel.
+fn copy_out<M: Message>(m: &dyn Any) -> Option<Received> {
+    m.downcast_ref::<M>().map(|m| Box::new(*m) as Received)
 }
 
 /// The stage loop's side of its subscriptions.
@@ -119,25 +139,60 @@ impl Inbox {
     pub fn add<M, S>(
         &mut self,
         topic: &'static str,
-        mut sub: S,
+        sub: S,
         capacity: usize,
     ) -> Result<Queue<M>, BusError>
     where
         M: Message + Send + 'static,
         S: Subscribe<M> + Send + 'static,
     {
-        let (tx, rx): (Sender<Box<M>>, Receiver<Box<M>>) = bounded(capacity.max(1));
+        self.add_erased(topic, Box::new(Port::<S, M>::new(sub)), capacity)
+    }
+
+    /// Starts reading a port made by [`crate::erased`] into a queue of `capacity` messages of
+    /// `M`; an error if the port is of another type.
+    pub fn add_erased<M: Message>(
+        &mut self,
+        topic: &'static str,
+        sub: Box<dyn AnySubscriber>,
+        capacity: usize,
+    ) -> Result<Queue<M>, BusError> {
+        if sub.message_type() != TypeId::of::<M>() {
+            return Err(BusError::Config(format!(
+                "{topic}: a subscriber of another type where {} was asked for",
+                M::TYPE_NAME
+            )));
+        }
         let decode_errors = Arc::new(AtomicU64::new(0));
-        let (bell, stop, errors) = (self.bell.clone(), self.stop.clone(), decode_errors.clone());
+        let rx = self.start_reader(topic, sub, capacity, copy_out::<M>, decode_errors.clone())?;
+        Ok(Queue {
+            rx,
+            held: None,
+            decode_errors,
+            received: 0,
+        })
+    }
+
+    /// The reader thread of one subscription (not generic: compiled once, here).
+    fn start_reader(
+        &mut self,
+        topic: &'static str,
+        mut sub: Box<dyn AnySubscriber>,
+        capacity: usize,
+        copy: fn(&dyn Any) -> Option<Received>,
+        errors: Arc<AtomicU64>,
+    ) -> Result<Receiver<Received>, BusError> {
+        let (tx, rx): (Sender<Received>, Receiver<Received>) = bounded(capacity.max(1));
+        let (bell, stop) = (self.bell.clone(), self.stop.clone());
         let thread = std::thread::Builder::new()
             .name(format!("rx-{topic}"))
             .spawn(move || {
                 let mut limit = LogLimit::default();
                 while !stop.load(Ordering::Relaxed) {
-                    match sub.recv(READER_TICK) {
-                        Ok(None) => {}
-                        Ok(Some(m)) => {
-                            let mut m = m;
+                    let mut got = None;
+                    match sub.recv_any(READER_TICK, &mut |m| got = copy(m)) {
+                        Ok(_) => {
+                            let Some(mut m) = got else { continue };
                             loop {
                                 match tx.send_timeout(m, READER_TICK) {
                                     Ok(()) => break,
@@ -170,12 +225,7 @@ impl Inbox {
             })
             .map_err(|e| BusError::io(format!("spawn the reader of {topic}"), e))?;
         self.threads.push(thread);
-        Ok(Queue {
-            rx,
-            held: None,
-            decode_errors,
-            received: 0,
-        })
+        Ok(rx)
     }
 
     /// Sleeps until some reader delivered a message since the last call, or `timeout` passed.

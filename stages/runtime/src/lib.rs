@@ -18,6 +18,7 @@
 
 pub mod acl;
 pub mod certs;
+pub mod erased;
 mod error;
 pub mod foreign;
 pub mod inbox;

@@ -227,6 +227,18 @@ impl<M> Topic<M> {
         self.lossy
     }
 
+    /// The same topic with another type parameter: for [`crate::erased`], which names the
+    /// type again on the other side.
+    pub(crate) const fn retype<T>(self) -> Topic<T> {
+        Topic {
+            name: self.name,
+            latched: self.latched,
+            lossy: self.lossy,
+            history: self.history,
+            _m: PhantomData,
+        }
+    }
+
     pub(crate) fn check(&self) -> Result<(), NameError> {
         check("topic", self.name)
     }

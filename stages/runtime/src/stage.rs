@@ -6,18 +6,21 @@
 //! iceoryx2 when the other end is on this host, Zenoh when it is on another, both when a
 //! topic has readers here and elsewhere. Stage code does not change with the placement.
 
+use std::any::{Any, TypeId};
+use std::marker::PhantomData;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
 use poserefer_messages::{self as msg, Text};
 
+use crate::erased::{self, AnyPublisher};
 use crate::inbox::{Inbox, Queue};
-use crate::iox::{IoxBus, IoxOptions, IoxPublisher};
+use crate::iox::{IoxBus, IoxOptions};
 use crate::names::{Namespace, Topic};
 use crate::placement::{Placement, Transport};
-use crate::zen::{TlsFiles, ZenohBus, ZenohOptions, ZenohPublisher};
-use crate::{Bus, BusError, Message, Publish};
+use crate::zen::{TlsFiles, ZenohBus, ZenohOptions};
+use crate::{Bus, BusError, Message};
 
 /// The stage names of the pipeline.
 pub mod name {
@@ -244,13 +247,14 @@ impl Endpoints {
             || placed
                 .iter()
                 .any(|r| self.placement.edge(self.stage, r) != Some(Transport::Zenoh));
+        let want = TypeId::of::<M>();
         let iox = if local {
-            Some(self.iox.publisher(topic)?)
+            Some(erased::iox_publisher(&self.iox, want, topic.retype())?)
         } else {
             None
         };
         let zenoh = match (&self.zenoh, remote) {
-            (Some(z), true) => Some(z.publisher(topic)?),
+            (Some(z), true) => Some(erased::zenoh_publisher(z, want, topic.retype())?),
             (None, true) => {
                 return Err(BusError::Config(format!(
                     "{}: readers on another host but no Zenoh session",
@@ -264,6 +268,7 @@ impl Endpoints {
             zenoh,
             next: 0,
             instance: instance_id(),
+            _m: PhantomData,
         })
     }
 
@@ -279,14 +284,18 @@ impl Endpoints {
         let remote = writers
             .iter()
             .any(|w| self.placement.edge(w, self.stage) == Some(Transport::Zenoh));
-        match (&self.zenoh, remote) {
-            (Some(z), true) => inbox.add(topic.name(), z.subscriber(topic)?, capacity),
-            (None, true) => Err(BusError::Config(format!(
-                "{}: its writer is on another host but there is no Zenoh session",
-                topic.name()
-            ))),
-            _ => inbox.add(topic.name(), self.iox.subscriber(topic)?, capacity),
-        }
+        let want = TypeId::of::<M>();
+        let port = match (&self.zenoh, remote) {
+            (Some(z), true) => erased::zenoh_subscriber(z, want, topic.retype())?,
+            (None, true) => {
+                return Err(BusError::Config(format!(
+                    "{}: its writer is on another host but there is no Zenoh session",
+                    topic.name()
+                )));
+            }
+            _ => erased::iox_subscriber(&self.iox, want, topic.retype())?,
+        };
+        inbox.add_erased(topic.name(), port, capacity)
     }
 
     /// Subscribes to `topic` on every transport this stage has (iceoryx2, and Zenoh when it
@@ -297,9 +306,12 @@ impl Endpoints {
         topic: Topic<M>,
         capacity: usize,
     ) -> Result<Vec<Queue<M>>, BusError> {
-        let mut out = vec![inbox.add(topic.name(), self.iox.subscriber(topic)?, capacity)?];
+        let want = TypeId::of::<M>();
+        let local = erased::iox_subscriber(&self.iox, want, topic.retype())?;
+        let mut out = vec![inbox.add_erased(topic.name(), local, capacity)?];
         if let Some(z) = &self.zenoh {
-            out.push(inbox.add(topic.name(), z.subscriber(topic)?, capacity)?);
+            let remote = erased::zenoh_subscriber(z, want, topic.retype())?;
+            out.push(inbox.add_erased(topic.name(), remote, capacity)?);
         }
         Ok(out)
     }
@@ -403,12 +415,14 @@ pub fn wall_clock_ns() -> u64 {
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
-/// A publisher on one or both transports.
+/// A publisher on one or both transports (made in [`erased`], so that a stage crate does not
+/// compile the transports' code again).
 pub struct Out<M: Message> {
-    iox: Option<IoxPublisher<M>>,
-    zenoh: Option<ZenohPublisher<M>>,
+    iox: Option<Box<dyn AnyPublisher>>,
+    zenoh: Option<Box<dyn AnyPublisher>>,
     next: u64,
     instance: u32,
+    _m: PhantomData<fn(M)>,
 }
 
 impl<M: Message> std::fmt::Debug for Out<M> {
@@ -430,15 +444,18 @@ impl<M: Message> Out<M> {
     /// source.
     pub fn send_with(&mut self, fill: impl Fn(&mut M)) -> Result<(), BusError> {
         let instance = self.instance;
-        let fill = |m: &mut M| {
-            fill(m);
-            m.header_mut().source = instance;
+        // The port's type is `M` (checked where it was made): the cast always succeeds.
+        let mut fill = |m: &mut dyn Any| {
+            if let Some(m) = m.downcast_mut::<M>() {
+                fill(m);
+                m.header_mut().source = instance;
+            }
         };
         if let Some(p) = &mut self.iox {
-            p.publish_with(fill)?;
+            p.publish_any(&mut fill)?;
         }
         if let Some(p) = &mut self.zenoh {
-            p.publish_with(fill)?;
+            p.publish_any(&mut fill)?;
         }
         self.next += 1;
         Ok(())

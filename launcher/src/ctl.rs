@@ -4,6 +4,7 @@
 
 use std::time::{Duration, Instant};
 
+use poserefer_runtime::erased;
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::{ArgsText, command, reply};
@@ -75,8 +76,12 @@ pub fn send(pipeline: &str, request: &Request, timeout: Duration) -> Result<Answ
         return Err(CtlError::NoLauncher(pipeline.to_string()));
     }
     let mut inbox = Inbox::new();
-    let mut replies = inbox.add("control-reply", bus.subscriber(topics::CONTROL_REPLY)?, 16)?;
-    let mut out = bus.publisher(topics::CONTROL)?;
+    let mut replies = inbox.add_erased(
+        "control-reply",
+        erased::iox_subscriber_of(&bus, topics::CONTROL_REPLY)?,
+        16,
+    )?;
+    let mut out = erased::iox_publisher_of(&bus, topics::CONTROL)?;
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.subsec_nanos());

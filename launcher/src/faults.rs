@@ -39,11 +39,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use poserefer_method::dataset::Dataset;
 use poserefer_method::model::eval::Decision;
+use poserefer_runtime::erased;
 use poserefer_runtime::inbox::{Inbox, Queue};
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages as msg;
 use poserefer_runtime::stage::name as stage;
-use poserefer_runtime::{Bus, Namespace, shutdown, topics};
+use poserefer_runtime::{Namespace, shutdown, topics};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -712,8 +713,16 @@ impl TrialRun {
         let ns = Namespace::new(&name)?;
         let bus = IoxBus::new(&ns, "faults", IoxOptions::default())?;
         let mut inbox = Inbox::new();
-        let health = inbox.add("health", bus.subscriber(topics::HEALTH)?, 1024)?;
-        let decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 1024)?;
+        let health = inbox.add_erased(
+            "health",
+            erased::iox_subscriber_of(&bus, topics::HEALTH)?,
+            1024,
+        )?;
+        let decisions = inbox.add_erased(
+            "decisions",
+            erased::iox_subscriber_of(&bus, topics::DECISIONS)?,
+            1024,
+        )?;
         let recs = t.recordings.to_string();
         let mut sets = vec![
             format!("pose-replay.recordings={recs}"),

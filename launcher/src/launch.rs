@@ -16,11 +16,12 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use poserefer_runtime::erased;
 use poserefer_runtime::inbox::{Inbox, Queue};
-use poserefer_runtime::iox::{IoxBus, IoxOptions, IoxPublisher};
+use poserefer_runtime::iox::{IoxBus, IoxOptions};
 use poserefer_runtime::messages::{self as msg, command, reply};
 use poserefer_runtime::stage::{local_host, name as stage};
-use poserefer_runtime::{Bus, Namespace, Publish, shutdown, topics};
+use poserefer_runtime::{Namespace, Publish, shutdown, topics};
 
 use crate::clocks;
 use crate::file::{LaunchFile, StageEntry};
@@ -440,11 +441,23 @@ pub fn run(a: Args, program: &Program) -> anyhow::Result<ExitCode> {
     let mut inbox = Inbox::new();
     let now = Instant::now();
     let mut l = Launcher {
-        metrics_in: inbox.add("metrics", bus.subscriber(topics::METRICS)?, 256)?,
-        health_in: inbox.add("health", bus.subscriber(topics::HEALTH)?, 256)?,
-        control_in: inbox.add("control", bus.subscriber(topics::CONTROL)?, 16)?,
-        replies: bus.publisher(topics::CONTROL_REPLY)?,
-        events: bus.publisher(topics::HEALTH)?,
+        metrics_in: inbox.add_erased(
+            "metrics",
+            erased::iox_subscriber_of(&bus, topics::METRICS)?,
+            256,
+        )?,
+        health_in: inbox.add_erased(
+            "health",
+            erased::iox_subscriber_of(&bus, topics::HEALTH)?,
+            256,
+        )?,
+        control_in: inbox.add_erased(
+            "control",
+            erased::iox_subscriber_of(&bus, topics::CONTROL)?,
+            16,
+        )?,
+        replies: erased::iox_publisher_of(&bus, topics::CONTROL_REPLY)?,
+        events: erased::iox_publisher_of(&bus, topics::HEALTH)?,
         traffic: BTreeMap::new(),
         realtime: a.realtime(),
         batch: a.batch(),
@@ -729,11 +742,11 @@ struct Launcher<'a> {
     metrics_in: Queue<msg::StageMetrics>,
     health_in: Queue<msg::StageHealth>,
     control_in: Queue<msg::Control>,
-    replies: IoxPublisher<msg::ControlReply>,
+    replies: erased::Publisher<msg::ControlReply>,
     /// What the launcher does and notices (a stage started, exited, unresponsive, an
     /// external one came or went), as health messages of the stage `launcher`: `poserefer
     /// faults` times recovery by them.
-    events: IoxPublisher<msg::StageHealth>,
+    events: erased::Publisher<msg::StageHealth>,
     traffic: BTreeMap<String, Traffic>,
     /// The launcher's node: it lists the nodes of the namespace (external stages' presence).
     bus: &'a IoxBus,

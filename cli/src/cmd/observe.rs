@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use hdrhistogram::Histogram;
+use poserefer_runtime::erased;
 use poserefer_runtime::inbox::Inbox;
 use poserefer_runtime::iox::{IoxBus, IoxOptions};
-use poserefer_runtime::{Bus, Namespace, shutdown, topics};
+use poserefer_runtime::{Namespace, shutdown, topics};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -61,9 +62,21 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let ns = Namespace::new(&a.pipeline).with_context(|| format!("pipeline {:?}", a.pipeline))?;
     let bus = IoxBus::new(&ns, "observer", IoxOptions::default())?;
     let mut inbox = Inbox::new();
-    let mut frames = inbox.add("pose-frames", bus.subscriber(topics::POSE_FRAMES)?, 1024)?;
-    let mut decisions = inbox.add("decisions", bus.subscriber(topics::DECISIONS)?, 256)?;
-    let mut end = inbox.add("decisions-end", bus.subscriber(topics::DECISIONS_END)?, 64)?;
+    let mut frames = inbox.add_erased(
+        "pose-frames",
+        erased::iox_subscriber_of(&bus, topics::POSE_FRAMES)?,
+        1024,
+    )?;
+    let mut decisions = inbox.add_erased(
+        "decisions",
+        erased::iox_subscriber_of(&bus, topics::DECISIONS)?,
+        256,
+    )?;
+    let mut end = inbox.add_erased(
+        "decisions-end",
+        erased::iox_subscriber_of(&bus, topics::DECISIONS_END)?,
+        64,
+    )?;
     // Arrival of each recent frame, by recording and frame index (the last 60 s at 30 fps).
     let mut arrived: HashMap<(String, u64), Instant> = HashMap::new();
     let mut order: VecDeque<(String, u64)> = VecDeque::new();

@@ -84,6 +84,82 @@ impl<P, M> Port<P, M> {
     }
 }
 
+/// A publisher of `M` over an erased port, for code that holds a port of one transport (the
+/// launcher's): what it compiles is a cast, as for the stages' ports.
+pub struct Publisher<M> {
+    inner: Box<dyn AnyPublisher>,
+    _m: std::marker::PhantomData<fn(M)>,
+}
+
+impl<M> std::fmt::Debug for Publisher<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("erased::Publisher")
+    }
+}
+
+impl<M: Message> Publish<M> for Publisher<M> {
+    fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
+        let mut fill = Some(fill);
+        // The port's type is `M` (it was made for it): the cast always succeeds.
+        self.inner.publish_any(&mut |m| {
+            if let (Some(m), Some(f)) = (m.downcast_mut::<M>(), fill.take()) {
+                f(m);
+            }
+        })
+    }
+}
+
+/// [`iox_publisher`] for a topic whose type is known here.
+pub fn iox_publisher_of<M: Message>(
+    bus: &IoxBus,
+    topic: Topic<M>,
+) -> Result<Publisher<M>, BusError> {
+    Ok(Publisher {
+        inner: iox_publisher(bus, TypeId::of::<M>(), topic.retype())?,
+        _m: std::marker::PhantomData,
+    })
+}
+
+/// An erased subscriber known to be of `M`: what an [`crate::inbox::Inbox`] reads.
+pub struct Subscriber<M> {
+    inner: Box<dyn AnySubscriber>,
+    _m: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M> std::fmt::Debug for Subscriber<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("erased::Subscriber")
+    }
+}
+
+impl<M: Message> Subscriber<M> {
+    /// `inner` as a subscriber of `M`; an error if it receives another type.
+    pub fn new(inner: Box<dyn AnySubscriber>) -> Result<Self, BusError> {
+        if inner.message_type() != TypeId::of::<M>() {
+            return Err(BusError::Config(format!(
+                "a subscriber of another type where {} was asked for",
+                M::TYPE_NAME
+            )));
+        }
+        Ok(Self {
+            inner,
+            _m: std::marker::PhantomData,
+        })
+    }
+
+    pub(crate) fn into_inner(self) -> Box<dyn AnySubscriber> {
+        self.inner
+    }
+}
+
+/// [`iox_subscriber`] for a topic whose type is known here.
+pub fn iox_subscriber_of<M: Message>(
+    bus: &IoxBus,
+    topic: Topic<M>,
+) -> Result<Subscriber<M>, BusError> {
+    Subscriber::new(iox_subscriber(bus, TypeId::of::<M>(), topic.retype())?)
+}
+
 fn not_a_message(topic: &str) -> BusError {
     BusError::Config(format!("{topic}: not a message type of poserefer_messages"))
 }
@@ -227,16 +303,12 @@ mod tests {
     }
 
     #[test]
-    fn an_inbox_refuses_a_port_of_another_type() {
+    fn a_port_of_another_type_is_refused_where_one_type_is_asked_for() {
         let ns = Namespace::unique("erased-mismatch");
         let b = bus(&ns, "affordance");
         let want = TypeId::of::<msg::SceneGraph>();
         let port = iox_subscriber(&b, want, topics::SCENE.retype()).unwrap();
-        let mut inbox = Inbox::new();
-        let e = inbox
-            .add_erased::<msg::PoseFrame>("scene", port, 4)
-            .err()
-            .unwrap();
+        let e = Subscriber::<msg::PoseFrame>::new(port).err().unwrap();
         assert!(e.to_string().contains("PoseFrame"), "{e}");
     }
 
@@ -246,10 +318,8 @@ mod tests {
         let (a, b) = (bus(&ns, "pose-replay"), bus(&ns, "affordance"));
         let want = TypeId::of::<msg::PoseFrame>();
         let mut inbox = Inbox::new();
-        let port = iox_subscriber(&b, want, topics::POSE_FRAMES.retype()).unwrap();
-        let mut q = inbox
-            .add_erased::<msg::PoseFrame>("pose-frames", port, 8)
-            .unwrap();
+        let port = iox_subscriber_of(&b, topics::POSE_FRAMES).unwrap();
+        let mut q = inbox.add_erased("pose-frames", port, 8).unwrap();
         let mut p = iox_publisher(&a, want, topics::POSE_FRAMES.retype()).unwrap();
         let sent = msg::example::pose_frame(7);
         for i in 0..20u64 {

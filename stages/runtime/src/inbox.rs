@@ -10,7 +10,7 @@
 //! The copy out of shared memory is the one the stages need anyway: every stage keeps what it
 //! received (frames until their windows close, cues until scored, scores until fused).
 
-use std::any::{Any, TypeId};
+use std::any::Any;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
@@ -18,7 +18,7 @@ use std::time::Duration;
 
 use crossbeam_channel::{Receiver, SendTimeoutError, Sender, bounded};
 
-use crate::erased::{AnySubscriber, Port};
+use crate::erased::{AnySubscriber, Port, Subscriber};
 use crate::{BusError, Message, Subscribe};
 
 /// How often a reader thread looks at the stop flag while its transport is idle.
@@ -146,23 +146,21 @@ impl Inbox {
         M: Message + Send + 'static,
         S: Subscribe<M> + Send + 'static,
     {
-        self.add_erased(topic, Box::new(Port::<S, M>::new(sub)), capacity)
+        self.add_erased(
+            topic,
+            Subscriber::new(Box::new(Port::<S, M>::new(sub)))?,
+            capacity,
+        )
     }
 
-    /// Starts reading a port made by [`crate::erased`] into a queue of `capacity` messages of
-    /// `M`; an error if the port is of another type.
+    /// Starts reading a port made by [`crate::erased`] into a queue of `capacity` messages.
     pub fn add_erased<M: Message>(
         &mut self,
         topic: &'static str,
-        sub: Box<dyn AnySubscriber>,
+        sub: Subscriber<M>,
         capacity: usize,
     ) -> Result<Queue<M>, BusError> {
-        if sub.message_type() != TypeId::of::<M>() {
-            return Err(BusError::Config(format!(
-                "{topic}: a subscriber of another type where {} was asked for",
-                M::TYPE_NAME
-            )));
-        }
+        let sub = sub.into_inner();
         let decode_errors = Arc::new(AtomicU64::new(0));
         let rx = self.start_reader(topic, sub, capacity, copy_out::<M>, decode_errors.clone())?;
         Ok(Queue {

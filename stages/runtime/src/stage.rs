@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use hdrhistogram::Histogram;
 use poserefer_messages::{self as msg, Text};
 
-use crate::erased::{self, AnyPublisher};
+use crate::erased::{self, AnyPublisher, Subscriber};
 use crate::inbox::{Inbox, Queue};
 use crate::iox::{IoxBus, IoxOptions};
 use crate::names::{Namespace, Topic};
@@ -295,7 +295,7 @@ impl Endpoints {
             }
             _ => erased::iox_subscriber(&self.iox, want, topic.retype())?,
         };
-        inbox.add_erased(topic.name(), port, capacity)
+        inbox.add_erased(topic.name(), Subscriber::<M>::new(port)?, capacity)
     }
 
     /// Subscribes to `topic` on every transport this stage has (iceoryx2, and Zenoh when it
@@ -308,10 +308,11 @@ impl Endpoints {
     ) -> Result<Vec<Queue<M>>, BusError> {
         let want = TypeId::of::<M>();
         let local = erased::iox_subscriber(&self.iox, want, topic.retype())?;
-        let mut out = vec![inbox.add_erased(topic.name(), local, capacity)?];
+        let mut out =
+            vec![inbox.add_erased(topic.name(), Subscriber::<M>::new(local)?, capacity)?];
         if let Some(z) = &self.zenoh {
             let remote = erased::zenoh_subscriber(z, want, topic.retype())?;
-            out.push(inbox.add_erased(topic.name(), remote, capacity)?);
+            out.push(inbox.add_erased(topic.name(), Subscriber::<M>::new(remote)?, capacity)?);
         }
         Ok(out)
     }

@@ -120,6 +120,17 @@ pub fn iox_publisher_of<M: Message>(
     })
 }
 
+/// [`zenoh_publisher`] for a topic whose type is known here.
+pub fn zenoh_publisher_of<M: Message>(
+    bus: &ZenohBus,
+    topic: Topic<M>,
+) -> Result<Publisher<M>, BusError> {
+    Ok(Publisher {
+        inner: zenoh_publisher(bus, TypeId::of::<M>(), topic.retype())?,
+        _m: std::marker::PhantomData,
+    })
+}
+
 /// An erased subscriber known to be of `M`: what an [`crate::inbox::Inbox`] reads.
 pub struct Subscriber<M> {
     inner: Box<dyn AnySubscriber>,
@@ -158,6 +169,14 @@ pub fn iox_subscriber_of<M: Message>(
     topic: Topic<M>,
 ) -> Result<Subscriber<M>, BusError> {
     Subscriber::new(iox_subscriber(bus, TypeId::of::<M>(), topic.retype())?)
+}
+
+/// [`zenoh_subscriber`] for a topic whose type is known here.
+pub fn zenoh_subscriber_of<M: Message>(
+    bus: &ZenohBus,
+    topic: Topic<M>,
+) -> Result<Subscriber<M>, BusError> {
+    Subscriber::new(zenoh_subscriber(bus, TypeId::of::<M>(), topic.retype())?)
 }
 
 fn not_a_message(topic: &str) -> BusError {

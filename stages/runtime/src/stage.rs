@@ -6,7 +6,6 @@
 //! iceoryx2 when the other end is on this host, Zenoh when it is on another, both when a
 //! topic has readers here and elsewhere. Stage code does not change with the placement.
 
-use std::any::{Any, TypeId};
 use std::marker::PhantomData;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -14,13 +13,13 @@ use std::time::{Duration, Instant};
 use hdrhistogram::Histogram;
 use poserefer_messages::{self as msg, Text};
 
-use crate::erased::{self, AnyPublisher, Subscriber};
+use crate::erased;
 use crate::inbox::{Inbox, Queue};
 use crate::iox::{IoxBus, IoxOptions};
 use crate::names::{Namespace, Topic};
 use crate::placement::{Placement, Transport};
 use crate::zen::{TlsFiles, ZenohBus, ZenohOptions};
-use crate::{Bus, BusError, Message};
+use crate::{Bus, BusError, Message, Publish};
 
 /// The stage names of the pipeline.
 pub mod name {
@@ -247,14 +246,13 @@ impl Endpoints {
             || placed
                 .iter()
                 .any(|r| self.placement.edge(self.stage, r) != Some(Transport::Zenoh));
-        let want = TypeId::of::<M>();
         let iox = if local {
-            Some(erased::iox_publisher(&self.iox, want, topic.retype())?)
+            Some(erased::iox_publisher_of(&self.iox, topic)?)
         } else {
             None
         };
         let zenoh = match (&self.zenoh, remote) {
-            (Some(z), true) => Some(erased::zenoh_publisher(z, want, topic.retype())?),
+            (Some(z), true) => Some(erased::zenoh_publisher_of(z, topic)?),
             (None, true) => {
                 return Err(BusError::Config(format!(
                     "{}: readers on another host but no Zenoh session",
@@ -284,18 +282,17 @@ impl Endpoints {
         let remote = writers
             .iter()
             .any(|w| self.placement.edge(w, self.stage) == Some(Transport::Zenoh));
-        let want = TypeId::of::<M>();
         let port = match (&self.zenoh, remote) {
-            (Some(z), true) => erased::zenoh_subscriber(z, want, topic.retype())?,
+            (Some(z), true) => erased::zenoh_subscriber_of(z, topic)?,
             (None, true) => {
                 return Err(BusError::Config(format!(
                     "{}: its writer is on another host but there is no Zenoh session",
                     topic.name()
                 )));
             }
-            _ => erased::iox_subscriber(&self.iox, want, topic.retype())?,
+            _ => erased::iox_subscriber_of(&self.iox, topic)?,
         };
-        inbox.add_erased(topic.name(), Subscriber::<M>::new(port)?, capacity)
+        inbox.add_erased(topic.name(), port, capacity)
     }
 
     /// Subscribes to `topic` on every transport this stage has (iceoryx2, and Zenoh when it
@@ -306,13 +303,11 @@ impl Endpoints {
         topic: Topic<M>,
         capacity: usize,
     ) -> Result<Vec<Queue<M>>, BusError> {
-        let want = TypeId::of::<M>();
-        let local = erased::iox_subscriber(&self.iox, want, topic.retype())?;
-        let mut out =
-            vec![inbox.add_erased(topic.name(), Subscriber::<M>::new(local)?, capacity)?];
+        let local = erased::iox_subscriber_of(&self.iox, topic)?;
+        let mut out = vec![inbox.add_erased(topic.name(), local, capacity)?];
         if let Some(z) = &self.zenoh {
-            let remote = erased::zenoh_subscriber(z, want, topic.retype())?;
-            out.push(inbox.add_erased(topic.name(), Subscriber::<M>::new(remote)?, capacity)?);
+            let remote = erased::zenoh_subscriber_of(z, topic)?;
+            out.push(inbox.add_erased(topic.name(), remote, capacity)?);
         }
         Ok(out)
     }
@@ -419,8 +414,8 @@ pub fn wall_clock_ns() -> u64 {
 /// A publisher on one or both transports (made in [`erased`], so that a stage crate does not
 /// compile the transports' code again).
 pub struct Out<M: Message> {
-    iox: Option<Box<dyn AnyPublisher>>,
-    zenoh: Option<Box<dyn AnyPublisher>>,
+    iox: Option<erased::Publisher<M>>,
+    zenoh: Option<erased::Publisher<M>>,
     next: u64,
     instance: u32,
     _m: PhantomData<fn(M)>,
@@ -445,18 +440,15 @@ impl<M: Message> Out<M> {
     /// source.
     pub fn send_with(&mut self, fill: impl Fn(&mut M)) -> Result<(), BusError> {
         let instance = self.instance;
-        // The port's type is `M` (checked where it was made): the cast always succeeds.
-        let mut fill = |m: &mut dyn Any| {
-            if let Some(m) = m.downcast_mut::<M>() {
-                fill(m);
-                m.header_mut().source = instance;
-            }
+        let fill = |m: &mut M| {
+            fill(m);
+            m.header_mut().source = instance;
         };
         if let Some(p) = &mut self.iox {
-            p.publish_any(&mut fill)?;
+            p.publish_with(fill)?;
         }
         if let Some(p) = &mut self.zenoh {
-            p.publish_any(&mut fill)?;
+            p.publish_with(fill)?;
         }
         self.next += 1;
         Ok(())

@@ -80,6 +80,10 @@ pub struct Counts {
     /// Live: cues of a later recording than the one joined, held aside while it goes on,
     /// that were dropped because more than `max_pending_cues` of them waited.
     pub parked_overflow: u64,
+    /// End marks of a recording already closed: by the next recording's frames and cues,
+    /// which came first on their own topics, or before a restart. Redundant, so not in
+    /// `dropped`: nothing they stood for was lost.
+    pub late_marks: u64,
 }
 
 impl Counts {
@@ -342,7 +346,7 @@ impl Join {
                 Offer::Later
             }
             Some(_) => {
-                self.counts.stale += 1;
+                self.counts.late_marks += 1;
                 Offer::Dropped
             }
         }
@@ -481,7 +485,7 @@ impl Join {
             }
             Offer::Later
         } else {
-            self.counts.stale += 1;
+            self.counts.late_marks += 1;
             Offer::Dropped
         }
     }

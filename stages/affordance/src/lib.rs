@@ -362,6 +362,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             inbox.wait(Duration::from_millis(200).min(st.metrics.heartbeat_period()));
         }
     }
+    if join.counts != join::Counts::default() {
+        // `dropped` and `repeated` are sums: which kind it was is here, once, in the stage's log.
+        tracing::info!(counts = ?join.counts, "what came and was not used, by kind");
+    }
     st.metrics.finish();
     Ok(())
 }

@@ -264,6 +264,45 @@ fn a_later_recording_closes_this_one_and_waits_in_the_queue() {
     assert_eq!(j.counts.stale, 1);
 }
 
+/// Seen in first-command runs on a loaded machine (`dropped` 1-6, every reference decided):
+/// a recording closed by the next one's frame and cue, whose own end marks came after them on
+/// their topics. Such a mark is redundant: counted apart, not as something dropped, and the
+/// recording is not reopened.
+#[test]
+fn end_marks_after_the_next_recordings_data_are_late_not_dropped() {
+    let mut j = Join::new(false, 16);
+    for t in 0..100 {
+        j.offer_frame(&frame(REC, t, 1, t));
+    }
+    j.offer_cue(&cue(REC, "r1", Some(50), 1.5, 2.0, 0));
+    assert_eq!(j.offer_frame(&frame(REC2, 0, 1, 100)), Offer::Later);
+    assert_eq!(
+        j.offer_cue(&cue(REC2, "r2", Some(5), 0.1, 0.2, 1)),
+        Offer::Later
+    );
+    let s = steps(&mut j);
+    assert!(
+        matches!(
+            &s[..],
+            [Step::Score(_), Step::RecordingDone { scored: 1, .. }]
+        ),
+        "{s:?}"
+    );
+    assert_eq!(j.offer_frame(&frame(REC2, 0, 1, 100)), Offer::Taken);
+    // The first recording's own marks, late.
+    assert_eq!(j.offer_pose_end(&mark(REC, 1, 100, 100)), Offer::Dropped);
+    assert_eq!(j.offer_cue_end(&mark(REC, 5, 1, 1)), Offer::Dropped);
+    assert_eq!(j.counts.late_marks, 2);
+    assert_eq!(j.counts.dropped(), 0);
+    assert_eq!(j.recording(), Some(REC2));
+    let s = steps(&mut j);
+    assert!(
+        !s.iter()
+            .any(|x| matches!(x, Step::RecordingDone { recording, .. } if recording == REC)),
+        "{s:?}"
+    );
+}
+
 #[test]
 fn cues_wait_for_the_scene_and_beyond_max_pending_stay_in_the_queue() {
     let mut j = Join::new(false, 2);

@@ -6,7 +6,6 @@
 //! iceoryx2 when the other end is on this host, Zenoh when it is on another, both when a
 //! topic has readers here and elsewhere. Stage code does not change with the placement.
 
-use std::marker::PhantomData;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -266,7 +265,6 @@ impl Endpoints {
             zenoh,
             next: 0,
             instance: instance_id(),
-            _m: PhantomData,
         })
     }
 
@@ -418,7 +416,6 @@ pub struct Out<M: Message> {
     zenoh: Option<erased::Publisher<M>>,
     next: u64,
     instance: u32,
-    _m: PhantomData<fn(M)>,
 }
 
 impl<M: Message> std::fmt::Debug for Out<M> {

@@ -97,10 +97,22 @@ impl<M> std::fmt::Debug for Publisher<M> {
     }
 }
 
+impl<M: Message> Publisher<M> {
+    /// `inner` as a publisher of `M`; an error if it sends another type (whose cast in
+    /// [`Publish::publish_with`] would fail and leave the sample unfilled).
+    pub fn new(inner: Box<dyn AnyPublisher>) -> Result<Self, BusError> {
+        of_type::<M>(inner.message_type(), "publisher")?;
+        Ok(Self {
+            inner,
+            _m: std::marker::PhantomData,
+        })
+    }
+}
+
 impl<M: Message> Publish<M> for Publisher<M> {
     fn publish_with(&mut self, fill: impl FnOnce(&mut M)) -> Result<(), BusError> {
         let mut fill = Some(fill);
-        // The port's type is `M` (it was made for it): the cast always succeeds.
+        // The port's type is `M` (checked in `new`): the cast always succeeds.
         self.inner.publish_any(&mut |m| {
             if let (Some(m), Some(f)) = (m.downcast_mut::<M>(), fill.take()) {
                 f(m);
@@ -114,10 +126,7 @@ pub fn iox_publisher_of<M: Message>(
     bus: &IoxBus,
     topic: Topic<M>,
 ) -> Result<Publisher<M>, BusError> {
-    Ok(Publisher {
-        inner: iox_publisher(bus, TypeId::of::<M>(), topic.retype())?,
-        _m: std::marker::PhantomData,
-    })
+    Publisher::new(iox_publisher(bus, TypeId::of::<M>(), topic.retype())?)
 }
 
 /// [`zenoh_publisher`] for a topic whose type is known here.
@@ -125,10 +134,7 @@ pub fn zenoh_publisher_of<M: Message>(
     bus: &ZenohBus,
     topic: Topic<M>,
 ) -> Result<Publisher<M>, BusError> {
-    Ok(Publisher {
-        inner: zenoh_publisher(bus, TypeId::of::<M>(), topic.retype())?,
-        _m: std::marker::PhantomData,
-    })
+    Publisher::new(zenoh_publisher(bus, TypeId::of::<M>(), topic.retype())?)
 }
 
 /// An erased subscriber known to be of `M`: what an [`crate::inbox::Inbox`] reads.
@@ -146,12 +152,7 @@ impl<M> std::fmt::Debug for Subscriber<M> {
 impl<M: Message> Subscriber<M> {
     /// `inner` as a subscriber of `M`; an error if it receives another type.
     pub fn new(inner: Box<dyn AnySubscriber>) -> Result<Self, BusError> {
-        if inner.message_type() != TypeId::of::<M>() {
-            return Err(BusError::Config(format!(
-                "a subscriber of another type where {} was asked for",
-                M::TYPE_NAME
-            )));
-        }
+        of_type::<M>(inner.message_type(), "subscriber")?;
         Ok(Self {
             inner,
             _m: std::marker::PhantomData,
@@ -177,6 +178,17 @@ pub fn zenoh_subscriber_of<M: Message>(
     topic: Topic<M>,
 ) -> Result<Subscriber<M>, BusError> {
     Subscriber::new(zenoh_subscriber(bus, TypeId::of::<M>(), topic.retype())?)
+}
+
+/// An error unless a port of `got` is one of `M`.
+fn of_type<M: Message>(got: TypeId, kind: &str) -> Result<(), BusError> {
+    if got == TypeId::of::<M>() {
+        return Ok(());
+    }
+    Err(BusError::Config(format!(
+        "a {kind} of another type where {} was asked for",
+        M::TYPE_NAME
+    )))
 }
 
 fn not_a_message(topic: &str) -> BusError {
@@ -329,6 +341,13 @@ mod tests {
         let port = iox_subscriber(&b, want, topics::SCENE.retype()).unwrap();
         let e = Subscriber::<msg::PoseFrame>::new(port).err().unwrap();
         assert!(e.to_string().contains("PoseFrame"), "{e}");
+        let a = bus(&ns, "pose-replay");
+        let port = iox_publisher(&a, want, Topic::new("erased-mismatch-out")).unwrap();
+        let e = Publisher::<msg::PoseFrame>::new(port).err().unwrap();
+        assert!(
+            e.to_string().contains("publisher") && e.to_string().contains("PoseFrame"),
+            "{e}"
+        );
     }
 
     #[test]
